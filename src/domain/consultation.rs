@@ -1,0 +1,444 @@
+//! One preoperative visit: body size, airway history and bedside measurements
+//! (thesis chapter 2, section 2.2, whose tests the bedside scores of [`super::scores`] combine).
+//!
+//! Every measurement is optional: not every test is taken at every visit, and the scores say
+//! which inputs they are missing instead of guessing.
+//!
+//! ## Physiological bounds used by validation
+//! The bounds reject typing and unit errors (millimetres typed into a centimetre field, a weight
+//! of 0), not rare anatomy; they are deliberately wider than any published normal range:
+//! - height 50–250 cm (a term newborn to the tallest recorded adults);
+//! - weight 2–500 kg (a newborn to beyond the heaviest bariatric patients anaesthetised);
+//! - thyromental distance 1–15 cm (adult normal > 6.5 cm, Patil; 15 cm ≈ 2× the normal mean);
+//! - interincisor gap 0–8 cm (0 = mouth cannot open, e.g. trismus or wired jaw; adult maximal
+//!   opening is about 5–6 cm);
+//! - neck circumference 15–80 cm (infant to severe obesity; adult mean 35–40 cm);
+//! - thyrosternal distance 1–20 cm (adult normal > 6.5 cm);
+//! - head-and-neck movement 0–180° (a fused spine to beyond the ~165° maximal normal range);
+//! - age 0–130 years.
+
+use chrono::NaiveDate;
+use serde::{Deserialize, Serialize};
+
+use super::patient::{age_in_years, MAX_AGE_YEARS};
+use super::units::{body_mass_index, Centimetres, Degrees, Kilograms};
+use super::validation::{join, ValidationError, ValidationErrors};
+
+/// JSON field names, shared by the serde representation, validation messages and the
+/// "incomplete: needs …" lists of the scores so that all three always agree.
+pub mod field {
+    pub const HEIGHT: &str = "height_cm";
+    pub const WEIGHT: &str = "weight_kg";
+    pub const PREVIOUS_DIFFICULT_INTUBATION: &str = "history.previous_difficult_intubation";
+    pub const DISEASES: &str = "history.diseases_associated_with_difficult_intubation";
+    pub const AIRWAY_SYMPTOMS: &str = "history.airway_pathology_symptoms";
+    pub const MALLAMPATI: &str = "measurements.mallampati_class";
+    pub const THYROMENTAL: &str = "measurements.thyromental_distance_cm";
+    pub const INTERINCISOR: &str = "measurements.interincisor_gap_cm";
+    pub const SUBLUXATION: &str = "measurements.mandibular_subluxation";
+    pub const HEAD_NECK: &str = "measurements.head_neck_movement_deg";
+    pub const UPPER_LIP_BITE: &str = "measurements.upper_lip_bite_class";
+    pub const NECK_CIRCUMFERENCE: &str = "measurements.neck_circumference_cm";
+    pub const THYROSTERNAL: &str = "measurements.thyrosternal_distance_cm";
+    pub const RECEDING_MANDIBLE: &str = "measurements.receding_mandible";
+    pub const BUCK_TEETH: &str = "measurements.buck_teeth";
+}
+
+/// Modified Mallampati class (Samsoon and Young 1987; thesis section 2.2.2), 1 = soft palate,
+/// fauces, uvula and pillars visible … 4 = soft palate not visible. JSON: the integer 1–4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "i64", into = "u8")]
+pub enum MallampatiClass {
+    Class1,
+    Class2,
+    Class3,
+    Class4,
+}
+
+impl MallampatiClass {
+    /// The class number 1–4, as the Naguib discriminant functions use it (section 2.2.6).
+    pub fn number(self) -> u8 {
+        match self {
+            MallampatiClass::Class1 => 1,
+            MallampatiClass::Class2 => 2,
+            MallampatiClass::Class3 => 3,
+            MallampatiClass::Class4 => 4,
+        }
+    }
+}
+
+impl TryFrom<i64> for MallampatiClass {
+    type Error = ValidationError;
+    fn try_from(number: i64) -> Result<Self, Self::Error> {
+        match number {
+            1 => Ok(MallampatiClass::Class1),
+            2 => Ok(MallampatiClass::Class2),
+            3 => Ok(MallampatiClass::Class3),
+            4 => Ok(MallampatiClass::Class4),
+            other => Err(ValidationError::new(
+                field::MALLAMPATI,
+                format!("must be 1, 2, 3 or 4, got {other}"),
+            )),
+        }
+    }
+}
+
+impl From<MallampatiClass> for u8 {
+    fn from(class: MallampatiClass) -> u8 {
+        class.number()
+    }
+}
+
+/// Maximal forward protrusion of the lower incisors relative to the upper incisors
+/// ("SLux" of thesis Tables 2.3 and 2.4): > 0, = 0 or < 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MandibularSubluxation {
+    /// SLux > 0: lower incisors can be brought in front of the upper incisors.
+    BeyondUpperIncisors,
+    /// SLux = 0: at best edge to edge.
+    EdgeToEdge,
+    /// SLux < 0: lower incisors stay behind the upper incisors.
+    BehindUpperIncisors,
+}
+
+/// Upper lip bite test class (Khan et al. 2003; thesis section 2.2.3). JSON: "I", "II", "III".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum UpperLipBiteClass {
+    /// Lower incisors bite the upper lip above the vermilion line.
+    #[serde(rename = "I")]
+    ClassI,
+    /// Lower incisors bite the upper lip below the vermilion line.
+    #[serde(rename = "II")]
+    ClassII,
+    /// Lower incisors cannot bite the upper lip (predicts difficult laryngoscopy).
+    #[serde(rename = "III")]
+    ClassIII,
+}
+
+/// Normal / moderate / severe grading of receding mandible and buck teeth (thesis Table 2.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Severity {
+    Normal,
+    Moderate,
+    Severe,
+}
+
+/// History of a previous difficult intubation. El-Ganzouri et al. (1996) distinguish a
+/// questionable from a definite history; Arné's "previous knowledge of difficult intubation"
+/// (Table 2.4) counts only a definite one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PreviousDifficultIntubation {
+    None,
+    Questionable,
+    Definite,
+}
+
+/// History items used by the Arné and El-Ganzouri scores (thesis Table 2.4). `None` = not asked.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct History {
+    pub previous_difficult_intubation: Option<PreviousDifficultIntubation>,
+    /// Diseases associated with difficult intubation (e.g. acromegaly, rheumatoid arthritis of
+    /// the cervical spine, ankylosing spondylitis, diabetes with stiff joints).
+    pub diseases_associated_with_difficult_intubation: Option<bool>,
+    /// Clinical symptoms of airway pathology (dysphagia, dysphonia, dyspnoea, stridor).
+    pub airway_pathology_symptoms: Option<bool>,
+}
+
+/// Bedside airway measurements of one visit (thesis section 2.2). `None` = not measured.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BedsideMeasurements {
+    pub mallampati_class: Option<MallampatiClass>,
+    /// Thyroid notch to chin tip, head fully extended (Patil–Aldreti, section 2.2.1).
+    pub thyromental_distance_cm: Option<Centimetres>,
+    /// Distance between upper and lower incisors, mouth fully open ("IG").
+    pub interincisor_gap_cm: Option<Centimetres>,
+    pub mandibular_subluxation: Option<MandibularSubluxation>,
+    /// Maximal range of head-and-neck flexion–extension.
+    pub head_neck_movement_deg: Option<Degrees>,
+    pub upper_lip_bite_class: Option<UpperLipBiteClass>,
+    pub neck_circumference_cm: Option<Centimetres>,
+    /// Thyroid notch to the upper border of the manubrium, head fully extended.
+    pub thyrosternal_distance_cm: Option<Centimetres>,
+    pub receding_mandible: Option<Severity>,
+    pub buck_teeth: Option<Severity>,
+}
+
+/// Everything the five bedside scores read: body size, history and measurements.
+/// This is also the JSON document that `airway-booth scores --json FILE` reads.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BedsideAssessment {
+    pub height_cm: Option<Centimetres>,
+    pub weight_kg: Option<Kilograms>,
+    #[serde(default)]
+    pub history: History,
+    #[serde(default)]
+    pub measurements: BedsideMeasurements,
+}
+
+/// One preoperative consultation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Consultation {
+    pub visit_date: NaiveDate,
+    /// Anaesthetist who examined the patient.
+    pub operator: String,
+    /// Age stated by the patient, used only when the date of birth is unknown.
+    pub stated_age_years: Option<u32>,
+    pub dentures: Option<bool>,
+    pub beard: Option<bool>,
+    pub assessment: BedsideAssessment,
+}
+
+impl BedsideAssessment {
+    /// Body mass index in kg/m², when both weight and height are known.
+    pub fn body_mass_index(&self) -> Option<f64> {
+        body_mass_index(self.weight_kg?, self.height_cm?)
+    }
+
+    /// Checks every present value against the bounds in the module documentation.
+    pub fn validate(&self) -> Result<(), ValidationErrors> {
+        let mut errors = ValidationErrors::default();
+        self.collect_problems("", &mut errors);
+        errors.into_result()
+    }
+
+    pub(crate) fn collect_problems(&self, prefix: &str, errors: &mut ValidationErrors) {
+        let at = |name: &str| join(prefix, name);
+        let m = &self.measurements;
+        let lengths = [
+            (field::HEIGHT, self.height_cm, 50.0, 250.0),
+            (field::THYROMENTAL, m.thyromental_distance_cm, 1.0, 15.0),
+            (field::INTERINCISOR, m.interincisor_gap_cm, 0.0, 8.0),
+            (field::NECK_CIRCUMFERENCE, m.neck_circumference_cm, 15.0, 80.0),
+            (field::THYROSTERNAL, m.thyrosternal_distance_cm, 1.0, 20.0),
+        ];
+        for (name, value, min, max) in lengths {
+            if let Some(Centimetres(cm)) = value {
+                errors.check_range(&at(name), cm, min, max, "cm");
+            }
+        }
+        if let Some(Kilograms(kg)) = self.weight_kg {
+            errors.check_range(&at(field::WEIGHT), kg, 2.0, 500.0, "kg");
+        }
+        if let Some(Degrees(deg)) = m.head_neck_movement_deg {
+            errors.check_range(&at(field::HEAD_NECK), deg, 0.0, 180.0, "degrees");
+        }
+    }
+}
+
+impl Consultation {
+    /// Age at the visit: derived from the date of birth when it is known, otherwise the age
+    /// the patient stated. `None` when neither is available (or the visit predates the birth,
+    /// which validation rejects).
+    pub fn age_at_visit(&self, date_of_birth: Option<NaiveDate>) -> Option<u32> {
+        match date_of_birth {
+            Some(birth) => age_in_years(birth, self.visit_date),
+            None => self.stated_age_years,
+        }
+    }
+
+    /// Validates the consultation against the patient's date of birth (when known): field
+    /// bounds, a visit before birth, and a stated age that contradicts the birth date.
+    pub fn validate(&self, date_of_birth: Option<NaiveDate>) -> Result<(), ValidationErrors> {
+        let mut errors = ValidationErrors::default();
+        self.collect_problems("consultation", date_of_birth, &mut errors);
+        errors.into_result()
+    }
+
+    pub(crate) fn collect_problems(
+        &self,
+        prefix: &str,
+        date_of_birth: Option<NaiveDate>,
+        errors: &mut ValidationErrors,
+    ) {
+        errors.check_not_blank(&join(prefix, "operator"), &self.operator);
+        if let Some(stated) = self.stated_age_years {
+            errors.check_count(&join(prefix, "stated_age_years"), stated, 0, MAX_AGE_YEARS);
+        }
+        if let Some(birth) = date_of_birth {
+            match age_in_years(birth, self.visit_date) {
+                None => errors.push(
+                    join(prefix, "visit_date"),
+                    format!("{} is before the date of birth {birth}", self.visit_date),
+                ),
+                Some(derived) => {
+                    if derived > MAX_AGE_YEARS {
+                        errors.push(
+                            join(prefix, "visit_date"),
+                            format!("gives an age of {derived} years, above {MAX_AGE_YEARS}"),
+                        );
+                    }
+                    if let Some(stated) = self.stated_age_years {
+                        if stated != derived {
+                            errors.push(
+                                join(prefix, "stated_age_years"),
+                                format!(
+                                    "{stated} disagrees with the age {derived} derived from the date of birth {birth}"
+                                ),
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        self.assessment
+            .collect_problems(&join(prefix, "assessment"), errors);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn date(y: i32, m: u32, d: u32) -> NaiveDate {
+        NaiveDate::from_ymd_opt(y, m, d).unwrap()
+    }
+
+    fn consultation() -> Consultation {
+        Consultation {
+            visit_date: date(2016, 4, 12),
+            operator: "Dr Martin".into(),
+            stated_age_years: None,
+            dentures: Some(false),
+            beard: Some(true),
+            assessment: BedsideAssessment {
+                height_cm: Some(Centimetres(178.0)),
+                weight_kg: Some(Kilograms(82.0)),
+                history: History::default(),
+                measurements: BedsideMeasurements {
+                    mallampati_class: Some(MallampatiClass::Class2),
+                    thyromental_distance_cm: Some(Centimetres(7.5)),
+                    ..BedsideMeasurements::default()
+                },
+            },
+        }
+    }
+
+    #[test]
+    fn a_plausible_consultation_is_valid() {
+        assert_eq!(consultation().validate(Some(date(1960, 1, 1))), Ok(()));
+    }
+
+    #[test]
+    fn visit_before_birth_is_rejected() {
+        let errors = consultation().validate(Some(date(2017, 1, 1))).unwrap_err();
+        assert_eq!(errors.fields(), ["consultation.visit_date"]);
+    }
+
+    #[test]
+    fn age_is_derived_from_birth_date_and_falls_back_to_stated_age() {
+        let mut c = consultation();
+        // 1960-06-01 → 2016-04-12: the 2016 birthday has not come yet, 55 years.
+        assert_eq!(c.age_at_visit(Some(date(1960, 6, 1))), Some(55));
+        assert_eq!(c.age_at_visit(None), None);
+        c.stated_age_years = Some(54);
+        assert_eq!(c.age_at_visit(None), Some(54));
+        let errors = c.validate(Some(date(1960, 6, 1))).unwrap_err();
+        assert_eq!(errors.fields(), ["consultation.stated_age_years"]);
+    }
+
+    #[test]
+    fn out_of_range_values_are_all_reported_at_once() {
+        let mut c = consultation();
+        c.operator = " ".into();
+        let a = &mut c.assessment;
+        a.height_cm = Some(Centimetres(251.0));
+        a.weight_kg = Some(Kilograms(0.0));
+        a.measurements.thyromental_distance_cm = Some(Centimetres(-6.0));
+        a.measurements.interincisor_gap_cm = Some(Centimetres(45.0)); // millimetres typed as cm
+        a.measurements.neck_circumference_cm = Some(Centimetres(f64::INFINITY));
+        a.measurements.thyrosternal_distance_cm = Some(Centimetres(0.5));
+        a.measurements.head_neck_movement_deg = Some(Degrees(-5.0));
+        let errors = c.validate(None).unwrap_err();
+        assert_eq!(
+            errors.fields(),
+            [
+                "consultation.operator",
+                "consultation.assessment.height_cm",
+                "consultation.assessment.measurements.thyromental_distance_cm",
+                "consultation.assessment.measurements.interincisor_gap_cm",
+                "consultation.assessment.measurements.neck_circumference_cm",
+                "consultation.assessment.measurements.thyrosternal_distance_cm",
+                "consultation.assessment.weight_kg",
+                "consultation.assessment.measurements.head_neck_movement_deg",
+            ]
+        );
+        assert_eq!(
+            errors.problem_for("consultation.assessment.height_cm"),
+            Some("must be between 50 and 250 cm, got 251 cm")
+        );
+    }
+
+    #[test]
+    fn bounds_are_inclusive() {
+        let mut a = BedsideAssessment {
+            height_cm: Some(Centimetres(50.0)),
+            weight_kg: Some(Kilograms(2.0)),
+            ..BedsideAssessment::default()
+        };
+        a.measurements.interincisor_gap_cm = Some(Centimetres(0.0));
+        a.measurements.head_neck_movement_deg = Some(Degrees(180.0));
+        assert_eq!(a.validate(), Ok(()));
+        a.height_cm = Some(Centimetres(49.9));
+        assert_eq!(a.validate().unwrap_err().fields(), ["height_cm"]);
+    }
+
+    #[test]
+    fn bmi_is_derived_only_from_both_values() {
+        let c = consultation();
+        // 82 / 1.78² = 82 / 3.1684 = 25.880…
+        let bmi = c.assessment.body_mass_index().unwrap();
+        assert!((bmi - 25.880).abs() < 1e-3, "{bmi}");
+        let mut a = c.assessment.clone();
+        a.height_cm = None;
+        assert_eq!(a.body_mass_index(), None);
+    }
+
+    #[test]
+    fn assessment_json_uses_unit_names_and_rejects_typos() {
+        let json = r#"{
+            "height_cm": 170, "weight_kg": 95.5,
+            "history": {"previous_difficult_intubation": "questionable"},
+            "measurements": {"mallampati_class": 3, "mandibular_subluxation": "edge_to_edge",
+                             "upper_lip_bite_class": "II", "receding_mandible": "moderate"}
+        }"#;
+        let a: BedsideAssessment = serde_json::from_str(json).unwrap();
+        assert_eq!(a.weight_kg, Some(Kilograms(95.5)));
+        assert_eq!(a.measurements.mallampati_class, Some(MallampatiClass::Class3));
+        assert_eq!(a.measurements.upper_lip_bite_class, Some(UpperLipBiteClass::ClassII));
+        assert_eq!(
+            a.history.previous_difficult_intubation,
+            Some(PreviousDifficultIntubation::Questionable)
+        );
+
+        let typo = r#"{"measurements": {"thyromental_distanse_cm": 6}}"#;
+        let error = serde_json::from_str::<BedsideAssessment>(typo).unwrap_err();
+        assert!(error.to_string().contains("unknown field `thyromental_distanse_cm`"), "{error}");
+    }
+
+    #[test]
+    fn mallampati_outside_1_to_4_is_rejected_naming_the_field() {
+        for bad in ["0", "5", "-1", "300"] {
+            let json = format!(r#"{{"measurements": {{"mallampati_class": {bad}}}}}"#);
+            let error = serde_json::from_str::<BedsideAssessment>(&json).unwrap_err();
+            assert!(
+                error.to_string().contains("measurements.mallampati_class: must be 1, 2, 3 or 4"),
+                "{bad}: {error}"
+            );
+        }
+    }
+
+    #[test]
+    fn json_round_trip_keeps_every_field() {
+        let c = consultation();
+        let text = serde_json::to_string(&c).unwrap();
+        let back: Consultation = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, c);
+    }
+}
