@@ -107,3 +107,112 @@ impl CohortRow {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::consultation::{BedsideAssessment, BedsideMeasurements, History};
+    use crate::domain::intubation::{LaryngealPressure, LiftingForce, VocalCords};
+    use crate::domain::patient::{Consent, Identity};
+    use chrono::NaiveDate;
+
+    const NAME: &str = "Jeanne Identifiable";
+    const RECORD_NUMBER: &str = "HRN-4471902";
+
+    fn patient() -> Patient {
+        Patient {
+            study_id: StudyId::parse("AB-7K3M9QXW2H").unwrap(),
+            identity: Identity {
+                full_name: NAME.into(),
+                date_of_birth: NaiveDate::from_ymd_opt(1971, 8, 23),
+                hospital_record_number: Some(RECORD_NUMBER.into()),
+            },
+            sex: Some(Sex::Female),
+            consent: Consent {
+                given: true,
+                date: NaiveDate::from_ymd_opt(2016, 2, 1),
+                recorded_by: Some("Dr Martin".into()),
+            },
+        }
+    }
+
+    fn consultation() -> Consultation {
+        Consultation {
+            visit_date: NaiveDate::from_ymd_opt(2016, 2, 1).unwrap(),
+            operator: "Dr Martin".into(),
+            stated_age_years: None,
+            dentures: Some(false),
+            beard: None,
+            assessment: BedsideAssessment {
+                height_cm: Some(Centimetres(165.0)),
+                weight_kg: Some(Kilograms(70.0)),
+                history: History::default(),
+                measurements: BedsideMeasurements {
+                    mallampati_class: Some(MallampatiClass::Class2),
+                    thyromental_distance_cm: Some(Centimetres(7.0)),
+                    thyrosternal_distance_cm: Some(Centimetres(8.0)),
+                    neck_circumference_cm: Some(Centimetres(34.0)),
+                    ..BedsideMeasurements::default()
+                },
+            },
+        }
+    }
+
+    fn intubation() -> IntubationRecord {
+        // Two attempts (N1 = 1), one operator, grade 2b (N4 = 1), laryngeal pressure (N6 = 1):
+        // IDS = 3 → slight difficulty, label intermediate.
+        IntubationRecord {
+            attempts: Some(2),
+            operators: Some(1),
+            alternative_techniques: Some(vec![]),
+            cormack_lehane_grade: Some(CormackLehane::Grade2b),
+            lifting_force: Some(LiftingForce::Normal),
+            laryngeal_pressure: Some(LaryngealPressure::Applied),
+            vocal_cords: Some(VocalCords::Abducted),
+            ..IntubationRecord::default()
+        }
+    }
+
+    #[test]
+    fn row_carries_demographics_scores_ids_and_label() {
+        let row = CohortRow::new(&patient(), 1, &consultation(), Some(&intubation()));
+        assert_eq!(row.study_id.as_str(), "AB-7K3M9QXW2H");
+        // Born 1971-08-23, seen 2016-02-01: 44 years.
+        assert_eq!(row.age_years, Some(44));
+        // 70 / 1.65² = 25.71…
+        assert!((row.bmi_kg_m2.unwrap() - 25.712).abs() < 1e-3);
+        // Naguib I = 4.9504 + 1.1003·8 − 2.6076·2 + 0.9684·7 − 0.3966·34
+        //          = 4.9504 + 8.8024 − 5.2152 + 6.7788 − 13.4844 = 1.832.
+        assert!((row.naguib_i.unwrap() - 1.832).abs() < 1e-9);
+        assert_eq!(row.wilson_risk_sum, None, "Wilson inputs were not all measured");
+        assert_eq!(row.ids, Some(Ids::Points(3)));
+        assert_eq!(row.ids_difficulty, Some(DifficultyDegree::SlightDifficulty));
+        assert_eq!(row.cormack_lehane_grade, Some(CormackLehane::Grade2b));
+        assert_eq!(row.label, GroundTruthLabel::Intermediate);
+    }
+
+    #[test]
+    fn row_without_intubation_record_is_unlabeled() {
+        let row = CohortRow::new(&patient(), 2, &consultation(), None);
+        assert_eq!((row.ids, row.cormack_lehane_grade), (None, None));
+        assert_eq!(row.label, GroundTruthLabel::Unlabeled);
+    }
+
+    #[test]
+    fn no_identifying_field_reaches_the_csv() {
+        let row = CohortRow::new(&patient(), 1, &consultation(), Some(&intubation()));
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer.serialize(&row).unwrap();
+        let text = String::from_utf8(writer.into_inner().unwrap()).unwrap();
+        let header = text.lines().next().unwrap();
+        for forbidden in ["name", "birth", "record", "visit_date"] {
+            assert!(!header.contains(forbidden), "{forbidden} in {header}");
+        }
+        for value in [NAME, RECORD_NUMBER, "1971"] {
+            assert!(!text.contains(value), "{value} leaked into {text}");
+        }
+        let data = text.lines().nth(1).unwrap();
+        assert!(data.starts_with("AB-7K3M9QXW2H,1,female,44,165.0,70.0,"), "{data}");
+        assert!(data.ends_with(",3,slight_difficulty,2b,intermediate"), "{data}");
+    }
+}
