@@ -442,3 +442,44 @@ mod tests {
         assert_eq!(back, c);
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// (JSON field, lower bound, upper bound, setter) for every bounded measurement.
+    type Setter = fn(&mut BedsideAssessment, f64);
+    const BOUNDED: [(&str, f64, f64, Setter); 7] = [
+        (field::HEIGHT, 50.0, 250.0, |a, v| a.height_cm = Some(Centimetres(v))),
+        (field::WEIGHT, 2.0, 500.0, |a, v| a.weight_kg = Some(Kilograms(v))),
+        (field::THYROMENTAL, 1.0, 15.0, |a, v| a.measurements.thyromental_distance_cm = Some(Centimetres(v))),
+        (field::INTERINCISOR, 0.0, 8.0, |a, v| a.measurements.interincisor_gap_cm = Some(Centimetres(v))),
+        (field::NECK_CIRCUMFERENCE, 15.0, 80.0, |a, v| a.measurements.neck_circumference_cm = Some(Centimetres(v))),
+        (field::THYROSTERNAL, 1.0, 20.0, |a, v| a.measurements.thyrosternal_distance_cm = Some(Centimetres(v))),
+        (field::HEAD_NECK, 0.0, 180.0, |a, v| a.measurements.head_neck_movement_deg = Some(Degrees(v))),
+    ];
+
+    proptest! {
+        #[test]
+        fn a_value_outside_its_bounds_is_rejected_naming_exactly_that_field(
+            which in 0..BOUNDED.len(),
+            below in any::<bool>(),
+            distance in 1e-6..1e6f64,
+        ) {
+            let (name, min, max, set) = BOUNDED[which];
+            let mut a = BedsideAssessment::default();
+            set(&mut a, if below { min - distance } else { max + distance });
+            let errors = a.validate().unwrap_err();
+            prop_assert_eq!(errors.fields(), vec![name]);
+        }
+
+        #[test]
+        fn a_value_inside_its_bounds_is_accepted(which in 0..BOUNDED.len(), fraction in 0.0..=1.0f64) {
+            let (_, min, max, set) = BOUNDED[which];
+            let mut a = BedsideAssessment::default();
+            set(&mut a, min + fraction * (max - min));
+            prop_assert_eq!(a.validate(), Ok(()));
+        }
+    }
+}

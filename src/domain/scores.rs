@@ -900,3 +900,114 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use crate::domain::consultation::{BedsideMeasurements, History, UpperLipBiteClass};
+    use proptest::prelude::*;
+
+    fn severity() -> impl Strategy<Value = Severity> {
+        prop_oneof![Just(Severity::Normal), Just(Severity::Moderate), Just(Severity::Severe)]
+    }
+
+    fn subluxation() -> impl Strategy<Value = MandibularSubluxation> {
+        prop_oneof![
+            Just(MandibularSubluxation::BeyondUpperIncisors),
+            Just(MandibularSubluxation::EdgeToEdge),
+            Just(MandibularSubluxation::BehindUpperIncisors),
+        ]
+    }
+
+    fn mallampati() -> impl Strategy<Value = MallampatiClass> {
+        (1i64..=4).prop_map(|n| MallampatiClass::try_from(n).expect("1..=4 is a class"))
+    }
+
+    fn history() -> impl Strategy<Value = PreviousDifficultIntubation> {
+        prop_oneof![
+            Just(PreviousDifficultIntubation::None),
+            Just(PreviousDifficultIntubation::Questionable),
+            Just(PreviousDifficultIntubation::Definite),
+        ]
+    }
+
+    /// Any complete assessment inside the validation bounds of `consultation.rs`.
+    fn assessment() -> impl Strategy<Value = BedsideAssessment> {
+        (
+            (50.0..=250.0f64, 2.0..=500.0f64, history(), any::<bool>(), any::<bool>()),
+            (mallampati(), 1.0..=15.0f64, 0.0..=8.0f64, subluxation(), 0.0..=180.0f64),
+            (15.0..=80.0f64, 1.0..=20.0f64, severity(), severity()),
+        )
+            .prop_map(|((height, weight, previous, diseases, symptoms), (class, tmd, ig, slux, neck), (nc, tsd, receding, buck))| {
+                BedsideAssessment {
+                    height_cm: Some(Centimetres(height)),
+                    weight_kg: Some(Kilograms(weight)),
+                    history: History {
+                        previous_difficult_intubation: Some(previous),
+                        diseases_associated_with_difficult_intubation: Some(diseases),
+                        airway_pathology_symptoms: Some(symptoms),
+                    },
+                    measurements: BedsideMeasurements {
+                        mallampati_class: Some(class),
+                        thyromental_distance_cm: Some(Centimetres(tmd)),
+                        interincisor_gap_cm: Some(Centimetres(ig)),
+                        mandibular_subluxation: Some(slux),
+                        head_neck_movement_deg: Some(Degrees(neck)),
+                        upper_lip_bite_class: Some(UpperLipBiteClass::ClassI),
+                        neck_circumference_cm: Some(Centimetres(nc)),
+                        thyrosternal_distance_cm: Some(Centimetres(tsd)),
+                        receding_mandible: Some(receding),
+                        buck_teeth: Some(buck),
+                    },
+                }
+            })
+    }
+
+    fn point_sums(a: &BedsideAssessment) -> [f64; 3] {
+        let s = BedsideScores::compute(a);
+        [&s.wilson, &s.arne, &s.el_ganzouri].map(|r| r.value().expect("complete input"))
+    }
+
+    proptest! {
+        #[test]
+        fn point_sums_stay_within_their_published_maxima(a in assessment()) {
+            prop_assert_eq!(a.validate(), Ok(()));
+            let [wilson, arne, el_ganzouri] = point_sums(&a);
+            prop_assert!((0.0..=10.0).contains(&wilson));
+            prop_assert!((0.0..=48.0).contains(&arne));
+            prop_assert!((0.0..=12.0).contains(&el_ganzouri));
+            for result in BedsideScores::compute(&a).all() {
+                prop_assert!(result.value().is_some_and(f64::is_finite), "{}", result);
+            }
+        }
+
+        /// A worse finding (shorter distances, smaller mouth opening, stiffer neck, heavier
+        /// patient) never lowers a point sum, and moves each discriminant towards "difficult".
+        #[test]
+        fn worse_findings_never_make_a_score_look_easier(
+            a in assessment(),
+            shorter_tmd in 0.0..=5.0f64,
+            smaller_gap in 0.0..=4.0f64,
+            stiffer_neck in 0.0..=60.0f64,
+            heavier in 0.0..=60.0f64,
+        ) {
+            let m = &a.measurements;
+            let worse = BedsideAssessment {
+                weight_kg: a.weight_kg.map(|Kilograms(kg)| Kilograms(kg + heavier)),
+                measurements: BedsideMeasurements {
+                    thyromental_distance_cm: m.thyromental_distance_cm.map(|Centimetres(cm)| Centimetres((cm - shorter_tmd).max(1.0))),
+                    interincisor_gap_cm: m.interincisor_gap_cm.map(|Centimetres(cm)| Centimetres((cm - smaller_gap).max(0.0))),
+                    head_neck_movement_deg: m.head_neck_movement_deg.map(|Degrees(d)| Degrees((d - stiffer_neck).max(0.0))),
+                    ..m.clone()
+                },
+                ..a.clone()
+            };
+            for (before, after) in point_sums(&a).into_iter().zip(point_sums(&worse)) {
+                prop_assert!(after >= before, "{} → {}", before, after);
+            }
+            let naguib = |x: &BedsideAssessment, f: fn(&BedsideAssessment) -> ScoreResult| f(x).value().expect("complete input");
+            prop_assert!(naguib(&worse, naguib_i) <= naguib(&a, naguib_i) + 1e-9);
+            prop_assert!(naguib(&worse, naguib_ii) >= naguib(&a, naguib_ii) - 1e-9);
+        }
+    }
+}
