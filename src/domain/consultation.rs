@@ -169,7 +169,16 @@ pub struct BedsideMeasurements {
 }
 
 /// Everything the five bedside scores read: body size, history and measurements.
-/// This is also the JSON document that `airway-booth scores --json FILE` reads.
+/// This is also the JSON document that `airway-booth scores --json FILE` reads; every field
+/// may be omitted or `null` (not measured), unknown fields are refused. Example
+/// (`src/domain/assessment_example.json`, scored by hand in the tests of this module):
+///
+#[doc = concat!("```json\n", include_str!("assessment_example.json"), "```")]
+///
+/// Enumerations: `previous_difficult_intubation` none | questionable | definite;
+/// `mandibular_subluxation` beyond_upper_incisors | edge_to_edge | behind_upper_incisors;
+/// `upper_lip_bite_class` I | II | III; `receding_mandible`, `buck_teeth` normal | moderate |
+/// severe; `mallampati_class` 1–4.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BedsideAssessment {
@@ -420,6 +429,28 @@ mod tests {
         let typo = r#"{"measurements": {"thyromental_distanse_cm": 6}}"#;
         let error = serde_json::from_str::<BedsideAssessment>(typo).unwrap_err();
         assert!(error.to_string().contains("unknown field `thyromental_distanse_cm`"), "{error}");
+    }
+
+    #[test]
+    fn documented_example_is_scored_as_worked_by_hand() {
+        let a: BedsideAssessment =
+            serde_json::from_str(include_str!("assessment_example.json")).unwrap();
+        assert_eq!(a.validate(), Ok(()));
+        let scores = crate::domain::BedsideScores::compute(&a);
+        // Wilson: 102 kg → 1, 95° → 1, IG 3.8 cm < 5 with SLux = 0 → 1, mandible normal → 0,
+        // buck teeth moderate → 1: 4 (≥ 4, difficult).
+        assert_eq!(scores.wilson.value(), Some(4.0));
+        // Arné: questionable history → 0, no disease, no symptom, IG 3.5–5 with SLux = 0 → 3,
+        // TMD 6.2 < 6.5 → 4, 95° → 2, class 3 → 6: 15 (> 11, difficult).
+        assert_eq!(scores.arne.value(), Some(15.0));
+        // Naguib I: 4.9504 + 1.1003·6.5 − 2.6076·3 + 0.9684·6.2 − 0.3966·44 = −7.16677.
+        assert!((scores.naguib_i.value().unwrap() - -7.16677).abs() < 1e-9);
+        // Naguib II: 0.2262 − 0.4621·6.2 + 2.5516·3 − 1.1461·3.8 + 0.0433·168 = 7.9352.
+        assert!((scores.naguib_ii.value().unwrap() - 7.9352).abs() < 1e-9);
+        // El-Ganzouri: IG < 4 → 1, TMD 6.0–6.5 → 1, class 3 → 2, 95° > 90 → 0, cannot
+        // prognath → 1, 90–110 kg → 1, questionable history → 1: 7 (≥ 4, difficult).
+        assert_eq!(scores.el_ganzouri.value(), Some(7.0));
+        assert!(scores.all().iter().all(|s| s.predicts_difficult() == Some(true)));
     }
 
     #[test]
