@@ -1,1 +1,51 @@
-fn main() {}
+//! The `airway-booth` binary: parses the command line and dispatches to the library. With no
+//! subcommand it opens the booth window.
+
+use airway_booth::cli;
+use airway_booth::store::DataDir;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "airway-booth",
+    version,
+    about = "Preoperative airway assessment booth: guided face and neck capture, live landmarks, difficult-intubation prediction"
+)]
+struct Cli {
+    /// Data directory holding the database and media files [default: the platform's user data
+    /// directory, or $AIRWAY_BOOTH_DATA].
+    #[arg(long, global = true, value_name = "DIR")]
+    data_dir: Option<PathBuf>,
+
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Bedside scores (Wilson, Arné, Naguib I/II, El-Ganzouri) of an assessment given as JSON.
+    Scores(cli::scores::ScoresArgs),
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let args = Cli::parse();
+    match run(args) {
+        Ok(code) => code,
+        Err(error) => {
+            eprintln!("airway-booth: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Cli) -> anyhow::Result<ExitCode> {
+    let data_dir = || DataDir::resolve(args.data_dir.clone());
+    match &args.command {
+        None => airway_booth::ui::run(data_dir()?)?,
+        Some(Command::Scores(scores)) => cli::scores::run(scores)?,
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,273 @@
+//! Patients screen: the list with search by study id or name, and the enrolment form. This is
+//! the only screen that shows identifying fields (name, date of birth, record number).
+
+use crate::domain::{Consent, Identity, Patient, Sex, ValidationError, ValidationErrors};
+use crate::store::{RowId, Store, StoreError};
+use chrono::NaiveDate;
+
+/// One row of the list: the pseudonymous summary joined with the identity for search.
+#[derive(Debug, Clone)]
+struct Row {
+    id: RowId,
+    study_id: String,
+    name: String,
+    sex: Option<Sex>,
+    consent_given: bool,
+    consultations: u32,
+}
+
+/// The enrolment form's text fields, kept as typed so a bad date is shown, not lost.
+#[derive(Debug, Clone, Default)]
+struct NewPatientForm {
+    full_name: String,
+    date_of_birth: String,
+    record_number: String,
+    sex: Option<Sex>,
+    consent_given: bool,
+    consent_date: String,
+    consent_taken_by: String,
+    problems: Vec<ValidationError>,
+}
+
+#[derive(Debug, Default)]
+pub struct PatientsScreen {
+    rows: Vec<Row>,
+    search: String,
+    form: Option<NewPatientForm>,
+    error: Option<String>,
+    selected: Option<RowId>,
+}
+
+impl PatientsScreen {
+    /// Re-reads the patient list from the store.
+    pub fn reload(&mut self, store: &Store) {
+        match load_rows(store) {
+            Ok(rows) => {
+                self.rows = rows;
+                self.error = None;
+            }
+            Err(e) => self.error = Some(format!("Cannot read the patient list: {e}")),
+        }
+    }
+
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+        ui.horizontal(|ui| {
+            ui.heading("Patients");
+            ui.add_space(16.0);
+            let label = ui.label("Search:");
+            ui.add(
+                egui::TextEdit::singleline(&mut self.search)
+                    .hint_text("study id or name")
+                    .desired_width(240.0),
+            )
+            .labelled_by(label.id);
+            if ui.button("New patient").clicked() && self.form.is_none() {
+                self.form = Some(NewPatientForm::default());
+            }
+        });
+        if let Some(error) = &self.error {
+            ui.colored_label(ui.visuals().error_fg_color, error);
+        }
+        ui.separator();
+        if let Some(form) = &mut self.form {
+            match form_ui(ui, form) {
+                FormAction::Save => match save(store, operator, form) {
+                    Ok(Saved::Created(id)) => {
+                        self.form = None;
+                        self.selected = Some(id);
+                        self.reload(store);
+                    }
+                    Ok(Saved::Rejected) => {}
+                    Err(e) => self.error = Some(format!("The patient was not saved: {e}")),
+                },
+                FormAction::Cancel => self.form = None,
+                FormAction::None => {}
+            }
+            ui.separator();
+        }
+        self.table_ui(ui);
+    }
+
+    fn table_ui(&mut self, ui: &mut egui::Ui) {
+        let needle = self.search.trim().to_lowercase();
+        let visible: Vec<&Row> = self
+            .rows
+            .iter()
+            .filter(|r| {
+                needle.is_empty()
+                    || r.study_id.to_lowercase().contains(&needle)
+                    || r.name.to_lowercase().contains(&needle)
+            })
+            .collect();
+        if self.rows.is_empty() {
+            ui.label("No patient enrolled yet. Use \u{201c}New patient\u{201d} to enrol one.");
+            return;
+        }
+        ui.label(format!("{} of {} patients", visible.len(), self.rows.len()));
+        egui::ScrollArea::vertical().show(ui, |ui| {
+            egui::Grid::new("patients_table").striped(true).num_columns(5).spacing([24.0, 6.0]).show(
+                ui,
+                |ui| {
+                    for title in ["Study id", "Name", "Sex", "Consent", "Consultations"] {
+                        ui.strong(title);
+                    }
+                    ui.end_row();
+                    for row in visible {
+                        let selected = self.selected == Some(row.id);
+                        if ui.selectable_label(selected, &row.study_id).clicked() {
+                            self.selected = Some(row.id);
+                        }
+                        ui.label(&row.name);
+                        ui.label(row.sex.map_or("–", sex_label));
+                        ui.label(if row.consent_given { "given" } else { "not given" });
+                        ui.label(row.consultations.to_string());
+                        ui.end_row();
+                    }
+                },
+            );
+        });
+    }
+}
+
+fn load_rows(store: &Store) -> Result<Vec<Row>, StoreError> {
+    let mut rows = Vec::new();
+    for summary in store.list_patients()? {
+        let name = store
+            .patient(summary.id)?
+            .map(|record| record.patient.identity.full_name)
+            .unwrap_or_default();
+        rows.push(Row {
+            id: summary.id,
+            study_id: summary.study_id.to_string(),
+            name,
+            sex: summary.sex,
+            consent_given: summary.consent_given,
+            consultations: summary.consultations,
+        });
+    }
+    Ok(rows)
+}
+
+fn sex_label(sex: Sex) -> &'static str {
+    match sex {
+        Sex::Female => "female",
+        Sex::Male => "male",
+        Sex::Other => "other",
+    }
+}
+
+enum FormAction {
+    None,
+    Save,
+    Cancel,
+}
+
+fn form_ui(ui: &mut egui::Ui, form: &mut NewPatientForm) -> FormAction {
+    let mut action = FormAction::None;
+    ui.strong("New patient");
+    let problems = form.problems.clone();
+    let problem_for = |field: &str| {
+        problems
+            .iter()
+            .filter(|p| p.field == field || p.field.ends_with(&format!(".{field}")))
+            .map(|p| p.problem.clone())
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    egui::Grid::new("new_patient_form").num_columns(3).spacing([12.0, 6.0]).show(ui, |ui| {
+        let text_row = |ui: &mut egui::Ui, label: &str, value: &mut String, hint: &str, field: &str| {
+            let label = ui.label(label);
+            ui.add(egui::TextEdit::singleline(value).hint_text(hint).desired_width(260.0))
+                .labelled_by(label.id);
+            let problem = problem_for(field);
+            if problem.is_empty() {
+                ui.label("");
+            } else {
+                ui.colored_label(ui.visuals().error_fg_color, problem);
+            }
+            ui.end_row();
+        };
+        text_row(ui, "Full name", &mut form.full_name, "as on the hospital record", "full_name");
+        text_row(ui, "Date of birth", &mut form.date_of_birth, "YYYY-MM-DD", "date_of_birth");
+        text_row(ui, "Hospital record number", &mut form.record_number, "optional", "hospital_record_number");
+        ui.label("Sex");
+        ui.horizontal(|ui| {
+            for sex in [Sex::Female, Sex::Male, Sex::Other] {
+                ui.radio_value(&mut form.sex, Some(sex), sex_label(sex));
+            }
+        });
+        ui.label("");
+        ui.end_row();
+        ui.label("Consent given");
+        ui.checkbox(&mut form.consent_given, "written consent signed");
+        let problem = problem_for("given");
+        ui.colored_label(ui.visuals().error_fg_color, problem);
+        ui.end_row();
+        text_row(ui, "Consent date", &mut form.consent_date, "YYYY-MM-DD", "consent.date");
+        text_row(ui, "Consent taken by", &mut form.consent_taken_by, "staff member", "recorded_by");
+    });
+    ui.horizontal(|ui| {
+        if ui.button("Save patient").clicked() {
+            action = FormAction::Save;
+        }
+        if ui.button("Cancel").clicked() {
+            action = FormAction::Cancel;
+        }
+    });
+    action
+}
+
+enum Saved {
+    Created(RowId),
+    Rejected,
+}
+
+/// Validates the form and enrols the patient with a fresh pseudonymous study id.
+fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<Saved, StoreError> {
+    let mut problems = ValidationErrors::default();
+    let date_of_birth = parse_optional_date(&form.date_of_birth, "patient.identity.date_of_birth", &mut problems);
+    let consent_date = parse_optional_date(&form.consent_date, "patient.consent.date", &mut problems);
+    if !problems.problems.is_empty() {
+        form.problems = problems.problems;
+        return Ok(Saved::Rejected);
+    }
+    let optional = |text: &str| Some(text.trim().to_string()).filter(|t| !t.is_empty());
+    let identity = Identity {
+        full_name: form.full_name.trim().to_string(),
+        date_of_birth,
+        hospital_record_number: optional(&form.record_number),
+    };
+    let consent = Consent {
+        given: form.consent_given,
+        date: consent_date,
+        recorded_by: optional(&form.consent_taken_by),
+    };
+    let sex = form.sex;
+    let result = store.write(operator, |writer| {
+        let patient = Patient { study_id: writer.new_study_id()?, identity, sex, consent };
+        patient.validate()?;
+        writer.create_patient(&patient)
+    });
+    match result {
+        Ok(id) => Ok(Saved::Created(id)),
+        Err(StoreError::Validation(errors)) => {
+            form.problems = errors.problems;
+            Ok(Saved::Rejected)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+fn parse_optional_date(text: &str, field: &str, problems: &mut ValidationErrors) -> Option<NaiveDate> {
+    let text = text.trim();
+    if text.is_empty() {
+        return None;
+    }
+    match NaiveDate::parse_from_str(text, "%Y-%m-%d") {
+        Ok(date) => Some(date),
+        Err(_) => {
+            problems.push(field, format!("expected a date as YYYY-MM-DD, got {text:?}"));
+            None
+        }
+    }
+}

@@ -1,0 +1,80 @@
+//! The patients screen driven like a user would, with egui_kittest.
+
+use airway_booth::domain::{Consent, Identity, Patient, Sex, StudyId};
+use airway_booth::store::{DataDir, Store};
+use airway_booth::ui::BoothApp;
+use egui_kittest::kittest::Queryable;
+use egui_kittest::Harness;
+
+fn enrol(store: &mut Store, name: &str) {
+    store
+        .write("test-operator", |writer| {
+            let patient = Patient {
+                study_id: writer.new_study_id()?,
+                identity: Identity {
+                    full_name: name.to_string(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
+                sex: Some(Sex::Female),
+                consent: Consent::not_given(),
+            };
+            writer.create_patient(&patient)
+        })
+        .unwrap();
+}
+
+/// Focuses the text field labelled `label` and types `text` into it.
+fn type_into(harness: &mut Harness<'_>, label: &str, text: &str) {
+    harness.get_by_label(label).focus();
+    harness.run();
+    harness.get_by_label(label).type_text(text);
+    harness.run();
+}
+
+#[test]
+fn patients_screen_lists_searches_and_enrols() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let mut store = Store::open(&data_dir).unwrap();
+    enrol(&mut store, "Ada Lovelace");
+    enrol(&mut store, "Grace Hopper");
+    let mut app = BoothApp::new(store, "test-operator".into());
+    let mut harness = Harness::builder().with_size(egui::vec2(1200.0, 800.0)).build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("Ada Lovelace");
+    harness.get_by_label("2 of 2 patients");
+
+    type_into(&mut harness, "Search:", "hopp");
+    harness.run();
+    harness.get_by_label("1 of 2 patients");
+    assert!(harness.query_by_label("Ada Lovelace").is_none());
+
+    harness.get_by_label("New patient").click();
+    harness.run();
+    type_into(&mut harness, "Full name", "Marie Curie");
+    type_into(&mut harness, "Date of birth", "1867-13-07");
+    harness.run();
+    harness.get_by_label("Save patient").click();
+    harness.run();
+    // The impossible month is rejected inline and nothing is saved.
+    harness.get_by_label("expected a date as YYYY-MM-DD, got \"1867-13-07\"");
+    let reader = Store::open(&data_dir).unwrap();
+    assert_eq!(reader.list_patients().unwrap().len(), 2);
+
+    harness.get_by_label("Date of birth").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.get_by_label("Date of birth").type_text("1867-11-07");
+    harness.run();
+    harness.get_by_label("Save patient").click();
+    harness.run();
+    let patients = reader.list_patients().unwrap();
+    assert_eq!(patients.len(), 3);
+    let names: Vec<String> = patients
+        .iter()
+        .map(|p| reader.patient(p.id).unwrap().unwrap().patient.identity.full_name)
+        .collect();
+    assert!(names.contains(&"Marie Curie".to_string()));
+    assert!(patients.iter().all(|p| StudyId::parse(p.study_id.as_str()).is_ok()));
+}
