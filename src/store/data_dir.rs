@@ -1,0 +1,118 @@
+//! Where the application keeps its data on disk.
+//!
+//! One directory holds everything a site must back up: the SQLite database, the
+//! content-addressed media files, and (in later issues) trained models and raw recordings.
+//! Keeping them together means a copy of the directory, taken while the application is
+//! stopped, is a complete and consistent archive; `db backup` covers the running case.
+
+use std::path::{Path, PathBuf};
+
+use super::error::StoreError;
+
+/// Environment variable that overrides the platform data directory (below `--data-dir`).
+pub const DATA_DIR_ENV: &str = "AIRWAY_BOOTH_DATA";
+
+/// File name of the SQLite database inside the data directory.
+pub const DATABASE_FILE: &str = "airway-booth.sqlite";
+
+/// The resolved data directory and the fixed layout inside it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DataDir {
+    root: PathBuf,
+}
+
+impl DataDir {
+    /// Resolves the data directory by precedence: the `--data-dir` flag, then the
+    /// `AIRWAY_BOOTH_DATA` environment variable, then the platform user data directory
+    /// (`directories::ProjectDirs` for "airway-booth", e.g. `~/.local/share/airway-booth`).
+    pub fn resolve(flag: Option<PathBuf>) -> Result<Self, StoreError> {
+        let from_env = std::env::var_os(DATA_DIR_ENV)
+            .filter(|value| !value.is_empty())
+            .map(PathBuf::from);
+        Self::resolve_from(flag, from_env)
+    }
+
+    /// Precedence logic of [`DataDir::resolve`] with the environment value passed in, so it
+    /// can be tested without mutating the process environment.
+    fn resolve_from(flag: Option<PathBuf>, from_env: Option<PathBuf>) -> Result<Self, StoreError> {
+        if let Some(root) = flag.or(from_env) {
+            return Ok(Self::at(root));
+        }
+        directories::ProjectDirs::from("", "", "airway-booth")
+            .map(|dirs| Self::at(dirs.data_dir().to_path_buf()))
+            .ok_or(StoreError::NoDataDir)
+    }
+
+    /// A data directory rooted at an explicit path (tests, tools).
+    pub fn at(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// Creates the directory and its `media/` subdirectory if they do not exist yet.
+    pub fn create(&self) -> Result<(), StoreError> {
+        for dir in [self.root.clone(), self.media_dir()] {
+            std::fs::create_dir_all(&dir).map_err(|source| StoreError::Io {
+                path: dir.clone(),
+                action: "create directory",
+                source,
+            })?;
+        }
+        Ok(())
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `<dir>/airway-booth.sqlite`.
+    pub fn database_path(&self) -> PathBuf {
+        self.root.join(DATABASE_FILE)
+    }
+
+    /// `<dir>/media/`: content-addressed files, `media/ab/cdef…` by SHA-256.
+    pub fn media_dir(&self) -> PathBuf {
+        self.root.join("media")
+    }
+
+    /// `<dir>/models/`: reserved for trained model files (landmark and prediction models).
+    pub fn models_dir(&self) -> PathBuf {
+        self.root.join("models")
+    }
+
+    /// `<dir>/recordings/`: reserved for raw capture-session recordings.
+    pub fn recordings_dir(&self) -> PathBuf {
+        self.root.join("recordings")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flag_wins_over_environment() {
+        let dir = DataDir::resolve_from(Some("/flag".into()), Some("/env".into())).unwrap();
+        assert_eq!(dir.root(), Path::new("/flag"));
+    }
+
+    #[test]
+    fn environment_wins_over_platform_default() {
+        let dir = DataDir::resolve_from(None, Some("/env".into())).unwrap();
+        assert_eq!(dir.root(), Path::new("/env"));
+    }
+
+    #[test]
+    fn platform_default_names_the_application() {
+        let dir = DataDir::resolve_from(None, None).unwrap();
+        assert!(dir.root().to_string_lossy().contains("airway-booth"));
+    }
+
+    #[test]
+    fn layout_is_fixed_under_the_root() {
+        let dir = DataDir::at("/data");
+        assert_eq!(dir.database_path(), Path::new("/data/airway-booth.sqlite"));
+        assert_eq!(dir.media_dir(), Path::new("/data/media"));
+        assert_eq!(dir.models_dir(), Path::new("/data/models"));
+        assert_eq!(dir.recordings_dir(), Path::new("/data/recordings"));
+    }
+}

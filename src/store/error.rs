@@ -1,0 +1,78 @@
+//! Errors of the store. Every variant names the file, table or field concerned, because the
+//! person reading it is usually a clinician or a site administrator, not the developer.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while reading or writing the data directory.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("no data directory: pass --data-dir or set AIRWAY_BOOTH_DATA (the platform user data directory could not be determined)")]
+    NoDataDir,
+
+    #[error("cannot {action} {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("database {}: {context}: {source}", path.display())]
+    Sqlite {
+        path: PathBuf,
+        context: String,
+        #[source]
+        source: rusqlite::Error,
+    },
+
+    #[error(
+        "database {} has schema version {found}, newer than version {supported} supported by this \
+         airway-booth; install a newer airway-booth to open it (the file was left untouched)",
+        path.display()
+    )]
+    NewerSchema { path: PathBuf, found: i64, supported: i64 },
+
+    #[error("migration {name} failed on database {}: {source}", path.display())]
+    Migration {
+        path: PathBuf,
+        name: &'static str,
+        #[source]
+        source: rusqlite::Error,
+    },
+
+    #[error("invalid row id {text:?}: expected a lowercase hyphenated UUID")]
+    InvalidId { text: String },
+
+    #[error("{entity} {id} not found")]
+    NotFound { entity: &'static str, id: String },
+
+    /// Domain validation failed; every rejected field is named (see `domain::validation`).
+    #[error("rejected: {0}")]
+    Validation(#[from] crate::domain::ValidationErrors),
+
+    #[error("invalid {field}: {reason}")]
+    Invalid { field: String, reason: String },
+
+    #[error("stored value of {table}.{column} in row {row} is unreadable: {reason}")]
+    CorruptValue { table: &'static str, column: &'static str, row: String, reason: String },
+
+    #[error("media file {} has SHA-256 {actual}, expected {expected}", path.display())]
+    MediaHashMismatch { path: PathBuf, expected: String, actual: String },
+
+    #[error("media {sha256} is {size} bytes, larger than the limit of {limit} bytes")]
+    MediaTooLarge { sha256: String, size: u64, limit: u64 },
+
+    #[error("backup to {} failed: {reason}", path.display())]
+    Backup { path: PathBuf, reason: String },
+}
+
+impl StoreError {
+    /// A SQLite error with the database path and what the store was doing.
+    pub(crate) fn sqlite(path: &std::path::Path, context: impl Into<String>, source: rusqlite::Error) -> Self {
+        Self::Sqlite { path: path.to_path_buf(), context: context.into(), source }
+    }
+
+    pub(crate) fn io(path: &std::path::Path, action: &'static str, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), action, source }
+    }
+}

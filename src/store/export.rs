@@ -1,0 +1,97 @@
+//! Cohort export: one row per consultation for research (the thesis's cohort of section 4.2.2
+//! and the labels of section 4.3.3), without any identifying field.
+//!
+//! The row type and its scores come from `domain::cohort`, which builds a row without copying
+//! the patient's identity; the store only supplies the data. All rows are read in one read
+//! transaction, so an export taken while the booth is writing is a consistent snapshot.
+
+use std::io::Write;
+
+use crate::domain::CohortRow;
+
+use super::consultations::list_consultations;
+use super::intubations::latest_version;
+use super::patients::get_patient;
+use super::{Store, StoreError};
+
+impl Store {
+    /// Every consultation as a cohort row, ordered by study id, then visit.
+    pub fn cohort_rows(&self) -> Result<Vec<CohortRow>, StoreError> {
+        let read = |source| StoreError::sqlite(&self.path, "read cohort", source);
+        let snapshot = self.conn.unchecked_transaction().map_err(read)?;
+        let consultations = list_consultations(&snapshot, None).map_err(read)?;
+        let mut rows = Vec::with_capacity(consultations.len());
+        let mut current_patient = None;
+        let mut number = 0u32;
+        for record in consultations {
+            if current_patient.as_ref().is_none_or(|(id, _)| *id != record.patient_id) {
+                let patient = get_patient(&snapshot, record.patient_id)
+                    .map_err(read)?
+                    .ok_or_else(|| StoreError::NotFound { entity: "patient", id: record.patient_id.to_string() })?;
+                current_patient = Some((record.patient_id, patient));
+                number = 0;
+            }
+            number += 1;
+            let intubation = latest_version(&snapshot, record.id).map_err(read)?;
+            if let Some((_, patient)) = &current_patient {
+                rows.push(CohortRow::new(
+                    &patient.patient,
+                    number,
+                    &record.consultation,
+                    intubation.as_ref().map(|version| &version.record),
+                ));
+            }
+        }
+        snapshot.finish().map_err(read)?;
+        rows.sort_by(|a, b| (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number)));
+        Ok(rows)
+    }
+}
+
+/// Writes rows as CSV with a header line (column names are the row's field names).
+pub fn write_cohort_csv(rows: &[CohortRow], output: impl Write) -> Result<(), csv::Error> {
+    let mut writer = csv::Writer::from_writer(output);
+    for row in rows {
+        writer.serialize(row)?;
+    }
+    if rows.is_empty() {
+        writer.write_record(COHORT_COLUMNS)?;
+    }
+    writer.flush()?;
+    Ok(())
+}
+
+/// The header of an empty export (csv only derives it from a first row).
+const COHORT_COLUMNS: &[&str] = &[
+    "study_id",
+    "consultation_number",
+    "sex",
+    "age_years",
+    "height_cm",
+    "weight_kg",
+    "bmi_kg_m2",
+    "dentures",
+    "beard",
+    "previous_difficult_intubation",
+    "diseases_associated_with_difficult_intubation",
+    "airway_pathology_symptoms",
+    "mallampati_class",
+    "thyromental_distance_cm",
+    "interincisor_gap_cm",
+    "mandibular_subluxation",
+    "head_neck_movement_deg",
+    "upper_lip_bite_class",
+    "neck_circumference_cm",
+    "thyrosternal_distance_cm",
+    "receding_mandible",
+    "buck_teeth",
+    "wilson_risk_sum",
+    "arne_score",
+    "naguib_i",
+    "naguib_ii",
+    "el_ganzouri_index",
+    "ids",
+    "ids_difficulty",
+    "cormack_lehane_grade",
+    "label",
+];

@@ -1,0 +1,255 @@
+//! The SQLite store and the media files: where a clinician's data lives for years.
+//!
+//! # Durability choices
+//! - **WAL journal**: readers (the UI, `db backup`, `export`) see a consistent snapshot and
+//!   never block the writer, which matters while the booth is capturing.
+//! - **`synchronous=FULL`**: in WAL mode `NORMAL` is corruption-safe but may lose the last
+//!   committed transactions on power loss. A clinician who saw "saved" must find the record
+//!   again, and commits here are a few per second at most (gated captures, forms), so the
+//!   extra fsync per commit is negligible.
+//! - **Foreign keys on** (off by default in SQLite) and a **busy timeout** so that two
+//!   processes (the GUI and a CLI backup) wait for each other instead of failing at once.
+//! - Every mutation runs in one `BEGIN IMMEDIATE` transaction through a [`Writer`], which
+//!   writes the audit row of each change in that same transaction: a change and its audit
+//!   entry are committed together or not at all.
+//! - Media files are written and fsynced *before* the row that names them is committed
+//!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
+
+pub mod audit;
+pub mod backup;
+pub mod captures;
+pub mod check;
+pub mod consultations;
+pub mod data_dir;
+pub mod error;
+pub mod export;
+pub mod ids;
+pub mod intubations;
+pub mod landmarks;
+pub mod media;
+pub mod models;
+pub mod patients;
+pub mod schema;
+mod sql;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use rusqlite::{Connection, OpenFlags, TransactionBehavior};
+
+pub use data_dir::DataDir;
+pub use error::StoreError;
+pub use ids::RowId;
+pub use media::{MediaHash, MediaStore};
+pub use schema::MigrationReport;
+
+/// How long a connection waits for another process's write lock before reporting busy.
+/// Long enough to ride out a backup step or a burst of captures, short enough that a stuck
+/// process is reported while the user is still looking at the screen.
+pub const BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// An open data directory: the database connection and the media files.
+pub struct Store {
+    conn: Connection,
+    data_dir: DataDir,
+    media: MediaStore,
+    path: PathBuf,
+    local_site: RowId,
+    migration: MigrationReport,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Store").field("path", &self.path).finish_non_exhaustive()
+    }
+}
+
+impl Store {
+    /// Opens (creating if needed) the data directory and its database, refusing a database
+    /// written by a newer airway-booth, then applies pending migrations. Before migrating a
+    /// database that already holds data, an online backup `airway-booth.sqlite.pre-vN` is
+    /// taken so an unexpected migration problem can be undone by hand.
+    pub fn open(data_dir: &DataDir) -> Result<Self, StoreError> {
+        data_dir.create()?;
+        let path = data_dir.database_path();
+        let mut conn = open_connection(&path, OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE)?;
+        let found = schema::ensure_not_newer(&conn, &path)?;
+        configure(&conn, &path)?;
+        if found > 0 && found < schema::latest_version() {
+            let safety_copy = path.with_extension(format!("sqlite.pre-v{}", schema::latest_version()));
+            backup::backup_connection(&conn, &path, &safety_copy)?;
+        }
+        let migration = schema::migrate(&mut conn, &path)?;
+        let local_site = ensure_local_site(&mut conn, &path)?;
+        Ok(Self { conn, data_dir: data_dir.clone(), media: MediaStore::new(data_dir.media_dir()), path, local_site, migration })
+    }
+
+    /// Opens a data directory that must already hold a database (for `db check`, `backup`,
+    /// `export`: a typo in `--data-dir` must not silently create an empty store).
+    pub fn open_existing(data_dir: &DataDir) -> Result<Self, StoreError> {
+        let path = data_dir.database_path();
+        if !path.is_file() {
+            return Err(StoreError::Io {
+                path,
+                action: "open database (run `airway-booth db init` to create one)",
+                source: std::io::Error::from(std::io::ErrorKind::NotFound),
+            });
+        }
+        Self::open(data_dir)
+    }
+
+    pub fn data_dir(&self) -> &DataDir {
+        &self.data_dir
+    }
+
+    pub fn media(&self) -> &MediaStore {
+        &self.media
+    }
+
+    pub fn database_path(&self) -> &Path {
+        &self.path
+    }
+
+    /// This installation's site id, recorded on every patient enrolled here.
+    pub fn local_site(&self) -> RowId {
+        self.local_site
+    }
+
+    /// What the migrations did when this store was opened.
+    pub fn migration_report(&self) -> &MigrationReport {
+        &self.migration
+    }
+
+    pub fn schema_version(&self) -> Result<i64, StoreError> {
+        schema::current_version(&self.conn, &self.path)
+    }
+
+    /// Read access for queries that the typed API does not cover (checks, tests).
+    pub fn connection(&self) -> &Connection {
+        &self.conn
+    }
+
+    /// Runs `work` in one immediate transaction on behalf of `actor` and commits it. If
+    /// `work` fails, nothing it did is committed (media files it wrote stay as orphans, which
+    /// `db check` reports). `actor` is the logged-in user recorded in the audit log.
+    pub fn write<T>(
+        &mut self,
+        actor: &str,
+        work: impl FnOnce(&mut Writer<'_>) -> Result<T, StoreError>,
+    ) -> Result<T, StoreError> {
+        if actor.trim().is_empty() {
+            return Err(StoreError::Invalid { field: "actor".into(), reason: "must name the acting user".into() });
+        }
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(|source| StoreError::sqlite(&self.path, "begin transaction", source))?;
+        let mut writer = Writer {
+            tx,
+            actor: actor.trim().to_owned(),
+            now: now_text(),
+            path: &self.path,
+            media: &self.media,
+            local_site: self.local_site,
+        };
+        let value = work(&mut writer)?;
+        writer.tx.commit().map_err(|source| StoreError::sqlite(&self.path, "commit transaction", source))?;
+        Ok(value)
+    }
+}
+
+/// An open write transaction. Every mutation goes through one, so it can write the audit log
+/// in the same transaction (see [`audit`]).
+pub struct Writer<'s> {
+    tx: rusqlite::Transaction<'s>,
+    actor: String,
+    now: String,
+    path: &'s Path,
+    media: &'s MediaStore,
+    local_site: RowId,
+}
+
+impl Writer<'_> {
+    /// The acting user recorded in the audit log.
+    pub fn actor(&self) -> &str {
+        &self.actor
+    }
+
+    /// The transaction's timestamp: every row written in one transaction shares it.
+    pub fn now(&self) -> &str {
+        &self.now
+    }
+
+    /// Read access inside the transaction (sees this transaction's own writes).
+    pub fn connection(&self) -> &Connection {
+        &self.tx
+    }
+
+    pub(crate) fn sqlite_error(&self, context: impl Into<String>) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
+        let context = context.into();
+        move |source| StoreError::sqlite(self.path, context, source)
+    }
+}
+
+/// The current time as stored: RFC 3339 UTC with milliseconds, which sorts as text.
+pub(crate) fn now_text() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}
+
+fn open_connection(path: &Path, flags: OpenFlags) -> Result<Connection, StoreError> {
+    let conn = Connection::open_with_flags(path, flags | OpenFlags::SQLITE_OPEN_NO_MUTEX)
+        .map_err(|source| StoreError::sqlite(path, "open", source))?;
+    conn.busy_timeout(BUSY_TIMEOUT)
+        .map_err(|source| StoreError::sqlite(path, "set busy timeout", source))?;
+    Ok(conn)
+}
+
+/// Applies and verifies the connection settings described in the module documentation.
+fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
+    let mode: String = conn
+        .pragma_update_and_check(None, "journal_mode", "WAL", |row| row.get(0))
+        .map_err(|source| StoreError::sqlite(path, "enable WAL journal", source))?;
+    if !mode.eq_ignore_ascii_case("wal") {
+        return Err(StoreError::sqlite(
+            path,
+            format!("enable WAL journal (the file system kept journal mode {mode:?})"),
+            rusqlite::Error::InvalidQuery,
+        ));
+    }
+    conn.pragma_update(None, "synchronous", "FULL")
+        .map_err(|source| StoreError::sqlite(path, "set synchronous=FULL", source))?;
+    conn.pragma_update(None, "foreign_keys", true)
+        .map_err(|source| StoreError::sqlite(path, "enable foreign keys", source))?;
+    let foreign_keys: bool = conn
+        .pragma_query_value(None, "foreign_keys", |row| row.get(0))
+        .map_err(|source| StoreError::sqlite(path, "read foreign_keys", source))?;
+    if !foreign_keys {
+        return Err(StoreError::sqlite(path, "enable foreign keys (SQLite refused)", rusqlite::Error::InvalidQuery));
+    }
+    Ok(())
+}
+
+/// Creates this installation's `sites` row on first open.
+fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreError> {
+    let tx = conn
+        .transaction_with_behavior(TransactionBehavior::Immediate)
+        .map_err(|source| StoreError::sqlite(path, "begin site registration", source))?;
+    let existing: Option<RowId> = sql::optional(
+        tx.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| row.get(0)),
+    )
+    .map_err(|source| StoreError::sqlite(path, "read local site", source))?;
+    let site = match existing {
+        Some(site) => site,
+        None => {
+            let site = RowId::new();
+            tx.execute(
+                "INSERT INTO sites (id, name, is_local, created_at) VALUES (?1, 'local', 1, ?2)",
+                rusqlite::params![site, now_text()],
+            )
+            .map_err(|source| StoreError::sqlite(path, "register local site", source))?;
+            site
+        }
+    };
+    tx.commit().map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
+    Ok(site)
+}

@@ -1,0 +1,133 @@
+//! Schema versioning: plain `.sql` migrations in `migrations/`, embedded in the binary and
+//! applied in order at open.
+//!
+//! The version lives in `PRAGMA user_version` (an integer in the database header, so it is
+//! read without touching any table and is part of every backup). All pending migrations and
+//! the version bump run in one `BEGIN IMMEDIATE` transaction: a crash or a failing statement
+//! leaves the database exactly at its previous version. A database written by a newer
+//! airway-booth is refused before anything is written, because an older program cannot know
+//! what its constraints mean.
+
+use std::path::Path;
+
+use rusqlite::{Connection, TransactionBehavior};
+
+use super::error::StoreError;
+
+/// One numbered migration file.
+#[derive(Debug, Clone, Copy)]
+pub struct Migration {
+    /// Schema version after this migration has run (1 for `0001_*.sql`).
+    pub version: i64,
+    pub name: &'static str,
+    pub sql: &'static str,
+}
+
+/// All migrations, in order. Append new files here; never edit a released one.
+pub const MIGRATIONS: &[Migration] = &[Migration {
+    version: 1,
+    name: "0001_initial.sql",
+    sql: include_str!("../../migrations/0001_initial.sql"),
+}];
+
+/// The schema version this build writes.
+pub fn latest_version() -> i64 {
+    MIGRATIONS.last().map_or(0, |migration| migration.version)
+}
+
+/// What [`migrate`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MigrationReport {
+    pub from_version: i64,
+    pub to_version: i64,
+    pub applied: Vec<&'static str>,
+}
+
+/// Reads the schema version of an open database.
+pub fn current_version(conn: &Connection, path: &Path) -> Result<i64, StoreError> {
+    conn.pragma_query_value(None, "user_version", |row| row.get(0))
+        .map_err(|source| StoreError::sqlite(path, "read schema version", source))
+}
+
+/// Refuses a database whose schema is newer than this build's.
+pub fn ensure_not_newer(conn: &Connection, path: &Path) -> Result<i64, StoreError> {
+    let found = current_version(conn, path)?;
+    let supported = latest_version();
+    if found > supported {
+        return Err(StoreError::NewerSchema { path: path.to_path_buf(), found, supported });
+    }
+    Ok(found)
+}
+
+/// Applies every pending migration in a single transaction.
+pub fn migrate(conn: &mut Connection, path: &Path) -> Result<MigrationReport, StoreError> {
+    let tx = conn
+        .transaction_with_behavior(TransactionBehavior::Immediate)
+        .map_err(|source| StoreError::sqlite(path, "begin migration", source))?;
+    // Re-read under the write lock: another process may have migrated in the meantime.
+    let from_version = ensure_not_newer(&tx, path)?;
+    let mut applied = Vec::new();
+    for migration in MIGRATIONS.iter().filter(|migration| migration.version > from_version) {
+        tx.execute_batch(migration.sql)
+            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, source })?;
+        tx.pragma_update(None, "user_version", migration.version)
+            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, source })?;
+        applied.push(migration.name);
+    }
+    tx.commit().map_err(|source| StoreError::sqlite(path, "commit migrations", source))?;
+    Ok(MigrationReport { from_version, to_version: from_version.max(latest_version()), applied })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn migrations_are_numbered_consecutively_from_one() {
+        for (index, migration) in MIGRATIONS.iter().enumerate() {
+            assert_eq!(migration.version, index as i64 + 1);
+            assert!(migration.name.starts_with(&format!("{:04}_", migration.version)), "{}", migration.name);
+            assert!(migration.name.ends_with(".sql"));
+        }
+    }
+
+    #[test]
+    fn migrating_twice_applies_each_migration_once() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        let path = Path::new(":memory:");
+        let first = migrate(&mut conn, path).unwrap();
+        assert_eq!(first.from_version, 0);
+        assert_eq!(first.to_version, latest_version());
+        assert_eq!(first.applied.len(), MIGRATIONS.len());
+        let second = migrate(&mut conn, path).unwrap();
+        assert_eq!(second.from_version, latest_version());
+        assert!(second.applied.is_empty());
+    }
+
+    #[test]
+    fn newer_schema_is_refused_naming_both_versions() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        let path = Path::new("/data/airway-booth.sqlite");
+        conn.pragma_update(None, "user_version", latest_version() + 3).unwrap();
+        let error = migrate(&mut conn, path).unwrap_err();
+        let message = error.to_string();
+        assert!(matches!(error, StoreError::NewerSchema { .. }));
+        assert!(message.contains("/data/airway-booth.sqlite"), "{message}");
+        assert!(message.contains(&format!("version {}", latest_version() + 3)), "{message}");
+        assert!(message.contains(&format!("version {} supported", latest_version())), "{message}");
+    }
+
+    #[test]
+    fn a_failing_migration_leaves_the_version_unchanged() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        // A table that collides with the first migration makes it fail half-way.
+        conn.execute_batch("CREATE TABLE media (x INTEGER)").unwrap();
+        let error = migrate(&mut conn, Path::new(":memory:")).unwrap_err();
+        assert!(matches!(error, StoreError::Migration { name: "0001_initial.sql", .. }), "{error}");
+        assert_eq!(current_version(&conn, Path::new(":memory:")).unwrap(), 0);
+        let tables: i64 = conn
+            .query_row("SELECT count(*) FROM sqlite_schema WHERE type = 'table'", [], |row| row.get(0))
+            .unwrap();
+        assert_eq!(tables, 1, "the partial migration was rolled back");
+    }
+}
