@@ -406,6 +406,23 @@ impl IntubationRecord {
         errors.into_result()
     }
 
+    /// [`Self::validate`] plus the check that the intubation did not precede the preoperative
+    /// consultation it follows (the same day is allowed: patients are often seen on the day
+    /// of surgery).
+    pub fn validate_after_visit(&self, visit_date: NaiveDate) -> Result<(), ValidationErrors> {
+        let mut errors = ValidationErrors::default();
+        self.collect_problems("intubation", &mut errors);
+        if let Some(date) = self.intubation_date {
+            if date < visit_date {
+                errors.push(
+                    "intubation.intubation_date",
+                    format!("{date} is before the preoperative consultation of {visit_date}"),
+                );
+            }
+        }
+        errors.into_result()
+    }
+
     pub(crate) fn collect_problems(&self, prefix: &str, errors: &mut ValidationErrors) {
         let at = |name: &str| join(prefix, name);
         if let Some(attempts) = self.attempts {
@@ -658,6 +675,25 @@ mod tests {
             errors.problem_for("intubation.attempts"),
             Some("must be at least 1, got 0")
         );
+    }
+
+    #[test]
+    fn intubation_before_the_consultation_is_rejected() {
+        let visit = NaiveDate::from_ymd_opt(2016, 4, 12).unwrap();
+        let record = IntubationRecord {
+            intubation_date: visit.pred_opt(),
+            attempts: Some(0),
+            ..ideal()
+        };
+        assert_eq!(
+            record.validate_after_visit(visit).unwrap_err().fields(),
+            ["intubation.attempts", "intubation.intubation_date"]
+        );
+        let same_day = IntubationRecord {
+            intubation_date: Some(visit),
+            ..ideal()
+        };
+        assert_eq!(same_day.validate_after_visit(visit), Ok(()));
     }
 
     #[test]
