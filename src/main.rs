@@ -27,6 +27,15 @@ struct Cli {
 enum Command {
     /// Bedside scores (Wilson, Arné, Naguib I/II, El-Ganzouri) of an assessment given as JSON.
     Scores(cli::scores::ScoresArgs),
+    /// Database maintenance: init, check, backup, migrate.
+    #[command(subcommand)]
+    Db(cli::db::DbCommand),
+    /// Enrolled patients (pseudonymous).
+    #[command(subcommand)]
+    Patients(cli::patients::PatientsCommand),
+    /// Research exports without identifying fields.
+    #[command(subcommand)]
+    Export(cli::export::ExportCommand),
 }
 
 fn main() -> ExitCode {
@@ -46,6 +55,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
     match &args.command {
         None => airway_booth::ui::run(data_dir()?)?,
         Some(Command::Scores(scores)) => cli::scores::run(scores)?,
+        Some(Command::Db(command)) => cli::db::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Patients(command)) => cli::patients::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Export(command)) => cli::export::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
     }
     Ok(ExitCode::SUCCESS)
 }

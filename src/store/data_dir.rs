@@ -51,11 +51,7 @@ impl DataDir {
     /// Creates the directory and its `media/` subdirectory if they do not exist yet.
     pub fn create(&self) -> Result<(), StoreError> {
         for dir in [self.root.clone(), self.media_dir()] {
-            std::fs::create_dir_all(&dir).map_err(|source| StoreError::Io {
-                path: dir.clone(),
-                action: "create directory",
-                source,
-            })?;
+            std::fs::create_dir_all(&dir).map_err(|source| StoreError::io(&dir, "create directory", source))?;
         }
         Ok(())
     }

@@ -1,5 +1,8 @@
 //! Errors of the store. Every variant names the file, table or field concerned, because the
 //! person reading it is usually a clinician or a site administrator, not the developer.
+//! The underlying I/O or SQLite error is part of the message itself (field `cause`, not a
+//! `source()` chain), so a screen showing `to_string()` and a CLI printing the anyhow chain
+//! both show it exactly once.
 
 use std::path::PathBuf;
 
@@ -9,21 +12,18 @@ pub enum StoreError {
     #[error("no data directory: pass --data-dir or set AIRWAY_BOOTH_DATA (the platform user data directory could not be determined)")]
     NoDataDir,
 
-    #[error("cannot {action} {}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        action: &'static str,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("cannot {action} {}: {cause}", path.display())]
+    Io { path: PathBuf, action: &'static str, cause: std::io::Error },
 
-    #[error("database {}: {context}: {source}", path.display())]
-    Sqlite {
-        path: PathBuf,
-        context: String,
-        #[source]
-        source: rusqlite::Error,
-    },
+    #[error(
+        "no database at {}; run `airway-booth db init` to create one, or check --data-dir and \
+         AIRWAY_BOOTH_DATA",
+        path.display()
+    )]
+    NoDatabase { path: PathBuf },
+
+    #[error("database {}: {context}: {cause}", path.display())]
+    Sqlite { path: PathBuf, context: String, cause: rusqlite::Error },
 
     #[error(
         "database {} has schema version {found}, newer than version {supported} supported by this \
@@ -32,13 +32,8 @@ pub enum StoreError {
     )]
     NewerSchema { path: PathBuf, found: i64, supported: i64 },
 
-    #[error("migration {name} failed on database {}: {source}", path.display())]
-    Migration {
-        path: PathBuf,
-        name: &'static str,
-        #[source]
-        source: rusqlite::Error,
-    },
+    #[error("migration {name} failed on database {}: {cause}", path.display())]
+    Migration { path: PathBuf, name: &'static str, cause: rusqlite::Error },
 
     #[error("invalid row id {text:?}: expected a lowercase hyphenated UUID")]
     InvalidId { text: String },
@@ -69,10 +64,10 @@ pub enum StoreError {
 impl StoreError {
     /// A SQLite error with the database path and what the store was doing.
     pub(crate) fn sqlite(path: &std::path::Path, context: impl Into<String>, source: rusqlite::Error) -> Self {
-        Self::Sqlite { path: path.to_path_buf(), context: context.into(), source }
+        Self::Sqlite { path: path.to_path_buf(), context: context.into(), cause: source }
     }
 
     pub(crate) fn io(path: &std::path::Path, action: &'static str, source: std::io::Error) -> Self {
-        Self::Io { path: path.to_path_buf(), action, source }
+        Self::Io { path: path.to_path_buf(), action, cause: source }
     }
 }

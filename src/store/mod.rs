@@ -79,7 +79,11 @@ impl Store {
             let safety_copy = path.with_extension(format!("sqlite.pre-v{}", schema::latest_version()));
             backup::backup_connection(&conn, &path, &safety_copy)?;
         }
-        let migration = schema::migrate(&mut conn, &path)?;
+        let migration = if found == schema::latest_version() {
+            MigrationReport { from_version: found, to_version: found, applied: Vec::new() }
+        } else {
+            schema::migrate(&mut conn, &path)?
+        };
         let local_site = ensure_local_site(&mut conn, &path)?;
         Ok(Self { conn, data_dir: data_dir.clone(), media: MediaStore::new(data_dir.media_dir()), path, local_site, migration })
     }
@@ -89,11 +93,7 @@ impl Store {
     pub fn open_existing(data_dir: &DataDir) -> Result<Self, StoreError> {
         let path = data_dir.database_path();
         if !path.is_file() {
-            return Err(StoreError::Io {
-                path,
-                action: "open database (run `airway-booth db init` to create one)",
-                source: std::io::Error::from(std::io::ErrorKind::NotFound),
-            });
+            return Err(StoreError::NoDatabase { path });
         }
         Self::open(data_dir)
     }
@@ -231,14 +231,18 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
 
 /// Creates this installation's `sites` row on first open.
 fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreError> {
+    let read = |conn: &Connection| {
+        sql::optional(conn.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| row.get::<_, RowId>(0)))
+            .map_err(|source| StoreError::sqlite(path, "read local site", source))
+    };
+    // Common case without taking the write lock, so read-only commands never wait for a writer.
+    if let Some(site) = read(conn)? {
+        return Ok(site);
+    }
     let tx = conn
         .transaction_with_behavior(TransactionBehavior::Immediate)
         .map_err(|source| StoreError::sqlite(path, "begin site registration", source))?;
-    let existing: Option<RowId> = sql::optional(
-        tx.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| row.get(0)),
-    )
-    .map_err(|source| StoreError::sqlite(path, "read local site", source))?;
-    let site = match existing {
+    let site = match read(&tx)? {
         Some(site) => site,
         None => {
             let site = RowId::new();

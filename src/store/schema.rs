@@ -61,21 +61,32 @@ pub fn ensure_not_newer(conn: &Connection, path: &Path) -> Result<i64, StoreErro
 
 /// Applies every pending migration in a single transaction.
 pub fn migrate(conn: &mut Connection, path: &Path) -> Result<MigrationReport, StoreError> {
+    apply(conn, path, MIGRATIONS)
+}
+
+/// Applies the migrations of `migrations` newer than the database, in order, in one
+/// transaction (separate from [`migrate`] so the upgrade path can be tested with a list
+/// longer than the released one).
+fn apply(conn: &mut Connection, path: &Path, migrations: &[Migration]) -> Result<MigrationReport, StoreError> {
+    let supported = migrations.last().map_or(0, |migration| migration.version);
     let tx = conn
         .transaction_with_behavior(TransactionBehavior::Immediate)
         .map_err(|source| StoreError::sqlite(path, "begin migration", source))?;
     // Re-read under the write lock: another process may have migrated in the meantime.
-    let from_version = ensure_not_newer(&tx, path)?;
+    let from_version = current_version(&tx, path)?;
+    if from_version > supported {
+        return Err(StoreError::NewerSchema { path: path.to_path_buf(), found: from_version, supported });
+    }
     let mut applied = Vec::new();
-    for migration in MIGRATIONS.iter().filter(|migration| migration.version > from_version) {
+    for migration in migrations.iter().filter(|migration| migration.version > from_version) {
         tx.execute_batch(migration.sql)
-            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, source })?;
+            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, cause: source })?;
         tx.pragma_update(None, "user_version", migration.version)
-            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, source })?;
+            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, cause: source })?;
         applied.push(migration.name);
     }
     tx.commit().map_err(|source| StoreError::sqlite(path, "commit migrations", source))?;
-    Ok(MigrationReport { from_version, to_version: from_version.max(latest_version()), applied })
+    Ok(MigrationReport { from_version, to_version: supported, applied })
 }
 
 #[cfg(test)]
@@ -115,6 +126,29 @@ mod tests {
         assert!(message.contains("/data/airway-booth.sqlite"), "{message}");
         assert!(message.contains(&format!("version {}", latest_version() + 3)), "{message}");
         assert!(message.contains(&format!("version {} supported", latest_version())), "{message}");
+    }
+
+    #[test]
+    fn an_older_database_is_upgraded_keeping_its_rows() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        let path = Path::new(":memory:");
+        migrate(&mut conn, path).unwrap();
+        conn.execute(
+            "INSERT INTO sites (id, name, is_local, created_at) VALUES ('0190f1c2-7d3e-7abc-8def-0123456789ab', 'x', 1, 't')",
+            [],
+        )
+        .unwrap();
+        let next = Migration {
+            version: latest_version() + 1,
+            name: "test_next.sql",
+            sql: "ALTER TABLE sites ADD COLUMN country TEXT; UPDATE sites SET country = 'CH';",
+        };
+        let upgraded: Vec<Migration> = MIGRATIONS.iter().copied().chain([next]).collect();
+        let report = apply(&mut conn, path, &upgraded).unwrap();
+        assert_eq!(report, MigrationReport { from_version: latest_version(), to_version: next.version, applied: vec!["test_next.sql"] });
+        let country: String = conn.query_row("SELECT country FROM sites", [], |row| row.get(0)).unwrap();
+        assert_eq!(country, "CH");
+        assert_eq!(current_version(&conn, path).unwrap(), next.version);
     }
 
     #[test]
