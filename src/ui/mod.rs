@@ -1,9 +1,11 @@
 //! The eframe application: thin screens over the store and the pipeline (rerun-style: the
 //! store holds the data, the viewer only renders it and forwards the user's intents).
 
+pub mod consultation;
 mod patients;
 
 use crate::store::{DataDir, Store};
+use consultation::ConsultationScreen;
 use patients::PatientsScreen;
 
 /// Starts the GUI on `data_dir`, opening (and migrating) its database first so that a refused
@@ -37,13 +39,23 @@ pub struct BoothApp {
     store: Store,
     operator: String,
     patients: PatientsScreen,
+    consultation: Option<ConsultationScreen>,
+    screen: Screen,
+    error: Option<String>,
+}
+
+/// Which screen fills the window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Screen {
+    Patients,
+    Consultation,
 }
 
 impl BoothApp {
     pub fn new(store: Store, operator: String) -> BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
-        BoothApp { store, operator, patients }
+        BoothApp { store, operator, patients, consultation: None, screen: Screen::Patients, error: None }
     }
 
     /// Draws one frame; separate from `eframe::App` so UI tests can drive it with kittest.
@@ -52,7 +64,10 @@ impl BoothApp {
             ui.horizontal(|ui| {
                 ui.heading("airway-booth");
                 ui.separator();
-                ui.label("Patients");
+                ui.selectable_value(&mut self.screen, Screen::Patients, "Patients");
+                if self.consultation.is_some() {
+                    ui.selectable_value(&mut self.screen, Screen::Consultation, "Consultation");
+                }
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     ui.label(format!("operator: {}", self.operator));
                     ui.separator();
@@ -61,7 +76,25 @@ impl BoothApp {
             });
         });
         egui::CentralPanel::default().show(ui, |ui| {
-            self.patients.ui(ui, &mut self.store, &self.operator);
+            if let Some(error) = &self.error {
+                ui.colored_label(ui.visuals().error_fg_color, error);
+            }
+            match (self.screen, self.consultation.as_mut()) {
+                (Screen::Consultation, Some(screen)) => screen.ui(ui, &mut self.store, &self.operator),
+                _ => {
+                    if let Some(patient) = self.patients.ui(ui, &mut self.store, &self.operator) {
+                        let today = chrono::Local::now().date_naive();
+                        match ConsultationScreen::open(&self.store, patient, today, &self.operator) {
+                            Ok(screen) => {
+                                self.consultation = Some(screen);
+                                self.screen = Screen::Consultation;
+                                self.error = None;
+                            }
+                            Err(e) => self.error = Some(format!("Cannot open the consultations: {e}")),
+                        }
+                    }
+                }
+            }
         });
     }
 }

@@ -50,7 +50,9 @@ impl PatientsScreen {
         }
     }
 
-    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+    /// Draws the screen; returns the patient whose consultations the user asked to open.
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) -> Option<RowId> {
+        let mut open = None;
         ui.horizontal(|ui| {
             ui.heading("Patients");
             ui.add_space(16.0);
@@ -63,6 +65,11 @@ impl PatientsScreen {
             .labelled_by(label.id);
             if ui.button("New patient").clicked() && self.form.is_none() {
                 self.form = Some(NewPatientForm::default());
+            }
+            if let Some(id) = self.selected {
+                if ui.button("Open consultations").clicked() {
+                    open = Some(id);
+                }
             }
         });
         if let Some(error) = &self.error {
@@ -86,6 +93,7 @@ impl PatientsScreen {
             ui.separator();
         }
         self.table_ui(ui);
+        open
     }
 
     fn table_ui(&mut self, ui: &mut egui::Ui) {

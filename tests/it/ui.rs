@@ -78,3 +78,46 @@ fn patients_screen_lists_searches_and_enrols() {
     assert!(names.contains(&"Marie Curie".to_string()));
     assert!(patients.iter().all(|p| StudyId::parse(p.study_id.as_str()).is_ok()));
 }
+
+#[test]
+fn consultation_form_validates_inline_and_scores_live() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let mut store = Store::open(&data_dir).unwrap();
+    enrol(&mut store, "Ada Lovelace");
+    let mut app = BoothApp::new(store, "test-operator".into());
+    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 1000.0)).build_ui(move |ui| app.ui(ui));
+    harness.run();
+    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0].study_id.to_string();
+    harness.get_by_label(&study_id).click();
+    harness.run();
+    harness.get_by_label("Open consultations").click();
+    harness.run();
+    harness.get_by_label(&format!("Consultation — patient {study_id}"));
+
+    // Wilson needs weight, head-neck movement, jaw, receding mandible and buck teeth.
+    assert_eq!(harness.get_all_by_label_contains("incomplete: needs").count(), 5);
+    type_into(&mut harness, "Weight", "0");
+    harness.get_by_label("Save consultation").click();
+    harness.run();
+    harness.get_by_label("must be between 2 and 500 kg, got 0 kg");
+    harness.get_by_label("Not saved: correct the fields marked in red.");
+    let reader = Store::open(&data_dir).unwrap();
+    let patient = reader.list_patients().unwrap()[0].id;
+    assert!(reader.consultations_of(patient).unwrap().is_empty(), "an invalid visit was saved");
+
+    harness.get_by_label("Weight").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.get_by_label("Weight").type_text("120");
+    type_into(&mut harness, "Height", "170");
+    type_into(&mut harness, "Interincisor gap", "4.5");
+    type_into(&mut harness, "Head and neck movement", "95");
+    harness.run();
+    harness.get_by_label("BMI 41.5 kg/m²");
+    harness.get_by_label("Save consultation").click();
+    harness.run();
+    let visits = reader.consultations_of(patient).unwrap();
+    assert_eq!(visits.len(), 1);
+    assert_eq!(visits[0].consultation.assessment.weight_kg.map(|w| w.0), Some(120.0));
+}
