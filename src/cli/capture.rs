@@ -1,0 +1,341 @@
+//! `record`, `replay`, `import tum`, `devices`, `demo-build` and `bench capture`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+
+use crate::capture::bench::run_capture_bench;
+use crate::capture::demo::{build_demo, DemoOptions};
+use crate::capture::devices::{record, start_stream, CameraMode, DeviceSpec};
+use crate::capture::recording::{summarize, Recording};
+use crate::capture::replay::{Pace, ReplaySource};
+use crate::capture::source::{LiveStream, WhenFull};
+use crate::capture::tum::{import_tum, TUM_DEFAULT_INTRINSICS};
+use crate::capture::webcam::list_cameras;
+use crate::capture::{Intrinsics, StreamRole};
+
+/// Capture subcommands (flattened into the top-level command set).
+#[derive(Debug, clap::Subcommand)]
+pub enum CaptureCommand {
+    /// Record a take from the booth's devices into a recording folder.
+    Record(RecordArgs),
+    /// Inspect, validate or replay a recording folder.
+    Replay(ReplayArgs),
+    /// Convert a public data set into a recording folder.
+    #[command(subcommand)]
+    Import(ImportCommand),
+    /// List the cameras and depth sensors found.
+    Devices,
+    /// Rebuild the demo recording from the public-domain portrait (ui-assets/demo/README.md).
+    DemoBuild(DemoBuildArgs),
+}
+
+/// `record`: each DEV is a webcam (V4L index, /dev/videoN or name), a recording folder,
+/// `synthetic`, or `openni2[:URI]` for the depth sensor.
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    #[arg(long, value_name = "DEV")]
+    pub frontal: Option<String>,
+    #[arg(long, value_name = "DEV")]
+    pub profile: Option<String>,
+    #[arg(long, value_name = "DEV")]
+    pub depth: Option<String>,
+    /// Length of the take.
+    #[arg(long, value_name = "N")]
+    pub seconds: f64,
+    /// Recording folder to create (must not exist or be empty).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Webcam resolution and rate.
+    #[arg(long, default_value_t = 1280)]
+    pub width: u32,
+    #[arg(long, default_value_t = 720)]
+    pub height: u32,
+    #[arg(long, default_value_t = 30)]
+    pub fps: u32,
+    /// Seed of the synthetic sensor's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `replay DIR`: without flags, plays the recording at its original pace and reports timing.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    pub dir: PathBuf,
+    /// Print streams, frame counts, duration and gaps.
+    #[arg(long)]
+    pub info: bool,
+    /// Decode every frame; fail naming the first bad file.
+    #[arg(long)]
+    pub validate: bool,
+    /// Print --info as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum ImportCommand {
+    /// Import a TUM RGB-D sequence (rgb.txt, depth.txt, depth scaled by 5000).
+    Tum(TumArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TumArgs {
+    /// The TUM sequence folder.
+    pub dir: PathBuf,
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Intrinsics "fx,fy,cx,cy" (default: 525,525,319.5,239.5, the TUM/ROS default).
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DemoBuildArgs {
+    /// The portrait PNG (skimage/data/astronaut.png).
+    #[arg(long)]
+    pub portrait: PathBuf,
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// `bench capture`: recorder throughput and replay decode speed.
+#[derive(Debug, clap::Args)]
+pub struct BenchCaptureArgs {
+    /// Frames written per stream.
+    #[arg(long, default_value_t = 150)]
+    pub frames: u64,
+    /// Print the figures as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs a capture subcommand.
+pub fn run(command: CaptureCommand) -> anyhow::Result<()> {
+    match command {
+        CaptureCommand::Record(args) => run_record(&args),
+        CaptureCommand::Replay(args) => run_replay(&args),
+        CaptureCommand::Import(ImportCommand::Tum(args)) => run_import_tum(&args),
+        CaptureCommand::Devices => run_devices(),
+        CaptureCommand::DemoBuild(args) => {
+            let summary = build_demo(&args.portrait, &args.out, &DemoOptions::default())?;
+            println!(
+                "demo recording written to {}: {} frontal frames, {} depth frames",
+                args.out.display(),
+                summary.frontal_frames,
+                summary.depth_frames
+            );
+            Ok(())
+        }
+    }
+}
+
+fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
+    let mode = CameraMode {
+        width: args.width,
+        height: args.height,
+        fps: args.fps,
+    };
+    let chosen = [
+        (StreamRole::Frontal, &args.frontal),
+        (StreamRole::Profile, &args.profile),
+        (StreamRole::Depth, &args.depth),
+    ];
+    let mut streams = Vec::new();
+    for (role, device) in chosen {
+        if let Some(device) = device {
+            let stream = start_stream(role, &DeviceSpec::parse(device), mode, Some(args.seconds), args.seed)
+                .with_context(|| format!("cannot open the {role} device '{device}'"))?;
+            println!("{role}: {}", stream.info().device);
+            streams.push(stream);
+        }
+    }
+    if streams.is_empty() {
+        bail!("nothing to record: give at least one of --frontal, --profile, --depth");
+    }
+    let summaries = record(streams, args.seconds, &args.out)?;
+    println!("recorded {}", args.out.display());
+    for s in summaries {
+        println!(
+            "  {}: {} frames written, {} produced, {} dropped",
+            s.info.role, s.frames_written, s.counters.produced, s.counters.dropped
+        );
+    }
+    Ok(())
+}
+
+fn run_replay(args: &ReplayArgs) -> anyhow::Result<()> {
+    let recording = Recording::open(&args.dir)?;
+    if args.info {
+        print_info(&recording, args.json)?;
+    }
+    if args.validate {
+        let checked = recording.validate()?;
+        println!("{}: all {checked} frames decode", args.dir.display());
+    }
+    if args.info || args.validate {
+        return Ok(());
+    }
+    let started = Instant::now();
+    let sources = ReplaySource::open_all(&args.dir, Pace::Original, false)?;
+    let streams: Vec<LiveStream> = sources
+        .into_iter()
+        .map(|source| LiveStream::start(move || Ok(source), 8, WhenFull::DropNewest))
+        .collect::<Result<_, _>>()?;
+    let handles: Vec<_> = streams
+        .into_iter()
+        .map(|stream| {
+            std::thread::spawn(move || {
+                let mut received = 0u64;
+                while stream.recv().is_some() {
+                    received += 1;
+                }
+                let role = stream.info().role;
+                (role, received, stream.finish())
+            })
+        })
+        .collect();
+    for handle in handles {
+        let (role, received, outcome) = handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("replay thread panicked"))?;
+        let counters = outcome?;
+        println!(
+            "{role}: {received} frames delivered, {} dropped",
+            counters.dropped
+        );
+    }
+    let (first, last) = recording.time_span_ns();
+    println!(
+        "replayed {:.2} s of recording in {:.2} s",
+        (last - first) as f64 * 1e-9,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn print_info(recording: &Recording, json: bool) -> anyhow::Result<()> {
+    let summaries = summarize(recording);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summaries)?);
+        return Ok(());
+    }
+    let manifest = recording.manifest();
+    println!(
+        "{}: format version {}, created {}, {}",
+        recording.dir().display(),
+        manifest.format_version,
+        manifest.created,
+        manifest.origin
+    );
+    for s in summaries {
+        println!(
+            "  {}: {}x{} {:?}, {} frames, {:.3} s, {:.2} fps measured, {} frame indices missing, {} gaps",
+            s.role,
+            s.width,
+            s.height,
+            s.pixel_format,
+            s.frames,
+            s.duration_s,
+            s.measured_fps,
+            s.missing_indices,
+            s.gaps.len()
+        );
+        println!("    device: {}", s.device);
+        for (after, seconds) in s.gaps.iter().take(10) {
+            println!("    gap of {:.3} s after frame {after}", seconds);
+        }
+    }
+    Ok(())
+}
+
+fn parse_intrinsics(text: &str) -> anyhow::Result<Intrinsics> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--intrinsics '{text}': expected four numbers fx,fy,cx,cy"))?;
+    let [fx, fy, cx, cy] = values[..] else {
+        bail!("--intrinsics '{text}': expected four numbers fx,fy,cx,cy");
+    };
+    Ok(Intrinsics { fx, fy, cx, cy })
+}
+
+fn run_import_tum(args: &TumArgs) -> anyhow::Result<()> {
+    let intrinsics = match &args.intrinsics {
+        Some(text) => parse_intrinsics(text)?,
+        None => TUM_DEFAULT_INTRINSICS,
+    };
+    let summary = import_tum(&args.dir, &args.out, intrinsics)?;
+    println!(
+        "imported {} colour and {} depth frames into {}",
+        summary.colour_frames,
+        summary.depth_frames,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn run_devices() -> anyhow::Result<()> {
+    match list_cameras() {
+        Ok(cameras) if cameras.is_empty() => println!("cameras: no cameras found"),
+        Ok(cameras) => {
+            println!("cameras:");
+            for camera in cameras {
+                println!("  {camera}");
+            }
+        }
+        Err(e) => println!("cameras: no cameras found ({e})"),
+    }
+    print_depth_sensors();
+    println!("also available: 'synthetic' (any role) and recording folders (replayed)");
+    Ok(())
+}
+
+#[cfg(feature = "openni2")]
+fn print_depth_sensors() {
+    match crate::capture::openni2::list_depth_sensors() {
+        Ok(sensors) if sensors.is_empty() => println!("depth sensors: no OpenNI depth sensors found"),
+        Ok(sensors) => {
+            println!("depth sensors:");
+            for s in sensors {
+                println!("  openni2:{} ({} {})", s.uri, s.vendor, s.name);
+            }
+        }
+        Err(e) => println!("depth sensors: none ({e})"),
+    }
+}
+
+#[cfg(not(feature = "openni2"))]
+fn print_depth_sensors() {
+    println!("depth sensors: not searched (built without the 'openni2' feature)");
+}
+
+/// Runs `bench capture`.
+pub fn run_bench(args: &BenchCaptureArgs) -> anyhow::Result<()> {
+    let report = run_capture_bench(args.frames)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!("16-bit PNG settings on 640x480 noisy head depth maps:");
+    for c in &report.png_depth_settings {
+        println!(
+            "  {:>12} / {:<8}  {:6.2} ms/frame  {:7.1} KiB/frame",
+            c.compression, c.filter, c.encode_ms_per_frame, c.kib_per_frame
+        );
+    }
+    let w = &report.writer_booth;
+    println!(
+        "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.1}x the booth's 90 frames/s",
+        w.what, w.frames, w.frames_per_s, w.cpu_ms_per_frame, report.writer_realtime_factor
+    );
+    for t in &report.replay_decode {
+        println!(
+            "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame",
+            t.what, t.frames, t.frames_per_s, t.cpu_ms_per_frame
+        );
+    }
+    Ok(())
+}
