@@ -847,10 +847,25 @@ mod tests {
         // A quarter period later the head has turned by +0.3 rad, so relative to the head the
         // camera has turned by −0.3 rad around the vertical axis, still 0.7 m from the centre.
         let turned = scene.camera_pose_at(1.0);
-        let position = turned.translation.vector;
-        assert!((position.norm() - 0.7).abs() < 1e-12);
-        let angle = position.x.atan2(-position.z);
-        assert!((angle + 0.3).abs() < 1e-9, "camera at yaw {angle}");
+        let expected = orbit_pose(-0.3, 0.7);
+        assert!((turned.translation.vector - expected.translation.vector).norm() < 1e-12);
+        assert!(turned.rotation.angle_to(&expected.rotation) < 1e-12);
+        // The turned head shows its nose off-centre: the nearest pixel moves sideways.
+        let render = render_depth(
+            &scene.mesh,
+            &scene.camera.intrinsics,
+            scene.camera.width,
+            scene.camera.height,
+            &turned,
+        );
+        let nearest = (0..render.depth_m.len())
+            .filter(|&i| !render.depth_m[i].is_nan())
+            .min_by(|&a, &b| render.depth_m[a].total_cmp(&render.depth_m[b]))
+            .unwrap();
+        let column = (nearest % scene.camera.width as usize) as f64;
+        // Nose tip ~0.117 m from the head centre, rotated by 0.3 rad, seen from 0.7 m:
+        // about 525 · 0.117 · sin 0.3 / (0.7 − 0.117 · cos 0.3) ≈ 30 px off the centre.
+        assert!((column - 319.5).abs() > 15.0, "nose tip at column {column}");
     }
 
     #[test]

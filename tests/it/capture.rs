@@ -122,28 +122,39 @@ fn realtime_replay_keeps_the_original_pace() {
         .collect();
     let (first_ns, _) = recording.time_span_ns();
     let started = Instant::now();
-    let mut lateness = Vec::new();
-    let mut last_arrival = Duration::ZERO;
-    let mut last_due_s = 0.0;
-    for stream in &streams {
-        while let Some(frame) = stream.recv() {
-            let arrival = started.elapsed();
-            let due_s = (frame.timestamp_ns - first_ns) as f64 * 1e-9;
-            lateness.push(arrival.as_secs_f64() - due_s);
-            if arrival > last_arrival {
-                last_arrival = arrival;
-                last_due_s = due_s;
-            }
-        }
+    // One consumer thread per stream, as the GUI and the recorder do.
+    let consumers: Vec<_> = streams
+        .into_iter()
+        .map(|stream| {
+            std::thread::spawn(move || {
+                let mut arrivals = Vec::new();
+                while let Some(frame) = stream.recv() {
+                    let due_s = (frame.timestamp_ns - first_ns) as f64 * 1e-9;
+                    arrivals.push((started.elapsed().as_secs_f64(), due_s));
+                }
+                (arrivals, stream.finish().unwrap())
+            })
+        })
+        .collect();
+    let mut arrivals = Vec::new();
+    for consumer in consumers {
+        let (stream_arrivals, counters) = consumer.join().unwrap();
+        assert_eq!(counters.dropped, 0);
+        assert_eq!(stream_arrivals.len(), 45);
+        arrivals.extend(stream_arrivals);
     }
-    let span_s = last_due_s;
+    let (last_arrival_s, span_s) = arrivals
+        .iter()
+        .copied()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
     assert!(span_s > 1.4);
-    let ratio = last_arrival.as_secs_f64() / span_s;
+    let ratio = last_arrival_s / span_s;
     assert!((0.9..=1.1).contains(&ratio), "replay took {ratio:.3} times the recorded span");
     // No frame comes early (beyond timer granularity) nor later than 10 % of the span.
-    assert!(lateness.iter().all(|&l| l > -0.005 && l < 0.1 * span_s), "{lateness:?}");
-    for stream in streams {
-        assert_eq!(stream.finish().unwrap().dropped, 0);
+    for (arrival_s, due_s) in arrivals {
+        let lateness = arrival_s - due_s;
+        assert!(lateness > -0.005 && lateness < 0.1 * span_s, "frame due at {due_s} s came at {arrival_s} s");
     }
 }
 
@@ -450,7 +461,7 @@ fn recording_from_live_streams_counts_what_it_wrote() {
 fn demo_recording_replays_in_a_loop_and_synchronises() {
     let demo = airway_booth::capture::devices::demo_recording_dir(None);
     let recording = Recording::open(&demo).unwrap();
-    assert_eq!(recording.validate().unwrap() as usize, recording.streams().iter().map(|s| s.frames.len()).sum());
+    assert_eq!(recording.validate().unwrap() as usize, recording.streams().iter().map(|s| s.frames.len()).sum::<usize>());
     let frontal = recording.stream(StreamRole::Frontal).unwrap();
     let depth = recording.stream(StreamRole::Depth).unwrap();
     assert_eq!(frontal.info.pixel_format, PixelFormat::Mjpeg);
