@@ -249,7 +249,7 @@ impl OpenNiDepthSource {
                 nominal_fps: 30.0,
                 intrinsics: Intrinsics::from_horizontal_fov(640, 480, 58f64.to_radians()),
                 depth_scale_mm: Some(1.0),
-                device: device_name,
+                device: device_name.clone(),
             },
             next_index: 0,
         };
