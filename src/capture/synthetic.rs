@@ -329,7 +329,7 @@ pub fn render_depth(
                     if facing.abs() > 1e-15 {
                         let z = plane_offset / facing;
                         let slot = v as usize * width as usize + u as usize;
-                        if z > NEAR_M && !(z >= depth_m[slot]) {
+                        if z > NEAR_M && (depth_m[slot].is_nan() || z < depth_m[slot]) {
                             depth_m[slot] = z;
                             cos_incidence[slot] = facing.abs() / (normal_length * ray.norm());
                         }
@@ -543,7 +543,7 @@ impl SyntheticSource {
     ) -> Result<SyntheticSource, CaptureError> {
         let camera = &scene.camera;
         camera.intrinsics.check("synthetic intrinsics")?;
-        if camera.width == 0 || camera.height == 0 || !(camera.fps > 0.0) {
+        if camera.width == 0 || camera.height == 0 || !camera.fps.is_finite() || camera.fps <= 0.0 {
             return Err(CaptureError::InvalidParameter {
                 name: "synthetic camera",
                 reason: "size and fps must be positive".into(),
