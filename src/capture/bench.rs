@@ -40,6 +40,8 @@ pub struct Throughput {
     pub frames: u64,
     pub frames_per_s: f64,
     pub cpu_ms_per_frame: f64,
+    /// Mean size of the frames on disk.
+    pub kib_per_frame: f64,
 }
 
 /// Everything `bench capture` measures.
@@ -118,7 +120,7 @@ fn colour_jpegs(distinct: usize, width: u32, height: u32) -> Result<Vec<Arc<[u8]
         .map(|k| {
             let image = image::RgbImage::from_fn(width, height, |x, y| {
                 let base = ((x / 8 + y / 8 + k as u32) % 2) as i32 * 60 + 90;
-                let noise: i32 = rng.random_range(-24..=24);
+                let noise: i32 = rng.random_range(-10..=10);
                 let v = (base + noise).clamp(0, 255) as u8;
                 image::Rgb([v, v.wrapping_add(20), v / 2 + 40])
             });
@@ -198,6 +200,7 @@ pub fn run_capture_bench(frames_per_stream: u64) -> Result<CaptureBench, Capture
         frames: total,
         frames_per_s: total as f64 / wall,
         cpu_ms_per_frame: cpu * 1e3 / total as f64,
+        kib_per_frame: folder_bytes(&dir)? as f64 / 1024.0 / total as f64,
     };
     let writer_realtime_factor = writer_booth.frames_per_s / (3.0 * BOOTH_FPS);
     let replay_decode = measure_replay(&dir)?;
@@ -272,7 +275,23 @@ fn measure_replay(dir: &Path) -> Result<Vec<Throughput>, CaptureError> {
             frames: count as u64,
             frames_per_s: count as f64 / wall,
             cpu_ms_per_frame: cpu * 1e3 / count as f64,
+            kib_per_frame: folder_bytes(&stream.dir)? as f64 / 1024.0 / count as f64,
         });
     }
     Ok(results)
+}
+
+/// Total size of the files under `dir`.
+fn folder_bytes(dir: &Path) -> Result<u64, CaptureError> {
+    let mut total = 0;
+    for entry in std::fs::read_dir(dir).map_err(|e| CaptureError::io(dir, e))? {
+        let entry = entry.map_err(|e| CaptureError::io(dir, e))?;
+        let metadata = entry.metadata().map_err(|e| CaptureError::io(entry.path(), e))?;
+        total += if metadata.is_dir() {
+            folder_bytes(&entry.path())?
+        } else {
+            metadata.len()
+        };
+    }
+    Ok(total)
 }

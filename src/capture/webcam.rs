@@ -80,12 +80,15 @@ impl WebcamSource {
                 reason: "a webcam cannot be the depth stream".into(),
             });
         }
-        let cameras = nokhwa::query(ApiBackend::Auto).unwrap_or_default();
+        let (cameras, query_problem) = match nokhwa::query(ApiBackend::Auto) {
+            Ok(cameras) => (cameras, String::new()),
+            Err(e) => (Vec::new(), format!(": {e}")),
+        };
         let found = find_camera(&cameras, &request.device).ok_or_else(|| {
             CaptureError::DeviceNotFound {
                 device: request.device.clone(),
                 available: if cameras.is_empty() {
-                    "no cameras found".into()
+                    format!("no cameras found{query_problem}")
                 } else {
                     format!(
                         "cameras: {}",

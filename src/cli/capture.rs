@@ -328,13 +328,13 @@ pub fn run_bench(args: &BenchCaptureArgs) -> anyhow::Result<()> {
     }
     let w = &report.writer_booth;
     println!(
-        "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.1}x the booth's 90 frames/s",
-        w.what, w.frames, w.frames_per_s, w.cpu_ms_per_frame, report.writer_realtime_factor
+        "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.0} KiB/frame, {:.1}x the booth's 90 frames/s",
+        w.what, w.frames, w.frames_per_s, w.cpu_ms_per_frame, w.kib_per_frame, report.writer_realtime_factor
     );
     for t in &report.replay_decode {
         println!(
-            "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame",
-            t.what, t.frames, t.frames_per_s, t.cpu_ms_per_frame
+            "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.0} KiB/frame",
+            t.what, t.frames, t.frames_per_s, t.cpu_ms_per_frame, t.kib_per_frame
         );
     }
     Ok(())
