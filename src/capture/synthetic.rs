@@ -625,17 +625,27 @@ impl FrameSource for SyntheticSource {
         if self.frame_count.is_some_and(|n| self.next_index >= n) {
             return Ok(None);
         }
-        let index = self.next_index;
-        self.next_index += 1;
-        let t_s = self.frame_time_s(index);
+        let mut index = self.next_index;
         if self.pace == Pace::Original {
             let started = *self.started.get_or_insert_with(Instant::now);
-            let due = Duration::from_secs_f64(t_s);
             let elapsed = started.elapsed();
+            // Like a real sensor, frames keep to the clock: when rendering falls behind, the
+            // frames whose time has passed are skipped (and show as missing indices), rather
+            // than stamped with times that never happened.
+            let due_now = (elapsed.as_secs_f64() * self.scene.camera.fps).floor() as u64;
+            if due_now > index {
+                index = due_now;
+                if self.frame_count.is_some_and(|n| index >= n) {
+                    return Ok(None);
+                }
+            }
+            let due = Duration::from_secs_f64(self.frame_time_s(index));
             if due > elapsed {
                 std::thread::sleep(due - elapsed);
             }
         }
+        self.next_index = index + 1;
+        let t_s = self.frame_time_s(index);
         let camera = &self.scene.camera;
         let render = render_depth(
             &self.scene.mesh,
