@@ -312,6 +312,7 @@ pub fn create_recording(
 }
 
 /// Appends the frames of one stream to a recording.
+#[derive(Debug)]
 pub struct StreamWriter {
     info: StreamInfo,
     dir: PathBuf,
@@ -670,4 +671,74 @@ pub fn summarize(recording: &Recording) -> Vec<StreamSummary> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn depth_info() -> StreamInfo {
+        StreamInfo {
+            role: StreamRole::Depth,
+            width: 3,
+            height: 2,
+            pixel_format: PixelFormat::Depth16,
+            nominal_fps: 30.0,
+            intrinsics: Intrinsics { fx: 3.0, fy: 3.0, cx: 1.0, cy: 0.5 },
+            depth_scale_mm: Some(1.0),
+            device: "unit test".into(),
+        }
+    }
+
+    fn depth_frame(index: u64, timestamp_ns: i64) -> Frame {
+        Frame {
+            index,
+            timestamp_ns,
+            width: 3,
+            height: 2,
+            data: FrameData::Depth16(vec![index as u16, 0, 1, 2, 3, u16::MAX].into()),
+        }
+    }
+
+    #[test]
+    fn info_reports_missing_indices_and_gaps() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("take");
+        let mut writers = create_recording(&out, &[depth_info()], "unit test").unwrap();
+        let mut writer = writers.pop().unwrap();
+        let ms = 1_000_000;
+        // 33 ms spacing; frames 3 and 4 dropped (a 100 ms interval), then 200 ms of silence.
+        for (index, t) in [(0, 0), (1, 33), (2, 66), (5, 166), (6, 200), (7, 400), (8, 433)] {
+            writer.write(&depth_frame(index, t * ms)).unwrap();
+        }
+        assert_eq!(writer.finish().unwrap(), 7);
+        let recording = Recording::open(&out).unwrap();
+        let summary = &summarize(&recording)[0];
+        assert_eq!(summary.frames, 7);
+        assert_eq!(summary.missing_indices, 2);
+        assert!((summary.duration_s - 0.433).abs() < 1e-9);
+        let gaps: Vec<u64> = summary.gaps.iter().map(|g| g.0).collect();
+        assert_eq!(gaps, vec![2, 6]);
+        assert!((summary.gaps[1].1 - 0.2).abs() < 1e-9);
+        // The extreme depth value survives the PNG round trip.
+        assert_eq!(recording.streams()[0].read_frame(6).unwrap(), depth_frame(8, 433 * ms));
+    }
+
+    #[test]
+    fn writer_rejects_frames_that_do_not_fit_the_stream() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writers = create_recording(&dir.path().join("take"), &[depth_info()], "unit test").unwrap();
+        let writer = &mut writers[0];
+        writer.write(&depth_frame(4, 100)).unwrap();
+        // Index not increasing, time going back, wrong size.
+        assert!(writer.write(&depth_frame(4, 200)).is_err());
+        assert!(writer.write(&depth_frame(5, 50)).is_err());
+        let mut wrong = depth_frame(6, 300);
+        wrong.width = 2;
+        let error = writer.write(&wrong).unwrap_err();
+        assert!(error.to_string().contains("depth"), "{error}");
+        // A non-empty folder is never reused.
+        let error = create_recording(&dir.path().join("take"), &[depth_info()], "again").unwrap_err();
+        assert!(error.to_string().contains("not empty"), "{error}");
+    }
 }
