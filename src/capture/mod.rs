@@ -11,7 +11,7 @@
 //! - [`webcam`], [`openni2`] (feature `openni2`): device backends;
 //! - [`recording`], [`replay`], [`tum`]: the recording format, replay and TUM RGB-D import;
 //! - [`synthetic`]: the synthetic depth sensor with its ground truth;
-//! - [`sync`]: grouping frames of the three streams by timestamp;
+//! - [`sync`]: grouping frames of the three streams by timestamp, offline or live;
 //! - [`devices`]: device strings, recording a take, the demo recording's location;
 //! - [`demo`], [`bench`]: building the demo recording; the capture benchmark.
 

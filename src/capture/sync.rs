@@ -6,10 +6,10 @@
 //! every other stream, provided the two are within a tolerance (typically half a frame
 //! interval) and that frame is not closer to another reference frame.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 
 use super::error::CaptureError;
-use super::frame::StreamRole;
+use super::frame::{Frame, FrameData, StreamRole};
 
 /// One synchronised moment: a position in every stream's timestamp list.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -128,6 +128,131 @@ fn match_nearest(reference: &[i64], times: &[i64], tolerance_ns: i64) -> Vec<Opt
         .collect()
 }
 
+/// Groups frames as they arrive from live streams (the booth GUI, fusion): the online
+/// counterpart of [`group_by_timestamp`].
+///
+/// A reference frame is decided once every other stream has delivered a frame later than the
+/// reference time plus the tolerance, so no closer partner can still arrive; it is then paired
+/// with the nearest frame of each stream within the tolerance, or counted as unmatched.
+/// Buffers are bounded: a stream that runs ahead by more than `max_buffered` frames loses its
+/// oldest ones (counted as unmatched), so a stalled stream cannot make memory grow.
+#[derive(Debug)]
+pub struct FrameSynchroniser {
+    roles: Vec<StreamRole>,
+    tolerance_ns: i64,
+    max_buffered: usize,
+    buffers: BTreeMap<StreamRole, VecDeque<Frame>>,
+    unmatched: BTreeMap<StreamRole, u64>,
+}
+
+impl FrameSynchroniser {
+    /// `roles[0]` is the reference stream.
+    pub fn new(
+        roles: &[StreamRole],
+        tolerance_ns: i64,
+        max_buffered: usize,
+    ) -> Result<FrameSynchroniser, CaptureError> {
+        if roles.is_empty() || tolerance_ns < 0 || max_buffered == 0 {
+            return Err(CaptureError::InvalidParameter {
+                name: "synchroniser",
+                reason: "needs at least one role, a non-negative tolerance and a buffer".into(),
+            });
+        }
+        for (i, role) in roles.iter().enumerate() {
+            if roles[..i].contains(role) {
+                return Err(CaptureError::StreamMismatch {
+                    stream: role.name().to_string(),
+                    reason: "stream given twice".into(),
+                });
+            }
+        }
+        Ok(FrameSynchroniser {
+            roles: roles.to_vec(),
+            tolerance_ns,
+            max_buffered,
+            buffers: roles.iter().map(|r| (*r, VecDeque::new())).collect(),
+            unmatched: roles.iter().map(|r| (*r, 0)).collect(),
+        })
+    }
+
+    /// Adds a frame of `role`; frames of one stream must arrive in time order.
+    pub fn push(&mut self, role: StreamRole, frame: Frame) -> Result<(), CaptureError> {
+        let mismatch = |reason: &str| CaptureError::StreamMismatch {
+            stream: role.name().to_string(),
+            reason: reason.to_string(),
+        };
+        let buffer = self
+            .buffers
+            .get_mut(&role)
+            .ok_or_else(|| mismatch("not one of the synchronised streams"))?;
+        if buffer.back().is_some_and(|last| last.timestamp_ns > frame.timestamp_ns) {
+            return Err(mismatch("frame is older than the previous one"));
+        }
+        buffer.push_back(frame);
+        if buffer.len() > self.max_buffered {
+            buffer.pop_front();
+            *self.unmatched.entry(role).or_default() += 1;
+        }
+        Ok(())
+    }
+
+    /// The next complete group (one frame per role), if it can be decided yet.
+    pub fn next_group(&mut self) -> Option<BTreeMap<StreamRole, Frame>> {
+        let reference_role = self.roles[0];
+        loop {
+            let reference_ns = self.buffers[&reference_role].front()?.timestamp_ns;
+            let horizon = reference_ns.saturating_add(self.tolerance_ns);
+            let decided = self.roles[1..].iter().all(|role| {
+                self.buffers[role]
+                    .back()
+                    .is_some_and(|last| last.timestamp_ns >= horizon)
+            });
+            if !decided {
+                return None;
+            }
+            let mut partners = Vec::with_capacity(self.roles.len() - 1);
+            for role in &self.roles[1..] {
+                let buffer = &self.buffers[role];
+                let nearest = (0..buffer.len())
+                    .filter(|&i| (buffer[i].timestamp_ns - reference_ns).abs() <= self.tolerance_ns)
+                    .min_by_key(|&i| (buffer[i].timestamp_ns - reference_ns).abs());
+                partners.push(nearest);
+            }
+            let Some(reference) = self.buffers.get_mut(&reference_role).and_then(VecDeque::pop_front) else {
+                return None;
+            };
+            let complete = partners.iter().all(Option::is_some);
+            let mut group = BTreeMap::new();
+            for (role, partner) in self.roles[1..].iter().zip(partners) {
+                let buffer = self.buffers.get_mut(role)?;
+                // Frames older than the reference window can no longer match anything.
+                let stale = match (complete, partner) {
+                    (true, Some(position)) => position,
+                    _ => buffer
+                        .iter()
+                        .take_while(|f| f.timestamp_ns < reference_ns - self.tolerance_ns)
+                        .count(),
+                };
+                buffer.drain(..stale);
+                *self.unmatched.entry(*role).or_default() += stale as u64;
+                if complete {
+                    group.insert(*role, buffer.pop_front()?);
+                }
+            }
+            if complete {
+                group.insert(reference_role, reference);
+                return Some(group);
+            }
+            *self.unmatched.entry(reference_role).or_default() += 1;
+        }
+    }
+
+    /// Frames of each role that were discarded without a group so far.
+    pub fn unmatched(&self) -> &BTreeMap<StreamRole, u64> {
+        &self.unmatched
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -181,6 +306,75 @@ mod tests {
         .unwrap();
         assert!(report.groups.is_empty());
         assert_eq!(report.unmatched_count(), 4);
+    }
+
+    fn frame(timestamp_ns: i64) -> Frame {
+        Frame {
+            index: timestamp_ns as u64,
+            timestamp_ns,
+            width: 1,
+            height: 1,
+            data: FrameData::Depth16(vec![0].into()),
+        }
+    }
+
+    #[test]
+    fn online_synchroniser_agrees_with_offline_grouping() {
+        let depth: Vec<i64> = (0..10).map(|k| k * 33 * MS).collect();
+        let mut frontal: Vec<i64> = depth.iter().map(|t| t + 4 * MS).collect();
+        frontal.insert(6, 5 * 33 * MS + 17 * MS);
+        let profile: Vec<i64> = depth
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| *k != 3)
+            .map(|(_, t)| t - 6 * MS)
+            .collect();
+        let streams = [
+            (StreamRole::Depth, depth.as_slice()),
+            (StreamRole::Frontal, frontal.as_slice()),
+            (StreamRole::Profile, profile.as_slice()),
+        ];
+        let offline = group_by_timestamp(&streams, 16 * MS).unwrap();
+
+        let mut online =
+            FrameSynchroniser::new(&[StreamRole::Depth, StreamRole::Frontal, StreamRole::Profile], 16 * MS, 8)
+                .unwrap();
+        // Frames arrive interleaved in time order, as from three live streams.
+        let mut arrivals: Vec<(i64, StreamRole)> = streams
+            .iter()
+            .flat_map(|(role, times)| times.iter().map(move |t| (*t, *role)))
+            .collect();
+        arrivals.sort();
+        let mut groups = Vec::new();
+        for (t, role) in arrivals {
+            online.push(role, frame(t)).unwrap();
+            while let Some(group) = online.next_group() {
+                groups.push(group);
+            }
+        }
+        // The last reference frame cannot be decided until later frames arrive.
+        assert_eq!(groups.len(), offline.groups.len() - 1);
+        for (group, expected) in groups.iter().zip(&offline.groups) {
+            for (role, position) in &expected.members {
+                let times = streams.iter().find(|(r, _)| r == role).unwrap().1;
+                assert_eq!(group[role].timestamp_ns, times[*position]);
+            }
+        }
+        assert_eq!(online.unmatched()[&StreamRole::Depth], 1);
+        assert_eq!(online.unmatched()[&StreamRole::Frontal], 2);
+        assert_eq!(online.unmatched()[&StreamRole::Profile], 0);
+    }
+
+    #[test]
+    fn online_synchroniser_memory_is_bounded_when_a_stream_stalls() {
+        let mut online = FrameSynchroniser::new(&[StreamRole::Depth, StreamRole::Frontal], 10 * MS, 4).unwrap();
+        for k in 0..100 {
+            online.push(StreamRole::Depth, frame(k * 33 * MS)).unwrap();
+            assert!(online.next_group().is_none());
+        }
+        assert_eq!(online.unmatched()[&StreamRole::Depth], 96);
+        assert!(online.push(StreamRole::Depth, frame(0)).is_err());
+        assert!(online.push(StreamRole::Profile, frame(0)).is_err());
     }
 
     #[test]
