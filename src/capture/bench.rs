@@ -15,11 +15,16 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use super::error::CaptureError;
-use super::frame::{decode_jpeg, encode_depth_png, Frame, FrameData, Intrinsics, PixelFormat, PngSettings, StreamInfo, StreamRole};
+use super::frame::{
+    decode_jpeg, encode_depth_png, Frame, FrameData, Intrinsics, PixelFormat, PngSettings,
+    StreamInfo, StreamRole,
+};
 use super::recording::{create_recording, Recording};
 use super::replay::Pace;
 use super::source::FrameSource;
-use super::synthetic::{head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource};
+use super::synthetic::{
+    head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource,
+};
 
 /// Frames per stream per second the booth needs.
 pub const BOOTH_FPS: f64 = 30.0;
@@ -126,7 +131,12 @@ fn colour_jpegs(distinct: usize, width: u32, height: u32) -> Result<Vec<Arc<[u8]
             });
             let mut jpeg = Vec::new();
             image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
-                .encode(image.as_raw(), width, height, image::ExtendedColorType::Rgb8)
+                .encode(
+                    image.as_raw(),
+                    width,
+                    height,
+                    image::ExtendedColorType::Rgb8,
+                )
                 .map_err(|e| CaptureError::bad_frame("<bench>", e.to_string()))?;
             Ok(jpeg.into())
         })
@@ -157,7 +167,11 @@ pub fn run_capture_bench(frames_per_stream: u64) -> Result<CaptureBench, Capture
     };
     let scratch = Scratch(scratch_dir());
     let dir = scratch.0.join("booth");
-    let streams = [colour_info(StreamRole::Frontal), colour_info(StreamRole::Profile), depth_info];
+    let streams = [
+        colour_info(StreamRole::Frontal),
+        colour_info(StreamRole::Profile),
+        depth_info,
+    ];
     let writers = create_recording(&dir, &streams, "airway-booth bench capture")?;
     let (wall, cpu) = measure(|| {
         let handles: Vec<_> = writers
@@ -262,7 +276,12 @@ fn measure_replay(dir: &Path) -> Result<Vec<Throughput>, CaptureError> {
             for position in 0..count {
                 let frame = stream.read_frame(position)?;
                 if let FrameData::Jpeg(bytes) = &frame.data {
-                    decode_jpeg(bytes, frame.width, frame.height, &stream.frame_path(position))?;
+                    decode_jpeg(
+                        bytes,
+                        frame.width,
+                        frame.height,
+                        &stream.frame_path(position),
+                    )?;
                 }
             }
             Ok(())
@@ -286,7 +305,9 @@ fn folder_bytes(dir: &Path) -> Result<u64, CaptureError> {
     let mut total = 0;
     for entry in std::fs::read_dir(dir).map_err(|e| CaptureError::io(dir, e))? {
         let entry = entry.map_err(|e| CaptureError::io(dir, e))?;
-        let metadata = entry.metadata().map_err(|e| CaptureError::io(entry.path(), e))?;
+        let metadata = entry
+            .metadata()
+            .map_err(|e| CaptureError::io(entry.path(), e))?;
         total += if metadata.is_dir() {
             folder_bytes(&entry.path())?
         } else {

@@ -17,7 +17,9 @@ use super::frame::{Frame, FrameData, Intrinsics, PixelFormat, StreamInfo, Stream
 use super::recording::create_recording;
 use super::replay::Pace;
 use super::source::FrameSource;
-use super::synthetic::{head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource};
+use super::synthetic::{
+    head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource,
+};
 
 /// Capture time of the demo's first frame: 2026-01-01T00:00:00Z, fixed so that rebuilding the
 /// demo gives the same frames and timestamps.
@@ -147,23 +149,35 @@ pub fn build_demo(
             .into(),
     };
     let mut depth_info = depth_source.info().clone();
-    depth_info.device = format!("{} (not the person in the colour stream)", depth_info.device);
+    depth_info.device = format!(
+        "{} (not the person in the colour stream)",
+        depth_info.device
+    );
     let mut writers = create_recording(out, &[frontal, depth_info], "airway-booth demo build")?;
-    let mut depth_writer = writers.pop().ok_or_else(|| CaptureError::InvalidParameter {
-        name: "streams",
-        reason: "no depth writer".into(),
-    })?;
-    let mut frontal_writer = writers.pop().ok_or_else(|| CaptureError::InvalidParameter {
-        name: "streams",
-        reason: "no frontal writer".into(),
-    })?;
+    let mut depth_writer = writers
+        .pop()
+        .ok_or_else(|| CaptureError::InvalidParameter {
+            name: "streams",
+            reason: "no depth writer".into(),
+        })?;
+    let mut frontal_writer = writers
+        .pop()
+        .ok_or_else(|| CaptureError::InvalidParameter {
+            name: "streams",
+            reason: "no frontal writer".into(),
+        })?;
     for index in 0..frame_count {
         let t_s = index as f64 / options.fps;
         let (dx, dy, angle) = portrait_motion(t_s);
         let moved = move_image(&image, dx, dy, angle);
         let mut jpeg = Vec::new();
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, options.jpeg_quality)
-            .encode(moved.as_raw(), width, height, image::ExtendedColorType::Rgb8)
+            .encode(
+                moved.as_raw(),
+                width,
+                height,
+                image::ExtendedColorType::Rgb8,
+            )
             .map_err(|e| CaptureError::bad_frame(out, format!("JPEG encoding failed: {e}")))?;
         frontal_writer.write(&Frame {
             index,
@@ -188,13 +202,15 @@ mod tests {
 
     #[test]
     fn pure_shift_moves_content_by_the_shift() {
-        let image = image::RgbImage::from_fn(32, 32, |x, y| image::Rgb([(x * 7) as u8, (y * 5) as u8, 0]));
+        let image =
+            image::RgbImage::from_fn(32, 32, |x, y| image::Rgb([(x * 7) as u8, (y * 5) as u8, 0]));
         let moved = move_image(&image, 2.0, 1.0, 0.0);
         // Content at (10, 10) appears at (12, 11).
         assert_eq!(moved.get_pixel(12, 11), image.get_pixel(10, 10));
         // Half-pixel shift interpolates linearly between neighbours.
         let half = move_image(&image, 0.5, 0.0, 0.0);
-        let expected = (f64::from(image.get_pixel(9, 5)[0]) + f64::from(image.get_pixel(10, 5)[0])) / 2.0;
+        let expected =
+            (f64::from(image.get_pixel(9, 5)[0]) + f64::from(image.get_pixel(10, 5)[0])) / 2.0;
         assert!((f64::from(half.get_pixel(10, 5)[0]) - expected).abs() <= 0.5);
     }
 

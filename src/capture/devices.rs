@@ -15,7 +15,9 @@ use super::frame::{StreamInfo, StreamRole};
 use super::recording::{create_recording, Recording, StreamWriter};
 use super::replay::{Pace, ReplayClock, ReplaySource};
 use super::source::{capture_clock_ns, LiveStream, StreamCounters, WhenFull};
-use super::synthetic::{head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource};
+use super::synthetic::{
+    head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource,
+};
 use super::webcam::{WebcamRequest, WebcamSource};
 
 /// Where a role's frames come from.
@@ -90,7 +92,9 @@ pub fn start_stream(
                 camera,
             };
             LiveStream::start(
-                move || SyntheticSource::new(scene, capture_clock_ns(), frames, Pace::Original, seed),
+                move || {
+                    SyntheticSource::new(scene, capture_clock_ns(), frames, Pace::Original, seed)
+                },
                 queue,
                 WhenFull::DropNewest,
             )
@@ -111,7 +115,11 @@ pub fn start_stream(
                 height: mode.height,
                 fps: mode.fps,
             };
-            LiveStream::start(move || WebcamSource::open(&request), queue, WhenFull::DropNewest)
+            LiveStream::start(
+                move || WebcamSource::open(&request),
+                queue,
+                WhenFull::DropNewest,
+            )
         }
         DeviceSpec::OpenNi(uri) => start_openni(role, uri, queue),
     }
@@ -135,7 +143,11 @@ fn start_openni(role: StreamRole, uri: String, queue: usize) -> Result<LiveStrea
 #[cfg(not(feature = "openni2"))]
 fn start_openni(_role: StreamRole, uri: String, _queue: usize) -> Result<LiveStream, CaptureError> {
     Err(CaptureError::DeviceNotFound {
-        device: if uri.is_empty() { "openni2".into() } else { format!("openni2:{uri}") },
+        device: if uri.is_empty() {
+            "openni2".into()
+        } else {
+            format!("openni2:{uri}")
+        },
         available: "this build has no OpenNI2 support; rebuild with --features openni2".into(),
     })
 }
@@ -227,7 +239,10 @@ pub fn demo_recording_dir(override_dir: Option<&Path>) -> PathBuf {
     }
     match std::env::var_os(DEMO_DIR_ENV) {
         Some(dir) if !dir.is_empty() => PathBuf::from(dir),
-        _ => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/ui-assets/demo/recording")),
+        _ => PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/ui-assets/demo/recording"
+        )),
     }
 }
 
@@ -235,4 +250,3 @@ pub fn demo_recording_dir(override_dir: Option<&Path>) -> PathBuf {
 pub fn open_demo(override_dir: Option<&Path>) -> Result<Vec<ReplaySource>, CaptureError> {
     ReplaySource::open_all(&demo_recording_dir(override_dir), Pace::Original, true)
 }
-

@@ -123,7 +123,9 @@ impl Intrinsics {
     }
 
     pub(crate) fn check(&self, what: &'static str) -> Result<(), CaptureError> {
-        let all_finite = [self.fx, self.fy, self.cx, self.cy].iter().all(|v| v.is_finite());
+        let all_finite = [self.fx, self.fy, self.cx, self.cy]
+            .iter()
+            .all(|v| v.is_finite());
         if !all_finite || self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(CaptureError::InvalidParameter {
                 name: what,
@@ -286,7 +288,13 @@ pub fn encode_depth_png(
     for v in values {
         bytes.extend_from_slice(&v.to_ne_bytes());
     }
-    encode_png(&bytes, width, height, image::ExtendedColorType::L16, settings)
+    encode_png(
+        &bytes,
+        width,
+        height,
+        image::ExtendedColorType::L16,
+        settings,
+    )
 }
 
 /// Encodes packed RGB bytes as an 8-bit RGB PNG.
@@ -359,7 +367,10 @@ pub fn decode_jpeg(
 /// marker and end with EOI, which catches truncated files without decoding them.
 pub fn check_jpeg_markers(bytes: &[u8], path: &Path) -> Result<(), CaptureError> {
     if bytes.len() < 4 || bytes[..2] != [0xFF, 0xD8] {
-        return Err(CaptureError::bad_frame(path, "not a JPEG file (no SOI marker)"));
+        return Err(CaptureError::bad_frame(
+            path,
+            "not a JPEG file (no SOI marker)",
+        ));
     }
     if bytes[bytes.len() - 2..] != [0xFF, 0xD9] {
         return Err(CaptureError::bad_frame(
@@ -391,7 +402,9 @@ pub fn decode_png(
         .map_err(|e| bad(format!("PNG does not decode: {e}")))?;
     let (w, h) = decoder.dimensions();
     if (w, h) != (width, height) {
-        return Err(bad(format!("PNG is {w}x{h}, stream declares {width}x{height}")));
+        return Err(bad(format!(
+            "PNG is {w}x{h}, stream declares {width}x{height}"
+        )));
     }
     decoder
         .set_limits(frame_limits(width, height))

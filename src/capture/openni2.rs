@@ -114,7 +114,9 @@ fn last_error() -> String {
         return "unknown OpenNI error".into();
     }
     // SAFETY: non-null and NUL-terminated, per the OpenNI API.
-    unsafe { CStr::from_ptr(text) }.to_string_lossy().into_owned()
+    unsafe { CStr::from_ptr(text) }
+        .to_string_lossy()
+        .into_owned()
 }
 
 fn initialize() -> Result<(), CaptureError> {
@@ -202,13 +204,21 @@ impl OpenNiDepthSource {
             sensors.iter().find(|s| s.uri == uri)
         }
         .ok_or_else(|| CaptureError::DeviceNotFound {
-            device: if uri.is_empty() { "openni2".into() } else { uri.to_string() },
+            device: if uri.is_empty() {
+                "openni2".into()
+            } else {
+                uri.to_string()
+            },
             available: if sensors.is_empty() {
                 "no OpenNI depth sensors found".into()
             } else {
                 format!(
                     "OpenNI devices: {}",
-                    sensors.iter().map(|s| s.uri.as_str()).collect::<Vec<_>>().join(", ")
+                    sensors
+                        .iter()
+                        .map(|s| s.uri.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )
             },
         })?
@@ -367,7 +377,9 @@ unsafe fn copy_depth(frame: &ffi::OniFrame, info: &StreamInfo) -> Result<Vec<u16
     let stride = usize::try_from(frame.stride).map_err(|_| "negative stride".to_string())?;
     let size = usize::try_from(frame.data_size).map_err(|_| "negative size".to_string())?;
     if stride < width * 2 || size < stride * height || frame.data.is_null() {
-        return Err(format!("frame buffer of {size} bytes, stride {stride}, is too small"));
+        return Err(format!(
+            "frame buffer of {size} bytes, stride {stride}, is too small"
+        ));
     }
     // SAFETY: checked above that `size` bytes cover `height` rows of `stride` bytes.
     let bytes = unsafe { std::slice::from_raw_parts(frame.data.cast::<u8>(), size) };
@@ -392,4 +404,3 @@ impl Drop for OpenNiDepthSource {
         }
     }
 }
-

@@ -150,7 +150,9 @@ impl ManifestStream {
             }
             (StreamKind::Colour, None) => {}
             (StreamKind::Colour, Some(_)) => {
-                return Err(format!("stream '{role}': colour streams have no depth_scale_mm"))
+                return Err(format!(
+                    "stream '{role}': colour streams have no depth_scale_mm"
+                ))
             }
         }
         Ok(())
@@ -327,7 +329,8 @@ impl StreamWriter {
     fn create(dir: PathBuf, info: StreamInfo) -> Result<StreamWriter, CaptureError> {
         fs::create_dir_all(&dir).map_err(|e| CaptureError::io(&dir, e))?;
         let timestamps_path = dir.join(TIMESTAMPS_FILE);
-        let file = File::create(&timestamps_path).map_err(|e| CaptureError::io(&timestamps_path, e))?;
+        let file =
+            File::create(&timestamps_path).map_err(|e| CaptureError::io(&timestamps_path, e))?;
         let mut timestamps = BufWriter::new(file);
         writeln!(timestamps, "{TIMESTAMPS_HEADER}")
             .map_err(|e| CaptureError::io(&timestamps_path, e))?;
@@ -474,7 +477,12 @@ impl Recording {
 
     /// Earliest and latest capture time over all streams.
     pub fn time_span_ns(&self) -> (i64, i64) {
-        let first = self.streams.iter().map(|s| s.frames[0].1).min().unwrap_or(0);
+        let first = self
+            .streams
+            .iter()
+            .map(|s| s.frames[0].1)
+            .min()
+            .unwrap_or(0);
         let last = self
             .streams
             .iter()
@@ -534,18 +542,22 @@ impl RecordedStream {
                 check_jpeg_markers(&bytes, &path)?;
                 FrameData::Jpeg(bytes.into())
             }
-            (FrameEncoding::Png, format) => match (decode_png(&bytes, width, height, &path, false)?, format) {
-                (DecodedPng::Rgb8(rgb), PixelFormat::Rgb8) => FrameData::Rgb8(rgb.into()),
-                (DecodedPng::Gray16(depth), PixelFormat::Depth16) => {
-                    FrameData::Depth16(depth.into())
+            (FrameEncoding::Png, format) => {
+                match (decode_png(&bytes, width, height, &path, false)?, format) {
+                    (DecodedPng::Rgb8(rgb), PixelFormat::Rgb8) => FrameData::Rgb8(rgb.into()),
+                    (DecodedPng::Gray16(depth), PixelFormat::Depth16) => {
+                        FrameData::Depth16(depth.into())
+                    }
+                    (_, format) => {
+                        return Err(CaptureError::bad_frame(
+                            &path,
+                            format!(
+                                "PNG colour type does not match the stream's {format:?} frames"
+                            ),
+                        ))
+                    }
                 }
-                (_, format) => {
-                    return Err(CaptureError::bad_frame(
-                        &path,
-                        format!("PNG colour type does not match the stream's {format:?} frames"),
-                    ))
-                }
-            },
+            }
         };
         Ok(Frame {
             index,
@@ -561,7 +573,10 @@ impl RecordedStream {
 /// indices and non-decreasing times.
 fn read_timestamps(path: &Path) -> Result<Vec<(u64, i64)>, CaptureError> {
     let file = File::open(path).map_err(|e| CaptureError::io(path, e))?;
-    let len = file.metadata().map_err(|e| CaptureError::io(path, e))?.len();
+    let len = file
+        .metadata()
+        .map_err(|e| CaptureError::io(path, e))?
+        .len();
     if len > MAX_TIMESTAMPS_BYTES {
         return Err(CaptureError::TimestampsInvalid {
             path: path.to_path_buf(),
@@ -600,7 +615,10 @@ fn read_timestamps(path: &Path) -> Result<Vec<(u64, i64)>, CaptureError> {
             .map_err(|_| invalid(line_no, format!("time '{time}' is not an integer")))?;
         if let Some(&(last_index, last_time)) = frames.last() {
             if index <= last_index {
-                return Err(invalid(line_no, format!("frame index {index} does not increase")));
+                return Err(invalid(
+                    line_no,
+                    format!("frame index {index} does not increase"),
+                ));
             }
             if time < last_time {
                 return Err(invalid(line_no, format!("time {time} goes back")));
@@ -684,7 +702,12 @@ mod tests {
             height: 2,
             pixel_format: PixelFormat::Depth16,
             nominal_fps: 30.0,
-            intrinsics: Intrinsics { fx: 3.0, fy: 3.0, cx: 1.0, cy: 0.5 },
+            intrinsics: Intrinsics {
+                fx: 3.0,
+                fy: 3.0,
+                cx: 1.0,
+                cy: 0.5,
+            },
             depth_scale_mm: Some(1.0),
             device: "unit test".into(),
         }
@@ -708,7 +731,15 @@ mod tests {
         let mut writer = writers.pop().unwrap();
         let ms = 1_000_000;
         // 33 ms spacing; frames 3 and 4 dropped (a 100 ms interval), then 200 ms of silence.
-        for (index, t) in [(0, 0), (1, 33), (2, 66), (5, 166), (6, 200), (7, 400), (8, 433)] {
+        for (index, t) in [
+            (0, 0),
+            (1, 33),
+            (2, 66),
+            (5, 166),
+            (6, 200),
+            (7, 400),
+            (8, 433),
+        ] {
             writer.write(&depth_frame(index, t * ms)).unwrap();
         }
         assert_eq!(writer.finish().unwrap(), 7);
@@ -721,13 +752,17 @@ mod tests {
         assert_eq!(gaps, vec![2, 6]);
         assert!((summary.gaps[1].1 - 0.2).abs() < 1e-9);
         // The extreme depth value survives the PNG round trip.
-        assert_eq!(recording.streams()[0].read_frame(6).unwrap(), depth_frame(8, 433 * ms));
+        assert_eq!(
+            recording.streams()[0].read_frame(6).unwrap(),
+            depth_frame(8, 433 * ms)
+        );
     }
 
     #[test]
     fn writer_rejects_frames_that_do_not_fit_the_stream() {
         let dir = tempfile::tempdir().unwrap();
-        let mut writers = create_recording(&dir.path().join("take"), &[depth_info()], "unit test").unwrap();
+        let mut writers =
+            create_recording(&dir.path().join("take"), &[depth_info()], "unit test").unwrap();
         let writer = &mut writers[0];
         writer.write(&depth_frame(4, 100)).unwrap();
         // Index not increasing, time going back, wrong size.
@@ -738,7 +773,8 @@ mod tests {
         let error = writer.write(&wrong).unwrap_err();
         assert!(error.to_string().contains("depth"), "{error}");
         // A non-empty folder is never reused.
-        let error = create_recording(&dir.path().join("take"), &[depth_info()], "again").unwrap_err();
+        let error =
+            create_recording(&dir.path().join("take"), &[depth_info()], "again").unwrap_err();
         assert!(error.to_string().contains("not empty"), "{error}");
     }
 }

@@ -301,7 +301,12 @@ mod tests {
                     height: 1,
                     pixel_format: PixelFormat::Depth16,
                     nominal_fps: 30.0,
-                    intrinsics: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.5, cy: 0.0 },
+                    intrinsics: Intrinsics {
+                        fx: 1.0,
+                        fy: 1.0,
+                        cx: 0.5,
+                        cy: 0.0,
+                    },
                     depth_scale_mm: Some(1.0),
                     device: "counting test source".into(),
                 },
@@ -341,11 +346,20 @@ mod tests {
 
     #[test]
     fn waiting_stream_delivers_every_frame_in_order() {
-        let stream = LiveStream::start(|| Ok(Counting::new(500, false)), 3, WhenFull::Wait).unwrap();
-        let indices: Vec<u64> = std::iter::from_fn(|| stream.recv()).map(|f| f.index).collect();
+        let stream =
+            LiveStream::start(|| Ok(Counting::new(500, false)), 3, WhenFull::Wait).unwrap();
+        let indices: Vec<u64> = std::iter::from_fn(|| stream.recv())
+            .map(|f| f.index)
+            .collect();
         assert_eq!(indices, (0..500).collect::<Vec<_>>());
         let counters = stream.finish().unwrap();
-        assert_eq!(counters, StreamCounters { produced: 500, dropped: 0 });
+        assert_eq!(
+            counters,
+            StreamCounters {
+                produced: 500,
+                dropped: 0
+            }
+        );
     }
 
     #[test]
@@ -392,7 +406,10 @@ mod tests {
         let a = capture_clock_ns();
         let b = capture_clock_ns();
         assert!(b >= a);
-        let wall = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos() as i64;
+        let wall = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as i64;
         assert!((wall - b).abs() < 5_000_000_000);
     }
 }

@@ -9,7 +9,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use super::error::CaptureError;
-use super::frame::{Frame, FrameData, StreamRole};
+use super::frame::{Frame, StreamRole};
 
 /// One synchronised moment: a position in every stream's timestamp list.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -185,7 +185,10 @@ impl FrameSynchroniser {
             .buffers
             .get_mut(&role)
             .ok_or_else(|| mismatch("not one of the synchronised streams"))?;
-        if buffer.back().is_some_and(|last| last.timestamp_ns > frame.timestamp_ns) {
+        if buffer
+            .back()
+            .is_some_and(|last| last.timestamp_ns > frame.timestamp_ns)
+        {
             return Err(mismatch("frame is older than the previous one"));
         }
         buffer.push_back(frame);
@@ -218,9 +221,10 @@ impl FrameSynchroniser {
                     .min_by_key(|&i| (buffer[i].timestamp_ns - reference_ns).abs());
                 partners.push(nearest);
             }
-            let Some(reference) = self.buffers.get_mut(&reference_role).and_then(VecDeque::pop_front) else {
-                return None;
-            };
+            let reference = self
+                .buffers
+                .get_mut(&reference_role)
+                .and_then(VecDeque::pop_front)?;
             let complete = partners.iter().all(Option::is_some);
             let mut group = BTreeMap::new();
             for (role, partner) in self.roles[1..].iter().zip(partners) {
@@ -256,6 +260,7 @@ impl FrameSynchroniser {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::capture::frame::FrameData;
 
     const MS: i64 = 1_000_000;
 
@@ -336,9 +341,12 @@ mod tests {
         ];
         let offline = group_by_timestamp(&streams, 16 * MS).unwrap();
 
-        let mut online =
-            FrameSynchroniser::new(&[StreamRole::Depth, StreamRole::Frontal, StreamRole::Profile], 16 * MS, 8)
-                .unwrap();
+        let mut online = FrameSynchroniser::new(
+            &[StreamRole::Depth, StreamRole::Frontal, StreamRole::Profile],
+            16 * MS,
+            8,
+        )
+        .unwrap();
         // Frames arrive interleaved in time order, as from three live streams.
         let mut arrivals: Vec<(i64, StreamRole)> = streams
             .iter()
@@ -367,7 +375,8 @@ mod tests {
 
     #[test]
     fn online_synchroniser_memory_is_bounded_when_a_stream_stalls() {
-        let mut online = FrameSynchroniser::new(&[StreamRole::Depth, StreamRole::Frontal], 10 * MS, 4).unwrap();
+        let mut online =
+            FrameSynchroniser::new(&[StreamRole::Depth, StreamRole::Frontal], 10 * MS, 4).unwrap();
         for k in 0..100 {
             online.push(StreamRole::Depth, frame(k * 33 * MS)).unwrap();
             assert!(online.next_group().is_none());

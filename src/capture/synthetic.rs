@@ -257,8 +257,7 @@ impl KinectNoise {
         let angle = incidence_rad.clamp(0.0, std::f64::consts::FRAC_PI_2 - 1e-3);
         0.0012
             + 0.0019 * (z_m - 0.4).powi(2)
-            + 0.0001 / z_m.sqrt() * angle * angle
-                / (std::f64::consts::FRAC_PI_2 - angle).powi(2)
+            + 0.0001 / z_m.sqrt() * angle * angle / (std::f64::consts::FRAC_PI_2 - angle).powi(2)
     }
 }
 
@@ -287,11 +286,8 @@ pub fn render_depth(
     let mut depth_m = vec![f64::NAN; pixels];
     let mut cos_incidence = vec![0.0; pixels];
     let world_to_camera = camera_to_world.inverse();
-    let camera_vertices: Vec<Point3<f64>> = mesh
-        .vertices
-        .iter()
-        .map(|v| world_to_camera * v)
-        .collect();
+    let camera_vertices: Vec<Point3<f64>> =
+        mesh.vertices.iter().map(|v| world_to_camera * v).collect();
     const NEAR_M: f64 = 1e-3;
     for triangle in &mesh.triangles {
         let [p0, p1, p2] = triangle.map(|i| camera_vertices[i as usize]);
@@ -303,10 +299,28 @@ pub fn render_depth(
         if area.abs() < 1e-12 {
             continue;
         }
-        let u_min = q.iter().map(|p| p.0).fold(f64::INFINITY, f64::min).ceil().max(0.0);
-        let u_max = q.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max).floor();
-        let v_min = q.iter().map(|p| p.1).fold(f64::INFINITY, f64::min).ceil().max(0.0);
-        let v_max = q.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max).floor();
+        let u_min = q
+            .iter()
+            .map(|p| p.0)
+            .fold(f64::INFINITY, f64::min)
+            .ceil()
+            .max(0.0);
+        let u_max = q
+            .iter()
+            .map(|p| p.0)
+            .fold(f64::NEG_INFINITY, f64::max)
+            .floor();
+        let v_min = q
+            .iter()
+            .map(|p| p.1)
+            .fold(f64::INFINITY, f64::min)
+            .ceil()
+            .max(0.0);
+        let v_max = q
+            .iter()
+            .map(|p| p.1)
+            .fold(f64::NEG_INFINITY, f64::max)
+            .floor();
         let u_max = u_max.min(f64::from(width) - 1.0);
         let v_max = v_max.min(f64::from(height) - 1.0);
         if u_min > u_max || v_min > v_max {
@@ -485,9 +499,11 @@ impl SyntheticCamera {
                     cy: 239.5,
                 },
             ),
-            StreamRole::Frontal | StreamRole::Profile => {
-                (1280, 720, Intrinsics::from_horizontal_fov(1280, 720, 70f64.to_radians()))
-            }
+            StreamRole::Frontal | StreamRole::Profile => (
+                1280,
+                720,
+                Intrinsics::from_horizontal_fov(1280, 720, 70f64.to_radians()),
+            ),
         };
         SyntheticCamera {
             role,
@@ -496,7 +512,11 @@ impl SyntheticCamera {
             fps: 30.0,
             intrinsics,
             rig: booth_rig_pose(role),
-            noise: if role == StreamRole::Depth { noise } else { None },
+            noise: if role == StreamRole::Depth {
+                noise
+            } else {
+                None
+            },
         }
     }
 }
@@ -564,7 +584,11 @@ impl SyntheticSource {
             depth_scale_mm: depth.then_some(1.0),
             device: format!(
                 "synthetic {} (procedural head, {})",
-                if depth { "depth sensor" } else { "colour camera" },
+                if depth {
+                    "depth sensor"
+                } else {
+                    "colour camera"
+                },
                 if camera.noise.is_some() {
                     "Kinect noise model"
                 } else {
@@ -601,13 +625,22 @@ impl SyntheticSource {
             .iter()
             .zip(&render.cos_incidence)
             .flat_map(|(z, c)| {
-                let level = if z.is_nan() { 60 } else { (40.0 + 200.0 * c) as u8 };
+                let level = if z.is_nan() {
+                    60
+                } else {
+                    (40.0 + 200.0 * c) as u8
+                };
                 [level, level, level]
             })
             .collect();
         let mut jpeg = Vec::new();
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
-            .encode(&rgb, render.width, render.height, image::ExtendedColorType::Rgb8)
+            .encode(
+                &rgb,
+                render.width,
+                render.height,
+                image::ExtendedColorType::Rgb8,
+            )
             .map_err(|e| CaptureError::Device {
                 device: self.info.device.clone(),
                 reason: format!("JPEG encoding failed: {e}"),
@@ -655,7 +688,9 @@ impl FrameSource for SyntheticSource {
             &self.scene.camera_pose_at(t_s),
         );
         let data = if camera.role == StreamRole::Depth {
-            FrameData::Depth16(sensor_depth_mm(&render, camera.noise.as_ref(), &mut self.rng).into())
+            FrameData::Depth16(
+                sensor_depth_mm(&render, camera.noise.as_ref(), &mut self.rng).into(),
+            )
         } else {
             FrameData::Jpeg(self.render_colour_jpeg(&render)?.into())
         };
@@ -717,10 +752,17 @@ mod tests {
                 .map(|&v| mesh.vertices[v as usize].coords)
                 .sum::<Vector3<f64>>()
                 / 3.0;
-            assert!(mesh.triangle_normal(i).dot(&centroid) > 0.0, "triangle {i} faces inwards");
+            assert!(
+                mesh.triangle_normal(i).dot(&centroid) > 0.0,
+                "triangle {i} faces inwards"
+            );
         }
         // The nose tip is the most forward point (−z), 95 mm + 22 mm from the centre.
-        let front = mesh.vertices.iter().map(|v| v.z).fold(f64::INFINITY, f64::min);
+        let front = mesh
+            .vertices
+            .iter()
+            .map(|v| v.z)
+            .fold(f64::INFINITY, f64::min);
         assert!((front + 0.117).abs() < 0.003, "front at {front}");
     }
 
@@ -729,7 +771,13 @@ mod tests {
         let mesh = head_mesh(&HeadShape::default()).unwrap();
         let camera = depth_camera(None);
         let pose = orbit_pose(25f64.to_radians(), 0.7);
-        let render = render_depth(&mesh, &camera.intrinsics, camera.width, camera.height, &pose);
+        let render = render_depth(
+            &mesh,
+            &camera.intrinsics,
+            camera.width,
+            camera.height,
+            &pose,
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let depth = sensor_depth_mm(&render, None, &mut rng);
         let samples = raycast_grid(&mesh, &camera, &pose, 6);
@@ -766,7 +814,13 @@ mod tests {
         let noise = KinectNoise::default();
         let camera = depth_camera(Some(noise.clone()));
         let pose = orbit_pose(-10f64.to_radians(), 0.7);
-        let render = render_depth(&mesh, &camera.intrinsics, camera.width, camera.height, &pose);
+        let render = render_depth(
+            &mesh,
+            &camera.intrinsics,
+            camera.width,
+            camera.height,
+            &pose,
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(42);
         let depth = sensor_depth_mm(&render, Some(&noise), &mut rng);
 
@@ -775,7 +829,9 @@ mod tests {
         let mut checked = 0;
         for (u, v, hit) in samples {
             let slot = (v * camera.width + u) as usize;
-            let (Some(z), mm) = (hit, depth[slot]) else { continue };
+            let (Some(z), mm) = (hit, depth[slot]) else {
+                continue;
+            };
             if mm == 0 {
                 continue;
             }
@@ -796,7 +852,8 @@ mod tests {
             .filter(|&i| depth[i] > 0)
             .map(|i| {
                 let z = render.depth_m[i];
-                (f64::from(depth[i]) / 1000.0 - z) / KinectNoise::sigma_m(z, render.cos_incidence[i].acos())
+                (f64::from(depth[i]) / 1000.0 - z)
+                    / KinectNoise::sigma_m(z, render.cos_incidence[i].acos())
             })
             .collect();
         let n = normalised.len() as f64;
@@ -813,7 +870,13 @@ mod tests {
         let noise = KinectNoise::default();
         let camera = depth_camera(Some(noise.clone()));
         let pose = booth_rig_pose(StreamRole::Depth);
-        let render = render_depth(&mesh, &camera.intrinsics, camera.width, camera.height, &pose);
+        let render = render_depth(
+            &mesh,
+            &camera.intrinsics,
+            camera.width,
+            camera.height,
+            &pose,
+        );
         let depth = sensor_depth_mm(&render, Some(&noise), &mut ChaCha8Rng::seed_from_u64(3));
         let width = camera.width as usize;
         let mut silhouette = 0;
@@ -838,7 +901,10 @@ mod tests {
                 }
             }
         }
-        assert!(silhouette > 100 && grazing > 100, "{silhouette} silhouette, {grazing} grazing");
+        assert!(
+            silhouette > 100 && grazing > 100,
+            "{silhouette} silhouette, {grazing} grazing"
+        );
     }
 
     #[test]
@@ -881,18 +947,31 @@ mod tests {
     #[test]
     fn synthetic_source_is_reproducible_and_stamped_at_its_rate() {
         let scene = SyntheticScene {
-            mesh: Arc::new(head_mesh(&HeadShape { rings: 16, segments: 24, ..HeadShape::default() }).unwrap()),
+            mesh: Arc::new(
+                head_mesh(&HeadShape {
+                    rings: 16,
+                    segments: 24,
+                    ..HeadShape::default()
+                })
+                .unwrap(),
+            ),
             motion: HeadMotion::STILL,
             camera: SyntheticCamera {
                 width: 80,
                 height: 60,
-                intrinsics: Intrinsics { fx: 66.0, fy: 66.0, cx: 39.5, cy: 29.5 },
+                intrinsics: Intrinsics {
+                    fx: 66.0,
+                    fy: 66.0,
+                    cx: 39.5,
+                    cy: 29.5,
+                },
                 ..depth_camera(Some(KinectNoise::default()))
             },
         };
         let frames = |seed| {
             let mut source =
-                SyntheticSource::new(scene.clone(), 1_000, Some(3), Pace::AsFastAsPossible, seed).unwrap();
+                SyntheticSource::new(scene.clone(), 1_000, Some(3), Pace::AsFastAsPossible, seed)
+                    .unwrap();
             std::iter::from_fn(|| source.next_frame().unwrap()).collect::<Vec<_>>()
         };
         let a = frames(5);

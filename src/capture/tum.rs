@@ -11,7 +11,9 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use super::error::CaptureError;
-use super::frame::{decode_png, DecodedPng, Frame, FrameData, Intrinsics, PixelFormat, StreamInfo, StreamRole};
+use super::frame::{
+    decode_png, DecodedPng, Frame, FrameData, Intrinsics, PixelFormat, StreamInfo, StreamRole,
+};
 use super::recording::create_recording;
 
 /// TUM depth units per metre.
@@ -71,20 +73,31 @@ pub fn import_tum(
             device,
         },
     ];
-    let mut writers = create_recording(out, &streams, &format!("TUM RGB-D import of {}", src.display()))?;
-    let mut depth_writer = writers.pop().ok_or_else(|| CaptureError::InvalidParameter {
-        name: "streams",
-        reason: "recording has no depth writer".into(),
-    })?;
-    let mut rgb_writer = writers.pop().ok_or_else(|| CaptureError::InvalidParameter {
-        name: "streams",
-        reason: "recording has no colour writer".into(),
-    })?;
+    let mut writers = create_recording(
+        out,
+        &streams,
+        &format!("TUM RGB-D import of {}", src.display()),
+    )?;
+    let mut depth_writer = writers
+        .pop()
+        .ok_or_else(|| CaptureError::InvalidParameter {
+            name: "streams",
+            reason: "recording has no depth writer".into(),
+        })?;
+    let mut rgb_writer = writers
+        .pop()
+        .ok_or_else(|| CaptureError::InvalidParameter {
+            name: "streams",
+            reason: "recording has no colour writer".into(),
+        })?;
 
     for (index, entry) in rgb_list.iter().enumerate() {
         let (data, size, path) = load_png(src, entry)?;
         let DecodedPng::Rgb8(rgb) = data else {
-            return Err(CaptureError::bad_frame(path, "expected an 8-bit colour PNG"));
+            return Err(CaptureError::bad_frame(
+                path,
+                "expected an 8-bit colour PNG",
+            ));
         };
         check_size(&path, size, rgb_size)?;
         rgb_writer.write(&Frame {
@@ -160,9 +173,15 @@ fn read_index(path: &Path) -> Result<Vec<IndexEntry>, CaptureError> {
         let timestamp_ns = parse_seconds_ns(time)
             .ok_or_else(|| invalid(line_no, format!("'{time}' is not a time in seconds")))?;
         if file.starts_with('/') || file.split('/').any(|part| part == "..") {
-            return Err(invalid(line_no, format!("'{file}' leaves the sequence folder")));
+            return Err(invalid(
+                line_no,
+                format!("'{file}' leaves the sequence folder"),
+            ));
         }
-        if entries.last().is_some_and(|last| last.timestamp_ns > timestamp_ns) {
+        if entries
+            .last()
+            .is_some_and(|last| last.timestamp_ns > timestamp_ns)
+        {
             return Err(invalid(line_no, "timestamps go back".into()));
         }
         entries.push(IndexEntry {
@@ -199,18 +218,30 @@ fn parse_seconds_ns(text: &str) -> Option<i64> {
 /// Largest frame file an import reads.
 const MAX_IMPORT_FILE_BYTES: u64 = 64 << 20;
 
-fn load_png(src: &Path, entry: &IndexEntry) -> Result<(DecodedPng, (u32, u32), PathBuf), CaptureError> {
+fn load_png(
+    src: &Path,
+    entry: &IndexEntry,
+) -> Result<(DecodedPng, (u32, u32), PathBuf), CaptureError> {
     let path = src.join(&entry.file);
-    let len = fs::metadata(&path).map_err(|e| CaptureError::io(&path, e))?.len();
+    let len = fs::metadata(&path)
+        .map_err(|e| CaptureError::io(&path, e))?
+        .len();
     if len > MAX_IMPORT_FILE_BYTES {
-        return Err(CaptureError::bad_frame(&path, format!("file is {len} bytes, too large for a frame")));
+        return Err(CaptureError::bad_frame(
+            &path,
+            format!("file is {len} bytes, too large for a frame"),
+        ));
     }
     let bytes = fs::read(&path).map_err(|e| CaptureError::io(&path, e))?;
-    let (width, height) = image::ImageReader::with_format(std::io::Cursor::new(&bytes), image::ImageFormat::Png)
-        .into_dimensions()
-        .map_err(|e| CaptureError::bad_frame(&path, format!("PNG does not decode: {e}")))?;
+    let (width, height) =
+        image::ImageReader::with_format(std::io::Cursor::new(&bytes), image::ImageFormat::Png)
+            .into_dimensions()
+            .map_err(|e| CaptureError::bad_frame(&path, format!("PNG does not decode: {e}")))?;
     if width > 8192 || height > 8192 {
-        return Err(CaptureError::bad_frame(&path, format!("{width}x{height} is too large for a frame")));
+        return Err(CaptureError::bad_frame(
+            &path,
+            format!("{width}x{height} is too large for a frame"),
+        ));
     }
     let decoded = decode_png(&bytes, width, height, &path, true)?;
     Ok((decoded, (width, height), path))
@@ -222,7 +253,10 @@ mod tests {
 
     #[test]
     fn seconds_parse_exactly_to_nanoseconds() {
-        assert_eq!(parse_seconds_ns("1305031102.175304"), Some(1_305_031_102_175_304_000));
+        assert_eq!(
+            parse_seconds_ns("1305031102.175304"),
+            Some(1_305_031_102_175_304_000)
+        );
         assert_eq!(parse_seconds_ns("12"), Some(12_000_000_000));
         assert_eq!(parse_seconds_ns("0.000000001"), Some(1));
         assert_eq!(parse_seconds_ns("1.0000000001"), None);

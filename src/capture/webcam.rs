@@ -84,8 +84,8 @@ impl WebcamSource {
             Ok(cameras) => (cameras, String::new()),
             Err(e) => (Vec::new(), format!(": {e}")),
         };
-        let found = find_camera(&cameras, &request.device).ok_or_else(|| {
-            CaptureError::DeviceNotFound {
+        let found =
+            find_camera(&cameras, &request.device).ok_or_else(|| CaptureError::DeviceNotFound {
                 device: request.device.clone(),
                 available: if cameras.is_empty() {
                     format!("no cameras found{query_problem}")
@@ -99,8 +99,7 @@ impl WebcamSource {
                             .join("; ")
                     )
                 },
-            }
-        })?;
+            })?;
         let device_error = |reason: String| CaptureError::Device {
             device: format!("{} ({})", request.device, found.human_name()),
             reason,

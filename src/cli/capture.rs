@@ -145,8 +145,14 @@ fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
     let mut streams = Vec::new();
     for (role, device) in chosen {
         if let Some(device) = device {
-            let stream = start_stream(role, &DeviceSpec::parse(device), mode, Some(args.seconds), args.seed)
-                .with_context(|| format!("cannot open the {role} device '{device}'"))?;
+            let stream = start_stream(
+                role,
+                &DeviceSpec::parse(device),
+                mode,
+                Some(args.seconds),
+                args.seed,
+            )
+            .with_context(|| format!("cannot open the {role} device '{device}'"))?;
             println!("{role}: {}", stream.info().device);
             streams.push(stream);
         }
@@ -296,7 +302,9 @@ fn run_devices() -> anyhow::Result<()> {
 #[cfg(feature = "openni2")]
 fn print_depth_sensors() {
     match crate::capture::openni2::list_depth_sensors() {
-        Ok(sensors) if sensors.is_empty() => println!("depth sensors: no OpenNI depth sensors found"),
+        Ok(sensors) if sensors.is_empty() => {
+            println!("depth sensors: no OpenNI depth sensors found")
+        }
         Ok(sensors) => {
             println!("depth sensors:");
             for s in sensors {

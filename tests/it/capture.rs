@@ -8,7 +8,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use airway_booth::capture::devices::{open_demo, record, start_stream, CameraMode, DeviceSpec};
-use airway_booth::capture::recording::{create_recording, Recording, MANIFEST_FILE, TIMESTAMPS_FILE};
+use airway_booth::capture::recording::{
+    create_recording, Recording, MANIFEST_FILE, TIMESTAMPS_FILE,
+};
 use airway_booth::capture::replay::{Pace, ReplayClock, ReplaySource};
 use airway_booth::capture::source::{FrameSource, LiveStream, WhenFull};
 use airway_booth::capture::sync::group_by_timestamp;
@@ -16,7 +18,9 @@ use airway_booth::capture::synthetic::{
     head_mesh, HeadMotion, HeadShape, KinectNoise, SyntheticCamera, SyntheticScene, SyntheticSource,
 };
 use airway_booth::capture::tum::import_tum;
-use airway_booth::capture::{CaptureError, Frame, FrameData, Intrinsics, PixelFormat, StreamInfo, StreamRole};
+use airway_booth::capture::{
+    CaptureError, Frame, FrameData, Intrinsics, PixelFormat, StreamInfo, StreamRole,
+};
 
 const BIN: &str = env!("CARGO_BIN_EXE_airway-booth");
 
@@ -24,8 +28,18 @@ const BIN: &str = env!("CARGO_BIN_EXE_airway-booth");
 fn small_source(role: StreamRole, frames: u64, fps: f64, start_ns: i64) -> SyntheticSource {
     let (width, height) = (96, 72);
     let scene = SyntheticScene {
-        mesh: Arc::new(head_mesh(&HeadShape { rings: 24, segments: 32, ..HeadShape::default() }).unwrap()),
-        motion: HeadMotion { yaw_amplitude_rad: 0.3, period_s: 1.0 },
+        mesh: Arc::new(
+            head_mesh(&HeadShape {
+                rings: 24,
+                segments: 32,
+                ..HeadShape::default()
+            })
+            .unwrap(),
+        ),
+        motion: HeadMotion {
+            yaw_amplitude_rad: 0.3,
+            period_s: 1.0,
+        },
         camera: SyntheticCamera {
             width,
             height,
@@ -59,7 +73,12 @@ fn rgb_frames(count: u64, start_ns: i64) -> (StreamInfo, Vec<Frame>) {
             timestamp_ns: start_ns + k as i64 * 66_666_667,
             width: 40,
             height: 30,
-            data: FrameData::Rgb8((0..40 * 30 * 3).map(|i| ((i as u64 * 7 + k) % 256) as u8).collect::<Vec<u8>>().into()),
+            data: FrameData::Rgb8(
+                (0..40 * 30 * 3)
+                    .map(|i| ((i as u64 * 7 + k) % 256) as u8)
+                    .collect::<Vec<u8>>()
+                    .into(),
+            ),
         })
         .collect();
     (info, frames)
@@ -95,11 +114,20 @@ fn record_then_replay_gives_identical_frames_and_timestamps() {
     let recording = Recording::open(&recording_dir).unwrap();
     assert_eq!(recording.streams().len(), 3);
     for (role, frames) in &written {
-        let mut replay =
-            ReplaySource::new(&recording, *role, Pace::AsFastAsPossible, false, ReplayClock::new()).unwrap();
+        let mut replay = ReplaySource::new(
+            &recording,
+            *role,
+            Pace::AsFastAsPossible,
+            false,
+            ReplayClock::new(),
+        )
+        .unwrap();
         let replayed = drain(&mut replay);
         // Frame PartialEq covers index, timestamp, size and every payload byte.
-        assert_eq!(&replayed, frames, "{role} stream differs after the round trip");
+        assert_eq!(
+            &replayed, frames,
+            "{role} stream differs after the round trip"
+        );
     }
     // JPEG frames are stored byte for byte as delivered.
     let first_jpeg = std::fs::read(recording_dir.join("frontal/000000.jpg")).unwrap();
@@ -116,7 +144,8 @@ fn realtime_replay_keeps_the_original_pace() {
     let streams: Vec<LiveStream> = [StreamRole::Frontal, StreamRole::Depth]
         .into_iter()
         .map(|role| {
-            let source = ReplaySource::new(&recording, role, Pace::Original, false, clock.clone()).unwrap();
+            let source =
+                ReplaySource::new(&recording, role, Pace::Original, false, clock.clone()).unwrap();
             LiveStream::start(move || Ok(source), 8, WhenFull::DropNewest).unwrap()
         })
         .collect();
@@ -150,11 +179,17 @@ fn realtime_replay_keeps_the_original_pace() {
         .unwrap();
     assert!(span_s > 1.4);
     let ratio = last_arrival_s / span_s;
-    assert!((0.9..=1.1).contains(&ratio), "replay took {ratio:.3} times the recorded span");
+    assert!(
+        (0.9..=1.1).contains(&ratio),
+        "replay took {ratio:.3} times the recorded span"
+    );
     // No frame comes early (beyond timer granularity) nor later than 10 % of the span.
     for (arrival_s, due_s) in arrivals {
         let lateness = arrival_s - due_s;
-        assert!(lateness > -0.005 && lateness < 0.1 * span_s, "frame due at {due_s} s came at {arrival_s} s");
+        assert!(
+            lateness > -0.005 && lateness < 0.1 * span_s,
+            "frame due at {due_s} s came at {arrival_s} s"
+        );
     }
 }
 
@@ -164,7 +199,12 @@ fn slow_consumer_makes_the_source_drop_and_count_frames() {
     let source = small_source(StreamRole::Depth, 300, 300.0, 0);
     let scene_frames = 300;
     let stream = LiveStream::start(
-        move || Ok(PacedSource { inner: source, started: None }),
+        move || {
+            Ok(PacedSource {
+                inner: source,
+                started: None,
+            })
+        },
         4,
         WhenFull::DropNewest,
     )
@@ -178,7 +218,11 @@ fn slow_consumer_makes_the_source_drop_and_count_frames() {
     let counters = stream.finish().unwrap();
     assert_eq!(counters.produced, scene_frames);
     assert_eq!(received.len() as u64 + counters.dropped, scene_frames);
-    assert!(counters.dropped > scene_frames / 2, "only {} dropped", counters.dropped);
+    assert!(
+        counters.dropped > scene_frames / 2,
+        "only {} dropped",
+        counters.dropped
+    );
     // What was delivered is in order: drops remove frames, never reorder them.
     assert!(received.windows(2).all(|w| w[0] < w[1]));
 }
@@ -207,8 +251,16 @@ impl FrameSource for PacedSource {
 }
 
 fn replay_validate(dir: &Path) -> (bool, String) {
-    let output = Command::new(BIN).arg("replay").arg(dir).arg("--validate").output().unwrap();
-    (output.status.success(), String::from_utf8_lossy(&output.stderr).into_owned())
+    let output = Command::new(BIN)
+        .arg("replay")
+        .arg(dir)
+        .arg("--validate")
+        .output()
+        .unwrap();
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
 }
 
 /// A fresh valid recording for one damage scenario.
@@ -242,8 +294,15 @@ fn damaged_recordings_are_reported_naming_the_file() {
     let bytes = std::fs::read(&jpeg).unwrap();
     std::fs::write(&jpeg, &bytes[..bytes.len() / 2]).unwrap();
     let recording = Recording::open(&dir).unwrap();
-    let error = recording.stream(StreamRole::Frontal).unwrap().read_frame(1).unwrap_err();
-    assert!(error.to_string().contains("frontal/000001.jpg") && error.to_string().contains("truncated"), "{error}");
+    let error = recording
+        .stream(StreamRole::Frontal)
+        .unwrap()
+        .read_frame(1)
+        .unwrap_err();
+    assert!(
+        error.to_string().contains("frontal/000001.jpg") && error.to_string().contains("truncated"),
+        "{error}"
+    );
     let (ok, stderr) = replay_validate(&dir);
     assert!(!ok && stderr.contains("frontal/000001.jpg"), "{stderr}");
 
@@ -265,7 +324,10 @@ fn damaged_recordings_are_reported_naming_the_file() {
     std::fs::remove_file(dir.join(MANIFEST_FILE)).unwrap();
     let error = Recording::open(&dir).unwrap_err();
     assert!(matches!(error, CaptureError::ManifestMissing { .. }));
-    assert!(error.to_string().contains("no_manifest/manifest.json"), "{error}");
+    assert!(
+        error.to_string().contains("no_manifest/manifest.json"),
+        "{error}"
+    );
     let (ok, stderr) = replay_validate(&dir);
     assert!(!ok && stderr.contains("manifest.json"), "{stderr}");
 
@@ -273,19 +335,36 @@ fn damaged_recordings_are_reported_naming_the_file() {
     let dir = fresh(root.path(), "future");
     let manifest = dir.join(MANIFEST_FILE);
     let text = std::fs::read_to_string(&manifest).unwrap();
-    std::fs::write(&manifest, text.replace("\"format_version\": 1", "\"format_version\": 7")).unwrap();
+    std::fs::write(
+        &manifest,
+        text.replace("\"format_version\": 1", "\"format_version\": 7"),
+    )
+    .unwrap();
     let error = Recording::open(&dir).unwrap_err();
-    assert!(matches!(error, CaptureError::UnsupportedFormatVersion { found: 7, .. }), "{error}");
+    assert!(
+        matches!(
+            error,
+            CaptureError::UnsupportedFormatVersion { found: 7, .. }
+        ),
+        "{error}"
+    );
     assert!(error.to_string().contains("future/manifest.json"));
     let (ok, stderr) = replay_validate(&dir);
     assert!(!ok && stderr.contains("version 7"), "{stderr}");
 
     // A stream with no frames.
     let dir = fresh(root.path(), "empty_stream");
-    std::fs::write(dir.join("profile").join(TIMESTAMPS_FILE), "frame_index,capture_time_ns\n").unwrap();
+    std::fs::write(
+        dir.join("profile").join(TIMESTAMPS_FILE),
+        "frame_index,capture_time_ns\n",
+    )
+    .unwrap();
     let error = Recording::open(&dir).unwrap_err();
     assert!(matches!(error, CaptureError::NoFrames { .. }));
-    assert!(error.to_string().contains("profile/timestamps.csv"), "{error}");
+    assert!(
+        error.to_string().contains("profile/timestamps.csv"),
+        "{error}"
+    );
     let (ok, stderr) = replay_validate(&dir);
     assert!(!ok && stderr.contains("profile/timestamps.csv"), "{stderr}");
 
@@ -295,7 +374,10 @@ fn damaged_recordings_are_reported_naming_the_file() {
     let text = std::fs::read_to_string(&timestamps).unwrap();
     std::fs::write(&timestamps, text.replacen("\n1,", "\nx1,", 1)).unwrap();
     let error = Recording::open(&dir).unwrap_err();
-    assert!(error.to_string().contains("depth/timestamps.csv, line 3"), "{error}");
+    assert!(
+        error.to_string().contains("depth/timestamps.csv, line 3"),
+        "{error}"
+    );
 
     // And a healthy recording validates.
     let dir = fresh(root.path(), "healthy");
@@ -313,10 +395,20 @@ fn write_tum_sequence(dir: &Path) -> Vec<Vec<u16>> {
     for k in 0..3u32 {
         let t_rgb = format!("1305031102.{:06}", 175304 + k * 33333);
         let t_depth = format!("1305031102.{:06}", 160407 + k * 33333);
-        let rgb = image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 10) as u8, (y * 20) as u8, (k * 50) as u8]));
+        let rgb = image::RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 10) as u8, (y * 20) as u8, (k * 50) as u8])
+        });
         rgb.save(dir.join(format!("rgb/{t_rgb}.png"))).unwrap();
         // 5000 units per metre: 1 m = 5000, 0.8123 m = 4061.5 -> stored 4062.
-        let values: Vec<u16> = (0..w * h).map(|i| if i % 7 == 0 { 0 } else { 4000 + (i as u16) * 3 + k as u16 }).collect();
+        let values: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if i % 7 == 0 {
+                    0
+                } else {
+                    4000 + (i as u16) * 3 + k as u16
+                }
+            })
+            .collect();
         image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(w, h, values.clone())
             .unwrap()
             .save(dir.join(format!("depth/{t_depth}.png")))
@@ -336,7 +428,17 @@ fn tum_sequence_imports_as_a_booth_recording() {
     let tum = root.path().join("rgbd_dataset_test");
     let raw_depth = write_tum_sequence(&tum);
     let out = root.path().join("imported");
-    let summary = import_tum(&tum, &out, Intrinsics { fx: 517.3, fy: 516.5, cx: 318.6, cy: 255.3 }).unwrap();
+    let summary = import_tum(
+        &tum,
+        &out,
+        Intrinsics {
+            fx: 517.3,
+            fy: 516.5,
+            cx: 318.6,
+            cy: 255.3,
+        },
+    )
+    .unwrap();
     assert_eq!((summary.colour_frames, summary.depth_frames), (3, 3));
 
     let recording = Recording::open(&out).unwrap();
@@ -353,20 +455,44 @@ fn tum_sequence_imports_as_a_booth_recording() {
             assert_eq!(*stored == 0, *tum_units == 0);
         }
     }
-    let colour = recording.stream(StreamRole::Frontal).unwrap().read_frame(1).unwrap();
+    let colour = recording
+        .stream(StreamRole::Frontal)
+        .unwrap()
+        .read_frame(1)
+        .unwrap();
     let rgb = colour.to_rgb().unwrap();
     assert_eq!(rgb.get_pixel(3, 2).0, [30, 40, 50]);
 
     // Replays through the same CLI as a booth recording.
-    let output = Command::new(BIN).args(["replay", "--info"]).arg(&out).output().unwrap();
+    let output = Command::new(BIN)
+        .args(["replay", "--info"])
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(output.status.success());
     let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(stdout.contains("depth: 16x12 Depth16, 3 frames"), "{stdout}");
+    assert!(
+        stdout.contains("depth: 16x12 Depth16, 3 frames"),
+        "{stdout}"
+    );
 
     // A malformed index line is reported with file and line.
-    std::fs::write(tum.join("depth.txt"), "# header\n1305031102.16 depth/a.png extra\n").unwrap();
-    let error = import_tum(&tum, &root.path().join("again"), Intrinsics { fx: 525.0, fy: 525.0, cx: 7.5, cy: 5.5 })
-        .unwrap_err();
+    std::fs::write(
+        tum.join("depth.txt"),
+        "# header\n1305031102.16 depth/a.png extra\n",
+    )
+    .unwrap();
+    let error = import_tum(
+        &tum,
+        &root.path().join("again"),
+        Intrinsics {
+            fx: 525.0,
+            fy: 525.0,
+            cx: 7.5,
+            cy: 5.5,
+        },
+    )
+    .unwrap_err();
     assert!(error.to_string().contains("depth.txt, line 2"), "{error}");
 }
 
@@ -384,7 +510,11 @@ fn cli_records_from_synthetic_and_recorded_devices() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let recording = Recording::open(&out).unwrap();
     recording.validate().unwrap();
     let frontal = recording.stream(StreamRole::Frontal).unwrap();
@@ -392,23 +522,44 @@ fn cli_records_from_synthetic_and_recorded_devices() {
     // The recorded frontal frames are the source recording's frames, byte for byte.
     let original = Recording::open(&source).unwrap();
     let original_frontal = original.stream(StreamRole::Frontal).unwrap();
-    assert!(frontal.frames.len() >= 20, "{} frontal frames", frontal.frames.len());
+    assert!(
+        frontal.frames.len() >= 20,
+        "{} frontal frames",
+        frontal.frames.len()
+    );
     for k in 0..frontal.frames.len() {
-        assert_eq!(frontal.read_frame(k).unwrap(), original_frontal.read_frame(k).unwrap());
+        assert_eq!(
+            frontal.read_frame(k).unwrap(),
+            original_frontal.read_frame(k).unwrap()
+        );
     }
     // The synthetic depth sensor delivers ~30 frames in one second (640x480 renders).
     let depth = recording.stream(StreamRole::Depth).unwrap();
-    assert!(depth.frames.len() >= 10, "{} depth frames", depth.frames.len());
+    assert!(
+        depth.frames.len() >= 10,
+        "{} depth frames",
+        depth.frames.len()
+    );
 
     // A missing webcam is named in the error.
     let output = Command::new(BIN)
-        .args(["record", "--frontal", "no-such-camera-xyz", "--seconds", "1", "--out"])
+        .args([
+            "record",
+            "--frontal",
+            "no-such-camera-xyz",
+            "--seconds",
+            "1",
+            "--out",
+        ])
         .arg(root.path().join("never"))
         .output()
         .unwrap();
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("no-such-camera-xyz") && stderr.contains("not found"), "{stderr}");
+    assert!(
+        stderr.contains("no-such-camera-xyz") && stderr.contains("not found"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -422,7 +573,10 @@ fn missing_devices_are_named_in_the_error() {
     )
     .err()
     .unwrap();
-    assert!(error.to_string().contains("'no-such-camera-xyz' not found"), "{error}");
+    assert!(
+        error.to_string().contains("'no-such-camera-xyz' not found"),
+        "{error}"
+    );
     let error = start_stream(
         StreamRole::Depth,
         &DeviceSpec::parse("./no/such/recording"),
@@ -432,7 +586,12 @@ fn missing_devices_are_named_in_the_error() {
     )
     .err()
     .unwrap();
-    assert!(error.to_string().contains("no/such/recording/manifest.json"), "{error}");
+    assert!(
+        error
+            .to_string()
+            .contains("no/such/recording/manifest.json"),
+        "{error}"
+    );
 }
 
 #[test]
@@ -441,8 +600,22 @@ fn recording_from_live_streams_counts_what_it_wrote() {
     let source = root.path().join("source");
     write_recording(&source, 20, 30.0);
     let streams = vec![
-        start_stream(StreamRole::Frontal, &DeviceSpec::Recording(source.clone()), CameraMode::default(), None, 0).unwrap(),
-        start_stream(StreamRole::Depth, &DeviceSpec::Recording(source.clone()), CameraMode::default(), None, 0).unwrap(),
+        start_stream(
+            StreamRole::Frontal,
+            &DeviceSpec::Recording(source.clone()),
+            CameraMode::default(),
+            None,
+            0,
+        )
+        .unwrap(),
+        start_stream(
+            StreamRole::Depth,
+            &DeviceSpec::Recording(source.clone()),
+            CameraMode::default(),
+            None,
+            0,
+        )
+        .unwrap(),
     ];
     let out = root.path().join("copy");
     let summaries = record(streams, 2.0, &out).unwrap();
@@ -453,7 +626,10 @@ fn recording_from_live_streams_counts_what_it_wrote() {
     let copy = Recording::open(&out).unwrap();
     let original = Recording::open(&source).unwrap();
     for role in [StreamRole::Frontal, StreamRole::Depth] {
-        assert_eq!(copy.stream(role).unwrap().frames, original.stream(role).unwrap().frames);
+        assert_eq!(
+            copy.stream(role).unwrap().frames,
+            original.stream(role).unwrap().frames
+        );
     }
 }
 
@@ -461,17 +637,32 @@ fn recording_from_live_streams_counts_what_it_wrote() {
 fn demo_recording_replays_in_a_loop_and_synchronises() {
     let demo = airway_booth::capture::devices::demo_recording_dir(None);
     let recording = Recording::open(&demo).unwrap();
-    assert_eq!(recording.validate().unwrap() as usize, recording.streams().iter().map(|s| s.frames.len()).sum::<usize>());
+    assert_eq!(
+        recording.validate().unwrap() as usize,
+        recording
+            .streams()
+            .iter()
+            .map(|s| s.frames.len())
+            .sum::<usize>()
+    );
     let frontal = recording.stream(StreamRole::Frontal).unwrap();
     let depth = recording.stream(StreamRole::Depth).unwrap();
     assert_eq!(frontal.info.pixel_format, PixelFormat::Mjpeg);
-    assert!(recording.stream(StreamRole::Profile).is_none(), "no profile frames may be invented");
+    assert!(
+        recording.stream(StreamRole::Profile).is_none(),
+        "no profile frames may be invented"
+    );
 
     // Every frontal frame pairs with one depth frame within half a frame interval.
-    let times = |s: &airway_booth::capture::recording::RecordedStream| s.frames.iter().map(|f| f.1).collect::<Vec<_>>();
+    let times = |s: &airway_booth::capture::recording::RecordedStream| {
+        s.frames.iter().map(|f| f.1).collect::<Vec<_>>()
+    };
     let half_interval = (0.5e9 / frontal.info.nominal_fps) as i64;
     let report = group_by_timestamp(
-        &[(StreamRole::Frontal, &times(frontal)), (StreamRole::Depth, &times(depth))],
+        &[
+            (StreamRole::Frontal, &times(frontal)),
+            (StreamRole::Depth, &times(depth)),
+        ],
         half_interval,
     )
     .unwrap();
@@ -486,9 +677,20 @@ fn demo_recording_replays_in_a_loop_and_synchronises() {
 
     // Looping, stepped: the second pass continues the timeline.
     let n = frontal.frames.len();
-    let mut stepped = ReplaySource::new(&recording, StreamRole::Frontal, Pace::AsFastAsPossible, true, ReplayClock::new()).unwrap();
-    let frames: Vec<Frame> = (0..n + 2).map(|_| stepped.next_frame().unwrap().unwrap()).collect();
-    assert!(frames.windows(2).all(|w| w[1].timestamp_ns > w[0].timestamp_ns && w[1].index > w[0].index));
+    let mut stepped = ReplaySource::new(
+        &recording,
+        StreamRole::Frontal,
+        Pace::AsFastAsPossible,
+        true,
+        ReplayClock::new(),
+    )
+    .unwrap();
+    let frames: Vec<Frame> = (0..n + 2)
+        .map(|_| stepped.next_frame().unwrap().unwrap())
+        .collect();
+    assert!(frames
+        .windows(2)
+        .all(|w| w[1].timestamp_ns > w[0].timestamp_ns && w[1].index > w[0].index));
     assert_eq!(frames[n].data, frames[0].data);
     assert_eq!(stepped.loops_done(), 1);
 }
