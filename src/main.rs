@@ -36,6 +36,17 @@ enum Command {
     /// Research exports without identifying fields.
     #[command(subcommand)]
     Export(cli::export::ExportCommand),
+    #[command(flatten)]
+    Capture(cli::capture::CaptureCommand),
+    /// Benchmarks that print figures.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Recording throughput and replay decode speed.
+    Capture(cli::capture::BenchCaptureArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,13 +62,16 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Cli) -> anyhow::Result<ExitCode> {
-    let data_dir = || DataDir::resolve(args.data_dir.clone());
-    match &args.command {
+    let flag = args.data_dir;
+    let data_dir = || DataDir::resolve(flag.clone());
+    match args.command {
         None => airway_booth::ui::run(data_dir()?)?,
-        Some(Command::Scores(scores)) => cli::scores::run(scores)?,
-        Some(Command::Db(command)) => cli::db::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
-        Some(Command::Patients(command)) => cli::patients::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
-        Some(Command::Export(command)) => cli::export::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Scores(scores)) => cli::scores::run(&scores)?,
+        Some(Command::Db(command)) => cli::db::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Patients(command)) => cli::patients::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Export(command)) => cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Capture(command)) => cli::capture::run(command)?,
+        Some(Command::Bench(BenchCommand::Capture(bench))) => cli::capture::run_bench(&bench)?,
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,8 @@
 //! Command-line interface: every command is usable headless; the binary only parses and
 //! dispatches. Each concept keeps its subcommands in its own file here.
 
+pub mod capture;
 pub mod db;
 pub mod export;
 pub mod patients;
+pub mod scores;

@@ -1,3 +1,6 @@
 //! The single integration-test binary: one module per area, so the application links once.
 
+mod capture;
+mod scores;
 mod store;
+mod ui;
