@@ -1,0 +1,5 @@
+//! Vision engine: face detection, 68-point landmarks, landmark schemes, head pose and the gate
+//! metrics the booth protocol uses (thesis 1.2–1.4 and 4.3.1).
+//!
+//! Pure computation only: images and landmark sets come in, boxes, shapes, poses and metrics go
+//! out. Camera access lives in `capture`, persistence in `store`, screens in `ui`.
