@@ -1,0 +1,1 @@
+//! Integration tests of the vision engine: one file per part (geometry, detection, landmarks).
