@@ -123,6 +123,8 @@ pub enum DetectError {
         height: u32,
         max_pixels: u64,
     },
+    #[error("invalid detector parameter {name}: {reason}")]
+    InvalidParameter { name: &'static str, reason: String },
 }
 
 /// A face detector on grey-level images. `Send` so that each camera stream can own one on its

@@ -4,3 +4,5 @@
 //! Pure computation only: images and landmark sets come in, boxes, shapes, poses and metrics go
 //! out. Camera access lives in `capture`, persistence in `store`, screens in `ui`.
 pub mod detect;
+pub mod haar;
+pub mod seeta;

@@ -1,0 +1,137 @@
+//! SeetaFace frontal face detection through the `rustface` crate.
+//!
+//! SeetaFace's funnel-structured cascade (Wu et al., "Funnel-structured cascade for multi-view
+//! face detection with alignment awareness", Neurocomputing 2017): fast LAB-feature boosted
+//! cascades propose windows, SURF-feature MLP cascades refine and re-locate them. It is more
+//! robust to pose and expression than the holistic Viola-Jones detector (the limitation noted in
+//! thesis 1.2.1), which matters for the mouth-open and tongue-out poses of the protocol
+//! (thesis 4.3.1). The model ships inside the `rustface` package; the build script
+//! (`src/build.rs`) finds it and it is embedded here, so no model path is configured.
+
+use image::GrayImage;
+
+use super::detect::{check_image, sort_best_first, DetectError, FaceBox, FaceDetector};
+
+/// The SeetaFace frontal model (`seeta_fd_frontal_v1.0.bin`, BSD-2-Clause), embedded at build time.
+static SEETA_FRONTAL_MODEL: &[u8] = include_bytes!(env!("AIRWAY_BOOTH_SEETA_MODEL"));
+
+/// SeetaFace's detection window: faces smaller than this are not searched for.
+pub const SEETA_WINDOW: u32 = 40;
+/// Images beyond this many pixels are refused (the pyramid would allocate without bound).
+const MAX_PIXELS: u64 = 8 * 1024 * 1024;
+
+/// Parameters of the SeetaFace scan (the values `rustface`'s own example uses by default).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeetaParams {
+    /// Minimum MLP score of a returned face (> 0; SeetaFace suggests 0.95, 2.8 or 4.5).
+    pub score_threshold: f64,
+    /// Ratio between successive pyramid levels, in (0.01, 0.99).
+    pub pyramid_scale_factor: f32,
+    /// Sliding-window step in pixels (≥ 1).
+    pub window_step: u32,
+}
+
+impl Default for SeetaParams {
+    fn default() -> Self {
+        Self { score_threshold: 2.0, pyramid_scale_factor: 0.8, window_step: 4 }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SeetaError {
+    #[error("the embedded SeetaFace model cannot be read: {0}")]
+    Model(std::io::Error),
+    #[error(transparent)]
+    Parameters(#[from] DetectError),
+}
+
+/// SeetaFace frontal detector.
+pub struct SeetaDetector {
+    model: rustface::Model,
+    params: SeetaParams,
+}
+
+impl SeetaDetector {
+    /// Parses the embedded model and validates `params` (rustface panics on out-of-range
+    /// settings, so they are checked here first).
+    pub fn new(params: SeetaParams) -> Result<Self, SeetaError> {
+        if !(params.score_threshold.is_finite() && params.score_threshold > 0.0) {
+            return Err(invalid("score_threshold", format!("{} must be > 0", params.score_threshold)).into());
+        }
+        if !(params.pyramid_scale_factor >= 0.01 && params.pyramid_scale_factor <= 0.99) {
+            return Err(invalid(
+                "pyramid_scale_factor",
+                format!("{} must lie in [0.01, 0.99]", params.pyramid_scale_factor),
+            )
+            .into());
+        }
+        if params.window_step == 0 {
+            return Err(invalid("window_step", "must be at least 1 pixel".into()).into());
+        }
+        let model = rustface::read_model(SEETA_FRONTAL_MODEL).map_err(SeetaError::Model)?;
+        Ok(Self { model, params })
+    }
+
+    pub fn params(&self) -> &SeetaParams {
+        &self.params
+    }
+}
+
+fn invalid(name: &'static str, reason: String) -> DetectError {
+    DetectError::InvalidParameter { name, reason }
+}
+
+impl FaceDetector for SeetaDetector {
+    /// Square boxes with SeetaFace's final MLP score.
+    fn detect(&self, image: &GrayImage) -> Result<Vec<FaceBox>, DetectError> {
+        check_image(image, MAX_PIXELS)?;
+        if image.width().min(image.height()) < SEETA_WINDOW {
+            return Ok(Vec::new());
+        }
+        // rustface's detector needs `&mut self` and is not `Send`; a fresh one per frame on a
+        // copy of the parsed model keeps this type shareable across stream workers.
+        let mut detector = rustface::create_detector_with_model(self.model.clone());
+        detector.set_min_face_size(SEETA_WINDOW);
+        detector.set_score_thresh(self.params.score_threshold);
+        detector.set_pyramid_scale_factor(self.params.pyramid_scale_factor);
+        detector.set_slide_window_step(self.params.window_step, self.params.window_step);
+        let data = rustface::ImageData::new(image.as_raw(), image.width(), image.height());
+        let mut boxes: Vec<FaceBox> = detector
+            .detect(&data)
+            .into_iter()
+            .map(|face| {
+                let b = face.bbox();
+                FaceBox::new(b.x() as f32, b.y() as f32, b.width() as f32, b.height() as f32, face.score() as f32)
+            })
+            .collect();
+        sort_best_first(&mut boxes);
+        Ok(boxes)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn out_of_range_parameters_are_refused_instead_of_panicking() {
+        for params in [
+            SeetaParams { score_threshold: 0.0, ..SeetaParams::default() },
+            SeetaParams { pyramid_scale_factor: 1.0, ..SeetaParams::default() },
+            SeetaParams { window_step: 0, ..SeetaParams::default() },
+        ] {
+            assert!(matches!(
+                SeetaDetector::new(params),
+                Err(SeetaError::Parameters(DetectError::InvalidParameter { .. }))
+            ));
+        }
+    }
+
+    #[test]
+    fn tiny_and_blank_images_give_no_faces() {
+        let detector = SeetaDetector::new(SeetaParams::default()).expect("embedded model parses");
+        assert!(detector.detect(&GrayImage::new(30, 200)).expect("runs").is_empty());
+        assert!(detector.detect(&GrayImage::from_pixel(320, 240, image::Luma([128]))).expect("runs").is_empty());
+        assert!(matches!(detector.detect(&GrayImage::new(0, 0)), Err(DetectError::EmptyImage { .. })));
+    }
+}
