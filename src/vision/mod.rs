@@ -6,3 +6,6 @@
 pub mod detect;
 pub mod haar;
 pub mod seeta;
+pub mod gates;
+pub mod pose;
+pub mod scheme;

@@ -1,1 +1,2 @@
 //! Integration tests of the vision engine: one file per part (geometry, detection, landmarks).
+mod geometry;
