@@ -9,3 +9,6 @@ pub mod seeta;
 pub mod gates;
 pub mod pose;
 pub mod scheme;
+pub mod dlib_format;
+pub mod ert;
+pub mod pipeline;
