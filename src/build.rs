@@ -20,7 +20,10 @@ fn main() {
     match locate_seeta_model() {
         Ok(model) => {
             println!("cargo:rerun-if-changed={}", model.display());
-            println!("cargo:rustc-env=AIRWAY_BOOTH_SEETA_MODEL={}", model.display());
+            println!(
+                "cargo:rustc-env=AIRWAY_BOOTH_SEETA_MODEL={}",
+                model.display()
+            );
         }
         Err(message) => {
             eprintln!("error: cannot embed the SeetaFace model: {message}");
@@ -35,11 +38,14 @@ fn locate_seeta_model() -> Result<PathBuf, String> {
         return if model.is_file() {
             Ok(model)
         } else {
-            Err(format!("AIRWAY_BOOTH_RUSTFACE_DIR is set but {} does not exist", model.display()))
+            Err(format!(
+                "AIRWAY_BOOTH_RUSTFACE_DIR is set but {} does not exist",
+                model.display()
+            ))
         };
     }
-    let manifest_dir =
-        std::env::var("CARGO_MANIFEST_DIR").map_err(|_| "CARGO_MANIFEST_DIR is not set".to_string())?;
+    let manifest_dir = std::env::var("CARGO_MANIFEST_DIR")
+        .map_err(|_| "CARGO_MANIFEST_DIR is not set".to_string())?;
     let lock_path = Path::new(&manifest_dir).join("Cargo.lock");
     let lock = std::fs::read_to_string(&lock_path)
         .map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
@@ -47,14 +53,19 @@ fn locate_seeta_model() -> Result<PathBuf, String> {
         .ok_or_else(|| format!("{} has no rustface package", lock_path.display()))?;
     let cargo_home = match std::env::var_os("CARGO_HOME") {
         Some(home) => PathBuf::from(home),
-        None => PathBuf::from(std::env::var_os("HOME").ok_or("neither CARGO_HOME nor HOME is set")?)
-            .join(".cargo"),
+        None => {
+            PathBuf::from(std::env::var_os("HOME").ok_or("neither CARGO_HOME nor HOME is set")?)
+                .join(".cargo")
+        }
     };
     let sources = cargo_home.join("registry").join("src");
     let registries = std::fs::read_dir(&sources)
         .map_err(|e| format!("cannot list {}: {e}", sources.display()))?;
     for registry in registries.flatten() {
-        let model = registry.path().join(format!("rustface-{version}")).join(MODEL_IN_CRATE);
+        let model = registry
+            .path()
+            .join(format!("rustface-{version}"))
+            .join(MODEL_IN_CRATE);
         if model.is_file() {
             return Ok(model);
         }
@@ -72,7 +83,10 @@ fn locked_version(lock: &str, name: &str) -> Option<String> {
     while let Some(line) = lines.next() {
         if line == name_line {
             let version = lines.next()?;
-            return version.strip_prefix("version = \"")?.strip_suffix('"').map(str::to_string);
+            return version
+                .strip_prefix("version = \"")?
+                .strip_suffix('"')
+                .map(str::to_string);
         }
     }
     None

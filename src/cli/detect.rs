@@ -9,7 +9,9 @@ use anyhow::Context;
 use image::GrayImage;
 
 use crate::vision::detect::{FaceBox, FaceDetector};
-use crate::vision::haar::{opencv_gray, HaarDetector, HaarParams, Mirroring, FRONTAL_CASCADE_PATH, PROFILE_CASCADE_PATH};
+use crate::vision::haar::{
+    opencv_gray, HaarDetector, HaarParams, Mirroring, FRONTAL_CASCADE_PATH, PROFILE_CASCADE_PATH,
+};
 use crate::vision::seeta::{SeetaDetector, SeetaParams};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -60,7 +62,11 @@ pub struct DetectReport {
 }
 
 /// Builds the requested detector with the given Haar settings.
-fn build_detector(kind: DetectorKind, params: HaarParams, cascade: Option<&Path>) -> anyhow::Result<Box<dyn FaceDetector>> {
+fn build_detector(
+    kind: DetectorKind,
+    params: HaarParams,
+    cascade: Option<&Path>,
+) -> anyhow::Result<Box<dyn FaceDetector>> {
     let haar = |default: &str, mirroring| -> anyhow::Result<Box<dyn FaceDetector>> {
         let path = cascade.unwrap_or(Path::new(default));
         let cascade = crate::vision::haar::HaarCascade::load(path)
@@ -76,7 +82,8 @@ fn build_detector(kind: DetectorKind, params: HaarParams, cascade: Option<&Path>
 
 /// Reads the image, runs the chosen detector once and times it.
 pub fn detect_report(args: &DetectArgs) -> anyhow::Result<DetectReport> {
-    let decoded = image::open(&args.image).with_context(|| format!("cannot read image {}", args.image.display()))?;
+    let decoded = image::open(&args.image)
+        .with_context(|| format!("cannot read image {}", args.image.display()))?;
     let gray = match decoded {
         image::DynamicImage::ImageLuma8(gray) => gray,
         other => opencv_gray(&other.to_rgb8()),
@@ -91,7 +98,14 @@ pub fn detect_report(args: &DetectArgs) -> anyhow::Result<DetectReport> {
     let start = Instant::now();
     let boxes = detector.detect(&gray)?;
     let detect_ms = start.elapsed().as_secs_f64() * 1e3;
-    Ok(DetectReport { image: args.image.clone(), detector: args.detector, width: gray.width(), height: gray.height(), boxes, detect_ms })
+    Ok(DetectReport {
+        image: args.image.clone(),
+        detector: args.detector,
+        width: gray.width(),
+        height: gray.height(),
+        boxes,
+        detect_ms,
+    })
 }
 
 pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
@@ -109,7 +123,10 @@ pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
             report.detector
         );
         for b in &report.boxes {
-            println!("  x {:.0} y {:.0} w {:.0} h {:.0} score {:.2}", b.x, b.y, b.width, b.height, b.score);
+            println!(
+                "  x {:.0} y {:.0} w {:.0} h {:.0} score {:.2}",
+                b.x, b.y, b.width, b.height, b.score
+            );
         }
     }
     Ok(())
@@ -139,10 +156,16 @@ pub struct DetectorTiming {
 /// pasted at (64, −16) on mid-grey, the frame of the `astronaut vga` goldens.
 pub fn bench_frame() -> anyhow::Result<GrayImage> {
     static ASTRONAUT: &[u8] = include_bytes!("../../tests/data/vision/opencv_astronaut_gray.png");
-    let portrait = image::load_from_memory(ASTRONAUT).context("embedded astronaut portrait")?.to_luma8();
+    let portrait = image::load_from_memory(ASTRONAUT)
+        .context("embedded astronaut portrait")?
+        .to_luma8();
     Ok(GrayImage::from_fn(640, 480, |x, y| {
         let (sx, sy) = (i64::from(x) - 64, i64::from(y) + 16);
-        if sx >= 0 && sy >= 0 && sx < i64::from(portrait.width()) && sy < i64::from(portrait.height()) {
+        if sx >= 0
+            && sy >= 0
+            && sx < i64::from(portrait.width())
+            && sy < i64::from(portrait.height())
+        {
             *portrait.get_pixel(sx as u32, sy as u32)
         } else {
             image::Luma([128])
@@ -150,7 +173,11 @@ pub fn bench_frame() -> anyhow::Result<GrayImage> {
     }))
 }
 
-fn time_detector(detector: &dyn FaceDetector, frame: &GrayImage, repetitions: usize) -> anyhow::Result<(f64, f64, usize)> {
+fn time_detector(
+    detector: &dyn FaceDetector,
+    frame: &GrayImage,
+    repetitions: usize,
+) -> anyhow::Result<(f64, f64, usize)> {
     let faces = detector.detect(frame)?.len();
     let mut times = Vec::with_capacity(repetitions);
     for _ in 0..repetitions.max(1) {
@@ -169,8 +196,15 @@ struct OpenCvTiming {
 }
 
 /// Runs the OpenCV timing script; `None` (with a log line saying why) when it cannot run.
-fn opencv_timing(frame_path: &Path, cascade: &str, params: &HaarParams, mirror: bool, repetitions: usize) -> Option<OpenCvTiming> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/vision/scripts/opencv_haar_timing.py");
+fn opencv_timing(
+    frame_path: &Path,
+    cascade: &str,
+    params: &HaarParams,
+    mirror: bool,
+    repetitions: usize,
+) -> Option<OpenCvTiming> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/vision/scripts/opencv_haar_timing.py");
     let mut command = Command::new("python3");
     command
         .arg(&script)
@@ -193,7 +227,10 @@ fn opencv_timing(frame_path: &Path, cascade: &str, params: &HaarParams, mirror: 
             }
         },
         Ok(out) => {
-            log::warn!("OpenCV timing unavailable: {}", String::from_utf8_lossy(&out.stderr).trim());
+            log::warn!(
+                "OpenCV timing unavailable: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            );
             None
         }
         Err(e) => {
@@ -207,8 +244,13 @@ fn opencv_timing(frame_path: &Path, cascade: &str, params: &HaarParams, mirror: 
 /// Haar configuration next to OpenCV's own detector in the same run.
 pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>> {
     let frame = bench_frame()?;
-    let frame_path = std::env::temp_dir().join(format!("airway-booth-detect-bench-{}.png", std::process::id()));
-    frame.save(&frame_path).with_context(|| format!("cannot write {}", frame_path.display()))?;
+    let frame_path = std::env::temp_dir().join(format!(
+        "airway-booth-detect-bench-{}.png",
+        std::process::id()
+    ));
+    frame
+        .save(&frame_path)
+        .with_context(|| format!("cannot write {}", frame_path.display()))?;
     let frame_name = format!("{}×{} astronaut", frame.width(), frame.height());
     let mut timings = Vec::new();
 
@@ -217,7 +259,10 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
     let p = seeta.params();
     timings.push(DetectorTiming {
         detector: DetectorKind::Seeta,
-        settings: format!("score ≥ {}, pyramid {}, step {}", p.score_threshold, p.pyramid_scale_factor, p.window_step),
+        settings: format!(
+            "score ≥ {}, pyramid {}, step {}",
+            p.score_threshold, p.pyramid_scale_factor, p.window_step
+        ),
         frame: frame_name.clone(),
         repetitions,
         median_ms,
@@ -228,12 +273,35 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
         ratio_to_opencv: None,
     });
 
-    let booth = HaarParams { min_size: (80, 80), ..HaarParams::default() };
+    let booth = HaarParams {
+        min_size: (80, 80),
+        ..HaarParams::default()
+    };
     let configurations = [
-        (DetectorKind::HaarFrontal, FRONTAL_CASCADE_PATH, HaarParams::default(), Mirroring::AsTrained),
-        (DetectorKind::HaarFrontal, FRONTAL_CASCADE_PATH, booth, Mirroring::AsTrained),
-        (DetectorKind::HaarProfile, PROFILE_CASCADE_PATH, HaarParams::default(), Mirroring::BothSides),
-        (DetectorKind::HaarProfile, PROFILE_CASCADE_PATH, booth, Mirroring::BothSides),
+        (
+            DetectorKind::HaarFrontal,
+            FRONTAL_CASCADE_PATH,
+            HaarParams::default(),
+            Mirroring::AsTrained,
+        ),
+        (
+            DetectorKind::HaarFrontal,
+            FRONTAL_CASCADE_PATH,
+            booth,
+            Mirroring::AsTrained,
+        ),
+        (
+            DetectorKind::HaarProfile,
+            PROFILE_CASCADE_PATH,
+            HaarParams::default(),
+            Mirroring::BothSides,
+        ),
+        (
+            DetectorKind::HaarProfile,
+            PROFILE_CASCADE_PATH,
+            booth,
+            Mirroring::BothSides,
+        ),
     ];
     for (kind, cascade_path, params, mirroring) in configurations {
         let cascade = crate::vision::haar::HaarCascade::load(Path::new(cascade_path))
@@ -242,7 +310,10 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
         let (median_ms, min_ms, faces) = time_detector(&detector, &frame, repetitions)?;
         let both_sides = mirroring == Mirroring::BothSides;
         let opencv = opencv_timing(&frame_path, cascade_path, &params, both_sides, repetitions);
-        let cascade_name = Path::new(cascade_path).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let cascade_name = Path::new(cascade_path)
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         timings.push(DetectorTiming {
             detector: kind,
             settings: format!(
@@ -250,7 +321,11 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
                 params.scale_factor,
                 params.min_neighbors,
                 params.min_size.0,
-                if both_sides { ", image and its mirror" } else { "" }
+                if both_sides {
+                    ", image and its mirror"
+                } else {
+                    ""
+                }
             ),
             frame: frame_name.clone(),
             repetitions,
@@ -269,12 +344,22 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
 
 /// Prints [`bench_detectors`] results as a table.
 pub fn print_detector_timings(timings: &[DetectorTiming]) {
-    println!("face detection, {} (median of {} runs, one thread)", timings.first().map_or("", |t| t.frame.as_str()), timings.first().map_or(0, |t| t.repetitions));
+    println!(
+        "face detection, {} (median of {} runs, one thread)",
+        timings.first().map_or("", |t| t.frame.as_str()),
+        timings.first().map_or(0, |t| t.repetitions)
+    );
     for t in timings {
         let opencv = match (t.opencv_median_ms, t.ratio_to_opencv) {
             (Some(ms), Some(ratio)) => format!("OpenCV {ms:7.1} ms  ratio {ratio:.2}"),
             _ => "OpenCV n/a".to_string(),
         };
-        println!("  {:<13} {:8.1} ms  {} face(s)  {opencv}  [{}]", format!("{:?}", t.detector), t.median_ms, t.faces, t.settings);
+        println!(
+            "  {:<13} {:8.1} ms  {} face(s)  {opencv}  [{}]",
+            format!("{:?}", t.detector),
+            t.median_ms,
+            t.faces,
+            t.settings
+        );
     }
 }

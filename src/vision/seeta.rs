@@ -33,7 +33,11 @@ pub struct SeetaParams {
 
 impl Default for SeetaParams {
     fn default() -> Self {
-        Self { score_threshold: 2.0, pyramid_scale_factor: 0.8, window_step: 4 }
+        Self {
+            score_threshold: 2.0,
+            pyramid_scale_factor: 0.8,
+            window_step: 4,
+        }
     }
 }
 
@@ -56,7 +60,11 @@ impl SeetaDetector {
     /// settings, so they are checked here first).
     pub fn new(params: SeetaParams) -> Result<Self, SeetaError> {
         if !(params.score_threshold.is_finite() && params.score_threshold > 0.0) {
-            return Err(invalid("score_threshold", format!("{} must be > 0", params.score_threshold)).into());
+            return Err(invalid(
+                "score_threshold",
+                format!("{} must be > 0", params.score_threshold),
+            )
+            .into());
         }
         if !(params.pyramid_scale_factor >= 0.01 && params.pyramid_scale_factor <= 0.99) {
             return Err(invalid(
@@ -101,7 +109,13 @@ impl FaceDetector for SeetaDetector {
             .into_iter()
             .map(|face| {
                 let b = face.bbox();
-                FaceBox::new(b.x() as f32, b.y() as f32, b.width() as f32, b.height() as f32, face.score() as f32)
+                FaceBox::new(
+                    b.x() as f32,
+                    b.y() as f32,
+                    b.width() as f32,
+                    b.height() as f32,
+                    face.score() as f32,
+                )
             })
             .collect();
         sort_best_first(&mut boxes);
@@ -116,9 +130,18 @@ mod tests {
     #[test]
     fn out_of_range_parameters_are_refused_instead_of_panicking() {
         for params in [
-            SeetaParams { score_threshold: 0.0, ..SeetaParams::default() },
-            SeetaParams { pyramid_scale_factor: 1.0, ..SeetaParams::default() },
-            SeetaParams { window_step: 0, ..SeetaParams::default() },
+            SeetaParams {
+                score_threshold: 0.0,
+                ..SeetaParams::default()
+            },
+            SeetaParams {
+                pyramid_scale_factor: 1.0,
+                ..SeetaParams::default()
+            },
+            SeetaParams {
+                window_step: 0,
+                ..SeetaParams::default()
+            },
         ] {
             assert!(matches!(
                 SeetaDetector::new(params),
@@ -130,8 +153,17 @@ mod tests {
     #[test]
     fn tiny_and_blank_images_give_no_faces() {
         let detector = SeetaDetector::new(SeetaParams::default()).expect("embedded model parses");
-        assert!(detector.detect(&GrayImage::new(30, 200)).expect("runs").is_empty());
-        assert!(detector.detect(&GrayImage::from_pixel(320, 240, image::Luma([128]))).expect("runs").is_empty());
-        assert!(matches!(detector.detect(&GrayImage::new(0, 0)), Err(DetectError::EmptyImage { .. })));
+        assert!(detector
+            .detect(&GrayImage::new(30, 200))
+            .expect("runs")
+            .is_empty());
+        assert!(detector
+            .detect(&GrayImage::from_pixel(320, 240, image::Luma([128])))
+            .expect("runs")
+            .is_empty());
+        assert!(matches!(
+            detector.detect(&GrayImage::new(0, 0)),
+            Err(DetectError::EmptyImage { .. })
+        ));
     }
 }

@@ -29,16 +29,28 @@ const STAGE_THRESHOLD_EPS: f32 = 1e-5;
 #[derive(Debug, thiserror::Error)]
 pub enum CascadeError {
     #[error("cannot read Haar cascade {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("Haar cascade {path} is {size} bytes, more than the {max} bytes accepted")]
     TooLarge { path: PathBuf, size: u64, max: u64 },
     #[error("Haar cascade {path} is not well-formed XML: {source}")]
-    Xml { path: PathBuf, source: roxmltree::Error },
+    Xml {
+        path: PathBuf,
+        source: roxmltree::Error,
+    },
     #[error("Haar cascade {path}: missing element <{element}>")]
     Missing { path: PathBuf, element: String },
     #[error("Haar cascade {path}: element <{element}> {problem}")]
-    Invalid { path: PathBuf, element: String, problem: String },
-    #[error("Haar cascade {path}: {what} is not supported (only OpenCV's BOOST/HAAR cascade format)")]
+    Invalid {
+        path: PathBuf,
+        element: String,
+        problem: String,
+    },
+    #[error(
+        "Haar cascade {path}: {what} is not supported (only OpenCV's BOOST/HAAR cascade format)"
+    )]
     Unsupported { path: PathBuf, what: String },
 }
 
@@ -100,7 +112,10 @@ pub struct HaarCascade {
 impl HaarCascade {
     /// Loads and validates an OpenCV cascade XML file.
     pub fn load(path: &Path) -> Result<Self, CascadeError> {
-        let io_error = |source| CascadeError::Io { path: path.to_path_buf(), source };
+        let io_error = |source| CascadeError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let size = std::fs::metadata(path).map_err(io_error)?.len();
         if size > MAX_CASCADE_FILE_BYTES {
             return Err(CascadeError::TooLarge {
@@ -116,17 +131,18 @@ impl HaarCascade {
     /// Parses cascade XML text; `source` names it in errors.
     pub fn from_xml(text: &str, source: &Path) -> Result<Self, CascadeError> {
         let parser = Parser { path: source };
-        let document = roxmltree::Document::parse(text)
-            .map_err(|e| CascadeError::Xml { path: source.to_path_buf(), source: e })?;
+        let document = roxmltree::Document::parse(text).map_err(|e| CascadeError::Xml {
+            path: source.to_path_buf(),
+            source: e,
+        })?;
         let storage = document.root_element();
         let root = storage
             .children()
             .find(|n| n.is_element())
             .ok_or_else(|| parser.missing("cascade"))?;
         if root.attribute("type_id") == Some("opencv-haar-classifier") {
-            return Err(parser.unsupported(
-                "the pre-2.0 cascade format (type_id=\"opencv-haar-classifier\")",
-            ));
+            return Err(parser
+                .unsupported("the pre-2.0 cascade format (type_id=\"opencv-haar-classifier\")"));
         }
         let stage_type = parser.text(parser.child(root, "stageType", "cascade")?, "stageType")?;
         if stage_type != "BOOST" {
@@ -137,7 +153,8 @@ impl HaarCascade {
         if feature_type != "HAAR" {
             return Err(parser.unsupported(&format!("featureType {feature_type}")));
         }
-        let window_width: usize = parser.number(parser.child(root, "width", "cascade")?, "width")?;
+        let window_width: usize =
+            parser.number(parser.child(root, "width", "cascade")?, "width")?;
         let window_height: usize =
             parser.number(parser.child(root, "height", "cascade")?, "height")?;
         for (side, name) in [(window_width, "width"), (window_height, "height")] {
@@ -149,7 +166,9 @@ impl HaarCascade {
             }
         }
         let feature_params = parser.child(root, "featureParams", "cascade")?;
-        if let Some(categories) = feature_params.children().find(|n| n.has_tag_name("maxCatCount"))
+        if let Some(categories) = feature_params
+            .children()
+            .find(|n| n.has_tag_name("maxCatCount"))
         {
             let count: i64 = parser.number(categories, "featureParams/maxCatCount")?;
             if count != 0 {
@@ -179,16 +198,28 @@ impl HaarCascade {
             if declared != stages.len() {
                 return Err(parser.invalid(
                     "stageNum",
-                    format!("declares {declared} stages but <stages> holds {}", stages.len()),
+                    format!(
+                        "declares {declared} stages but <stages> holds {}",
+                        stages.len()
+                    ),
                 ));
             }
         }
-        Ok(Self { window_width, window_height, stages, features, source: source.to_path_buf() })
+        Ok(Self {
+            window_width,
+            window_height,
+            stages,
+            features,
+            source: source.to_path_buf(),
+        })
     }
 
     /// True when every weak classifier is a single split (OpenCV then evaluates "stumps").
     pub fn is_stump_based(&self) -> bool {
-        self.stages.iter().flat_map(|s| &s.trees).all(|t| t.nodes.len() == 1)
+        self.stages
+            .iter()
+            .flat_map(|s| &s.trees)
+            .all(|t| t.nodes.len() == 1)
     }
 
     pub fn has_tilted_features(&self) -> bool {
@@ -209,15 +240,25 @@ struct Parser<'p> {
 
 impl Parser<'_> {
     fn missing(&self, element: &str) -> CascadeError {
-        CascadeError::Missing { path: self.path.to_path_buf(), element: element.into() }
+        CascadeError::Missing {
+            path: self.path.to_path_buf(),
+            element: element.into(),
+        }
     }
 
     fn invalid(&self, element: &str, problem: String) -> CascadeError {
-        CascadeError::Invalid { path: self.path.to_path_buf(), element: element.into(), problem }
+        CascadeError::Invalid {
+            path: self.path.to_path_buf(),
+            element: element.into(),
+            problem,
+        }
     }
 
     fn unsupported(&self, what: &str) -> CascadeError {
-        CascadeError::Unsupported { path: self.path.to_path_buf(), what: what.into() }
+        CascadeError::Unsupported {
+            path: self.path.to_path_buf(),
+            what: what.into(),
+        }
     }
 
     fn child<'a, 'input>(
@@ -231,10 +272,16 @@ impl Parser<'_> {
             .ok_or_else(|| self.missing(&format!("{parent}/{name}")))
     }
 
-    fn text<'a>(&self, node: roxmltree::Node<'a, '_>, element: &str) -> Result<&'a str, CascadeError> {
-        Ok(node.text().map(str::trim).filter(|t| !t.is_empty()).ok_or_else(|| {
-            self.invalid(element, "has no text".into())
-        })?)
+    fn text<'a>(
+        &self,
+        node: roxmltree::Node<'a, '_>,
+        element: &str,
+    ) -> Result<&'a str, CascadeError> {
+        Ok(node
+            .text()
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .ok_or_else(|| self.invalid(element, "has no text".into()))?)
     }
 
     fn number<T: std::str::FromStr>(
@@ -247,13 +294,24 @@ impl Parser<'_> {
             .map_err(|_| self.invalid(element, format!("holds {text:?}, which is not a number")))
     }
 
-    fn numbers(&self, node: roxmltree::Node<'_, '_>, element: &str) -> Result<Vec<f64>, CascadeError> {
+    fn numbers(
+        &self,
+        node: roxmltree::Node<'_, '_>,
+        element: &str,
+    ) -> Result<Vec<f64>, CascadeError> {
         let text = node.text().unwrap_or("");
         text.split_ascii_whitespace()
             .map(|token| {
-                token.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                    self.invalid(element, format!("holds {token:?}, which is not a finite number"))
-                })
+                token
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| {
+                        self.invalid(
+                            element,
+                            format!("holds {token:?}, which is not a finite number"),
+                        )
+                    })
             })
             .collect()
     }
@@ -279,10 +337,16 @@ impl Parser<'_> {
             let [x, y, rw, rh, weight] = values[..] else {
                 return Err(self.invalid(
                     &element,
-                    format!("holds {} numbers; expected \"x y width height weight\"", values.len()),
+                    format!(
+                        "holds {} numbers; expected \"x y width height weight\"",
+                        values.len()
+                    ),
                 ));
             };
-            if [x, y, rw, rh].iter().any(|v| v.fract() != 0.0 || v.abs() > 1e6) {
+            if [x, y, rw, rh]
+                .iter()
+                .any(|v| v.fract() != 0.0 || v.abs() > 1e6)
+            {
                 return Err(self.invalid(&element, "has non-integer coordinates".into()));
             }
             let (x, y, rw, rh) = (x as i64, y as i64, rw as i64, rh as i64);
@@ -292,7 +356,14 @@ impl Parser<'_> {
             let inside = if tilted {
                 rw >= 0 && rh >= 0 && x - rh >= 0 && y >= 0 && x + rw <= w && y + rw + rh <= h
             } else {
-                rw >= 0 && rh >= 0 && x >= 0 && y >= 0 && x < w && y < h && x + rw <= w && y + rh <= h
+                rw >= 0
+                    && rh >= 0
+                    && x >= 0
+                    && y >= 0
+                    && x < w
+                    && y < h
+                    && x + rw <= w
+                    && y + rh <= h
             };
             if !inside {
                 return Err(self.invalid(
@@ -311,7 +382,10 @@ impl Parser<'_> {
         if rects.is_empty() || rects.len() > 3 {
             return Err(self.invalid(
                 &format!("{name}/rects"),
-                format!("holds {} rectangles; a Haar feature has 1 to 3", rects.len()),
+                format!(
+                    "holds {} rectangles; a Haar feature has 1 to 3",
+                    rects.len()
+                ),
             ));
         }
         Ok(HaarFeature { rects, tilted })
@@ -324,20 +398,31 @@ impl Parser<'_> {
         feature_count: usize,
     ) -> Result<Stage, CascadeError> {
         let name = format!("stages/_[{index}]");
-        let threshold: f64 =
-            self.number(self.child(node, "stageThreshold", &name)?, &format!("{name}/stageThreshold"))?;
+        let threshold: f64 = self.number(
+            self.child(node, "stageThreshold", &name)?,
+            &format!("{name}/stageThreshold"),
+        )?;
         if !threshold.is_finite() {
             return Err(self.invalid(&format!("{name}/stageThreshold"), "is not finite".into()));
         }
         let weak_node = self.child(node, "weakClassifiers", &name)?;
         let trees = items(weak_node)
             .enumerate()
-            .map(|(t, tree_node)| self.tree(tree_node, &format!("{name}/weakClassifiers/_[{t}]"), feature_count))
+            .map(|(t, tree_node)| {
+                self.tree(
+                    tree_node,
+                    &format!("{name}/weakClassifiers/_[{t}]"),
+                    feature_count,
+                )
+            })
             .collect::<Result<Vec<_>, _>>()?;
         if trees.is_empty() {
             return Err(self.invalid(&format!("{name}/weakClassifiers"), "is empty".into()));
         }
-        Ok(Stage { threshold: threshold as f32 - STAGE_THRESHOLD_EPS, trees })
+        Ok(Stage {
+            threshold: threshold as f32 - STAGE_THRESHOLD_EPS,
+            trees,
+        })
     }
 
     fn tree(
@@ -357,21 +442,31 @@ impl Parser<'_> {
         if raw_nodes.is_empty() || raw_nodes.len() % 4 != 0 {
             return Err(self.invalid(
                 &nodes_element,
-                format!("holds {} numbers; expected quadruples \"left right feature threshold\"", raw_nodes.len()),
+                format!(
+                    "holds {} numbers; expected quadruples \"left right feature threshold\"",
+                    raw_nodes.len()
+                ),
             ));
         }
         let node_count = raw_nodes.len() / 4;
         if leaves.len() != node_count + 1 {
             return Err(self.invalid(
                 &leaves_element,
-                format!("holds {} leaves for {node_count} nodes; a binary tree has {}", leaves.len(), node_count + 1),
+                format!(
+                    "holds {} leaves for {node_count} nodes; a binary tree has {}",
+                    leaves.len(),
+                    node_count + 1
+                ),
             ));
         }
         let mut nodes = Vec::with_capacity(node_count);
         for (n, quad) in raw_nodes.chunks_exact(4).enumerate() {
             let integer = |v: f64, what: &str| -> Result<i64, CascadeError> {
                 if v.fract() != 0.0 || v.abs() > 1e9 {
-                    Err(self.invalid(&nodes_element, format!("node {n}: {what} {v} is not an integer")))
+                    Err(self.invalid(
+                        &nodes_element,
+                        format!("node {n}: {what} {v} is not an integer"),
+                    ))
                 } else {
                     Ok(v as i64)
                 }
@@ -450,35 +545,81 @@ mod tests {
         assert_eq!(cascade.stages.len(), 1);
         assert_eq!(cascade.stages[0].threshold, 0.5f32 - 1e-5);
         let trees = &cascade.stages[0].trees;
-        assert_eq!(trees[0].nodes, vec![TreeNode { feature: 0, threshold: 0.15, left: 0, right: -1 }]);
+        assert_eq!(
+            trees[0].nodes,
+            vec![TreeNode {
+                feature: 0,
+                threshold: 0.15,
+                left: 0,
+                right: -1
+            }]
+        );
         assert_eq!(trees[1].nodes[0].right, 1);
         assert_eq!(trees[1].leaves, vec![1.0, 2.0, 3.0]);
         assert!(!cascade.features[0].tilted && cascade.features[1].tilted);
-        assert_eq!(cascade.features[0].rects[1], WeightedRect { x: 0, y: 2, width: 4, height: 2, weight: 2.0 });
+        assert_eq!(
+            cascade.features[0].rects[1],
+            WeightedRect {
+                x: 0,
+                y: 2,
+                width: 4,
+                height: 2,
+                weight: 2.0
+            }
+        );
         assert!(!cascade.is_stump_based());
         assert!(cascade.has_tilted_features());
     }
 
     fn expect_error(text: &str, needle: &str) {
         let message = parse(text).expect_err("must be rejected").to_string();
-        assert!(message.contains("test.xml"), "error names the file: {message}");
-        assert!(message.contains(needle), "error {message:?} should mention {needle:?}");
+        assert!(
+            message.contains("test.xml"),
+            "error names the file: {message}"
+        );
+        assert!(
+            message.contains(needle),
+            "error {message:?} should mention {needle:?}"
+        );
     }
 
     #[test]
     fn malformed_cascades_are_rejected_with_the_element_named() {
         expect_error("<opencv_storage><cascade>", "not well-formed");
         expect_error(&TINY.replace("<width>4</width>", ""), "cascade/width");
-        expect_error(&TINY.replace("0 -1 0 1.5e-01", "0 -1 7 1.5e-01"), "stages/_[0]/weakClassifiers/_[0]/internalNodes");
+        expect_error(
+            &TINY.replace("0 -1 0 1.5e-01", "0 -1 7 1.5e-01"),
+            "stages/_[0]/weakClassifiers/_[0]/internalNodes",
+        );
         expect_error(&TINY.replace("0 -1 0 1.5e-01", "0 -1 0"), "quadruples");
         expect_error(&TINY.replace("1. 2. 3.", "1. 2."), "leafValues");
-        expect_error(&TINY.replace("0 1 1 0.2", "0 0 1 0.2").replace("-1 -2 0 0.3", "-1 1 0 0.3"), "child 1");
-        expect_error(&TINY.replace("0 2 4 2 2.", "0 3 4 2 2."), "leaves the 4×4 window");
-        expect_error(&TINY.replace("2 0 1 1 -1.", "0 0 1 1 -1."), "leaves the 4×4 window");
-        expect_error(&TINY.replace("<stageThreshold>0.5", "<stageThreshold>abc"), "stageThreshold");
-        expect_error(&TINY.replace("<featureType>HAAR", "<featureType>LBP"), "featureType LBP");
+        expect_error(
+            &TINY
+                .replace("0 1 1 0.2", "0 0 1 0.2")
+                .replace("-1 -2 0 0.3", "-1 1 0 0.3"),
+            "child 1",
+        );
+        expect_error(
+            &TINY.replace("0 2 4 2 2.", "0 3 4 2 2."),
+            "leaves the 4×4 window",
+        );
+        expect_error(
+            &TINY.replace("2 0 1 1 -1.", "0 0 1 1 -1."),
+            "leaves the 4×4 window",
+        );
+        expect_error(
+            &TINY.replace("<stageThreshold>0.5", "<stageThreshold>abc"),
+            "stageThreshold",
+        );
+        expect_error(
+            &TINY.replace("<featureType>HAAR", "<featureType>LBP"),
+            "featureType LBP",
+        );
         expect_error(&TINY.replace("<stageNum>1", "<stageNum>2"), "stageNum");
-        expect_error(&TINY.replace("-1. 1.</leafValues>", "-1. nan</leafValues>"), "finite");
+        expect_error(
+            &TINY.replace("-1. 1.</leafValues>", "-1. nan</leafValues>"),
+            "finite",
+        );
         expect_error(
             &TINY.replace("opencv-cascade-classifier", "opencv-haar-classifier"),
             "pre-2.0",

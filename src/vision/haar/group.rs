@@ -73,7 +73,11 @@ fn partition(rects: &[PixelRect], eps: f64) -> (Vec<usize>, usize) {
 
 /// Groups raw hits; returns the surviving averaged rectangles with their neighbour counts.
 /// `min_neighbors == 0` returns every hit with count 1, as OpenCV does.
-pub(crate) fn group_rectangles(rects: &[PixelRect], min_neighbors: u32, eps: f64) -> Vec<(PixelRect, u32)> {
+pub(crate) fn group_rectangles(
+    rects: &[PixelRect],
+    min_neighbors: u32,
+    eps: f64,
+) -> Vec<(PixelRect, u32)> {
     if min_neighbors == 0 || rects.is_empty() {
         return rects.iter().map(|r| (*r, 1)).collect();
     }
@@ -97,7 +101,12 @@ pub(crate) fn group_rectangles(rects: &[PixelRect], min_neighbors: u32, eps: f64
         .map(|(s, &n)| {
             let inv = 1.0f32 / n as f32;
             let avg = |v: i64| (v as f32 * inv).round_ties_even() as i32;
-            PixelRect { x: avg(s.0), y: avg(s.1), width: avg(s.2), height: avg(s.3) }
+            PixelRect {
+                x: avg(s.0),
+                y: avg(s.1),
+                width: avg(s.2),
+                height: avg(s.3),
+            }
         })
         .collect();
 
@@ -133,15 +142,36 @@ mod tests {
     use super::*;
 
     fn rect(x: i32, y: i32, side: i32) -> PixelRect {
-        PixelRect { x, y, width: side, height: side }
+        PixelRect {
+            x,
+            y,
+            width: side,
+            height: side,
+        }
     }
 
     #[test]
     fn clusters_are_averaged_and_weak_clusters_dropped() {
-        let hits = [rect(100, 100, 50), rect(102, 101, 50), rect(98, 99, 52), rect(400, 10, 30)];
+        let hits = [
+            rect(100, 100, 50),
+            rect(102, 101, 50),
+            rect(98, 99, 52),
+            rect(400, 10, 30),
+        ];
         let grouped = group_rectangles(&hits, 2, 0.2);
         // 300/3 = 100, 300/3 = 100, 152/3 = 50.67 → 51.
-        assert_eq!(grouped, vec![(PixelRect { x: 100, y: 100, width: 51, height: 51 }, 3)]);
+        assert_eq!(
+            grouped,
+            vec![(
+                PixelRect {
+                    x: 100,
+                    y: 100,
+                    width: 51,
+                    height: 51
+                },
+                3
+            )]
+        );
         assert!(group_rectangles(&hits, 3, 0.2).is_empty());
     }
 
@@ -165,6 +195,9 @@ mod tests {
     #[test]
     fn zero_min_neighbors_keeps_raw_hits() {
         let hits = [rect(0, 0, 20), rect(1, 0, 20)];
-        assert_eq!(group_rectangles(&hits, 0, 0.2), vec![(hits[0], 1), (hits[1], 1)]);
+        assert_eq!(
+            group_rectangles(&hits, 0, 0.2),
+            vec![(hits[0], 1), (hits[1], 1)]
+        );
     }
 }

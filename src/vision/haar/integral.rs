@@ -28,7 +28,12 @@ pub(crate) struct IntegralTables {
 
 impl IntegralTables {
     pub fn new() -> Self {
-        Self { sums: Vec::new(), squares: Vec::new(), stride: 0, tilted_offset: 0 }
+        Self {
+            sums: Vec::new(),
+            squares: Vec::new(),
+            stride: 0,
+            tilted_offset: 0,
+        }
     }
 
     /// Fills the tables for the row-major `width`×`height` image `pixels`. `stride` must be at
@@ -48,7 +53,8 @@ impl IntegralTables {
         self.stride = stride;
         self.tilted_offset = plane;
         self.sums.clear();
-        self.sums.resize(if with_tilted { 2 * plane } else { plane }, 0);
+        self.sums
+            .resize(if with_tilted { 2 * plane } else { plane }, 0);
         self.squares.clear();
         self.squares.resize(plane, 0);
 
@@ -102,10 +108,21 @@ pub(crate) fn tilted_table(pixels: &[u8], width: usize, height: usize) -> Vec<i3
     for y in 1..=height {
         for px in 0..padded_width {
             let x = px as isize - pad as isize;
-            let up_left = if px >= 1 { table[(y - 1) * padded_width + px - 1] } else { 0 };
-            let up_right =
-                if px + 1 < padded_width { table[(y - 1) * padded_width + px + 1] } else { 0 };
-            let two_up = if y >= 2 { table[(y - 2) * padded_width + px] } else { 0 };
+            let up_left = if px >= 1 {
+                table[(y - 1) * padded_width + px - 1]
+            } else {
+                0
+            };
+            let up_right = if px + 1 < padded_width {
+                table[(y - 1) * padded_width + px + 1]
+            } else {
+                0
+            };
+            let two_up = if y >= 2 {
+                table[(y - 2) * padded_width + px]
+            } else {
+                0
+            };
             let yi = y as isize;
             table[y * padded_width + px] = up_left
                 .wrapping_add(up_right)
@@ -185,7 +202,11 @@ mod tests {
                         }
                     }
                 }
-                assert_eq!(table[big_y * (w + 1) + big_x], direct, "at ({big_x}, {big_y})");
+                assert_eq!(
+                    table[big_y * (w + 1) + big_x],
+                    direct,
+                    "at ({big_x}, {big_y})"
+                );
             }
         }
     }

@@ -44,7 +44,8 @@ use integral::IntegralTables;
 pub const FRONTAL_CASCADE_PATH: &str =
     "/usr/share/opencv4/haarcascades/haarcascade_frontalface_alt2.xml";
 /// Debian `opencv-data`'s profile face cascade (Bradley), for the profile camera.
-pub const PROFILE_CASCADE_PATH: &str = "/usr/share/opencv4/haarcascades/haarcascade_profileface.xml";
+pub const PROFILE_CASCADE_PATH: &str =
+    "/usr/share/opencv4/haarcascades/haarcascade_profileface.xml";
 
 /// OpenCV's `GROUP_EPS` in `detectMultiScale`.
 const GROUP_EPS: f64 = 0.2;
@@ -70,7 +71,12 @@ pub struct HaarParams {
 
 impl Default for HaarParams {
     fn default() -> Self {
-        Self { scale_factor: 1.1, min_neighbors: 3, min_size: (0, 0), max_size: None }
+        Self {
+            scale_factor: 1.1,
+            min_neighbors: 3,
+            min_size: (0, 0),
+            max_size: None,
+        }
     }
 }
 
@@ -90,7 +96,11 @@ enum Weak {
     /// All weak classifiers single splits: OpenCV's stump path (`predictOrderedStump`), which
     /// takes the first leaf below the threshold and the second otherwise.
     Stumps(Vec<Stump>),
-    Trees { nodes: Vec<FlatNode>, trees: Vec<FlatTree>, leaves: Vec<f32> },
+    Trees {
+        nodes: Vec<FlatNode>,
+        trees: Vec<FlatTree>,
+        leaves: Vec<f32>,
+    },
 }
 
 struct Stump {
@@ -150,11 +160,18 @@ pub struct HaarDetector {
 impl HaarDetector {
     /// A detector on `cascade`; rejects parameters OpenCV would reject or that make the scan
     /// unbounded.
-    pub fn new(cascade: HaarCascade, params: HaarParams, mirroring: Mirroring) -> Result<Self, DetectError> {
+    pub fn new(
+        cascade: HaarCascade,
+        params: HaarParams,
+        mirroring: Mirroring,
+    ) -> Result<Self, DetectError> {
         if !(params.scale_factor.is_finite() && params.scale_factor >= MIN_SCALE_FACTOR) {
             return Err(DetectError::InvalidParameter {
                 name: "scale_factor",
-                reason: format!("{} must be a finite number ≥ {MIN_SCALE_FACTOR}", params.scale_factor),
+                reason: format!(
+                    "{} must be a finite number ≥ {MIN_SCALE_FACTOR}",
+                    params.scale_factor
+                ),
             });
         }
         let mut stages = Vec::with_capacity(cascade.stages.len());
@@ -162,7 +179,11 @@ impl HaarDetector {
         let mut stumps = Vec::new();
         let (mut nodes, mut trees, mut leaves) = (Vec::new(), Vec::new(), Vec::new());
         for stage in &cascade.stages {
-            let first = if stump_based { stumps.len() } else { trees.len() };
+            let first = if stump_based {
+                stumps.len()
+            } else {
+                trees.len()
+            };
             for tree in &stage.trees {
                 if stump_based {
                     let node = &tree.nodes[0];
@@ -173,7 +194,10 @@ impl HaarDetector {
                         above: tree.leaves[1],
                     });
                 } else {
-                    trees.push(FlatTree { first_node: nodes.len(), first_leaf: leaves.len() });
+                    trees.push(FlatTree {
+                        first_node: nodes.len(),
+                        first_leaf: leaves.len(),
+                    });
                     nodes.extend(tree.nodes.iter().map(|n| FlatNode {
                         feature: n.feature,
                         threshold: n.threshold,
@@ -183,9 +207,21 @@ impl HaarDetector {
                     leaves.extend_from_slice(&tree.leaves);
                 }
             }
-            stages.push(FlatStage { threshold: stage.threshold, first, count: stage.trees.len() });
+            stages.push(FlatStage {
+                threshold: stage.threshold,
+                first,
+                count: stage.trees.len(),
+            });
         }
-        let weak = if stump_based { Weak::Stumps(stumps) } else { Weak::Trees { nodes, trees, leaves } };
+        let weak = if stump_based {
+            Weak::Stumps(stumps)
+        } else {
+            Weak::Trees {
+                nodes,
+                trees,
+                leaves,
+            }
+        };
         let tilted = cascade.has_tilted_features();
         Ok(Self {
             cascade,
@@ -228,7 +264,13 @@ impl HaarDetector {
 
     /// OpenCV's `detectMultiScale2` on a row-major image: grouped boxes with neighbour counts,
     /// clipped to the image, in grouping order.
-    fn detect_multiscale(&self, pixels: &[u8], width: usize, height: usize, scratch: &mut Scratch) -> Vec<(PixelRect, u32)> {
+    fn detect_multiscale(
+        &self,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        scratch: &mut Scratch,
+    ) -> Vec<(PixelRect, u32)> {
         let (win_w, win_h) = (self.cascade.window_width, self.cascade.window_height);
         if width < win_w || height < win_h {
             return Vec::new();
@@ -241,11 +283,19 @@ impl HaarDetector {
         // set of feature offsets serves the whole pyramid.
         let stride = (width as f32 / first_scale).round_ties_even() as usize + 1;
         let rows = (height as f32 / first_scale).round_ties_even() as usize + 1;
-        if scratch.offsets_stride != stride || scratch.offsets.len() != self.cascade.features.len() {
+        if scratch.offsets_stride != stride || scratch.offsets.len() != self.cascade.features.len()
+        {
             scratch.offsets = self.feature_offsets(stride, stride * rows);
             scratch.offsets_stride = stride;
         }
-        let Scratch { level, row_buffers, tables, offsets, hits, .. } = scratch;
+        let Scratch {
+            level,
+            row_buffers,
+            tables,
+            offsets,
+            hits,
+            ..
+        } = scratch;
         hits.clear();
         for &scale in &scales {
             let level_w = (width as f32 / scale).round_ties_even() as usize;
@@ -253,7 +303,15 @@ impl HaarDetector {
             if level_w == 0 || level_h == 0 {
                 continue;
             }
-            resize::resize_linear_exact(pixels, width, height, level, level_w, level_h, row_buffers);
+            resize::resize_linear_exact(
+                pixels,
+                width,
+                height,
+                level,
+                level_w,
+                level_h,
+                row_buffers,
+            );
             tables.compute(level, level_w, level_h, stride, rows, self.tilted);
             let step = if scale >= 2.0 { 1 } else { 2 };
             let work_w = (level_w + 1).saturating_sub(win_w);
@@ -295,7 +353,12 @@ impl HaarDetector {
                 let mut out = FeatureOffsets::default();
                 for (slot, rect) in feature.rects.iter().enumerate() {
                     // Validated non-negative and inside the window at load time.
-                    let (x, y, w, h) = (rect.x as usize, rect.y as usize, rect.width as usize, rect.height as usize);
+                    let (x, y, w, h) = (
+                        rect.x as usize,
+                        rect.y as usize,
+                        rect.width as usize,
+                        rect.height as usize,
+                    );
                     out.weights[slot] = rect.weight;
                     out.corners[slot] = if feature.tilted {
                         [
@@ -305,7 +368,12 @@ impl HaarDetector {
                             tilted_offset + x + w - h + stride * (y + w + h),
                         ]
                     } else {
-                        [x + stride * y, x + w + stride * y, x + stride * (y + h), x + w + stride * (y + h)]
+                        [
+                            x + stride * y,
+                            x + w + stride * y,
+                            x + stride * (y + h),
+                            x + w + stride * (y + h),
+                        ]
                     };
                 }
                 out
@@ -314,7 +382,12 @@ impl HaarDetector {
     }
 
     /// Variance normalisation and the cascade on the window whose top-left table entry is `at`.
-    fn classify_window(&self, tables: &IntegralTables, offsets: &[FeatureOffsets], at: usize) -> WindowOutcome {
+    fn classify_window(
+        &self,
+        tables: &IntegralTables,
+        offsets: &[FeatureOffsets],
+        at: usize,
+    ) -> WindowOutcome {
         let stride = tables.stride;
         let (win_w, win_h) = (self.cascade.window_width, self.cascade.window_height);
         // OpenCV's normrect: the window shrunk by one pixel on every side.
@@ -326,13 +399,17 @@ impl HaarDetector {
         ];
         let sums = &tables.sums;
         let squares = &tables.squares;
-        let window_sum = sums[norm[0]].wrapping_sub(sums[norm[1]]).wrapping_sub(sums[norm[2]]).wrapping_add(sums[norm[3]]);
+        let window_sum = sums[norm[0]]
+            .wrapping_sub(sums[norm[1]])
+            .wrapping_sub(sums[norm[2]])
+            .wrapping_add(sums[norm[3]]);
         let window_squares = squares[norm[0]]
             .wrapping_sub(squares[norm[1]])
             .wrapping_sub(squares[norm[2]])
             .wrapping_add(squares[norm[3]]);
         let area = ((win_w - 2) * (win_h - 2)) as f64;
-        let spread = area * f64::from(window_squares) - f64::from(window_sum) * f64::from(window_sum);
+        let spread =
+            area * f64::from(window_squares) - f64::from(window_sum) * f64::from(window_sum);
         if spread <= 0.0 {
             return WindowOutcome::Flat;
         }
@@ -344,10 +421,13 @@ impl HaarDetector {
         let value = |feature: usize| -> f32 {
             let f = &offsets[feature];
             let rect_sum = |c: &[usize; 4]| {
-                sums[at + c[0]].wrapping_sub(sums[at + c[1]]).wrapping_sub(sums[at + c[2]]).wrapping_add(sums[at + c[3]])
-                    as f32
+                sums[at + c[0]]
+                    .wrapping_sub(sums[at + c[1]])
+                    .wrapping_sub(sums[at + c[2]])
+                    .wrapping_add(sums[at + c[3]]) as f32
             };
-            let mut total = f.weights[0] * rect_sum(&f.corners[0]) + f.weights[1] * rect_sum(&f.corners[1]);
+            let mut total =
+                f.weights[0] * rect_sum(&f.corners[0]) + f.weights[1] * rect_sum(&f.corners[1]);
             if f.weights[2] != 0.0 {
                 total += f.weights[2] * rect_sum(&f.corners[2]);
             }
@@ -360,15 +440,27 @@ impl HaarDetector {
             match &self.weak {
                 Weak::Stumps(stumps) => {
                     for stump in &stumps[stage.first..stage.first + stage.count] {
-                        score += f64::from(if value(stump.feature) < stump.threshold { stump.below } else { stump.above });
+                        score += f64::from(if value(stump.feature) < stump.threshold {
+                            stump.below
+                        } else {
+                            stump.above
+                        });
                     }
                 }
-                Weak::Trees { nodes, trees, leaves } => {
+                Weak::Trees {
+                    nodes,
+                    trees,
+                    leaves,
+                } => {
                     for tree in &trees[stage.first..stage.first + stage.count] {
                         let mut child = 0i32;
                         loop {
                             let node = &nodes[tree.first_node + child as usize];
-                            child = if value(node.feature) < node.threshold { node.left } else { node.right };
+                            child = if value(node.feature) < node.threshold {
+                                node.left
+                            } else {
+                                node.right
+                            };
                             if child <= 0 {
                                 break;
                             }
@@ -378,21 +470,34 @@ impl HaarDetector {
                 }
             }
             if score < f64::from(stage.threshold) {
-                return if index == 0 { WindowOutcome::RejectedAtFirstStage } else { WindowOutcome::RejectedLater };
+                return if index == 0 {
+                    WindowOutcome::RejectedAtFirstStage
+                } else {
+                    WindowOutcome::RejectedLater
+                };
             }
         }
         WindowOutcome::Face
     }
 
     /// Runs the scan on `image` as configured by [`Mirroring`].
-    pub fn detect_with_neighbors(&self, image: &GrayImage) -> Result<Vec<(PixelRect, u32)>, DetectError> {
+    pub fn detect_with_neighbors(
+        &self,
+        image: &GrayImage,
+    ) -> Result<Vec<(PixelRect, u32)>, DetectError> {
         check_image(image, MAX_PIXELS)?;
         let (width, height) = (image.width() as usize, image.height() as usize);
-        let mut guard = self.scratch.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let mut guard = self
+            .scratch
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
         let scratch = &mut *guard;
         let mut found = Vec::new();
         if matches!(self.mirroring, Mirroring::AsTrained | Mirroring::BothSides) {
-            found.extend(self.detect_multiscale(image.as_raw(), width, height, scratch).into_iter());
+            found.extend(
+                self.detect_multiscale(image.as_raw(), width, height, scratch)
+                    .into_iter(),
+            );
         }
         if matches!(self.mirroring, Mirroring::Mirrored | Mirroring::BothSides) {
             let mut mirrored = std::mem::take(&mut scratch.mirrored);
@@ -403,7 +508,12 @@ impl HaarDetector {
             let mirrored_hits = self.detect_multiscale(&mirrored, width, height, scratch);
             scratch.mirrored = mirrored;
             for (r, n) in mirrored_hits {
-                let back = PixelRect { x: width as i32 - r.x - r.width, y: r.y, width: r.width, height: r.height };
+                let back = PixelRect {
+                    x: width as i32 - r.x - r.width,
+                    y: r.y,
+                    width: r.width,
+                    height: r.height,
+                };
                 let duplicate = found.iter_mut().find(|(f, _)| iou(f, &back) > 0.5);
                 match duplicate {
                     Some(existing) if existing.1 >= n => {}
@@ -422,7 +532,15 @@ impl FaceDetector for HaarDetector {
         let mut boxes: Vec<FaceBox> = self
             .detect_with_neighbors(image)?
             .into_iter()
-            .map(|(r, n)| FaceBox::new(r.x as f32, r.y as f32, r.width as f32, r.height as f32, n as f32))
+            .map(|(r, n)| {
+                FaceBox::new(
+                    r.x as f32,
+                    r.y as f32,
+                    r.width as f32,
+                    r.height as f32,
+                    n as f32,
+                )
+            })
             .collect();
         sort_best_first(&mut boxes);
         Ok(boxes)
@@ -455,7 +573,9 @@ fn iou(a: &PixelRect, b: &PixelRect) -> f64 {
         return 0.0;
     }
     let inter = f64::from(ix) * f64::from(iy);
-    inter / (f64::from(a.width) * f64::from(a.height) + f64::from(b.width) * f64::from(b.height) - inter)
+    inter
+        / (f64::from(a.width) * f64::from(a.height) + f64::from(b.width) * f64::from(b.height)
+            - inter)
 }
 
 enum WindowOutcome {
@@ -468,7 +588,13 @@ enum WindowOutcome {
 
 /// OpenCV's scale list: every `f^k` whose rounded window fits the image, then those within
 /// `[min_size, max_size]`; if none is, the one whose window is closest to `min_size`.
-fn pyramid_scales(params: &HaarParams, width: usize, height: usize, win_w: usize, win_h: usize) -> Vec<f32> {
+fn pyramid_scales(
+    params: &HaarParams,
+    width: usize,
+    height: usize,
+    win_w: usize,
+    win_h: usize,
+) -> Vec<f32> {
     let (max_w, max_h) = match params.max_size {
         Some((w, h)) if w > 0 && h > 0 => (w as i64, h as i64),
         _ => (width as i64, height as i64),
@@ -486,7 +612,10 @@ fn pyramid_scales(params: &HaarParams, width: usize, height: usize, win_w: usize
         factor *= params.scale_factor;
     }
     let window = |s: f32| {
-        ((win_w as f32 * s).round_ties_even() as i64, (win_h as f32 * s).round_ties_even() as i64)
+        (
+            (win_w as f32 * s).round_ties_even() as i64,
+            (win_h as f32 * s).round_ties_even() as i64,
+        )
     };
     let mut chosen = Vec::new();
     for &s in &all {
@@ -521,7 +650,12 @@ fn clip(r: PixelRect, width: i32, height: i32) -> Option<PixelRect> {
     let y0 = r.y.max(0);
     let x1 = (r.x + r.width).min(width);
     let y1 = (r.y + r.height).min(height);
-    (x1 > x0 && y1 > y0).then(|| PixelRect { x: x0, y: y0, width: x1 - x0, height: y1 - y0 })
+    (x1 > x0 && y1 > y0).then(|| PixelRect {
+        x: x0,
+        y: y0,
+        width: x1 - x0,
+        height: y1 - y0,
+    })
 }
 
 /// Grey conversion as OpenCV's `cvtColor(..., COLOR_RGB2GRAY)` on 8-bit images: ITU-R BT.601
@@ -542,9 +676,19 @@ mod tests {
     #[test]
     fn grey_conversion_matches_opencv_values() {
         // Reference values printed by cv2.cvtColor(..., COLOR_RGB2GRAY) (OpenCV 4.14).
-        let pixels = [[255, 0, 0], [0, 255, 0], [0, 0, 255], [12, 200, 77], [255, 255, 255], [1, 2, 3], [128, 129, 127]];
+        let pixels = [
+            [255, 0, 0],
+            [0, 255, 0],
+            [0, 0, 255],
+            [12, 200, 77],
+            [255, 255, 255],
+            [1, 2, 3],
+            [128, 129, 127],
+        ];
         let expected = [76u8, 150, 29, 130, 255, 2, 128];
-        let rgb = image::RgbImage::from_fn(pixels.len() as u32, 1, |x, _| image::Rgb(pixels[x as usize]));
+        let rgb = image::RgbImage::from_fn(pixels.len() as u32, 1, |x, _| {
+            image::Rgb(pixels[x as usize])
+        });
         assert_eq!(opencv_gray(&rgb).into_raw(), expected);
     }
 
@@ -555,11 +699,30 @@ mod tests {
         // Windows round(20·1.1^k) up to 480 pixels: k = 0..=33 (20·1.1^33 ≈ 464, 1.1^34 ≈ 511).
         assert_eq!(scales.len(), 34);
         assert_eq!(scales[0], 1.0);
-        let min80 = pyramid_scales(&HaarParams { min_size: (80, 80), ..defaults }, 640, 480, 20, 20);
+        let min80 = pyramid_scales(
+            &HaarParams {
+                min_size: (80, 80),
+                ..defaults
+            },
+            640,
+            480,
+            20,
+            20,
+        );
         assert!((20.0 * min80[0]).round() >= 80.0 && (20.0 * min80[0] / 1.1).round() < 80.0);
         // No scale inside [min, max]: the one closest to min_size is used.
         // Windows near 96 pixels are round(20·1.1^16) = 92 and round(20·1.1^17) = 101.
-        let exact = pyramid_scales(&HaarParams { min_size: (96, 96), max_size: Some((96, 96)), ..defaults }, 640, 480, 20, 20);
+        let exact = pyramid_scales(
+            &HaarParams {
+                min_size: (96, 96),
+                max_size: Some((96, 96)),
+                ..defaults
+            },
+            640,
+            480,
+            20,
+            20,
+        );
         assert_eq!(exact.len(), 1);
         assert_eq!((20.0 * exact[0]).round(), 92.0);
         assert!(pyramid_scales(&defaults, 19, 480, 20, 20).is_empty());
@@ -567,9 +730,34 @@ mod tests {
 
     #[test]
     fn clipping_drops_boxes_outside_the_image() {
-        let inside = PixelRect { x: -5, y: 10, width: 20, height: 20 };
-        assert_eq!(clip(inside, 100, 100), Some(PixelRect { x: 0, y: 10, width: 15, height: 20 }));
-        assert_eq!(clip(PixelRect { x: 100, y: 0, width: 5, height: 5 }, 100, 100), None);
+        let inside = PixelRect {
+            x: -5,
+            y: 10,
+            width: 20,
+            height: 20,
+        };
+        assert_eq!(
+            clip(inside, 100, 100),
+            Some(PixelRect {
+                x: 0,
+                y: 10,
+                width: 15,
+                height: 20
+            })
+        );
+        assert_eq!(
+            clip(
+                PixelRect {
+                    x: 100,
+                    y: 0,
+                    width: 5,
+                    height: 5
+                },
+                100,
+                100
+            ),
+            None
+        );
     }
 
     #[test]
@@ -581,10 +769,16 @@ mod tests {
             <leafValues>-1 1</leafValues></_></weakClassifiers></_></stages>
             <features><_><rects><_>0 0 4 2 -1.</_><_>0 2 4 2 1.</_></rects></_></features></cascade></opencv_storage>"#;
         let cascade = HaarCascade::from_xml(tiny, Path::new("tiny.xml")).expect("valid");
-        let params = HaarParams { scale_factor: 1.0, ..HaarParams::default() };
+        let params = HaarParams {
+            scale_factor: 1.0,
+            ..HaarParams::default()
+        };
         assert!(matches!(
             HaarDetector::new(cascade, params, Mirroring::AsTrained),
-            Err(DetectError::InvalidParameter { name: "scale_factor", .. })
+            Err(DetectError::InvalidParameter {
+                name: "scale_factor",
+                ..
+            })
         ));
     }
 }

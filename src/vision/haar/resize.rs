@@ -108,8 +108,10 @@ pub(crate) fn resize_linear_exact(
                     cached_rows[1] = Some(index + 1);
                 }
                 let w0 = 256 - w1;
-                for ((o, h0), h1) in
-                    out_row.iter_mut().zip(row_buffers[0].iter()).zip(row_buffers[1].iter())
+                for ((o, h0), h1) in out_row
+                    .iter_mut()
+                    .zip(row_buffers[0].iter())
+                    .zip(row_buffers[1].iter())
                 {
                     *o = ((h0 * w0 + h1 * w1 + (1 << 15)) >> 16).min(255) as u8;
                 }
@@ -152,7 +154,11 @@ mod tests {
         let ramp: Vec<u8> = (0..64).map(|i| (i * 4) as u8).collect();
         let small = resize(&ramp, 64, 1, 29, 1);
         assert!(small.windows(2).all(|w| w[0] <= w[1]));
-        assert_eq!(small[0], ramp[0] + 2, "first tap sits between source pixels 0 and 1");
+        assert_eq!(
+            small[0],
+            ramp[0] + 2,
+            "first tap sits between source pixels 0 and 1"
+        );
     }
 
     #[test]
