@@ -41,8 +41,10 @@ pub struct TrackerConfig {
     /// second at 30 fps); 0 or 1 detects on every frame.
     pub redetect_every: u32,
     /// A tracked fit whose [`ShapePredictor::shape_residual`] exceeds this is degraded. Fits of
-    /// dlib's 68-point model on real faces, including ±20° rolls and boxes off by 10%, stay
-    /// below 0.12 (tests/it/vision/ert.rs measures them); 0.2 leaves margin for expressions.
+    /// dlib's 68-point model on the golden faces (rolls up to 22.6°, boxes shifted by up to 8%
+    /// or scaled by 0.9–1.4) stay at or below 0.16 (`real_face_fits_pass_the_tracking_checks`
+    /// in tests/it/vision/ert.rs); 0.25 leaves room for the booth's mouth-open and tongue-out
+    /// poses, whose inner-lip points move away from the neutral mean shape.
     pub max_shape_residual: f64,
     /// A tracked fit whose sampled pixels have a standard deviation below this many grey
     /// levels ([`FitScratch::sampled_contrast`]) is on a flat region, not a face: faces under
@@ -57,7 +59,7 @@ impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
             redetect_every: 15,
-            max_shape_residual: 0.2,
+            max_shape_residual: 0.25,
             min_sampled_contrast: 4.0,
             max_scale_change: 1.3,
         }
