@@ -493,6 +493,24 @@ mod tests {
         assert!((pose.translation_mm[2] - 650.0).abs() < 1e-3);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
+
+        /// Arbitrary landmark sets (a landmarker gone wrong) give a pose with finite angles
+        /// or an error, never a panic.
+        #[test]
+        fn arbitrary_landmarks_never_panic(
+            coords in proptest::collection::vec(-1e6f64..1e6, 2 * IBUG68_POINTS),
+        ) {
+            let estimator = HeadPoseEstimator::generic().unwrap();
+            let shape: Vec<Point2<f64>> = coords.chunks(2).map(|c| Point2::new(c[0], c[1])).collect();
+            if let Ok(pose) = estimator.estimate(&shape, &camera()) {
+                proptest::prop_assert!(pose.yaw_deg.is_finite() && pose.pitch_deg.is_finite() && pose.roll_deg.is_finite());
+                proptest::prop_assert!(pose.rms_reprojection_px.is_finite());
+            }
+        }
+    }
+
     #[test]
     fn invalid_intrinsics_are_rejected() {
         assert!(CameraIntrinsics::new(0.0, 500.0, 320.0, 240.0).is_err());

@@ -821,6 +821,32 @@ mod tests {
         ));
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+
+        /// Damaged scheme files (bytes overwritten, truncated) are rejected or loaded, never a
+        /// panic; the text stays valid UTF-8 because files are read as strings first.
+        #[test]
+        fn damaged_scheme_text_never_panics(
+            edits in proptest::collection::vec((0usize..20_000, proptest::char::range(' ', '~')), 1..8),
+            cut in 0usize..20_000,
+        ) {
+            let mut text: Vec<char> = include_str!("../../ui-assets/schemes/ibug68.json").chars().collect();
+            for (at, c) in edits {
+                let at = at % text.len();
+                text[at] = c;
+            }
+            text.truncate(cut.max(1).min(text.len()));
+            let text: String = text.into_iter().collect();
+            if let Ok(scheme) = Scheme::from_json_str(&text, "fuzz.json") {
+                proptest::prop_assert!(!scheme.is_empty());
+                for &(a, b) in scheme.connections() {
+                    proptest::prop_assert!(a < scheme.len() && b < scheme.len());
+                }
+            }
+        }
+    }
+
     #[test]
     fn trained_model_file_is_preferred() {
         let dir = tempfile::tempdir().unwrap();
