@@ -345,14 +345,20 @@ impl Scheme {
         let mirror = self.mirror.as_ref().ok_or_else(|| ShapeError::NotMirrorable {
             scheme: self.id.clone(),
         })?;
-        Ok(mirror
-            .iter()
-            .map(|&source| {
-                let p = shape[source];
-                Point2::new(2.0 * axis_x - p.x, p.y)
-            })
-            .collect())
+        let reflected = reflect_points(shape, axis_x);
+        Ok(mirror.iter().map(|&source| reflected[source]).collect())
     }
+}
+
+/// Reflects points about the vertical line `x = axis_x` without relabelling them. A profile
+/// shape fitted on the mirrored image of the patient's other side (the profile template looks
+/// to the image's left) is brought back to the original image this way: the points keep their
+/// anatomical meaning, only their coordinates flip.
+pub fn reflect_points(shape: &[Point2<f64>], axis_x: f64) -> Vec<Point2<f64>> {
+    shape
+        .iter()
+        .map(|p| Point2::new(2.0 * axis_x - p.x, p.y))
+        .collect()
 }
 
 /// Whether a landmark model exists for a scheme, in words the UI can show as they are.

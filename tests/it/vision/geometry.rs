@@ -5,7 +5,7 @@ use std::path::Path;
 
 use airway_booth::vision::gates::{self, Eye, GateMetrics};
 use airway_booth::vision::pose::{CameraIntrinsics, HeadPose, HeadPoseEstimator, PoseError, RIGID_LANDMARKS};
-use airway_booth::vision::scheme::{BuiltinScheme, Scheme, SchemeError, View};
+use airway_booth::vision::scheme::{reflect_points, BuiltinScheme, Scheme, SchemeError, View};
 use nalgebra::Point2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -73,6 +73,15 @@ fn profile_scheme_cannot_be_mirrored_point_by_point() {
     assert_eq!(profile.view, View::Profile);
     assert!(!profile.is_mirrorable());
     assert!(profile.mirror_shape(&profile.template_shape(), 0.0).is_err());
+    // A profile fitted on a mirrored 640-pixel-wide image maps back to the original by
+    // reflection alone: the nose tip of a left-looking template ends up looking right.
+    let axis = 319.5;
+    let fitted: Vec<Point2<f64>> = profile.template_shape().iter().map(|p| Point2::new(p.x * 2.0 + 100.0, p.y * 2.0 + 200.0)).collect();
+    let original = reflect_points(&fitted, axis);
+    let nose = profile.index_of("nose_tip").unwrap();
+    let tragion = profile.index_of("tragion").unwrap();
+    assert!(fitted[nose].x < fitted[tragion].x && original[nose].x > original[tragion].x);
+    assert_eq!(reflect_points(&original, axis), fitted);
 }
 
 #[test]
