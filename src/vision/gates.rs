@@ -17,6 +17,9 @@
 //!   and near 0 for a closed one; frames with closed eyes are not kept.
 //! - Stillness: RMS landmark motion over the last k frames normalised by inter-ocular
 //!   distance, so that motion blur and a moving patient do not enter the measurements.
+//!
+//! A `booth_frontal99` shape begins with the 68 iBUG points in iBUG order, so its first 68
+//! points (`&shape[..68]`) serve these functions and the head-pose estimator as they are.
 
 use std::collections::VecDeque;
 
