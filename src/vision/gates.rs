@@ -72,7 +72,10 @@ fn checked(shape: &[Point2<f64>]) -> Result<&[Point2<f64>], GateError> {
             actual: shape.len(),
         });
     }
-    match shape.iter().position(|p| !(p.x.is_finite() && p.y.is_finite())) {
+    match shape
+        .iter()
+        .position(|p| !(p.x.is_finite() && p.y.is_finite()))
+    {
         Some(index) => Err(GateError::NonFiniteLandmark { index }),
         None => Ok(shape),
     }
@@ -206,7 +209,12 @@ impl StillnessWindow {
         let squared: f64 = self
             .frames
             .iter()
-            .flat_map(|frame| frame.iter().zip(&mean).map(|(p, m)| (p.coords - m).norm_squared()))
+            .flat_map(|frame| {
+                frame
+                    .iter()
+                    .zip(&mean)
+                    .map(|(p, m)| (p.coords - m).norm_squared())
+            })
             .sum();
         let rms = (squared / (k * IBUG68_POINTS as f64)).sqrt();
         Some(rms / (iod_sum / k))
@@ -260,7 +268,13 @@ mod tests {
 
     /// Eyes as axis-aligned hexagons: corners at `centre ± half_width`, lids at `± half_height`
     /// above and below the points a third of the way in from each corner.
-    fn place_eye(s: &mut [Point2<f64>], first: usize, centre: (f64, f64), half_width: f64, half_height: f64) {
+    fn place_eye(
+        s: &mut [Point2<f64>],
+        first: usize,
+        centre: (f64, f64),
+        half_width: f64,
+        half_height: f64,
+    ) {
         let (cx, cy) = centre;
         let third = half_width / 3.0;
         s[first] = Point2::new(cx - half_width, cy);
@@ -311,18 +325,30 @@ mod tests {
     fn malformed_shapes_are_errors() {
         assert_eq!(
             inter_ocular_distance(&[Point2::new(0.0, 0.0); 5]),
-            Err(GateError::PointCount { expected: 68, actual: 5 })
+            Err(GateError::PointCount {
+                expected: 68,
+                actual: 5
+            })
         );
         let mut s = two_eyes(5.0);
         s[40].y = f64::NAN;
-        assert_eq!(mouth_opening(&s), Err(GateError::NonFiniteLandmark { index: 40 }));
+        assert_eq!(
+            mouth_opening(&s),
+            Err(GateError::NonFiniteLandmark { index: 40 })
+        );
         let collapsed = shape_with(|_| {});
-        assert_eq!(inter_ocular_distance(&collapsed), Err(GateError::CoincidentEyes));
+        assert_eq!(
+            inter_ocular_distance(&collapsed),
+            Err(GateError::CoincidentEyes)
+        );
         assert_eq!(
             eye_aspect_ratio(&collapsed, Eye::Right),
             Err(GateError::DegenerateEye { eye: Eye::Right })
         );
-        assert_eq!(StillnessWindow::new(1).err(), Some(GateError::WindowTooShort(1)));
+        assert_eq!(
+            StillnessWindow::new(1).err(),
+            Some(GateError::WindowTooShort(1))
+        );
     }
 
     #[test]

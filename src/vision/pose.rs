@@ -142,7 +142,12 @@ impl HeadPose {
     }
 
     /// Builds a pose from angles and a translation (used to render synthetic views).
-    pub fn from_angles(yaw_deg: f64, pitch_deg: f64, roll_deg: f64, translation_mm: [f64; 3]) -> HeadPose {
+    pub fn from_angles(
+        yaw_deg: f64,
+        pitch_deg: f64,
+        roll_deg: f64,
+        translation_mm: [f64; 3],
+    ) -> HeadPose {
         let r = rotation_from_angles(yaw_deg, pitch_deg, roll_deg);
         HeadPose {
             yaw_deg,
@@ -247,7 +252,11 @@ impl HeadPoseEstimator {
             .enumerate()
             .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite()))
         {
-            return Err(PoseError::NonFiniteLandmark { index, x: p.x, y: p.y });
+            return Err(PoseError::NonFiniteLandmark {
+                index,
+                x: p.x,
+                y: p.y,
+            });
         }
         CameraIntrinsics::new(camera.fx, camera.fy, camera.cx, camera.cy)?;
 
@@ -260,12 +269,15 @@ impl HeadPoseEstimator {
         check_spread(&normalised)?;
 
         let (rotation, translation) = weak_perspective_initialisation(&normalised, &model)?;
-        let (rotation, translation, rms) =
-            refine(rotation, translation, &image, &model, camera)?;
+        let (rotation, translation, rms) = refine(rotation, translation, &image, &model, camera)?;
 
-        let centroid = model.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / model.len() as f64;
+        let centroid =
+            model.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / model.len() as f64;
         let face_centre = rotation * centroid + translation;
-        if model.iter().any(|p| (rotation * p.coords + translation).z <= 0.0) {
+        if model
+            .iter()
+            .any(|p| (rotation * p.coords + translation).z <= 0.0)
+        {
             return Err(PoseError::BehindCamera);
         }
         let (yaw_deg, pitch_deg, roll_deg) = angles_from_rotation(rotation.matrix());
@@ -285,13 +297,16 @@ impl HeadPoseEstimator {
 fn check_spread(points: &[Vector2<f64>]) -> Result<(), PoseError> {
     let n = points.len() as f64;
     let mean = points.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
-    let cov = points
-        .iter()
-        .fold(nalgebra::Matrix2::zeros(), |a, p| a + (p - mean) * (p - mean).transpose())
-        / n;
+    let cov = points.iter().fold(nalgebra::Matrix2::zeros(), |a, p| {
+        a + (p - mean) * (p - mean).transpose()
+    }) / n;
     let eig = cov.symmetric_eigenvalues();
     let (small, large) = (eig.min().max(0.0), eig.max());
-    let spread_ratio = if large > 0.0 { (small / large).sqrt() } else { 0.0 };
+    let spread_ratio = if large > 0.0 {
+        (small / large).sqrt()
+    } else {
+        0.0
+    };
     if large > 0.0 && spread_ratio >= MIN_SPREAD_RATIO {
         Ok(())
     } else {
@@ -416,11 +431,18 @@ fn refine(
             let omega = Vector3::new(step[0], step[1], step[2]);
             let candidate_rotation = Rotation3::new(omega) * rotation;
             let candidate_translation = translation + Vector3::new(step[3], step[4], step[5]);
-            match reprojection_cost(&candidate_rotation, &candidate_translation, image, model, camera) {
+            match reprojection_cost(
+                &candidate_rotation,
+                &candidate_translation,
+                image,
+                model,
+                camera,
+            ) {
                 Some(c) if c.is_finite() && c <= cost => {
                     rotation = candidate_rotation;
                     translation = candidate_translation;
-                    let converged = step.norm() < STEP_TOLERANCE || cost - c <= 1e-15 * cost.max(1.0);
+                    let converged =
+                        step.norm() < STEP_TOLERANCE || cost - c <= 1e-15 * cost.max(1.0);
                     cost = c;
                     damping = (damping / 10.0).max(1e-12);
                     improved = !converged;
@@ -469,14 +491,20 @@ mod tests {
             shape[30] - ears
         };
         let at = |yaw, pitch| {
-            nose_direction(&estimator.render(&HeadPose::from_angles(yaw, pitch, 0.0, [0.0, 0.0, 600.0]), &cam))
+            nose_direction(&estimator.render(
+                &HeadPose::from_angles(yaw, pitch, 0.0, [0.0, 0.0, 600.0]),
+                &cam,
+            ))
         };
         let frontal = at(0.0, 0.0);
         // Positive yaw points the nose to the image's left, positive pitch points it down.
         assert!(at(20.0, 0.0).x < frontal.x - 10.0);
         assert!(at(0.0, 20.0).y > frontal.y + 10.0);
         // Positive roll lowers the subject's left eye (image right, index 45).
-        let rolled = estimator.render(&HeadPose::from_angles(0.0, 0.0, 15.0, [0.0, 0.0, 600.0]), &cam);
+        let rolled = estimator.render(
+            &HeadPose::from_angles(0.0, 0.0, 15.0, [0.0, 0.0, 600.0]),
+            &cam,
+        );
         assert!(rolled[45].y > rolled[36].y + 10.0);
     }
 

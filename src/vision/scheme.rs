@@ -66,7 +66,9 @@ pub enum ShapeError {
         expected: usize,
         actual: usize,
     },
-    #[error("scheme `{scheme}` declares no left/right mirror pairs, so its shapes cannot be mirrored")]
+    #[error(
+        "scheme `{scheme}` declares no left/right mirror pairs, so its shapes cannot be mirrored"
+    )]
     NotMirrorable { scheme: String },
 }
 
@@ -225,7 +227,10 @@ impl BuiltinScheme {
 
     /// Parses and validates the embedded scheme.
     pub fn load(self) -> Result<Scheme, SchemeError> {
-        Scheme::from_json_str(self.json(), &format!("ui-assets/schemes/{}", self.file_name()))
+        Scheme::from_json_str(
+            self.json(),
+            &format!("ui-assets/schemes/{}", self.file_name()),
+        )
     }
 }
 
@@ -342,9 +347,12 @@ impl Scheme {
         axis_x: f64,
     ) -> Result<Vec<Point2<f64>>, ShapeError> {
         self.check_shape(shape)?;
-        let mirror = self.mirror.as_ref().ok_or_else(|| ShapeError::NotMirrorable {
-            scheme: self.id.clone(),
-        })?;
+        let mirror = self
+            .mirror
+            .as_ref()
+            .ok_or_else(|| ShapeError::NotMirrorable {
+                scheme: self.id.clone(),
+            })?;
         let reflected = reflect_points(shape, axis_x);
         Ok(mirror.iter().map(|&source| reflected[source]).collect())
     }
@@ -385,9 +393,7 @@ impl ModelAvailability {
             ModelAvailability::Trained { path, .. } | ModelAvailability::Bundled { path, .. } => {
                 Some(path)
             }
-            ModelAvailability::BundledMissing { .. } | ModelAvailability::NotTrained { .. } => {
-                None
-            }
+            ModelAvailability::BundledMissing { .. } | ModelAvailability::NotTrained { .. } => None,
         }
     }
 }
@@ -506,7 +512,11 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
-    fn fail<T>(&self, field: impl Into<String>, problem: impl Into<String>) -> Result<T, SchemeError> {
+    fn fail<T>(
+        &self,
+        field: impl Into<String>,
+        problem: impl Into<String>,
+    ) -> Result<T, SchemeError> {
         Err(SchemeError::Invalid {
             file: self.file.to_owned(),
             field: field.into(),
@@ -530,7 +540,10 @@ impl Validator<'_> {
     ) -> Result<usize, SchemeError> {
         match index.get(id) {
             Some(&i) => Ok(i),
-            None => self.fail(field, format!("refers to `{id}`, which is not a point of this scheme")),
+            None => self.fail(
+                field,
+                format!("refers to `{id}`, which is not a point of this scheme"),
+            ),
         }
     }
 }
@@ -539,12 +552,18 @@ impl RawScheme {
     fn validate(self, file: &str) -> Result<Scheme, SchemeError> {
         let v = Validator { file };
         if self.format != SCHEME_FORMAT {
-            return v.fail("format", format!("is `{}`, expected `{SCHEME_FORMAT}`", self.format));
+            return v.fail(
+                "format",
+                format!("is `{}`, expected `{SCHEME_FORMAT}`", self.format),
+            );
         }
         if self.version != SCHEME_VERSION {
             return v.fail(
                 "version",
-                format!("is {}, this program reads version {SCHEME_VERSION}", self.version),
+                format!(
+                    "is {}, this program reads version {SCHEME_VERSION}",
+                    self.version
+                ),
             );
         }
         v.non_empty("id", &self.id)?;
@@ -555,7 +574,10 @@ impl RawScheme {
         if self.points.len() > MAX_POINTS {
             return v.fail(
                 "points",
-                format!("has {} points, more than the {MAX_POINTS} allowed", self.points.len()),
+                format!(
+                    "has {} points, more than the {MAX_POINTS} allowed",
+                    self.points.len()
+                ),
             );
         }
 
@@ -571,18 +593,28 @@ impl RawScheme {
                 );
             }
             if !p.template.iter().all(|c| c.is_finite()) {
-                return v.fail(format!("points[{i}].template"), "coordinates must be finite numbers");
+                return v.fail(
+                    format!("points[{i}].template"),
+                    "coordinates must be finite numbers",
+                );
             }
             if let Some(m) = p.model_mm {
                 if !m.iter().all(|c| c.is_finite()) {
-                    return v.fail(format!("points[{i}].model_mm"), "coordinates must be finite numbers");
+                    return v.fail(
+                        format!("points[{i}].model_mm"),
+                        "coordinates must be finite numbers",
+                    );
                 }
             }
         }
 
         let with_model = self.points.iter().filter(|p| p.model_mm.is_some()).count();
         if with_model != 0 && with_model != self.points.len() {
-            let missing = self.points.iter().position(|p| p.model_mm.is_none()).unwrap_or(0);
+            let missing = self
+                .points
+                .iter()
+                .position(|p| p.model_mm.is_none())
+                .unwrap_or(0);
             return v.fail(
                 format!("points[{missing}].model_mm"),
                 "either every point has a 3D model position or none has",
@@ -599,7 +631,10 @@ impl RawScheme {
                 match &p.mirror {
                     Some(m) => map.push(v.resolve(&field, m, &index)?),
                     None => {
-                        return v.fail(field, "either every point names its mirror counterpart or none does")
+                        return v.fail(
+                            field,
+                            "either every point names its mirror counterpart or none does",
+                        )
                     }
                 }
             }
@@ -609,7 +644,10 @@ impl RawScheme {
                         format!("points[{i}].mirror"),
                         format!(
                             "`{}` names `{}` as its mirror, but `{}` names `{}`",
-                            self.points[i].id, self.points[m].id, self.points[m].id, self.points[map[m]].id
+                            self.points[i].id,
+                            self.points[m].id,
+                            self.points[m].id,
+                            self.points[map[m]].id
                         ),
                     );
                 }
@@ -627,7 +665,10 @@ impl RawScheme {
                     return v.fail(field, "a point cannot connect to itself");
                 }
                 if !seen_edges.insert((i.min(j), i.max(j))) {
-                    return v.fail(field, format!("segment `{}`–`{target}` is listed twice", p.id));
+                    return v.fail(
+                        field,
+                        format!("segment `{}`–`{target}` is listed twice", p.id),
+                    );
                 }
                 connections.push((i, j));
             }
@@ -639,12 +680,18 @@ impl RawScheme {
             v.non_empty(&format!("measurements[{k}].id"), &m.id)?;
             v.non_empty(&format!("measurements[{k}].name"), &m.name)?;
             if !measurement_ids.insert(m.id.clone()) {
-                return v.fail(format!("measurements[{k}].id"), format!("`{}` is declared twice", m.id));
+                return v.fail(
+                    format!("measurements[{k}].id"),
+                    format!("`{}` is declared twice", m.id),
+                );
             }
             let from = v.resolve(&format!("measurements[{k}].from"), &m.from, &index)?;
             let to = v.resolve(&format!("measurements[{k}].to"), &m.to, &index)?;
             if from == to {
-                return v.fail(format!("measurements[{k}].to"), "a measurement needs two different points");
+                return v.fail(
+                    format!("measurements[{k}].to"),
+                    "a measurement needs two different points",
+                );
             }
             measurements.push(Measurement {
                 id: m.id,
@@ -661,16 +708,25 @@ impl RawScheme {
         for (k, r) in self.regions.into_iter().enumerate() {
             v.non_empty(&format!("regions[{k}].id"), &r.id)?;
             if !region_ids.insert(r.id.clone()) {
-                return v.fail(format!("regions[{k}].id"), format!("`{}` is declared twice", r.id));
+                return v.fail(
+                    format!("regions[{k}].id"),
+                    format!("`{}` is declared twice", r.id),
+                );
             }
             if r.points.len() < 3 {
-                return v.fail(format!("regions[{k}].points"), "a region needs at least three points");
+                return v.fail(
+                    format!("regions[{k}].points"),
+                    "a region needs at least three points",
+                );
             }
             let mut members = Vec::with_capacity(r.points.len());
             for (n, id) in r.points.iter().enumerate() {
                 let i = v.resolve(&format!("regions[{k}].points[{n}]"), id, &index)?;
                 if members.contains(&i) {
-                    return v.fail(format!("regions[{k}].points[{n}]"), format!("`{id}` appears twice"));
+                    return v.fail(
+                        format!("regions[{k}].points[{n}]"),
+                        format!("`{id}` appears twice"),
+                    );
                 }
                 members.push(i);
             }
@@ -746,12 +802,17 @@ mod tests {
             r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0]},
                {"id": "a", "name": "n", "group": "g", "template": [1, 0]}"#,
         );
-        assert_eq!(invalid_field(&text), ("test.json".into(), "points[1].id".into()));
+        assert_eq!(
+            invalid_field(&text),
+            ("test.json".into(), "points[1].id".into())
+        );
     }
 
     #[test]
     fn dangling_connection_is_reported() {
-        let text = minimal(r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0], "connects_to": ["b"]}"#);
+        let text = minimal(
+            r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0], "connects_to": ["b"]}"#,
+        );
         assert_eq!(invalid_field(&text).1, "points[0].connects_to[0]");
     }
 
@@ -778,7 +839,8 @@ mod tests {
         let wrong = minimal(r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0]}"#)
             .replace(SCHEME_FORMAT, "something-else");
         assert_eq!(invalid_field(&wrong).1, "format");
-        let unknown = minimal(r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0], "colour": 3}"#);
+        let unknown =
+            minimal(r#"{"id": "a", "name": "n", "group": "g", "template": [0, 0], "colour": 3}"#);
         assert!(matches!(
             Scheme::from_json_str(&unknown, "test.json"),
             Err(SchemeError::Json { .. })
@@ -800,7 +862,12 @@ mod tests {
         );
         let scheme = Scheme::from_json_str(&text, "test.json").unwrap();
         let shape = scheme.template_shape();
-        let value = |id: &str| scheme.measurement(id).and_then(|m| m.evaluate(&shape)).unwrap();
+        let value = |id: &str| {
+            scheme
+                .measurement(id)
+                .and_then(|m| m.evaluate(&shape))
+                .unwrap()
+        };
         assert!((value("ac") - 5.0).abs() < 1e-12);
         assert!((value("ac_v") - 4.0).abs() < 1e-12);
         assert!((value("ac_h") - 3.0).abs() < 1e-12);
@@ -819,7 +886,9 @@ mod tests {
             }
         );
         assert!(availability.model_path().is_none());
-        assert!(availability.to_string().contains("no landmark model has been trained"));
+        assert!(availability
+            .to_string()
+            .contains("no landmark model has been trained"));
         let missing = Path::new("/nonexistent/booth_frontal99.model");
         assert!(matches!(
             model_availability(&frontal, Some(missing)),
@@ -859,6 +928,9 @@ mod tests {
         let path = dir.path().join("frontal.model");
         std::fs::write(&path, b"model").unwrap();
         let ibug = BuiltinScheme::Ibug68.load().unwrap();
-        assert_eq!(model_availability(&ibug, Some(&path)).model_path(), Some(path.as_path()));
+        assert_eq!(
+            model_availability(&ibug, Some(&path)).model_path(),
+            Some(path.as_path())
+        );
     }
 }

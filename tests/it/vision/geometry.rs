@@ -4,7 +4,9 @@
 use std::path::Path;
 
 use airway_booth::vision::gates::{self, Eye, GateMetrics};
-use airway_booth::vision::pose::{CameraIntrinsics, HeadPose, HeadPoseEstimator, PoseError, RIGID_LANDMARKS};
+use airway_booth::vision::pose::{
+    CameraIntrinsics, HeadPose, HeadPoseEstimator, PoseError, RIGID_LANDMARKS,
+};
 use airway_booth::vision::scheme::{reflect_points, BuiltinScheme, Scheme, SchemeError, View};
 use nalgebra::Point2;
 use rand::{Rng, SeedableRng};
@@ -21,8 +23,11 @@ fn repo_path(relative: &str) -> std::path::PathBuf {
 #[test]
 fn shipped_scheme_files_match_the_embedded_ones() {
     for which in BuiltinScheme::ALL {
-        let from_disk = Scheme::load(&repo_path(&format!("ui-assets/schemes/{}", which.file_name())))
-            .unwrap_or_else(|e| panic!("{e}"));
+        let from_disk = Scheme::load(&repo_path(&format!(
+            "ui-assets/schemes/{}",
+            which.file_name()
+        )))
+        .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(from_disk, load(which));
     }
 }
@@ -36,7 +41,12 @@ fn mirroring_twice_is_the_identity() {
             .template_shape()
             .iter()
             .enumerate()
-            .map(|(i, p)| Point2::new(p.x * 3.0 + 320.0 + i as f64 * 0.37, p.y * 3.0 + 200.0 - i as f64 * 0.11))
+            .map(|(i, p)| {
+                Point2::new(
+                    p.x * 3.0 + 320.0 + i as f64 * 0.37,
+                    p.y * 3.0 + 200.0 - i as f64 * 0.11,
+                )
+            })
             .collect();
         let axis = 319.5;
         let twice = scheme
@@ -57,12 +67,22 @@ fn mirrored_mean_shape_maps_onto_itself() {
         for (i, (a, b)) in template.iter().zip(&mirrored).enumerate() {
             // Annotators place points to about a millimetre on the face; the template must be
             // symmetric well within that.
-            assert!((a - b).norm() < 0.1, "{} point {i}: {a} mirrored to {b}", scheme.id);
+            assert!(
+                (a - b).norm() < 0.1,
+                "{} point {i}: {a} mirrored to {b}",
+                scheme.id
+            );
         }
         // Midline points are their own mirror and lie on x = 0; paired points do not.
         for (i, p) in scheme.points().iter().enumerate() {
             let own_mirror = scheme.mirror_of(i) == Some(i);
-            assert_eq!(own_mirror, p.template.x.abs() < 1e-9, "{} point {}", scheme.id, p.id);
+            assert_eq!(
+                own_mirror,
+                p.template.x.abs() < 1e-9,
+                "{} point {}",
+                scheme.id,
+                p.id
+            );
         }
     }
 }
@@ -72,11 +92,17 @@ fn profile_scheme_cannot_be_mirrored_point_by_point() {
     let profile = load(BuiltinScheme::BoothProfile52);
     assert_eq!(profile.view, View::Profile);
     assert!(!profile.is_mirrorable());
-    assert!(profile.mirror_shape(&profile.template_shape(), 0.0).is_err());
+    assert!(profile
+        .mirror_shape(&profile.template_shape(), 0.0)
+        .is_err());
     // A profile fitted on a mirrored 640-pixel-wide image maps back to the original by
     // reflection alone: the nose tip of a left-looking template ends up looking right.
     let axis = 319.5;
-    let fitted: Vec<Point2<f64>> = profile.template_shape().iter().map(|p| Point2::new(p.x * 2.0 + 100.0, p.y * 2.0 + 200.0)).collect();
+    let fitted: Vec<Point2<f64>> = profile
+        .template_shape()
+        .iter()
+        .map(|p| Point2::new(p.x * 2.0 + 100.0, p.y * 2.0 + 200.0))
+        .collect();
     let original = reflect_points(&fitted, axis);
     let nose = profile.index_of("nose_tip").unwrap();
     let tragion = profile.index_of("tragion").unwrap();
@@ -91,8 +117,12 @@ fn booth_frontal_scheme_extends_ibug68() {
     for (a, b) in ibug.points().iter().zip(frontal.points()) {
         assert_eq!((&a.id, &a.group, a.template), (&b.id, &b.group, b.template));
     }
-    assert!(frontal.points()[68..].iter().any(|p| p.group == "left_neck"));
-    assert!(frontal.points()[68..].iter().any(|p| p.group == "inner_mouth"));
+    assert!(frontal.points()[68..]
+        .iter()
+        .any(|p| p.group == "left_neck"));
+    assert!(frontal.points()[68..]
+        .iter()
+        .any(|p| p.group == "inner_mouth"));
 }
 
 #[test]
@@ -116,7 +146,10 @@ fn declared_measurements_are_the_thesis_features() {
         "mouth_opening_height",
         "mouth_opening_width",
     ] {
-        assert!(frontal.measurement(id).is_some(), "frontal scheme lacks {id}");
+        assert!(
+            frontal.measurement(id).is_some(),
+            "frontal scheme lacks {id}"
+        );
     }
     assert!(frontal.region("mouth_opening").is_some());
     let profile = load(BuiltinScheme::BoothProfile52);
@@ -131,7 +164,11 @@ fn declared_measurements_are_the_thesis_features() {
     // thyromental distance above the 60 mm screening threshold and below 90 mm.
     let tmd = value("thyromental_distance");
     assert!((60.0..90.0).contains(&tmd), "TMD {tmd} mm");
-    for id in ["mandible_angle_to_chin", "hyoid_to_chin", "hyoid_to_thyroid"] {
+    for id in [
+        "mandible_angle_to_chin",
+        "hyoid_to_chin",
+        "hyoid_to_thyroid",
+    ] {
         let d = value(id);
         assert!((15.0..120.0).contains(&d), "{id} {d} mm");
     }
@@ -141,13 +178,22 @@ fn declared_measurements_are_the_thesis_features() {
 fn scheme_file_errors_name_the_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("broken.json");
-    let text = include_str!("../../../ui-assets/schemes/ibug68.json")
-        .replacen("\"mirror\": \"jaw_16\"", "\"mirror\": \"jaw_15\"", 1);
+    let text = include_str!("../../../ui-assets/schemes/ibug68.json").replacen(
+        "\"mirror\": \"jaw_16\"",
+        "\"mirror\": \"jaw_15\"",
+        1,
+    );
     std::fs::write(&path, text).unwrap();
     let err = Scheme::load(&path).unwrap_err();
     let message = err.to_string();
-    assert!(matches!(err, SchemeError::Invalid { ref field, .. } if field == "points[0].mirror"), "{message}");
-    assert!(message.contains("broken.json") && message.contains("points[0].mirror"), "{message}");
+    assert!(
+        matches!(err, SchemeError::Invalid { ref field, .. } if field == "points[0].mirror"),
+        "{message}"
+    );
+    assert!(
+        message.contains("broken.json") && message.contains("points[0].mirror"),
+        "{message}"
+    );
 
     std::fs::write(&path, "{\"format\": ").unwrap();
     let message = Scheme::load(&path).unwrap_err().to_string();
@@ -161,12 +207,25 @@ fn scheme_tables() -> String {
     let mut out = String::new();
     for which in BuiltinScheme::ALL {
         let s = load(which);
-        out.push_str(&format!("### {} (`{}`, {} points)\n\n", s.name, s.id, s.len()));
-        out.push_str(&format!("File `ui-assets/schemes/{}`. {}\n\n", which.file_name(), s.description));
+        out.push_str(&format!(
+            "### {} (`{}`, {} points)\n\n",
+            s.name,
+            s.id,
+            s.len()
+        ));
+        out.push_str(&format!(
+            "File `ui-assets/schemes/{}`. {}\n\n",
+            which.file_name(),
+            s.description
+        ));
         out.push_str(&format!("Template units: {}.\n\n", s.template_units));
         let with_model = s.points().iter().all(|p| p.model_mm.is_some());
         out.push_str("| # | id | point | group | mirror | template |");
-        out.push_str(if with_model { " 3D model (mm) |\n" } else { "\n" });
+        out.push_str(if with_model {
+            " 3D model (mm) |\n"
+        } else {
+            "\n"
+        });
         out.push_str("|---|---|---|---|---|---|");
         out.push_str(if with_model { "---|\n" } else { "\n" });
         for (i, p) in s.points().iter().enumerate() {
@@ -199,8 +258,18 @@ fn scheme_tables() -> String {
             }
         }
         for r in s.regions() {
-            let ids: Vec<String> = r.points.iter().map(|&i| format!("`{}`", s.points()[i].id)).collect();
-            out.push_str(&format!("\nRegion `{}`: {} ({}); polygon {}.\n", r.id, r.name, r.reference, ids.join(", ")));
+            let ids: Vec<String> = r
+                .points
+                .iter()
+                .map(|&i| format!("`{}`", s.points()[i].id))
+                .collect();
+            out.push_str(&format!(
+                "\nRegion `{}`: {} ({}); polygon {}.\n",
+                r.id,
+                r.name,
+                r.reference,
+                ids.join(", ")
+            ));
         }
         out.push('\n');
     }
@@ -253,7 +322,12 @@ fn booth_poses() -> Vec<HeadPose> {
         for &pitch in &[-20.0, 0.0, 20.0] {
             for &roll in &[-15.0, 0.0, 15.0] {
                 let depth = 450.0 + 110.0 * k as f64;
-                poses.push(HeadPose::from_angles(yaw, pitch, roll, [40.0 - 20.0 * k as f64, -30.0, depth]));
+                poses.push(HeadPose::from_angles(
+                    yaw,
+                    pitch,
+                    roll,
+                    [40.0 - 20.0 * k as f64, -30.0, depth],
+                ));
             }
         }
     }
@@ -294,14 +368,19 @@ fn pose_with_one_pixel_noise_is_within_five_degrees() {
         }
     }
     // Issue 4's tolerance for head pose.
-    assert!(worst.iter().all(|&e| e < 5.0), "worst yaw/pitch/roll errors {worst:?}");
+    assert!(
+        worst.iter().all(|&e| e < 5.0),
+        "worst yaw/pitch/roll errors {worst:?}"
+    );
 }
 
 #[test]
 fn degenerate_landmarks_are_errors() {
     let estimator = HeadPoseEstimator::generic().unwrap();
     let camera = CameraIntrinsics::new(600.0, 600.0, 320.0, 240.0).unwrap();
-    let collinear: Vec<Point2<f64>> = (0..68).map(|i| Point2::new(100.0 + 2.0 * i as f64, 50.0 + i as f64)).collect();
+    let collinear: Vec<Point2<f64>> = (0..68)
+        .map(|i| Point2::new(100.0 + 2.0 * i as f64, 50.0 + i as f64))
+        .collect();
     assert!(matches!(
         estimator.estimate(&collinear, &camera),
         Err(PoseError::DegenerateLandmarks { .. })
@@ -311,7 +390,10 @@ fn degenerate_landmarks_are_errors() {
         estimator.estimate(&coincident, &camera),
         Err(PoseError::DegenerateLandmarks { .. })
     ));
-    let mut with_nan = estimator.render(&HeadPose::from_angles(0.0, 0.0, 0.0, [0.0, 0.0, 600.0]), &camera);
+    let mut with_nan = estimator.render(
+        &HeadPose::from_angles(0.0, 0.0, 0.0, [0.0, 0.0, 600.0]),
+        &camera,
+    );
     with_nan[12].x = f64::NAN;
     assert!(matches!(
         estimator.estimate(&with_nan, &camera),
@@ -319,13 +401,22 @@ fn degenerate_landmarks_are_errors() {
     ));
     assert!(matches!(
         estimator.estimate(&with_nan[..60], &camera),
-        Err(PoseError::PointCount { expected: 68, actual: 60 })
+        Err(PoseError::PointCount {
+            expected: 68,
+            actual: 60
+        })
     ));
 }
 
 /// A pose that puts the centroid of the pose landmarks on the optical axis at `depth` mm, so
 /// that the line of sight is the optical axis.
-fn centred_pose(estimator: &HeadPoseEstimator, yaw: f64, pitch: f64, roll: f64, depth: f64) -> HeadPose {
+fn centred_pose(
+    estimator: &HeadPoseEstimator,
+    yaw: f64,
+    pitch: f64,
+    roll: f64,
+    depth: f64,
+) -> HeadPose {
     let rotation = HeadPose::from_angles(yaw, pitch, roll, [0.0; 3]);
     let model = estimator.model_points();
     let centroid = RIGID_LANDMARKS
@@ -349,11 +440,18 @@ fn gates_on_a_rendered_frontal_face() {
     // behind the pose landmarks' centroid: at 639 mm depth, seen with f = 554 px, 53 px.
     let model = estimator.model_points();
     let eye_depth = (36..48).map(|i| model[i].z).sum::<f64>() / 12.0;
-    let centroid_depth = RIGID_LANDMARKS.iter().map(|&i| model[i].z).sum::<f64>() / RIGID_LANDMARKS.len() as f64;
+    let centroid_depth =
+        RIGID_LANDMARKS.iter().map(|&i| model[i].z).sum::<f64>() / RIGID_LANDMARKS.len() as f64;
     let expected_iod = 61.0 * camera.fx / (630.0 + eye_depth - centroid_depth);
-    assert!((metrics.inter_ocular_px - expected_iod).abs() < 0.01 * expected_iod, "{metrics:?}");
+    assert!(
+        (metrics.inter_ocular_px - expected_iod).abs() < 0.01 * expected_iod,
+        "{metrics:?}"
+    );
     // Closed lips in the model: the inner lips are 2 mm apart, 2/61 of the eye distance.
-    assert!((metrics.mouth_opening - 2.0 / 61.0).abs() < 0.005, "{metrics:?}");
+    assert!(
+        (metrics.mouth_opening - 2.0 / 61.0).abs() < 0.005,
+        "{metrics:?}"
+    );
     // Open eyes: lids 10.5 mm apart, corners 29 mm apart. Each eye is 30 mm off the optical
     // axis and its corners lie 16 mm apart in depth, which at 0.63 m stretches the imaged
     // ratio by about 3%.
@@ -367,7 +465,9 @@ fn gates_on_a_rendered_frontal_face() {
     let angle = gates::frontalness_deg(&turned_pose);
     assert!((angle - 30.0).abs() < 0.01, "frontalness {angle}");
     let nodding = centred_pose(&estimator, 0.0, -25.0, 10.0, 630.0);
-    let nodding_pose = estimator.estimate(&estimator.render(&nodding, &camera), &camera).unwrap();
+    let nodding_pose = estimator
+        .estimate(&estimator.render(&nodding, &camera), &camera)
+        .unwrap();
     assert!((gates::frontalness_deg(&nodding_pose) - 25.0).abs() < 0.01);
     assert!(gates::eye_aspect_ratio(&turned_shape, Eye::Left).unwrap() > 0.2);
 }
@@ -386,7 +486,13 @@ fn pose_on_real_landmarks_matches_opencv_solve_pnp() {
     for case in cases {
         let number = |v: &serde_json::Value| v.as_f64().unwrap();
         let k = &case["intrinsics"];
-        let camera = CameraIntrinsics::new(number(&k["fx"]), number(&k["fy"]), number(&k["cx"]), number(&k["cy"])).unwrap();
+        let camera = CameraIntrinsics::new(
+            number(&k["fx"]),
+            number(&k["fy"]),
+            number(&k["cx"]),
+            number(&k["cy"]),
+        )
+        .unwrap();
         let shape: Vec<Point2<f64>> = case["parts"]
             .as_array()
             .unwrap()
@@ -403,10 +509,19 @@ fn pose_on_real_landmarks_matches_opencv_solve_pnp() {
         // Both solvers minimise the same reprojection error from nearby starts, so they must
         // meet at the same minimum; 0.1° allows for their different stopping rules.
         for (g, e) in got.iter().zip(expected) {
-            assert!((g - e).abs() < 0.1, "{}: ours {got:?}, OpenCV {expected:?}", case["name"]);
+            assert!(
+                (g - e).abs() < 0.1,
+                "{}: ours {got:?}, OpenCV {expected:?}",
+                case["name"]
+            );
         }
         let rms = number(&case["opencv_rms_reprojection_px"]);
-        assert!((pose.rms_reprojection_px - rms).abs() < 0.01 * rms.max(1.0), "{}: rms {} vs {rms}", case["name"], pose.rms_reprojection_px);
+        assert!(
+            (pose.rms_reprojection_px - rms).abs() < 0.01 * rms.max(1.0),
+            "{}: rms {} vs {rms}",
+            case["name"],
+            pose.rms_reprojection_px
+        );
         // A portrait: near frontal.
         let metrics = GateMetrics::compute(&shape, Some(&pose), None).unwrap();
         assert!(metrics.frontalness_deg.unwrap() < 20.0, "{metrics:?}");
