@@ -11,3 +11,4 @@ pub mod domain;
 pub mod protocol;
 pub mod store;
 pub mod ui;
+pub mod vision;

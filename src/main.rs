@@ -38,6 +38,10 @@ enum Command {
     Export(cli::export::ExportCommand),
     #[command(flatten)]
     Capture(cli::capture::CaptureCommand),
+    /// Detect faces in an image (SeetaFace or Viola-Jones).
+    Detect(cli::detect::DetectArgs),
+    #[command(flatten)]
+    Vision(cli::vision::VisionCommand),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -47,6 +51,8 @@ enum Command {
 enum BenchCommand {
     /// Recording throughput and replay decode speed.
     Capture(cli::capture::BenchCaptureArgs),
+    /// ERT landmarks vs dlib, tracking-mode frame, detectors vs OpenCV.
+    Vision(cli::vision::BenchVisionArgs),
 }
 
 fn main() -> ExitCode {
@@ -72,6 +78,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Export(command)) => cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
         Some(Command::Capture(command)) => cli::capture::run(command)?,
         Some(Command::Bench(BenchCommand::Capture(bench))) => cli::capture::run_bench(&bench)?,
+        Some(Command::Detect(detect)) => cli::detect::run(&detect)?,
+        Some(Command::Vision(command)) => cli::vision::run(&command)?,
+        Some(Command::Bench(BenchCommand::Vision(bench))) => cli::vision::run_bench(&bench)?,
     }
     Ok(ExitCode::SUCCESS)
 }

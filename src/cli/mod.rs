@@ -3,6 +3,8 @@
 
 pub mod capture;
 pub mod db;
+pub mod detect;
 pub mod export;
 pub mod patients;
 pub mod scores;
+pub mod vision;

@@ -4,3 +4,4 @@ mod capture;
 mod scores;
 mod store;
 mod ui;
+mod vision;
