@@ -36,6 +36,15 @@ enum Command {
     /// Research exports without identifying fields.
     #[command(subcommand)]
     Export(cli::export::ExportCommand),
+    /// Benchmarks that print figures.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Store durability costs: capture transactions, online backup, db check.
+    Store(cli::db::StoreBenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +67,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Db(command)) => cli::db::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
         Some(Command::Patients(command)) => cli::patients::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
         Some(Command::Export(command)) => cli::export::run(command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Bench(BenchCommand::Store(bench))) => cli::db::run_bench(bench, &mut std::io::stdout().lock())?,
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -94,3 +94,109 @@ pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyh
     }
     Ok(())
 }
+
+/// `airway-booth bench store`: durability costs measured on this machine's disk.
+#[derive(Debug, clap::Args)]
+pub struct StoreBenchArgs {
+    /// Capture transactions to time (each: one patient visit's worth of frames).
+    #[arg(long, default_value_t = 100)]
+    pub transactions: u32,
+    /// Frames per transaction (one media file and one capture row each).
+    #[arg(long, default_value_t = 4)]
+    pub frames: u32,
+    /// Bytes per frame (a 1280×720 JPEG is about 150 kB).
+    #[arg(long, default_value_t = 150_000)]
+    pub frame_bytes: usize,
+}
+
+/// Times, in a scratch data directory under the system temp dir (removed afterwards):
+/// transactions of `frames` captures with their media files (each file and each commit
+/// fsynced, synchronous=FULL), an online backup, and `db check`. Prints the figures.
+pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    use crate::domain::{Consent, Consultation, Identity, Patient};
+    use crate::store::captures::NewCapture;
+    use rand::RngCore;
+    use std::time::Instant;
+
+    anyhow::ensure!(args.transactions > 0 && args.frames > 0 && args.frame_bytes > 0, "all bench sizes must be positive");
+    let scratch = std::env::temp_dir().join(format!("airway-booth-bench-{}", std::process::id()));
+    let data_dir = DataDir::at(&scratch);
+    let result = (|| -> anyhow::Result<()> {
+        let mut store = Store::open(&data_dir)?;
+        let mut rng = rand::rng();
+        let mut latencies = Vec::with_capacity(args.transactions as usize);
+        let started = Instant::now();
+        for transaction in 0..args.transactions {
+            let mut frames = vec![vec![0u8; args.frame_bytes]; args.frames as usize];
+            frames.iter_mut().for_each(|frame| rng.fill_bytes(frame));
+            let begun = Instant::now();
+            store.write("bench", |w| {
+                let study_id = w.new_study_id()?;
+                let patient = Patient {
+                    study_id,
+                    identity: Identity { full_name: format!("Bench {transaction}"), date_of_birth: None, hospital_record_number: None },
+                    sex: None,
+                    consent: Consent::not_given(),
+                };
+                let patient_id = w.create_patient(&patient)?;
+                let visit = Consultation {
+                    visit_date: chrono::Utc::now().date_naive(),
+                    operator: "bench".into(),
+                    stated_age_years: None,
+                    dentures: None,
+                    beard: None,
+                    assessment: Default::default(),
+                };
+                let consultation_id = w.add_consultation(patient_id, &visit)?;
+                for (index, frame) in frames.iter().enumerate() {
+                    let media = w.put_media(frame, "application/octet-stream", None)?;
+                    w.add_capture(&NewCapture {
+                        consultation_id,
+                        protocol_step: "bench".into(),
+                        stream_role: "frontal".into(),
+                        media,
+                        frame_time_us: index as u64 * 33_333,
+                        quality: serde_json::Map::new(),
+                    })?;
+                }
+                Ok(())
+            })?;
+            latencies.push(begun.elapsed().as_secs_f64() * 1e3);
+        }
+        let total = started.elapsed().as_secs_f64();
+        latencies.sort_by(f64::total_cmp);
+        let percentile = |p: f64| latencies[((latencies.len() - 1) as f64 * p).round() as usize];
+        let megabytes = f64::from(args.transactions) * f64::from(args.frames) * args.frame_bytes as f64 / 1e6;
+        writeln!(
+            out,
+            "store bench: {} transactions of {} frames × {} B: {:.1} transactions/s, {:.1} frames/s, {:.1} MB/s; \
+             latency median {:.1} ms, p95 {:.1} ms, max {:.1} ms",
+            args.transactions,
+            args.frames,
+            args.frame_bytes,
+            f64::from(args.transactions) / total,
+            f64::from(args.transactions * args.frames) / total,
+            megabytes / total,
+            percentile(0.5),
+            percentile(0.95),
+            percentile(1.0)
+        )?;
+        let backup_path = scratch.join("bench-backup.sqlite");
+        let begun = Instant::now();
+        let backup = store.backup_to(&backup_path)?;
+        writeln!(out, "online backup: {} bytes in {:.1} ms", backup.bytes, begun.elapsed().as_secs_f64() * 1e3)?;
+        let begun = Instant::now();
+        let report = check(&store)?;
+        anyhow::ensure!(report.is_ok(), "the bench store failed its own check:\n{report}");
+        writeln!(
+            out,
+            "db check: {} media files ({megabytes:.1} MB) verified in {:.1} ms",
+            report.media_rows,
+            begun.elapsed().as_secs_f64() * 1e3
+        )?;
+        Ok(())
+    })();
+    let cleanup = std::fs::remove_dir_all(&scratch);
+    result?;
+    cleanup.with_context(|| format!("cannot remove the bench directory {}", scratch.display()))
+}

@@ -35,12 +35,13 @@ struct IntubationAudit<'a> {
 
 impl Writer<'_> {
     /// Adds the next version of the consultation's intubation record and returns its id
-    /// and version number. The previous version, if any, is superseded but kept.
+    /// and version number. The previous version, if any, is superseded but kept. The record
+    /// is validated against the consultation's visit date (an intubation cannot precede it).
     pub fn record_intubation(&mut self, consultation_id: RowId, record: &IntubationRecord) -> Result<(RowId, u32), StoreError> {
-        record.validate()?;
-        if get_consultation(&self.tx, consultation_id).map_err(self.sqlite_error("read consultation"))?.is_none() {
-            return Err(StoreError::NotFound { entity: "consultation", id: consultation_id.to_string() });
-        }
+        let consultation = get_consultation(&self.tx, consultation_id)
+            .map_err(self.sqlite_error("read consultation"))?
+            .ok_or_else(|| StoreError::NotFound { entity: "consultation", id: consultation_id.to_string() })?;
+        record.validate_after_visit(consultation.consultation.visit_date)?;
         let previous = latest_version(&self.tx, consultation_id).map_err(self.sqlite_error("read intubation record"))?;
         let (version, supersedes) = match &previous {
             Some(previous) => (previous.version + 1, Some(previous.id)),

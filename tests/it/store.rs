@@ -729,6 +729,11 @@ fn out_of_range_values_are_rejected_naming_the_field() {
     record.attempts = Some(0);
     let error = store.record_intubation(ACTOR, consultation_id, &record).unwrap_err();
     assert!(error.to_string().contains("intubation.attempts: must be at least 1, got 0"), "{error}");
+    let early = IntubationRecord { intubation_date: Some(date(2016, 4, 11)), ..intubation() };
+    match store.record_intubation(ACTOR, consultation_id, &early).unwrap_err() {
+        StoreError::Validation(errors) => assert_eq!(errors.fields(), ["intubation.intubation_date"]),
+        other => panic!("unexpected {other}"),
+    }
     assert_eq!(count(&store, "consultations"), 1);
     assert_eq!(count(&store, "intubation_records"), 0);
 
