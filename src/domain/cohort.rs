@@ -184,7 +184,10 @@ mod tests {
         // Naguib I = 4.9504 + 1.1003·8 − 2.6076·2 + 0.9684·7 − 0.3966·34
         //          = 4.9504 + 8.8024 − 5.2152 + 6.7788 − 13.4844 = 1.832.
         assert!((row.naguib_i.unwrap() - 1.832).abs() < 1e-9);
-        assert_eq!(row.wilson_risk_sum, None, "Wilson inputs were not all measured");
+        assert_eq!(
+            row.wilson_risk_sum, None,
+            "Wilson inputs were not all measured"
+        );
         assert_eq!(row.ids, Some(Ids::Points(3)));
         assert_eq!(row.ids_difficulty, Some(DifficultyDegree::SlightDifficulty));
         assert_eq!(row.cormack_lehane_grade, Some(CormackLehane::Grade2b));
@@ -212,7 +215,13 @@ mod tests {
             assert!(!text.contains(value), "{value} leaked into {text}");
         }
         let data = text.lines().nth(1).unwrap();
-        assert!(data.starts_with("AB-7K3M9QXW2H,1,female,44,165.0,70.0,"), "{data}");
-        assert!(data.ends_with(",3,slight_difficulty,2b,intermediate"), "{data}");
+        assert!(
+            data.starts_with("AB-7K3M9QXW2H,1,female,44,165.0,70.0,"),
+            "{data}"
+        );
+        assert!(
+            data.ends_with(",3,slight_difficulty,2b,intermediate"),
+            "{data}"
+        );
     }
 }

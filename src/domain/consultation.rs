@@ -18,11 +18,11 @@
 //! - age 0–130 years.
 
 use chrono::NaiveDate;
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use super::patient::{age_in_years, MAX_AGE_YEARS};
 use super::units::{body_mass_index, Centimetres, Degrees, Kilograms};
-use super::validation::{join, ValidationError, ValidationErrors};
+use super::validation::{join, ValidationErrors};
 
 /// JSON field names, shared by the serde representation, validation messages and the
 /// "incomplete: needs …" lists of the scores so that all three always agree.
@@ -67,18 +67,20 @@ impl MallampatiClass {
     }
 }
 
+/// A number that is not a modified Mallampati class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("must be 1, 2, 3 or 4, got {0}")]
+pub struct NotAMallampatiClass(pub i64);
+
 impl TryFrom<i64> for MallampatiClass {
-    type Error = ValidationError;
+    type Error = NotAMallampatiClass;
     fn try_from(number: i64) -> Result<Self, Self::Error> {
         match number {
             1 => Ok(MallampatiClass::Class1),
             2 => Ok(MallampatiClass::Class2),
             3 => Ok(MallampatiClass::Class3),
             4 => Ok(MallampatiClass::Class4),
-            other => Err(ValidationError::new(
-                field::MALLAMPATI,
-                format!("must be 1, 2, 3 or 4, got {other}"),
-            )),
+            other => Err(NotAMallampatiClass(other)),
         }
     }
 }
@@ -136,15 +138,49 @@ pub enum PreviousDifficultIntubation {
     Definite,
 }
 
+/// Generates `deserialize_with` functions that prefix any error with the field's JSON path, so
+/// that a bad value names its field even when its type is shared by several fields (e.g.
+/// `Severity` for both `receding_mandible` and `buck_teeth`). serde_json keeps the line and
+/// column of the original error.
+macro_rules! deserialize_naming_field {
+    ($($function:ident: $ty:ty => $path:expr;)*) => {$(
+        fn $function<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<$ty>, D::Error> {
+            Option::<$ty>::deserialize(deserializer)
+                .map_err(|error| serde::de::Error::custom(format_args!("{}: {error}", $path)))
+        }
+    )*};
+}
+
+deserialize_naming_field! {
+    height_cm: Centimetres => field::HEIGHT;
+    weight_kg: Kilograms => field::WEIGHT;
+    previous_difficult_intubation: PreviousDifficultIntubation => field::PREVIOUS_DIFFICULT_INTUBATION;
+    diseases: bool => field::DISEASES;
+    airway_symptoms: bool => field::AIRWAY_SYMPTOMS;
+    mallampati_class: MallampatiClass => field::MALLAMPATI;
+    thyromental_distance: Centimetres => field::THYROMENTAL;
+    interincisor_gap: Centimetres => field::INTERINCISOR;
+    mandibular_subluxation: MandibularSubluxation => field::SUBLUXATION;
+    head_neck_movement: Degrees => field::HEAD_NECK;
+    upper_lip_bite_class: UpperLipBiteClass => field::UPPER_LIP_BITE;
+    neck_circumference: Centimetres => field::NECK_CIRCUMFERENCE;
+    thyrosternal_distance: Centimetres => field::THYROSTERNAL;
+    receding_mandible: Severity => field::RECEDING_MANDIBLE;
+    buck_teeth: Severity => field::BUCK_TEETH;
+}
+
 /// History items used by the Arné and El-Ganzouri scores (thesis Table 2.4). `None` = not asked.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct History {
+    #[serde(default, deserialize_with = "previous_difficult_intubation")]
     pub previous_difficult_intubation: Option<PreviousDifficultIntubation>,
     /// Diseases associated with difficult intubation (e.g. acromegaly, rheumatoid arthritis of
     /// the cervical spine, ankylosing spondylitis, diabetes with stiff joints).
+    #[serde(default, deserialize_with = "diseases")]
     pub diseases_associated_with_difficult_intubation: Option<bool>,
     /// Clinical symptoms of airway pathology (dysphagia, dysphonia, dyspnoea, stridor).
+    #[serde(default, deserialize_with = "airway_symptoms")]
     pub airway_pathology_symptoms: Option<bool>,
 }
 
@@ -152,19 +188,29 @@ pub struct History {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BedsideMeasurements {
+    #[serde(default, deserialize_with = "mallampati_class")]
     pub mallampati_class: Option<MallampatiClass>,
     /// Thyroid notch to chin tip, head fully extended (Patil–Aldreti, section 2.2.1).
+    #[serde(default, deserialize_with = "thyromental_distance")]
     pub thyromental_distance_cm: Option<Centimetres>,
     /// Distance between upper and lower incisors, mouth fully open ("IG").
+    #[serde(default, deserialize_with = "interincisor_gap")]
     pub interincisor_gap_cm: Option<Centimetres>,
+    #[serde(default, deserialize_with = "mandibular_subluxation")]
     pub mandibular_subluxation: Option<MandibularSubluxation>,
     /// Maximal range of head-and-neck flexion–extension.
+    #[serde(default, deserialize_with = "head_neck_movement")]
     pub head_neck_movement_deg: Option<Degrees>,
+    #[serde(default, deserialize_with = "upper_lip_bite_class")]
     pub upper_lip_bite_class: Option<UpperLipBiteClass>,
+    #[serde(default, deserialize_with = "neck_circumference")]
     pub neck_circumference_cm: Option<Centimetres>,
     /// Thyroid notch to the upper border of the manubrium, head fully extended.
+    #[serde(default, deserialize_with = "thyrosternal_distance")]
     pub thyrosternal_distance_cm: Option<Centimetres>,
+    #[serde(default, deserialize_with = "receding_mandible")]
     pub receding_mandible: Option<Severity>,
+    #[serde(default, deserialize_with = "buck_teeth")]
     pub buck_teeth: Option<Severity>,
 }
 
@@ -182,7 +228,9 @@ pub struct BedsideMeasurements {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BedsideAssessment {
+    #[serde(default, deserialize_with = "height_cm")]
     pub height_cm: Option<Centimetres>,
+    #[serde(default, deserialize_with = "weight_kg")]
     pub weight_kg: Option<Kilograms>,
     #[serde(default)]
     pub history: History,
@@ -224,7 +272,12 @@ impl BedsideAssessment {
             (field::HEIGHT, self.height_cm, 50.0, 250.0),
             (field::THYROMENTAL, m.thyromental_distance_cm, 1.0, 15.0),
             (field::INTERINCISOR, m.interincisor_gap_cm, 0.0, 8.0),
-            (field::NECK_CIRCUMFERENCE, m.neck_circumference_cm, 15.0, 80.0),
+            (
+                field::NECK_CIRCUMFERENCE,
+                m.neck_circumference_cm,
+                15.0,
+                80.0,
+            ),
             (field::THYROSTERNAL, m.thyrosternal_distance_cm, 1.0, 20.0),
         ];
         for (name, value, min, max) in lengths {
@@ -419,8 +472,14 @@ mod tests {
         }"#;
         let a: BedsideAssessment = serde_json::from_str(json).unwrap();
         assert_eq!(a.weight_kg, Some(Kilograms(95.5)));
-        assert_eq!(a.measurements.mallampati_class, Some(MallampatiClass::Class3));
-        assert_eq!(a.measurements.upper_lip_bite_class, Some(UpperLipBiteClass::ClassII));
+        assert_eq!(
+            a.measurements.mallampati_class,
+            Some(MallampatiClass::Class3)
+        );
+        assert_eq!(
+            a.measurements.upper_lip_bite_class,
+            Some(UpperLipBiteClass::ClassII)
+        );
         assert_eq!(
             a.history.previous_difficult_intubation,
             Some(PreviousDifficultIntubation::Questionable)
@@ -428,7 +487,12 @@ mod tests {
 
         let typo = r#"{"measurements": {"thyromental_distanse_cm": 6}}"#;
         let error = serde_json::from_str::<BedsideAssessment>(typo).unwrap_err();
-        assert!(error.to_string().contains("unknown field `thyromental_distanse_cm`"), "{error}");
+        assert!(
+            error
+                .to_string()
+                .contains("unknown field `thyromental_distanse_cm`"),
+            "{error}"
+        );
     }
 
     #[test]
@@ -450,7 +514,10 @@ mod tests {
         // El-Ganzouri: IG < 4 → 1, TMD 6.0–6.5 → 1, class 3 → 2, 95° > 90 → 0, cannot
         // prognath → 1, 90–110 kg → 1, questionable history → 1: 7 (≥ 4, difficult).
         assert_eq!(scores.el_ganzouri.value(), Some(7.0));
-        assert!(scores.all().iter().all(|s| s.predicts_difficult() == Some(true)));
+        assert!(scores
+            .all()
+            .iter()
+            .all(|s| s.predicts_difficult() == Some(true)));
     }
 
     #[test]
@@ -459,9 +526,48 @@ mod tests {
             let json = format!(r#"{{"measurements": {{"mallampati_class": {bad}}}}}"#);
             let error = serde_json::from_str::<BedsideAssessment>(&json).unwrap_err();
             assert!(
-                error.to_string().contains("measurements.mallampati_class: must be 1, 2, 3 or 4"),
+                error
+                    .to_string()
+                    .contains("measurements.mallampati_class: must be 1, 2, 3 or 4"),
                 "{bad}: {error}"
             );
+        }
+    }
+
+    #[test]
+    fn a_bad_value_of_a_shared_type_names_its_own_field_and_position() {
+        let json = "{\"measurements\": {\n  \"receding_mandible\": \"normal\",\n  \"buck_teeth\": \"mild\"}}";
+        let error = serde_json::from_str::<BedsideAssessment>(json)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.starts_with("measurements.buck_teeth: unknown variant `mild`"),
+            "{error}"
+        );
+        assert!(error.contains("line 3"), "{error}");
+        for (json, path) in [
+            (r#"{"weight_kg": "80"}"#, "weight_kg: invalid type"),
+            (
+                r#"{"history": {"airway_pathology_symptoms": "yes"}}"#,
+                "history.airway_pathology_symptoms: invalid type",
+            ),
+            (
+                r#"{"measurements": {"mandibular_subluxation": "positive"}}"#,
+                "measurements.mandibular_subluxation: unknown variant",
+            ),
+            (
+                r#"{"measurements": {"upper_lip_bite_class": "IV"}}"#,
+                "measurements.upper_lip_bite_class: unknown variant",
+            ),
+            (
+                r#"{"measurements": {"mallampati_class": "3"}}"#,
+                "measurements.mallampati_class: invalid type",
+            ),
+        ] {
+            let error = serde_json::from_str::<BedsideAssessment>(json)
+                .unwrap_err()
+                .to_string();
+            assert!(error.starts_with(path), "{json}: {error}");
         }
     }
 
@@ -482,13 +588,27 @@ mod properties {
     /// (JSON field, lower bound, upper bound, setter) for every bounded measurement.
     type Setter = fn(&mut BedsideAssessment, f64);
     const BOUNDED: [(&str, f64, f64, Setter); 7] = [
-        (field::HEIGHT, 50.0, 250.0, |a, v| a.height_cm = Some(Centimetres(v))),
-        (field::WEIGHT, 2.0, 500.0, |a, v| a.weight_kg = Some(Kilograms(v))),
-        (field::THYROMENTAL, 1.0, 15.0, |a, v| a.measurements.thyromental_distance_cm = Some(Centimetres(v))),
-        (field::INTERINCISOR, 0.0, 8.0, |a, v| a.measurements.interincisor_gap_cm = Some(Centimetres(v))),
-        (field::NECK_CIRCUMFERENCE, 15.0, 80.0, |a, v| a.measurements.neck_circumference_cm = Some(Centimetres(v))),
-        (field::THYROSTERNAL, 1.0, 20.0, |a, v| a.measurements.thyrosternal_distance_cm = Some(Centimetres(v))),
-        (field::HEAD_NECK, 0.0, 180.0, |a, v| a.measurements.head_neck_movement_deg = Some(Degrees(v))),
+        (field::HEIGHT, 50.0, 250.0, |a, v| {
+            a.height_cm = Some(Centimetres(v))
+        }),
+        (field::WEIGHT, 2.0, 500.0, |a, v| {
+            a.weight_kg = Some(Kilograms(v))
+        }),
+        (field::THYROMENTAL, 1.0, 15.0, |a, v| {
+            a.measurements.thyromental_distance_cm = Some(Centimetres(v))
+        }),
+        (field::INTERINCISOR, 0.0, 8.0, |a, v| {
+            a.measurements.interincisor_gap_cm = Some(Centimetres(v))
+        }),
+        (field::NECK_CIRCUMFERENCE, 15.0, 80.0, |a, v| {
+            a.measurements.neck_circumference_cm = Some(Centimetres(v))
+        }),
+        (field::THYROSTERNAL, 1.0, 20.0, |a, v| {
+            a.measurements.thyrosternal_distance_cm = Some(Centimetres(v))
+        }),
+        (field::HEAD_NECK, 0.0, 180.0, |a, v| {
+            a.measurements.head_neck_movement_deg = Some(Degrees(v))
+        }),
     ];
 
     proptest! {

@@ -457,7 +457,9 @@ impl IntubationRecord {
         if let Some(years) = self.intubator_training_years {
             errors.check_count(&at(field::TRAINING_YEARS), years, 0, MAX_TRAINING_YEARS);
         }
-        if self.accessories.contains(&Accessory::ExternalLaryngealManipulation)
+        if self
+            .accessories
+            .contains(&Accessory::ExternalLaryngealManipulation)
             && matches!(
                 self.laryngeal_pressure,
                 Some(LaryngealPressure::NotApplied | LaryngealPressure::SellickOnly)
@@ -631,9 +633,18 @@ mod tests {
 
     #[test]
     fn table_2_2_boundaries() {
-        assert_eq!(Ids::Points(1).difficulty(), DifficultyDegree::SlightDifficulty);
-        assert_eq!(Ids::Points(5).difficulty(), DifficultyDegree::SlightDifficulty);
-        assert_eq!(Ids::Points(6).difficulty(), DifficultyDegree::ModerateToMajorDifficulty);
+        assert_eq!(
+            Ids::Points(1).difficulty(),
+            DifficultyDegree::SlightDifficulty
+        );
+        assert_eq!(
+            Ids::Points(5).difficulty(),
+            DifficultyDegree::SlightDifficulty
+        );
+        assert_eq!(
+            Ids::Points(6).difficulty(),
+            DifficultyDegree::ModerateToMajorDifficulty
+        );
         assert!(!Ids::Points(5).exceeds_five());
         assert!(Ids::Points(6).exceeds_five());
     }
@@ -703,7 +714,10 @@ mod tests {
             operators: Some(3),
             ..ideal()
         };
-        assert_eq!(record.validate().unwrap_err().fields(), ["intubation.operators"]);
+        assert_eq!(
+            record.validate().unwrap_err().fields(),
+            ["intubation.operators"]
+        );
         assert_eq!(ideal().validate(), Ok(()));
     }
 
@@ -724,7 +738,9 @@ mod tests {
             ))
             .unwrap_err();
             assert!(
-                error.to_string().contains("intubation.cormack_lehane_grade"),
+                error
+                    .to_string()
+                    .contains("intubation.cormack_lehane_grade"),
                 "{bad}: {error}"
             );
         }
@@ -733,9 +749,15 @@ mod tests {
     #[test]
     fn ids_json_is_a_number_or_impossible() {
         assert_eq!(serde_json::to_string(&Ids::Points(4)).unwrap(), "4");
-        assert_eq!(serde_json::to_string(&Ids::Impossible).unwrap(), "\"impossible\"");
+        assert_eq!(
+            serde_json::to_string(&Ids::Impossible).unwrap(),
+            "\"impossible\""
+        );
         assert_eq!(serde_json::from_str::<Ids>("7").unwrap(), Ids::Points(7));
-        assert_eq!(serde_json::from_str::<Ids>("\"impossible\"").unwrap(), Ids::Impossible);
+        assert_eq!(
+            serde_json::from_str::<Ids>("\"impossible\"").unwrap(),
+            Ids::Impossible
+        );
         assert!(serde_json::from_str::<Ids>("\"infinite\"").is_err());
         assert!(serde_json::from_str::<Ids>("-1").is_err());
     }
@@ -753,8 +775,14 @@ mod tests {
             ..ideal()
         };
         let text = serde_json::to_string(&record).unwrap();
-        assert_eq!(serde_json::from_str::<IntubationRecord>(&text).unwrap(), record);
+        assert_eq!(
+            serde_json::from_str::<IntubationRecord>(&text).unwrap(),
+            record
+        );
         let error = serde_json::from_str::<IntubationRecord>(r#"{"atempts": 2}"#).unwrap_err();
-        assert!(error.to_string().contains("unknown field `atempts`"), "{error}");
+        assert!(
+            error.to_string().contains("unknown field `atempts`"),
+            "{error}"
+        );
     }
 }

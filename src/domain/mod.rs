@@ -18,13 +18,14 @@ pub mod validation;
 pub use cohort::CohortRow;
 pub use consultation::{
     BedsideAssessment, BedsideMeasurements, Consultation, History, MallampatiClass,
-    MandibularSubluxation, PreviousDifficultIntubation, Severity, UpperLipBiteClass,
+    MandibularSubluxation, NotAMallampatiClass, PreviousDifficultIntubation, Severity,
+    UpperLipBiteClass,
 };
 pub use ground_truth::{ground_truth_label, GroundTruthLabel};
 pub use intubation::{
     Accessory, AirwayInjury, AlternativeTechnique, Blade, BladeKind, CormackLehane,
-    DifficultyDegree, Ids, IntubationRecord, LaryngealPressure, LiftingForce,
-    MaskVentilationGrade, VocalCords,
+    DifficultyDegree, Ids, IntubationRecord, LaryngealPressure, LiftingForce, MaskVentilationGrade,
+    VocalCords,
 };
 pub use patient::{Consent, Identity, Patient, Sex, StudyId};
 pub use scores::{BedsideScores, ScoreName, ScoreOutcome, ScoreResult, Threshold, ThresholdRule};

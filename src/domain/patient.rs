@@ -247,7 +247,13 @@ mod tests {
 
     #[test]
     fn parsing_rejects_malformed_ids_naming_the_field() {
-        for bad in ["XY-0123456789", "AB-012345678", "AB-01234567890", "AB-01234U6789", "AB-0123é56789"] {
+        for bad in [
+            "XY-0123456789",
+            "AB-012345678",
+            "AB-01234567890",
+            "AB-01234U6789",
+            "AB-0123é56789",
+        ] {
             let error = StudyId::parse(bad).unwrap_err();
             assert_eq!(error.field, "patient.study_id", "{bad}");
         }
@@ -304,6 +310,9 @@ mod tests {
     fn unknown_json_fields_are_rejected() {
         let json = r#"{"full_name":"A","date_of_birth":null,"hospital_record_number":null,"nickname":"x"}"#;
         let error = serde_json::from_str::<Identity>(json).unwrap_err();
-        assert!(error.to_string().contains("unknown field `nickname`"), "{error}");
+        assert!(
+            error.to_string().contains("unknown field `nickname`"),
+            "{error}"
+        );
     }
 }

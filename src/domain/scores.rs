@@ -340,8 +340,14 @@ pub fn arne_simplified_score(a: &BedsideAssessment) -> ScoreResult {
     let m = &a.measurements;
     let h = &a.history;
     let mut needs = Needs::default();
-    let previous = needs.read(h.previous_difficult_intubation, field::PREVIOUS_DIFFICULT_INTUBATION);
-    let diseases = needs.read(h.diseases_associated_with_difficult_intubation, field::DISEASES);
+    let previous = needs.read(
+        h.previous_difficult_intubation,
+        field::PREVIOUS_DIFFICULT_INTUBATION,
+    );
+    let diseases = needs.read(
+        h.diseases_associated_with_difficult_intubation,
+        field::DISEASES,
+    );
     let symptoms = needs.read(h.airway_pathology_symptoms, field::AIRWAY_SYMPTOMS);
     let gap = needs.read(m.interincisor_gap_cm, field::INTERINCISOR);
     let slux = needs.read(m.mandibular_subluxation, field::SUBLUXATION);
@@ -357,12 +363,17 @@ pub fn arne_simplified_score(a: &BedsideAssessment) -> ScoreResult {
         Some(Centimetres(tmd)),
         Some(head_neck),
         Some(mallampati),
-    ) = (previous, diseases, symptoms, gap, slux, tmd, head_neck, mallampati)
+    ) = (
+        previous, diseases, symptoms, gap, slux, tmd, head_neck, mallampati,
+    )
     else {
         return needs.incomplete(ScoreName::Arne);
     };
-    let total = if previous == PreviousDifficultIntubation::Definite { 10 } else { 0 }
-        + if diseases { 5 } else { 0 }
+    let total = if previous == PreviousDifficultIntubation::Definite {
+        10
+    } else {
+        0
+    } + if diseases { 5 } else { 0 }
         + if symptoms { 3 } else { 0 }
         + arne_jaw_points(gap, slux)
         + if tmd < 6.5 { 4 } else { 0 }
@@ -427,8 +438,12 @@ pub fn naguib_ii(a: &BedsideAssessment) -> ScoreResult {
     let mallampati = needs.read(m.mallampati_class, field::MALLAMPATI);
     let gap = needs.read(m.interincisor_gap_cm, field::INTERINCISOR);
     let height = needs.read(a.height_cm, field::HEIGHT);
-    let (Some(Centimetres(tmd)), Some(mallampati), Some(Centimetres(gap)), Some(Centimetres(height))) =
-        (tmd, mallampati, gap, height)
+    let (
+        Some(Centimetres(tmd)),
+        Some(mallampati),
+        Some(Centimetres(gap)),
+        Some(Centimetres(height)),
+    ) = (tmd, mallampati, gap, height)
     else {
         return needs.incomplete(ScoreName::NaguibII);
     };
@@ -631,7 +646,10 @@ mod tests {
         }
     }
 
-    fn with(mut a: BedsideAssessment, change: impl FnOnce(&mut BedsideAssessment)) -> BedsideAssessment {
+    fn with(
+        mut a: BedsideAssessment,
+        change: impl FnOnce(&mut BedsideAssessment),
+    ) -> BedsideAssessment {
         change(&mut a);
         a
     }
@@ -642,9 +660,17 @@ mod tests {
         // → 1; receding mandible moderate → 1; buck teeth normal → 0. Sum 4 ≥ 4: difficult.
         let (value, maximum, threshold, difficult) = complete(&wilson_risk_sum(&borderline()));
         assert_eq!((value, maximum, difficult), (4.0, Some(10.0), true));
-        assert_eq!(threshold, Threshold { rule: ThresholdRule::AtLeast, value: 4.0 });
+        assert_eq!(
+            threshold,
+            Threshold {
+                rule: ThresholdRule::AtLeast,
+                value: 4.0
+            }
+        );
         // Same patient with normal mandible: 1 + 1 + 1 + 0 + 0 = 3 < 4.
-        let three = with(borderline(), |a| a.measurements.receding_mandible = Some(Severity::Normal));
+        let three = with(borderline(), |a| {
+            a.measurements.receding_mandible = Some(Severity::Normal)
+        });
         assert_eq!(complete(&wilson_risk_sum(&three)).0, 3.0);
         assert!(!complete(&wilson_risk_sum(&three)).3);
         // Favourable: 0 + 0 + 0 + 0 + 0 = 0. Worst: 2 + 2 + 2 + 2 + 2 = 10, the maximum.
@@ -667,7 +693,11 @@ mod tests {
             (4.9, BehindUpperIncisors, 2),
             (1.0, EdgeToEdge, 1),
         ] {
-            assert_eq!(wilson_jaw_level(Centimetres(ig), slux), level, "{ig} cm {slux:?}");
+            assert_eq!(
+                wilson_jaw_level(Centimetres(ig), slux),
+                level,
+                "{ig} cm {slux:?}"
+            );
         }
     }
 
@@ -675,9 +705,16 @@ mod tests {
     fn arne_worked_examples() {
         // Borderline: history 0 + 0 + 0; IG 4 cm (3.5–5) and SLux = 0 → 3; TMD 6.0 < 6.5 → 4;
         // head-neck 85° → 2; Mallampati 3 → 6. Sum 15 > 11: difficult.
-        let (value, maximum, threshold, difficult) = complete(&arne_simplified_score(&borderline()));
+        let (value, maximum, threshold, difficult) =
+            complete(&arne_simplified_score(&borderline()));
         assert_eq!((value, maximum, difficult), (15.0, Some(48.0), true));
-        assert_eq!(threshold, Threshold { rule: ThresholdRule::GreaterThan, value: 11.0 });
+        assert_eq!(
+            threshold,
+            Threshold {
+                rule: ThresholdRule::GreaterThan,
+                value: 11.0
+            }
+        );
         // Worst: 10 + 5 + 3 + 13 (IG 3 < 3.5, SLux < 0) + 4 + 5 + 8 = 48, the table's total.
         assert_eq!(complete(&arne_simplified_score(&worst())).0, 48.0);
         assert_eq!(complete(&arne_simplified_score(&favourable())).0, 0.0);
@@ -715,26 +752,35 @@ mod tests {
             (3.0, EdgeToEdge, 3),          // mixed case not in Table 2.4
             (4.0, BehindUpperIncisors, 3), // mixed case not in Table 2.4
         ] {
-            assert_eq!(arne_jaw_points(Centimetres(ig), slux), points, "{ig} cm {slux:?}");
+            assert_eq!(
+                arne_jaw_points(Centimetres(ig), slux),
+                points,
+                "{ig} cm {slux:?}"
+            );
         }
         for (deg, points) in [(100.5, 0), (100.0, 2), (80.0, 2), (79.0, 5)] {
             assert_eq!(arne_head_neck_points(Degrees(deg)), points, "{deg}°");
         }
         let tmd = |cm| {
-            let a = with(favourable(), |a| a.measurements.thyromental_distance_cm = Some(Centimetres(cm)));
+            let a = with(favourable(), |a| {
+                a.measurements.thyromental_distance_cm = Some(Centimetres(cm))
+            });
             complete(&arne_simplified_score(&a)).0
         };
         assert_eq!(tmd(6.5), 0.0);
         assert_eq!(tmd(6.49), 4.0);
         use MallampatiClass::*;
-        let points: Vec<u32> = [Class1, Class2, Class3, Class4].map(arne_mallampati_points).into();
+        let points: Vec<u32> = [Class1, Class2, Class3, Class4]
+            .map(arne_mallampati_points)
+            .into();
         assert_eq!(points, [0, 2, 6, 8]);
     }
 
     #[test]
     fn questionable_history_counts_for_el_ganzouri_but_not_for_arne() {
         let questionable = with(favourable(), |a| {
-            a.history.previous_difficult_intubation = Some(PreviousDifficultIntubation::Questionable)
+            a.history.previous_difficult_intubation =
+                Some(PreviousDifficultIntubation::Questionable)
         });
         assert_eq!(complete(&arne_simplified_score(&questionable)).0, 0.0);
         assert_eq!(complete(&el_ganzouri_risk_index(&questionable)).0, 1.0);
@@ -752,7 +798,13 @@ mod tests {
         let (value, maximum, threshold, difficult) = complete(&naguib_i(&borderline()));
         assert!((value - -7.1174).abs() < 1e-9, "{value}");
         assert_eq!((maximum, difficult), (None, true));
-        assert_eq!(threshold, Threshold { rule: ThresholdRule::LessThan, value: 0.0 });
+        assert_eq!(
+            threshold,
+            Threshold {
+                rule: ThresholdRule::LessThan,
+                value: 0.0
+            }
+        );
         // Favourable: 4.9504 + 1.1003·9 − 2.6076·1 + 0.9684·8 − 0.3966·36
         //           = 4.9504 + 9.9027 − 2.6076 + 7.7472 − 14.2776 = 5.7151 ≥ 0: not difficult.
         let (value, _, _, difficult) = complete(&naguib_i(&favourable()));
@@ -767,7 +819,13 @@ mod tests {
         let (value, maximum, threshold, difficult) = complete(&naguib_ii(&borderline()));
         assert!((value - 7.885).abs() < 1e-9, "{value}");
         assert_eq!((maximum, difficult), (None, true));
-        assert_eq!(threshold, Threshold { rule: ThresholdRule::GreaterThan, value: 0.0 });
+        assert_eq!(
+            threshold,
+            Threshold {
+                rule: ThresholdRule::GreaterThan,
+                value: 0.0
+            }
+        );
         // Wide mouth opening: TMD 8, class 1, IG 6.5 cm, 160 cm:
         // 0.2262 − 3.6968 + 2.5516 − 7.44965 + 6.928 = −1.44065 ≤ 0: not difficult.
         let open = with(favourable(), |a| {
@@ -783,9 +841,16 @@ mod tests {
     fn el_ganzouri_worked_examples() {
         // Borderline: IG 4.0 ≥ 4 → 0; TMD 6.0 (6.0–6.5) → 1; Mallampati 3 → 2; neck 85°
         // (80–90°) → 1; SLux = 0, cannot prognath → 1; 95 kg → 1; history none → 0. Sum 6 ≥ 4.
-        let (value, maximum, threshold, difficult) = complete(&el_ganzouri_risk_index(&borderline()));
+        let (value, maximum, threshold, difficult) =
+            complete(&el_ganzouri_risk_index(&borderline()));
         assert_eq!((value, maximum, difficult), (6.0, Some(12.0), true));
-        assert_eq!(threshold, Threshold { rule: ThresholdRule::AtLeast, value: 4.0 });
+        assert_eq!(
+            threshold,
+            Threshold {
+                rule: ThresholdRule::AtLeast,
+                value: 4.0
+            }
+        );
         // Worst: 1 + 2 + 2 + 2 + 1 + 2 + 2 = 12, the maximum. Favourable: 0.
         assert_eq!(complete(&el_ganzouri_risk_index(&worst())).0, 12.0);
         assert_eq!(complete(&el_ganzouri_risk_index(&favourable())).0, 0.0);
@@ -795,9 +860,21 @@ mod tests {
             a.measurements.mandibular_subluxation = Some(EdgeToEdge);
             a.weight_kg = Some(Kilograms(90.0));
         });
-        assert_eq!(complete(&el_ganzouri_risk_index(&three)), (3.0, Some(12.0), Threshold { rule: ThresholdRule::AtLeast, value: 4.0 }, false));
+        assert_eq!(
+            complete(&el_ganzouri_risk_index(&three)),
+            (
+                3.0,
+                Some(12.0),
+                Threshold {
+                    rule: ThresholdRule::AtLeast,
+                    value: 4.0
+                },
+                false
+            )
+        );
         let four = with(three, |a| {
-            a.history.previous_difficult_intubation = Some(PreviousDifficultIntubation::Questionable)
+            a.history.previous_difficult_intubation =
+                Some(PreviousDifficultIntubation::Questionable)
         });
         assert!(complete(&el_ganzouri_risk_index(&four)).3);
     }
@@ -809,17 +886,36 @@ mod tests {
             change(&mut a);
             complete(&el_ganzouri_risk_index(&a)).0
         };
-        assert_eq!(score(&|a| a.measurements.interincisor_gap_cm = Some(Centimetres(4.0))), 0.0);
-        assert_eq!(score(&|a| a.measurements.interincisor_gap_cm = Some(Centimetres(3.9))), 1.0);
+        assert_eq!(
+            score(&|a| a.measurements.interincisor_gap_cm = Some(Centimetres(4.0))),
+            0.0
+        );
+        assert_eq!(
+            score(&|a| a.measurements.interincisor_gap_cm = Some(Centimetres(3.9))),
+            1.0
+        );
         for (cm, points) in [(6.6, 0), (6.5, 1), (6.0, 1), (5.9, 2)] {
-            assert_eq!(el_ganzouri_thyromental_points(Centimetres(cm)), points, "{cm} cm");
+            assert_eq!(
+                el_ganzouri_thyromental_points(Centimetres(cm)),
+                points,
+                "{cm} cm"
+            );
         }
         for (deg, points) in [(90.5, 0), (90.0, 1), (80.0, 1), (79.9, 2)] {
             assert_eq!(el_ganzouri_neck_points(Degrees(deg)), points, "{deg}°");
         }
-        assert_eq!(score(&|a| a.measurements.mallampati_class = Some(MallampatiClass::Class3)), 2.0);
-        assert_eq!(score(&|a| a.measurements.mallampati_class = Some(MallampatiClass::Class4)), 2.0);
-        assert_eq!(score(&|a| a.measurements.mandibular_subluxation = Some(BehindUpperIncisors)), 1.0);
+        assert_eq!(
+            score(&|a| a.measurements.mallampati_class = Some(MallampatiClass::Class3)),
+            2.0
+        );
+        assert_eq!(
+            score(&|a| a.measurements.mallampati_class = Some(MallampatiClass::Class4)),
+            2.0
+        );
+        assert_eq!(
+            score(&|a| a.measurements.mandibular_subluxation = Some(BehindUpperIncisors)),
+            1.0
+        );
         assert_eq!(score(&|a| a.weight_kg = Some(Kilograms(110.1))), 2.0);
     }
 
@@ -861,11 +957,23 @@ mod tests {
 
     #[test]
     fn one_missing_measurement_only_blocks_the_scores_that_read_it() {
-        let no_tmd = with(borderline(), |a| a.measurements.thyromental_distance_cm = None);
+        let no_tmd = with(borderline(), |a| {
+            a.measurements.thyromental_distance_cm = None
+        });
         let scores = BedsideScores::compute(&no_tmd);
         assert_eq!(complete(&scores.wilson).0, 4.0);
-        for score in [&scores.arne, &scores.naguib_i, &scores.naguib_ii, &scores.el_ganzouri] {
-            assert_eq!(needs(score), ["measurements.thyromental_distance_cm"], "{:?}", score.name);
+        for score in [
+            &scores.arne,
+            &scores.naguib_i,
+            &scores.naguib_ii,
+            &scores.el_ganzouri,
+        ] {
+            assert_eq!(
+                needs(score),
+                ["measurements.thyromental_distance_cm"],
+                "{:?}",
+                score.name
+            );
         }
         assert_eq!(
             scores.arne.to_string(),
@@ -908,7 +1016,11 @@ mod properties {
     use proptest::prelude::*;
 
     fn severity() -> impl Strategy<Value = Severity> {
-        prop_oneof![Just(Severity::Normal), Just(Severity::Moderate), Just(Severity::Severe)]
+        prop_oneof![
+            Just(Severity::Normal),
+            Just(Severity::Moderate),
+            Just(Severity::Severe)
+        ]
     }
 
     fn subluxation() -> impl Strategy<Value = MandibularSubluxation> {
@@ -934,33 +1046,51 @@ mod properties {
     /// Any complete assessment inside the validation bounds of `consultation.rs`.
     fn assessment() -> impl Strategy<Value = BedsideAssessment> {
         (
-            (50.0..=250.0f64, 2.0..=500.0f64, history(), any::<bool>(), any::<bool>()),
-            (mallampati(), 1.0..=15.0f64, 0.0..=8.0f64, subluxation(), 0.0..=180.0f64),
+            (
+                50.0..=250.0f64,
+                2.0..=500.0f64,
+                history(),
+                any::<bool>(),
+                any::<bool>(),
+            ),
+            (
+                mallampati(),
+                1.0..=15.0f64,
+                0.0..=8.0f64,
+                subluxation(),
+                0.0..=180.0f64,
+            ),
             (15.0..=80.0f64, 1.0..=20.0f64, severity(), severity()),
         )
-            .prop_map(|((height, weight, previous, diseases, symptoms), (class, tmd, ig, slux, neck), (nc, tsd, receding, buck))| {
-                BedsideAssessment {
-                    height_cm: Some(Centimetres(height)),
-                    weight_kg: Some(Kilograms(weight)),
-                    history: History {
-                        previous_difficult_intubation: Some(previous),
-                        diseases_associated_with_difficult_intubation: Some(diseases),
-                        airway_pathology_symptoms: Some(symptoms),
-                    },
-                    measurements: BedsideMeasurements {
-                        mallampati_class: Some(class),
-                        thyromental_distance_cm: Some(Centimetres(tmd)),
-                        interincisor_gap_cm: Some(Centimetres(ig)),
-                        mandibular_subluxation: Some(slux),
-                        head_neck_movement_deg: Some(Degrees(neck)),
-                        upper_lip_bite_class: Some(UpperLipBiteClass::ClassI),
-                        neck_circumference_cm: Some(Centimetres(nc)),
-                        thyrosternal_distance_cm: Some(Centimetres(tsd)),
-                        receding_mandible: Some(receding),
-                        buck_teeth: Some(buck),
-                    },
-                }
-            })
+            .prop_map(
+                |(
+                    (height, weight, previous, diseases, symptoms),
+                    (class, tmd, ig, slux, neck),
+                    (nc, tsd, receding, buck),
+                )| {
+                    BedsideAssessment {
+                        height_cm: Some(Centimetres(height)),
+                        weight_kg: Some(Kilograms(weight)),
+                        history: History {
+                            previous_difficult_intubation: Some(previous),
+                            diseases_associated_with_difficult_intubation: Some(diseases),
+                            airway_pathology_symptoms: Some(symptoms),
+                        },
+                        measurements: BedsideMeasurements {
+                            mallampati_class: Some(class),
+                            thyromental_distance_cm: Some(Centimetres(tmd)),
+                            interincisor_gap_cm: Some(Centimetres(ig)),
+                            mandibular_subluxation: Some(slux),
+                            head_neck_movement_deg: Some(Degrees(neck)),
+                            upper_lip_bite_class: Some(UpperLipBiteClass::ClassI),
+                            neck_circumference_cm: Some(Centimetres(nc)),
+                            thyrosternal_distance_cm: Some(Centimetres(tsd)),
+                            receding_mandible: Some(receding),
+                            buck_teeth: Some(buck),
+                        },
+                    }
+                },
+            )
     }
 
     fn point_sums(a: &BedsideAssessment) -> [f64; 3] {

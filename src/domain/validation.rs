@@ -122,10 +122,20 @@ mod tests {
         errors.check_count("intubation.attempts", 0, 1, 20);
         errors.check_range("weight_kg", 0.0, 2.0, 500.0, "kg");
         errors.check_range("height_cm", 180.0, 50.0, 250.0, "cm");
-        errors.check_range("measurements.thyromental_distance_cm", f64::NAN, 1.0, 15.0, "cm");
+        errors.check_range(
+            "measurements.thyromental_distance_cm",
+            f64::NAN,
+            1.0,
+            15.0,
+            "cm",
+        );
         assert_eq!(
             errors.fields(),
-            ["intubation.attempts", "weight_kg", "measurements.thyromental_distance_cm"]
+            [
+                "intubation.attempts",
+                "weight_kg",
+                "measurements.thyromental_distance_cm"
+            ]
         );
         assert_eq!(
             errors.problem_for("intubation.attempts"),
@@ -152,6 +162,9 @@ mod tests {
     #[test]
     fn join_builds_dotted_paths() {
         assert_eq!(join("", "height_cm"), "height_cm");
-        assert_eq!(join("consultation.history", "airway_pathology_symptoms"), "consultation.history.airway_pathology_symptoms");
+        assert_eq!(
+            join("consultation.history", "airway_pathology_symptoms"),
+            "consultation.history.airway_pathology_symptoms"
+        );
     }
 }
