@@ -786,3 +786,104 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn grade() -> impl Strategy<Value = CormackLehane> {
+        prop_oneof![
+            Just(CormackLehane::Grade1),
+            Just(CormackLehane::Grade2a),
+            Just(CormackLehane::Grade2b),
+            Just(CormackLehane::Grade3),
+            Just(CormackLehane::Grade4),
+        ]
+    }
+
+    /// Complete, valid records without impossible intubation.
+    fn record() -> impl Strategy<Value = IntubationRecord> {
+        (
+            1u32..=MAX_ATTEMPTS,
+            grade(),
+            any::<bool>(),
+            any::<bool>(),
+            prop_oneof![
+                Just(LaryngealPressure::NotApplied),
+                Just(LaryngealPressure::SellickOnly),
+                Just(LaryngealPressure::Applied),
+            ],
+            prop_oneof![
+                Just(VocalCords::Abducted),
+                Just(VocalCords::Adducted),
+                Just(VocalCords::NotVisible),
+            ],
+            proptest::sample::subsequence(
+                vec![
+                    AlternativeTechnique::PatientRepositioning,
+                    AlternativeTechnique::BladeChange,
+                    AlternativeTechnique::BougieAdded,
+                    AlternativeTechnique::FibreopticIntubation,
+                ],
+                0..=4,
+            ),
+        )
+            .prop_flat_map(
+                |(attempts, grade, blind, increased, pressure, cords, techniques)| {
+                    (1u32..=attempts.min(MAX_OPERATORS)).prop_map(move |operators| {
+                        IntubationRecord {
+                            attempts: Some(attempts),
+                            operators: Some(operators),
+                            alternative_techniques: Some(techniques.clone()),
+                            cormack_lehane_grade: Some(grade),
+                            blind_intubation_success: blind,
+                            lifting_force: Some(if increased {
+                                LiftingForce::Increased
+                            } else {
+                                LiftingForce::Normal
+                            }),
+                            laryngeal_pressure: Some(pressure),
+                            vocal_cords: Some(cords),
+                            ..IntubationRecord::default()
+                        }
+                    })
+                },
+            )
+    }
+
+    fn points(record: &IntubationRecord) -> u32 {
+        match record.ids() {
+            Ok(Ids::Points(points)) => points,
+            other => panic!("expected a finite IDS, got {other:?}"),
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn each_deviation_from_the_ideal_adds_exactly_one_point(r in record()) {
+            prop_assert_eq!(r.validate(), Ok(()));
+            let base = points(&r);
+            let another_attempt = IntubationRecord { attempts: r.attempts.map(|a| a + 1), ..r.clone() };
+            prop_assert_eq!(points(&another_attempt), base + 1);
+            let mut another_technique = r.clone();
+            if let Some(list) = another_technique.alternative_techniques.as_mut() {
+                list.push(AlternativeTechnique::IntubatingLaryngealMask);
+            }
+            prop_assert_eq!(points(&another_technique), base + 1);
+            let force = IntubationRecord { lifting_force: Some(LiftingForce::Increased), ..r.clone() };
+            let no_force = IntubationRecord { lifting_force: Some(LiftingForce::Normal), ..r.clone() };
+            prop_assert_eq!(points(&force), points(&no_force) + 1);
+            let impossible = IntubationRecord { impossible_intubation: true, blind_intubation_success: false, ..r };
+            prop_assert_eq!(impossible.ids(), Ok(Ids::Impossible));
+        }
+
+        #[test]
+        fn the_grade_contributes_its_unsplit_grade_minus_one_unless_blind(r in record()) {
+            let graded = IntubationRecord { blind_intubation_success: false, ..r.clone() };
+            let blind = IntubationRecord { blind_intubation_success: true, ..r.clone() };
+            let grade = r.cormack_lehane_grade.map(CormackLehane::grade).unwrap_or(1);
+            prop_assert_eq!(points(&graded), points(&blind) + u32::from(grade) - 1);
+        }
+    }
+}
