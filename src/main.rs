@@ -53,6 +53,8 @@ enum BenchCommand {
     Capture(cli::capture::BenchCaptureArgs),
     /// ERT landmarks vs dlib, tracking-mode frame, detectors vs OpenCV.
     Vision(cli::vision::BenchVisionArgs),
+    /// Store durability costs: capture transactions, online backup, db check.
+    Store(cli::db::StoreBenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -81,6 +83,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Detect(detect)) => cli::detect::run(&detect)?,
         Some(Command::Vision(command)) => cli::vision::run(&command)?,
         Some(Command::Bench(BenchCommand::Vision(bench))) => cli::vision::run_bench(&bench)?,
+        Some(Command::Bench(BenchCommand::Store(bench))) => cli::db::run_bench(&bench, &mut std::io::stdout().lock())?,
     }
     Ok(ExitCode::SUCCESS)
 }

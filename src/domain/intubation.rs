@@ -457,7 +457,9 @@ impl IntubationRecord {
         if let Some(years) = self.intubator_training_years {
             errors.check_count(&at(field::TRAINING_YEARS), years, 0, MAX_TRAINING_YEARS);
         }
-        if self.accessories.contains(&Accessory::ExternalLaryngealManipulation)
+        if self
+            .accessories
+            .contains(&Accessory::ExternalLaryngealManipulation)
             && matches!(
                 self.laryngeal_pressure,
                 Some(LaryngealPressure::NotApplied | LaryngealPressure::SellickOnly)
@@ -631,9 +633,18 @@ mod tests {
 
     #[test]
     fn table_2_2_boundaries() {
-        assert_eq!(Ids::Points(1).difficulty(), DifficultyDegree::SlightDifficulty);
-        assert_eq!(Ids::Points(5).difficulty(), DifficultyDegree::SlightDifficulty);
-        assert_eq!(Ids::Points(6).difficulty(), DifficultyDegree::ModerateToMajorDifficulty);
+        assert_eq!(
+            Ids::Points(1).difficulty(),
+            DifficultyDegree::SlightDifficulty
+        );
+        assert_eq!(
+            Ids::Points(5).difficulty(),
+            DifficultyDegree::SlightDifficulty
+        );
+        assert_eq!(
+            Ids::Points(6).difficulty(),
+            DifficultyDegree::ModerateToMajorDifficulty
+        );
         assert!(!Ids::Points(5).exceeds_five());
         assert!(Ids::Points(6).exceeds_five());
     }
@@ -703,7 +714,10 @@ mod tests {
             operators: Some(3),
             ..ideal()
         };
-        assert_eq!(record.validate().unwrap_err().fields(), ["intubation.operators"]);
+        assert_eq!(
+            record.validate().unwrap_err().fields(),
+            ["intubation.operators"]
+        );
         assert_eq!(ideal().validate(), Ok(()));
     }
 
@@ -724,7 +738,9 @@ mod tests {
             ))
             .unwrap_err();
             assert!(
-                error.to_string().contains("intubation.cormack_lehane_grade"),
+                error
+                    .to_string()
+                    .contains("intubation.cormack_lehane_grade"),
                 "{bad}: {error}"
             );
         }
@@ -733,9 +749,15 @@ mod tests {
     #[test]
     fn ids_json_is_a_number_or_impossible() {
         assert_eq!(serde_json::to_string(&Ids::Points(4)).unwrap(), "4");
-        assert_eq!(serde_json::to_string(&Ids::Impossible).unwrap(), "\"impossible\"");
+        assert_eq!(
+            serde_json::to_string(&Ids::Impossible).unwrap(),
+            "\"impossible\""
+        );
         assert_eq!(serde_json::from_str::<Ids>("7").unwrap(), Ids::Points(7));
-        assert_eq!(serde_json::from_str::<Ids>("\"impossible\"").unwrap(), Ids::Impossible);
+        assert_eq!(
+            serde_json::from_str::<Ids>("\"impossible\"").unwrap(),
+            Ids::Impossible
+        );
         assert!(serde_json::from_str::<Ids>("\"infinite\"").is_err());
         assert!(serde_json::from_str::<Ids>("-1").is_err());
     }
@@ -753,8 +775,115 @@ mod tests {
             ..ideal()
         };
         let text = serde_json::to_string(&record).unwrap();
-        assert_eq!(serde_json::from_str::<IntubationRecord>(&text).unwrap(), record);
+        assert_eq!(
+            serde_json::from_str::<IntubationRecord>(&text).unwrap(),
+            record
+        );
         let error = serde_json::from_str::<IntubationRecord>(r#"{"atempts": 2}"#).unwrap_err();
-        assert!(error.to_string().contains("unknown field `atempts`"), "{error}");
+        assert!(
+            error.to_string().contains("unknown field `atempts`"),
+            "{error}"
+        );
+    }
+}
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn grade() -> impl Strategy<Value = CormackLehane> {
+        prop_oneof![
+            Just(CormackLehane::Grade1),
+            Just(CormackLehane::Grade2a),
+            Just(CormackLehane::Grade2b),
+            Just(CormackLehane::Grade3),
+            Just(CormackLehane::Grade4),
+        ]
+    }
+
+    /// Complete, valid records without impossible intubation.
+    fn record() -> impl Strategy<Value = IntubationRecord> {
+        (
+            1u32..=MAX_ATTEMPTS,
+            grade(),
+            any::<bool>(),
+            any::<bool>(),
+            prop_oneof![
+                Just(LaryngealPressure::NotApplied),
+                Just(LaryngealPressure::SellickOnly),
+                Just(LaryngealPressure::Applied),
+            ],
+            prop_oneof![
+                Just(VocalCords::Abducted),
+                Just(VocalCords::Adducted),
+                Just(VocalCords::NotVisible),
+            ],
+            proptest::sample::subsequence(
+                vec![
+                    AlternativeTechnique::PatientRepositioning,
+                    AlternativeTechnique::BladeChange,
+                    AlternativeTechnique::BougieAdded,
+                    AlternativeTechnique::FibreopticIntubation,
+                ],
+                0..=4,
+            ),
+        )
+            .prop_flat_map(
+                |(attempts, grade, blind, increased, pressure, cords, techniques)| {
+                    (1u32..=attempts.min(MAX_OPERATORS)).prop_map(move |operators| {
+                        IntubationRecord {
+                            attempts: Some(attempts),
+                            operators: Some(operators),
+                            alternative_techniques: Some(techniques.clone()),
+                            cormack_lehane_grade: Some(grade),
+                            blind_intubation_success: blind,
+                            lifting_force: Some(if increased {
+                                LiftingForce::Increased
+                            } else {
+                                LiftingForce::Normal
+                            }),
+                            laryngeal_pressure: Some(pressure),
+                            vocal_cords: Some(cords),
+                            ..IntubationRecord::default()
+                        }
+                    })
+                },
+            )
+    }
+
+    fn points(record: &IntubationRecord) -> u32 {
+        match record.ids() {
+            Ok(Ids::Points(points)) => points,
+            other => panic!("expected a finite IDS, got {other:?}"),
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn each_deviation_from_the_ideal_adds_exactly_one_point(r in record()) {
+            prop_assert_eq!(r.validate(), Ok(()));
+            let base = points(&r);
+            let another_attempt = IntubationRecord { attempts: r.attempts.map(|a| a + 1), ..r.clone() };
+            prop_assert_eq!(points(&another_attempt), base + 1);
+            let mut another_technique = r.clone();
+            if let Some(list) = another_technique.alternative_techniques.as_mut() {
+                list.push(AlternativeTechnique::IntubatingLaryngealMask);
+            }
+            prop_assert_eq!(points(&another_technique), base + 1);
+            let force = IntubationRecord { lifting_force: Some(LiftingForce::Increased), ..r.clone() };
+            let no_force = IntubationRecord { lifting_force: Some(LiftingForce::Normal), ..r.clone() };
+            prop_assert_eq!(points(&force), points(&no_force) + 1);
+            let impossible = IntubationRecord { impossible_intubation: true, blind_intubation_success: false, ..r };
+            prop_assert_eq!(impossible.ids(), Ok(Ids::Impossible));
+        }
+
+        #[test]
+        fn the_grade_contributes_its_unsplit_grade_minus_one_unless_blind(r in record()) {
+            let graded = IntubationRecord { blind_intubation_success: false, ..r.clone() };
+            let blind = IntubationRecord { blind_intubation_success: true, ..r.clone() };
+            let grade = r.cormack_lehane_grade.map(CormackLehane::grade).unwrap_or(1);
+            prop_assert_eq!(points(&graded), points(&blind) + u32::from(grade) - 1);
+        }
     }
 }
