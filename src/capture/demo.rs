@@ -29,6 +29,9 @@ pub const DEMO_START_NS: i64 = 1_767_225_600_000_000_000;
 /// phase, and the offset gives stream synchronisation something to do.
 pub const DEMO_DEPTH_OFFSET_NS: i64 = 11_000_000;
 
+/// Largest portrait file accepted (the scikit-image portrait is 0.8 MB).
+const MAX_PORTRAIT_BYTES: u64 = 64 << 20;
+
 /// How the demo is built.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DemoOptions {
@@ -110,7 +113,7 @@ pub fn build_demo(
             reason: "must be positive and give at most 10000 frames".into(),
         });
     }
-    let bytes = std::fs::read(portrait).map_err(|e| CaptureError::io(portrait, e))?;
+    let bytes = super::recording::read_bounded(portrait, MAX_PORTRAIT_BYTES)?;
     let image = image::load_from_memory(&bytes)
         .map_err(|e| CaptureError::bad_frame(portrait, format!("portrait does not decode: {e}")))?
         .to_rgb8();

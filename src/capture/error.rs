@@ -20,6 +20,13 @@ pub enum CaptureError {
     /// The manifest is not valid JSON or does not have the documented fields.
     #[error("{path}: invalid recording manifest: {reason}")]
     ManifestInvalid { path: PathBuf, reason: String },
+    /// A file is larger than anything its role can legitimately be (a corrupt or wrong file).
+    #[error("{path}: file is {bytes} bytes, more than the {limit} allowed")]
+    FileTooLarge {
+        path: PathBuf,
+        bytes: u64,
+        limit: u64,
+    },
     /// The manifest was written by a newer (or unknown) version of the recording format.
     #[error("{path}: recording format version {found} is not supported (this program reads version {supported})")]
     UnsupportedFormatVersion {

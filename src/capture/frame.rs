@@ -261,10 +261,11 @@ impl Frame {
     }
 }
 
-/// PNG settings used by the recorder. Chosen with `airway-booth bench capture`, which compares
-/// zlib levels and filters on synthetic head depth maps and 720p colour: the fdeflate-based
-/// `Fast` level with the `Up` filter encodes a 640×480 depth map several times faster than the
-/// default adaptive filter at a similar size (figures in docs/recording-format.md).
+/// PNG settings used by the recorder, chosen with `airway-booth bench capture`, which compares
+/// zlib levels and filters on noisy 640×480 head depth maps: the fdeflate-based `Fast` level
+/// with the `Up` filter costs about as much CPU as storing the data uncompressed (2.1 ms per
+/// frame) at 1/43 of the size, 1.6× less than the adaptive filter and 3.5× less than zlib's
+/// default level, for under 12 % larger files (table in docs/recording-format.md).
 pub const RECORDING_PNG: PngSettings = PngSettings {
     compression: CompressionType::Fast,
     filter: FilterType::Up,

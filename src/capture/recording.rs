@@ -221,17 +221,19 @@ impl Manifest {
     }
 }
 
-fn read_bounded(path: &Path, max_bytes: u64) -> Result<Vec<u8>, CaptureError> {
+/// Reads a whole file, refusing files larger than `max_bytes`.
+pub(crate) fn read_bounded(path: &Path, max_bytes: u64) -> Result<Vec<u8>, CaptureError> {
     let file = File::open(path).map_err(|e| CaptureError::io(path, e))?;
     let len = file
         .metadata()
         .map_err(|e| CaptureError::io(path, e))?
         .len();
     if len > max_bytes {
-        return Err(CaptureError::bad_frame(
-            path,
-            format!("file is {len} bytes, more than the {max_bytes} allowed"),
-        ));
+        return Err(CaptureError::FileTooLarge {
+            path: path.to_path_buf(),
+            bytes: len,
+            limit: max_bytes,
+        });
     }
     let mut bytes = Vec::with_capacity(len as usize);
     file.take(max_bytes)
