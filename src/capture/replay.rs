@@ -38,8 +38,14 @@ impl ReplayClock {
         Arc::new(ReplayClock::default())
     }
 
+    /// Starts the clock now unless a stream already started it; returns the start instant.
+    /// Frame `k` is due at start + (its capture time − the recording's first capture time).
+    pub fn start(&self) -> Instant {
+        *self.started.get_or_init(Instant::now)
+    }
+
     fn elapsed(&self) -> Duration {
-        self.started.get_or_init(Instant::now).elapsed()
+        self.start().elapsed()
     }
 }
 

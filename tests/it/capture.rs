@@ -141,6 +141,7 @@ fn realtime_replay_keeps_the_original_pace() {
     write_recording(&recording_dir, 45, 30.0); // 1.5 s
     let recording = Recording::open(&recording_dir).unwrap();
     let clock = ReplayClock::new();
+    let started = clock.start();
     let streams: Vec<LiveStream> = [StreamRole::Frontal, StreamRole::Depth]
         .into_iter()
         .map(|role| {
@@ -150,7 +151,6 @@ fn realtime_replay_keeps_the_original_pace() {
         })
         .collect();
     let (first_ns, _) = recording.time_span_ns();
-    let started = Instant::now();
     // One consumer thread per stream, as the GUI and the recorder do.
     let consumers: Vec<_> = streams
         .into_iter()
