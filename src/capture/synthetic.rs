@@ -86,8 +86,9 @@ impl TriangleMesh {
     }
 }
 
-/// Parameters of the procedural head: an ellipsoid skull with a nose and a chin, enough
-/// relief for registration and landmark-free fusion tests to have something face-shaped.
+/// Parameters of the procedural head: an ellipsoid skull with a nose, a chin and two eye
+/// sockets, enough relief for registration and fusion tests to have something face-shaped
+/// (and asymmetric enough vertically that a pose cannot slide along the surface).
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeadShape {
     /// Half width (x), half height (y) and half depth (z) of the ellipsoid, metres. Defaults
@@ -97,6 +98,8 @@ pub struct HeadShape {
     pub nose_height: f64,
     /// Chin protrusion, metres.
     pub chin_height: f64,
+    /// Depth of each eye socket below the ellipsoid, metres.
+    pub eye_socket_depth: f64,
     /// Number of latitude bands and longitude segments of the mesh.
     pub rings: u32,
     pub segments: u32,
@@ -108,6 +111,7 @@ impl Default for HeadShape {
             semi_axes: Vector3::new(0.075, 0.105, 0.095),
             nose_height: 0.022,
             chin_height: 0.012,
+            eye_socket_depth: 0.008,
             rings: 64,
             segments: 96,
         }
@@ -163,7 +167,15 @@ pub fn head_mesh(shape: &HeadShape) -> Result<TriangleMesh, CaptureError> {
             sigma_x: 0.20,
             sigma_y: 0.12,
         },
-    ];
+    ]
+    .into_iter()
+    .chain([-1.0, 1.0].map(|side| Bump {
+        centre: Vector3::new(0.34 * side, -0.22, -1.0).normalize(),
+        height: -shape.eye_socket_depth,
+        sigma_x: 0.09,
+        sigma_y: 0.07,
+    }))
+    .collect::<Vec<_>>();
     let surface_point = |polar: f64, azimuth: f64| -> Point3<f64> {
         let direction = Vector3::new(
             polar.sin() * azimuth.sin(),
@@ -942,6 +954,46 @@ mod tests {
         // Nose tip ~0.117 m from the head centre, rotated by 0.3 rad, seen from 0.7 m:
         // about 525 · 0.117 · sin 0.3 / (0.7 − 0.117 · cos 0.3) ≈ 30 px off the centre.
         assert!((column - 319.5).abs() > 15.0, "nose tip at column {column}");
+    }
+
+    #[test]
+    fn realtime_synthetic_source_skips_frames_it_is_too_late_for() {
+        let scene = SyntheticScene {
+            mesh: Arc::new(
+                head_mesh(&HeadShape {
+                    rings: 8,
+                    segments: 12,
+                    ..HeadShape::default()
+                })
+                .unwrap(),
+            ),
+            motion: HeadMotion::STILL,
+            camera: SyntheticCamera {
+                width: 8,
+                height: 6,
+                fps: 50.0,
+                intrinsics: Intrinsics {
+                    fx: 7.0,
+                    fy: 7.0,
+                    cx: 3.5,
+                    cy: 2.5,
+                },
+                ..depth_camera(None)
+            },
+        };
+        let mut source = SyntheticSource::new(scene, 0, Some(100), Pace::Original, 1).unwrap();
+        let first = source.next_frame().unwrap().unwrap();
+        assert_eq!(first.index, 0);
+        // The consumer (or a slow render) holds the source up for 200 ms = 10 frame periods.
+        std::thread::sleep(Duration::from_millis(200));
+        let next = source.next_frame().unwrap().unwrap();
+        assert!(
+            next.index >= 10,
+            "after 200 ms the source delivered frame {}",
+            next.index
+        );
+        // Its timestamp is that frame's slot on the sensor clock, 20 ms per frame.
+        assert_eq!(next.timestamp_ns, next.index as i64 * 20_000_000);
     }
 
     #[test]
