@@ -5,6 +5,7 @@
 //! patients, captures, landmarks and the intubation ground truth in SQLite. The method follows
 //! the EPFL thesis described in `docs/architecture.md`, which maps every module to its chapter.
 
+pub mod booth;
 pub mod capture;
 pub mod cli;
 pub mod domain;

@@ -1,0 +1,643 @@
+//! The running booth: one consultation's walk through the protocol, wiring the sources
+//! (`capture`), the live landmarks (`vision`), the protocol state machine (`protocol`) and the
+//! store. It runs on its own thread with its own database connection, so the window only
+//! renders the latest [`BoothView`] and sends [`BoothCommand`]s (rerun's split between a store
+//! that ingests and a viewer that renders).
+//!
+//! Every capture — the best frame of each of the step's streams, the clip of a movement step,
+//! the automatic landmarks and the gate metrics — is written in one transaction together with
+//! the step's outcome, so a crash never leaves half a step, and a restarted consultation
+//! resumes at the first step without an outcome ([`resume_outcomes`]).
+
+mod frames;
+mod metrics;
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender};
+
+use crate::capture::devices::{self, CameraMode, DeviceSpec};
+use crate::capture::{Frame, LiveStream, StreamRole as CaptureRole, WhenFull};
+use crate::protocol::{self, Action, Observations, Phase, Protocol, Session, StepOutcome, StreamRole};
+use crate::store::step_outcomes::StepOutcomeKind;
+use crate::store::{DataDir, RowId, Store, StoreError};
+use crate::vision::ert::{ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
+use crate::vision::pipeline::{FaceTracker, LivePipeline, TrackerConfig};
+use crate::vision::seeta::{SeetaDetector, SeetaParams};
+
+pub use frames::{depth_preview, FrameRing};
+pub use metrics::{FrontalAnalyser, FrontalObservation};
+
+/// Where one stream's frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StreamSource {
+    /// The stream of the demo recording shipped in `ui-assets/demo` (looping).
+    Demo,
+    /// A device or recording string as `airway-booth record` takes it (`/dev/video0`, a
+    /// recording folder, `openni2`, `synthetic`).
+    Device(String),
+    /// Not recorded.
+    Off,
+}
+
+/// What the booth needs besides the consultation: sources, model and protocol.
+#[derive(Debug, Clone)]
+pub struct BoothSettings {
+    pub frontal: StreamSource,
+    pub profile: StreamSource,
+    pub depth: StreamSource,
+    /// 68-point landmark model (dlib `.dat` or native).
+    pub landmark_model: PathBuf,
+    pub protocol: Protocol,
+}
+
+impl BoothSettings {
+    /// The embedded defaults: every stream from the demo recording, dlib's 68-point model from
+    /// Debian's `libdlib-data`, the thesis protocol.
+    pub fn demo() -> Result<BoothSettings, protocol::ProtocolError> {
+        Ok(BoothSettings {
+            frontal: StreamSource::Demo,
+            profile: StreamSource::Demo,
+            depth: StreamSource::Demo,
+            landmark_model: PathBuf::from(DEFAULT_DLIB_MODEL_PATH),
+            protocol: Protocol::default_booth()?,
+        })
+    }
+}
+
+/// Operator commands from the capture and review screens.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoothCommand {
+    /// Capture now although the gates do not hold (space bar), with the reason.
+    ManualCapture { reason: String },
+    /// Skip the current step (N), with the reason.
+    Skip { reason: String },
+    /// Capture a step again (R, or from review).
+    Retake { step_id: String },
+}
+
+/// What a step looks like on screen.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepView {
+    pub id: String,
+    pub title: String,
+    pub outcome: Option<StepOutcome>,
+}
+
+/// The latest state of one stream, for display.
+#[derive(Clone)]
+pub struct StreamView {
+    pub role: CaptureRole,
+    /// Latest frame as RGB (depth as a colour map).
+    pub preview: Option<Arc<image::RgbImage>>,
+    /// Landmarks fitted on the frame shown, pixels.
+    pub landmarks: Vec<[f64; 2]>,
+    pub frames_received: u64,
+    pub frames_dropped: u64,
+    pub fps: f64,
+    /// Capture → landmarks published, for the frontal stream.
+    pub latency_ms: Option<f64>,
+}
+
+impl std::fmt::Debug for StreamView {
+    /// Pixels are left out: a failing test should print the state, not megabytes of image.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamView")
+            .field("role", &self.role)
+            .field("preview", &self.preview.as_ref().map(|p| (p.width(), p.height())))
+            .field("landmarks", &self.landmarks.len())
+            .field("frames_received", &self.frames_received)
+            .field("frames_dropped", &self.frames_dropped)
+            .field("fps", &self.fps)
+            .field("latency_ms", &self.latency_ms)
+            .finish()
+    }
+}
+
+/// Everything the capture screen shows; replaced as a whole after every update.
+#[derive(Debug, Clone, Default)]
+pub struct BoothView {
+    pub steps: Vec<StepView>,
+    pub current: Option<usize>,
+    pub instruction: String,
+    pub phase: Option<Phase>,
+    pub gates: Vec<protocol::GateReport>,
+    pub countdown_remaining: Option<f64>,
+    pub streams: Vec<StreamView>,
+    /// Why the booth could not do something (a refused command, a failed store).
+    pub message: Option<String>,
+    pub captures_stored: u64,
+    pub finished: bool,
+    /// Set when the booth thread stopped on an error.
+    pub fatal: Option<String>,
+}
+
+/// Why the booth cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum BoothError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("cannot open the {role} stream: {source}")]
+    Stream { role: &'static str, source: crate::capture::CaptureError },
+    #[error("the protocol needs a frontal stream (its gates read the frontal camera)")]
+    NoFrontal,
+    #[error("cannot load the landmark model {}: {reason}", path.display())]
+    Model { path: PathBuf, reason: String },
+    #[error("cannot start the face detector: {0}")]
+    Detector(String),
+    #[error("cannot start a worker thread: {0}")]
+    Thread(std::io::Error),
+}
+
+/// The outcomes already stored for `consultation`, as the protocol session resumes from them.
+pub fn resume_outcomes(store: &Store, consultation: RowId) -> Result<Vec<(String, StepOutcome)>, StoreError> {
+    Ok(store
+        .current_step_outcomes(consultation)?
+        .into_iter()
+        .filter_map(|record| {
+            let outcome = match record.outcome {
+                StepOutcomeKind::Captured | StepOutcomeKind::Accepted | StepOutcomeKind::FlaggedForAnnotation => {
+                    StepOutcome::Captured
+                }
+                StepOutcomeKind::CapturedManually => {
+                    StepOutcome::CapturedManually { reason: record.reason.clone().unwrap_or_default() }
+                }
+                StepOutcomeKind::Skipped => StepOutcome::Skipped { reason: record.reason.clone().unwrap_or_default() },
+                StepOutcomeKind::RetakeRequested => return None,
+            };
+            Some((record.protocol_step, outcome))
+        })
+        .collect())
+}
+
+/// The booth thread and the handles the UI talks to.
+pub struct BoothRunner {
+    commands: Sender<BoothCommand>,
+    view: Arc<Mutex<BoothView>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl BoothRunner {
+    /// Opens the sources and the model, resumes the consultation and starts the booth thread.
+    pub fn start(
+        data_dir: &DataDir,
+        consultation: RowId,
+        operator: &str,
+        settings: BoothSettings,
+    ) -> Result<BoothRunner, BoothError> {
+        let mut core = BoothCore::open(data_dir, consultation, operator, settings)?;
+        let (commands, command_rx) = crossbeam_channel::unbounded();
+        let view = Arc::new(Mutex::new(core.view()));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let thread = {
+            let view = Arc::clone(&view);
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name("booth".into())
+                .spawn(move || core.run(&command_rx, &view, &stop))
+                .map_err(BoothError::Thread)?
+        };
+        Ok(BoothRunner { commands, view, stop, thread: Some(thread) })
+    }
+
+    /// The latest state.
+    pub fn view(&self) -> BoothView {
+        self.view.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    pub fn send(&self, command: BoothCommand) {
+        // The thread only stops when asked or on a fatal error it reports in the view.
+        let _ = self.commands.send(command);
+    }
+}
+
+impl Drop for BoothRunner {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The booth's synchronous core: owns the streams, the analysers, the session and the store.
+struct BoothCore {
+    store: Store,
+    consultation: RowId,
+    operator: String,
+    session: Session,
+    streams: Vec<OpenStream>,
+    frontal: FrontalAnalyser,
+    pipeline_frames: Option<Sender<crate::vision::pipeline::Frame>>,
+    pipeline: LivePipeline,
+    model_id: RowId,
+    origin_ns: Option<i64>,
+    last_update: Option<protocol::Update>,
+    message: Option<String>,
+    captures_stored: u64,
+}
+
+struct OpenStream {
+    role: CaptureRole,
+    stream: LiveStream,
+    ring: FrameRing,
+    preview: Option<Arc<image::RgbImage>>,
+    preview_landmarks: Vec<[f64; 2]>,
+    received: u64,
+    arrivals: VecDeque<Instant>,
+}
+
+impl BoothCore {
+    fn open(data_dir: &DataDir, consultation: RowId, operator: &str, settings: BoothSettings) -> Result<Self, BoothError> {
+        let mut store = Store::open(data_dir)?;
+        store
+            .consultation(consultation)?
+            .ok_or(StoreError::NotFound { entity: "consultation", id: consultation.to_string() })?;
+        let done = resume_outcomes(&store, consultation)?;
+        let ring_seconds = settings
+            .protocol
+            .steps
+            .iter()
+            .map(|s| match s.kind {
+                protocol::StepKind::Movement { clip_seconds } => clip_seconds,
+                protocol::StepKind::Still => 0.0,
+            })
+            .fold(2.0_f64, f64::max)
+            + 1.0;
+        let mut streams = Vec::new();
+        let demo_needed = [&settings.frontal, &settings.profile, &settings.depth].contains(&&StreamSource::Demo);
+        let mut demo = if demo_needed {
+            devices::open_demo(None).map_err(|source| BoothError::Stream { role: "demo", source })?
+        } else {
+            Vec::new()
+        };
+        for (role, source) in [
+            (CaptureRole::Frontal, &settings.frontal),
+            (CaptureRole::Profile, &settings.profile),
+            (CaptureRole::Depth, &settings.depth),
+        ] {
+            let stream = match source {
+                StreamSource::Off => continue,
+                StreamSource::Demo => match demo.iter().position(|s| crate::capture::FrameSource::info(s).role == role) {
+                    Some(i) => {
+                        let replay = demo.swap_remove(i);
+                        LiveStream::start(move || Ok(replay), devices::DEFAULT_QUEUE_FRAMES, WhenFull::DropNewest)
+                    }
+                    // The demo has no stream for this role (see ui-assets/demo/README.md).
+                    None => continue,
+                },
+                StreamSource::Device(text) => {
+                    devices::start_stream(role, &DeviceSpec::parse(text), CameraMode::default(), None, 2017)
+                }
+            }
+            .map_err(|source| BoothError::Stream { role: role.name(), source })?;
+            streams.push(OpenStream {
+                role,
+                stream,
+                ring: FrameRing::new(Duration::from_secs_f64(ring_seconds)),
+                preview: None,
+                preview_landmarks: Vec::new(),
+                received: 0,
+                arrivals: VecDeque::new(),
+            });
+        }
+        let Some(frontal_info) = streams.iter().find(|s| s.role == CaptureRole::Frontal).map(|s| s.stream.info().clone()) else {
+            return Err(BoothError::NoFrontal);
+        };
+        let predictor = ShapePredictor::load(&settings.landmark_model).map_err(|e| BoothError::Model {
+            path: settings.landmark_model.clone(),
+            reason: e.to_string(),
+        })?;
+        let detector = SeetaDetector::new(SeetaParams::default()).map_err(|e| BoothError::Detector(e.to_string()))?;
+        let tracker = FaceTracker::new(Box::new(detector), Arc::new(predictor), TrackerConfig::default());
+        let (frame_tx, frame_rx) = crossbeam_channel::bounded(2);
+        let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx).map_err(BoothError::Thread)?;
+        let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
+        Ok(BoothCore {
+            session: Session::resume(settings.protocol, &done),
+            store,
+            consultation,
+            operator: operator.to_string(),
+            streams,
+            frontal: FrontalAnalyser::new(&frontal_info),
+            pipeline_frames: Some(frame_tx),
+            pipeline,
+            model_id,
+            origin_ns: None,
+            last_update: None,
+            message: None,
+            captures_stored: 0,
+        })
+    }
+
+    fn run(&mut self, commands: &Receiver<BoothCommand>, view: &Mutex<BoothView>, stop: &std::sync::atomic::AtomicBool) {
+        let mut last_result = None;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            while let Ok(command) = commands.try_recv() {
+                self.handle(command);
+            }
+            let received = self.poll_streams();
+            if let Some(result) = self.pipeline.latest() {
+                if last_result != Some(result.frame_index) {
+                    last_result = Some(result.frame_index);
+                    self.observe(&result);
+                }
+            }
+            *view.lock().unwrap_or_else(|p| p.into_inner()) = self.view();
+            if !received {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        self.pipeline_frames = None;
+    }
+
+    /// Moves every queued frame into its ring and the newest frontal frame to the landmarker.
+    fn poll_streams(&mut self) -> bool {
+        let mut any = false;
+        let mut newest_frontal: Option<Frame> = None;
+        for open in &mut self.streams {
+            while let Some(frame) = open.stream.receiver().try_recv().ok() {
+                any = true;
+                open.received += 1;
+                open.arrivals.push_back(Instant::now());
+                while open.arrivals.len() > 30 {
+                    open.arrivals.pop_front();
+                }
+                if self.origin_ns.is_none() {
+                    self.origin_ns = Some(frame.timestamp_ns);
+                }
+                if open.role == CaptureRole::Frontal {
+                    newest_frontal = Some(frame.clone());
+                } else if let Some(preview) = frames::preview_of(&frame) {
+                    open.preview = Some(Arc::new(preview));
+                }
+                open.ring.push(frame);
+            }
+        }
+        if let Some(frame) = newest_frontal {
+            match frame.to_rgb() {
+                Ok(rgb) => {
+                    if let Some(tx) = &self.pipeline_frames {
+                        self.frontal.send(tx, frame.timestamp_ns, Arc::new(rgb));
+                    }
+                }
+                Err(e) => self.message = Some(format!("frontal frame {} unreadable: {e}", frame.index)),
+            }
+        }
+        any
+    }
+
+    fn observe(&mut self, result: &crate::vision::pipeline::FrameResult) {
+        let Some(observed) = self.frontal.analyse(result) else { return };
+        let origin = self.origin_ns.unwrap_or(observed.timestamp_ns);
+        let now = (observed.timestamp_ns - origin) as f64 * 1e-9;
+        if let Some(frontal) = self.streams.iter_mut().find(|s| s.role == CaptureRole::Frontal) {
+            frontal.preview = Some(Arc::clone(&observed.image));
+            frontal.preview_landmarks = observed.landmarks.clone();
+        }
+        let observations = Observations {
+            frontal: Some(observed.metrics.clone()),
+            // No profile landmark model exists yet (ui-assets/schemes: booth_profile52 is
+            // untrained), so profile gates see a face whenever the stream delivers frames.
+            profile: self.streams.iter().find(|s| s.role == CaptureRole::Profile).map(|s| protocol::StreamMetrics {
+                face_found: s.preview.is_some(),
+                ..Default::default()
+            }),
+            depth: None,
+        };
+        let update = self.session.observe(now, &observations);
+        if let Some(Action::Capture { .. }) = &update.action {
+            let action = update.action.clone();
+            self.last_update = Some(update);
+            if let Some(action) = action {
+                self.store_capture(&action, origin);
+            }
+        } else {
+            self.last_update = Some(update);
+        }
+    }
+
+    fn handle(&mut self, command: BoothCommand) {
+        let origin = self.origin_ns.unwrap_or(0);
+        let now = self.streams.iter().filter_map(|s| s.ring.newest_timestamp()).max().map_or(0.0, |t| (t - origin) as f64 * 1e-9);
+        let result = match command {
+            BoothCommand::ManualCapture { reason } => match self.session.manual_capture(now, &reason) {
+                Ok(action) => {
+                    self.store_capture(&action, origin);
+                    Ok(())
+                }
+                Err(e) => Err(e.to_string()),
+            },
+            BoothCommand::Skip { reason } => {
+                let step = self.session.current_step().map(|s| s.id.clone());
+                match (step, self.session.skip(&reason)) {
+                    (Some(step), Ok(_)) => {
+                        let protocol_id = self.session.protocol().id.clone();
+                        self.store
+                            .record_step_outcome(&self.operator, self.consultation, &protocol_id, &step, StepOutcomeKind::Skipped, Some(&reason))
+                            .map(|_| ())
+                            .map_err(|e| format!("the skip was not saved: {e}"))
+                    }
+                    (_, Err(e)) => Err(e.to_string()),
+                    (None, Ok(_)) => Ok(()),
+                }
+            }
+            BoothCommand::Retake { step_id } => match self.session.retake(&step_id) {
+                Ok(()) => {
+                    let protocol_id = self.session.protocol().id.clone();
+                    self.store
+                        .record_step_outcome(&self.operator, self.consultation, &protocol_id, &step_id, StepOutcomeKind::RetakeRequested, None)
+                        .map(|_| ())
+                        .map_err(|e| format!("the retake was not saved: {e}"))
+                }
+                Err(e) => Err(e.to_string()),
+            },
+        };
+        self.message = result.err();
+    }
+
+    /// Stores the step's frames, landmarks, gate metrics and outcome in one transaction.
+    fn store_capture(&mut self, action: &Action, origin_ns: i64) {
+        let Action::Capture { step_id, best_time, best_score, clip, manual_reason } = action;
+        let Some(step) = self.session.protocol().step(step_id).cloned() else { return };
+        let protocol_id = self.session.protocol().id.clone();
+        let to_ns = |t: f64| origin_ns + (t * 1e9).round() as i64;
+        let best_ns = to_ns(*best_time);
+        let clip_ns = clip.map(|(a, b)| (to_ns(a), to_ns(b)));
+        let best_observation = self.frontal.observation_at(best_ns);
+        let mut plan: Vec<(CaptureRole, Frame, bool)> = Vec::new();
+        for role in &step.streams {
+            let role = capture_role(*role);
+            let Some(open) = self.streams.iter().find(|s| s.role == role) else { continue };
+            if let Some(frame) = open.ring.nearest(best_ns) {
+                plan.push((role, frame.clone(), true));
+            }
+            if let Some((start, end)) = clip_ns {
+                for frame in open.ring.between(start, end) {
+                    plan.push((role, frame.clone(), false));
+                }
+            }
+        }
+        let consultation = self.consultation;
+        let model_id = self.model_id;
+        let result = self.store.write(&self.operator, |w| {
+            for (clip_index, (role, frame, best)) in plan.iter().enumerate() {
+                let (bytes, mime) = frames::encode_for_store(frame)?;
+                let media = w.put_media(&bytes, mime, Some((frame.width, frame.height)))?;
+                let mut quality = serde_json::Map::new();
+                quality.insert("best_frame".into(), (*best).into());
+                quality.insert("gate_score".into(), serde_json::json!(best_score));
+                quality.insert("frame_index".into(), frame.index.into());
+                if !best {
+                    quality.insert("clip_index".into(), clip_index.into());
+                }
+                if let Some(reason) = manual_reason {
+                    quality.insert("manual_reason".into(), reason.clone().into());
+                }
+                let observation = (*role == CaptureRole::Frontal)
+                    .then(|| best_observation.as_ref().filter(|o| o.timestamp_ns == frame.timestamp_ns))
+                    .flatten();
+                if let Some(o) = observation {
+                    quality.insert("gate_metrics".into(), serde_json::to_value(&o.gate_metrics).unwrap_or_default());
+                }
+                let capture = w.add_capture(&crate::store::captures::NewCapture {
+                    consultation_id: consultation,
+                    protocol_step: step.id.clone(),
+                    stream_role: role.name().to_string(),
+                    media,
+                    frame_time_us: u64::try_from(frame.timestamp_ns / 1000).unwrap_or(0),
+                    quality,
+                })?;
+                if let (Some(o), true) = (observation, *best) {
+                    w.add_landmark_set(&crate::store::landmarks::NewLandmarkSet {
+                        capture_id: capture,
+                        scheme: "ibug68".into(),
+                        source: crate::store::landmarks::LandmarkSource::Auto { model_id },
+                        supersedes: None,
+                        points: o
+                            .landmarks
+                            .iter()
+                            .map(|[x, y]| crate::store::landmarks::LandmarkPoint {
+                                x: *x,
+                                y: *y,
+                                visibility: crate::store::landmarks::Visibility::Visible,
+                            })
+                            .collect(),
+                    })?;
+                }
+            }
+            let (outcome, reason) = match manual_reason {
+                Some(reason) => (StepOutcomeKind::CapturedManually, Some(reason.as_str())),
+                None => (StepOutcomeKind::Captured, None),
+            };
+            w.record_step_outcome(consultation, &protocol_id, &step.id, outcome, reason)?;
+            Ok(plan.len())
+        });
+        match result {
+            Ok(count) => {
+                self.captures_stored += count as u64;
+                self.message = None;
+                if let Err(e) = self.session.capture_stored() {
+                    self.message = Some(e.to_string());
+                }
+            }
+            Err(e) => {
+                self.session.capture_failed();
+                self.message = Some(format!("The capture of {} was not saved and will be taken again: {e}", step.title));
+            }
+        }
+    }
+
+    fn view(&self) -> BoothView {
+        let protocol = self.session.protocol();
+        let steps = protocol
+            .steps
+            .iter()
+            .enumerate()
+            .map(|(i, s)| StepView { id: s.id.clone(), title: s.title.clone(), outcome: self.session.outcome(i).cloned() })
+            .collect();
+        let update = self.last_update.as_ref().filter(|u| Some(u.step_index) == Some(self.session.current_index()));
+        BoothView {
+            steps,
+            current: (!self.session.is_finished()).then(|| self.session.current_index()),
+            instruction: self.session.current_step().map(|s| s.instruction.clone()).unwrap_or_default(),
+            phase: Some(self.session.phase().clone()),
+            gates: update.map(|u| u.gates.clone()).unwrap_or_default(),
+            countdown_remaining: update.and_then(|u| u.countdown_remaining),
+            streams: self
+                .streams
+                .iter()
+                .map(|s| {
+                    let counters = s.stream.counters();
+                    let fps = match (s.arrivals.front(), s.arrivals.back()) {
+                        (Some(a), Some(b)) if s.arrivals.len() > 1 => {
+                            (s.arrivals.len() - 1) as f64 / b.duration_since(*a).as_secs_f64().max(1e-6)
+                        }
+                        _ => 0.0,
+                    };
+                    StreamView {
+                        role: s.role,
+                        preview: s.preview.clone(),
+                        landmarks: s.preview_landmarks.clone(),
+                        frames_received: s.received,
+                        frames_dropped: counters.dropped,
+                        fps,
+                        latency_ms: (s.role == CaptureRole::Frontal).then(|| self.frontal.latency_ms()).flatten(),
+                    }
+                })
+                .collect(),
+            message: self.message.clone(),
+            captures_stored: self.captures_stored,
+            finished: self.session.is_finished(),
+            fatal: None,
+        }
+    }
+}
+
+fn capture_role(role: StreamRole) -> CaptureRole {
+    match role {
+        StreamRole::Frontal => CaptureRole::Frontal,
+        StreamRole::Profile => CaptureRole::Profile,
+        StreamRole::Depth => CaptureRole::Depth,
+    }
+}
+
+/// The landmark model's row in `models`, registered on first use (the file is Debian's or the
+/// site's; it is referenced, not copied, since dlib's model may not be redistributed).
+fn register_landmark_model(store: &mut Store, operator: &str, path: &std::path::Path) -> Result<RowId, StoreError> {
+    use crate::store::models::{ModelFile, NewModel};
+    let file = ModelFile::External(path.to_path_buf());
+    if let Some(existing) = store.latest_model("landmarks_ert")? {
+        if existing.model.file == file {
+            return Ok(existing.id);
+        }
+    }
+    let mut parameters = serde_json::Map::new();
+    parameters.insert("scheme".into(), "ibug68".into());
+    parameters.insert("format".into(), "dlib shape_predictor".into());
+    let (id, _) = store.register_model(
+        operator,
+        &NewModel { kind: "landmarks_ert".into(), parameters, metrics: serde_json::Map::new(), file },
+    )?;
+    Ok(id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::capture::FrameData;
+
+    #[test]
+    fn frame_data_kinds_have_store_encodings() {
+        let depth = Frame { index: 0, timestamp_ns: 0, width: 2, height: 1, data: FrameData::Depth16(Arc::from(vec![700u16, 0])) };
+        let (bytes, mime) = frames::encode_for_store(&depth).unwrap();
+        assert_eq!(mime, "image/png");
+        let decoded = image::load_from_memory(&bytes).unwrap().into_luma16();
+        assert_eq!(decoded.as_raw(), &vec![700u16, 0]);
+    }
+}
