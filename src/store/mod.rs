@@ -30,7 +30,6 @@ pub mod media;
 pub mod models;
 pub mod patients;
 pub mod schema;
-pub mod step_outcomes;
 mod sql;
 
 use std::path::{Path, PathBuf};

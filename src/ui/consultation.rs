@@ -179,7 +179,9 @@ impl ConsultationScreen {
         })
     }
 
-    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+    /// Draws the screen; returns the stored consultation whose booth capture the user started.
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) -> Option<RowId> {
+        let mut start_capture = None;
         ui.horizontal(|ui| {
             ui.heading(format!("Consultation — patient {}", self.study_id));
             ui.add_space(16.0);
@@ -202,9 +204,20 @@ impl ConsultationScreen {
             scores_ui(&mut columns[1], &self.form);
         });
         ui.separator();
-        if ui.add(egui::Button::new("Save consultation").min_size(egui::vec2(180.0, 36.0))).clicked() {
-            self.save(store, operator);
-        }
+        ui.horizontal(|ui| {
+            if ui.add(egui::Button::new("Save consultation").min_size(egui::vec2(180.0, 36.0))).clicked() {
+                self.save(store, operator);
+            }
+            let capture = egui::Button::new("Start booth capture").min_size(egui::vec2(180.0, 36.0));
+            if let Some(id) = self.editing {
+                if ui.add(capture).clicked() {
+                    start_capture = Some(id);
+                }
+            } else {
+                ui.add_enabled(false, capture).on_disabled_hover_text("Save the consultation first");
+            }
+        });
+        start_capture
     }
 
     fn save(&mut self, store: &mut Store, operator: &str) {

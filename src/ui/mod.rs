@@ -1,10 +1,13 @@
 //! The eframe application: thin screens over the store and the pipeline (rerun-style: the
 //! store holds the data, the viewer only renders it and forwards the user's intents).
 
+mod capture;
 pub mod consultation;
 mod patients;
 
+use crate::booth::{BoothRunner, BoothSettings};
 use crate::store::{DataDir, Store};
+use capture::CaptureScreen;
 use consultation::ConsultationScreen;
 use patients::PatientsScreen;
 
@@ -12,6 +15,7 @@ use patients::PatientsScreen;
 /// or corrupt database is reported on the terminal before any window opens.
 pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     let store = Store::open(&data_dir)?;
+    let settings = BoothSettings::demo()?;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("airway-booth")
@@ -22,7 +26,7 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     eframe::run_native(
         "airway-booth",
         options,
-        Box::new(move |_cc| Ok(Box::new(BoothApp::new(store, operator_from_environment())))),
+        Box::new(move |_cc| Ok(Box::new(BoothApp::new(store, operator_from_environment(), settings)))),
     )
     .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
 }
@@ -40,6 +44,8 @@ pub struct BoothApp {
     operator: String,
     patients: PatientsScreen,
     consultation: Option<ConsultationScreen>,
+    capture: Option<CaptureScreen>,
+    settings: BoothSettings,
     screen: Screen,
     error: Option<String>,
 }
@@ -49,13 +55,24 @@ pub struct BoothApp {
 enum Screen {
     Patients,
     Consultation,
+    Capture,
 }
 
 impl BoothApp {
-    pub fn new(store: Store, operator: String) -> BoothApp {
+    /// The application on `store`, acting as `operator`, capturing with `settings`.
+    pub fn new(store: Store, operator: String, settings: BoothSettings) -> BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
-        BoothApp { store, operator, patients, consultation: None, screen: Screen::Patients, error: None }
+        BoothApp {
+            store,
+            operator,
+            patients,
+            consultation: None,
+            capture: None,
+            settings,
+            screen: Screen::Patients,
+            error: None,
+        }
     }
 
     /// Draws one frame; separate from `eframe::App` so UI tests can drive it with kittest.
@@ -68,6 +85,9 @@ impl BoothApp {
                 if self.consultation.is_some() {
                     ui.selectable_value(&mut self.screen, Screen::Consultation, "Consultation");
                 }
+                if self.capture.is_some() {
+                    ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
+                }
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     ui.label(format!("operator: {}", self.operator));
                     ui.separator();
@@ -79,8 +99,13 @@ impl BoothApp {
             if let Some(error) = &self.error {
                 ui.colored_label(ui.visuals().error_fg_color, error);
             }
-            match (self.screen, self.consultation.as_mut()) {
-                (Screen::Consultation, Some(screen)) => screen.ui(ui, &mut self.store, &self.operator),
+            match (self.screen, self.consultation.as_mut(), self.capture.as_mut()) {
+                (Screen::Capture, _, Some(capture)) => capture.ui(ui, &mut self.store, &self.operator),
+                (Screen::Consultation, Some(screen), _) => {
+                    if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {
+                        self.start_capture(consultation);
+                    }
+                }
                 _ => {
                     if let Some(patient) = self.patients.ui(ui, &mut self.store, &self.operator) {
                         let today = chrono::Local::now().date_naive();
@@ -96,6 +121,22 @@ impl BoothApp {
                 }
             }
         });
+    }
+}
+
+impl BoothApp {
+    /// Starts the booth on `consultation` (resuming at its first step without an outcome).
+    fn start_capture(&mut self, consultation: crate::store::RowId) {
+        self.capture = None;
+        let data_dir = self.store.data_dir().clone();
+        match BoothRunner::start(&data_dir, consultation, &self.operator, self.settings.clone()) {
+            Ok(runner) => {
+                self.capture = Some(CaptureScreen::new(runner, consultation, self.settings.protocol.id.clone()));
+                self.screen = Screen::Capture;
+                self.error = None;
+            }
+            Err(e) => self.error = Some(format!("Cannot start the booth: {e}")),
+        }
     }
 }
 

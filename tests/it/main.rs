@@ -1,6 +1,7 @@
 //! The single integration-test binary: one module per area, so the application links once.
 
 mod booth;
+mod booth_restart;
 mod capture;
 mod scores;
 mod store;

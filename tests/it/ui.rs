@@ -39,7 +39,7 @@ fn patients_screen_lists_searches_and_enrols() {
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
     enrol(&mut store, "Grace Hopper");
-    let mut app = BoothApp::new(store, "test-operator".into());
+    let mut app = BoothApp::new(store, "test-operator".into(), airway_booth::booth::BoothSettings::demo().unwrap());
     let mut harness = Harness::builder().with_size(egui::vec2(1200.0, 800.0)).build_ui(move |ui| app.ui(ui));
     harness.run();
     harness.get_by_label("Ada Lovelace");
@@ -85,7 +85,7 @@ fn consultation_form_validates_inline_and_scores_live() {
     let data_dir = DataDir::at(dir.path());
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
-    let mut app = BoothApp::new(store, "test-operator".into());
+    let mut app = BoothApp::new(store, "test-operator".into(), airway_booth::booth::BoothSettings::demo().unwrap());
     let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 1000.0)).build_ui(move |ui| app.ui(ui));
     harness.run();
     let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0].study_id.to_string();
