@@ -23,7 +23,11 @@ pub fn run(command: &ExportCommand, data_dir: &DataDir, stdout: &mut dyn Write) 
     match command {
         ExportCommand::Cohort { out } => {
             let store = Store::open_existing(data_dir)?;
-            let rows = store.cohort_rows()?;
+            let export = store.cohort_export()?;
+            let rows = export.rows;
+            if export.patients_without_consent > 0 {
+                eprintln!("left out {} patient(s) whose consent is not given", export.patients_without_consent);
+            }
             match out {
                 None => write_cohort_csv(&rows, stdout).context("cannot write the cohort to standard output")?,
                 Some(path) => {

@@ -1,6 +1,10 @@
 //! Cohort export: one row per consultation for research (the thesis's cohort of section 4.2.2
 //! and the labels of section 4.3.3), without any identifying field.
 //!
+//! Only patients whose consent currently in force is given are exported: the thesis's data
+//! were collected from patients who gave written consent (section 4.2), and a patient who
+//! refused or withdrew must not appear in a research data set.
+//!
 //! The row type and its scores come from `domain::cohort`, which builds a row without copying
 //! the patient's identity; the store only supplies the data. All rows are read in one read
 //! transaction, so an export taken while the booth is writing is a consistent snapshot.
@@ -14,15 +18,25 @@ use super::intubations::latest_version;
 use super::patients::get_patient;
 use super::{Store, StoreError};
 
+/// The rows of an export and what was left out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CohortExport {
+    pub rows: Vec<CohortRow>,
+    /// Patients left out because their consent is not given.
+    pub patients_without_consent: usize,
+}
+
 impl Store {
-    /// Every consultation as a cohort row, ordered by study id, then visit.
-    pub fn cohort_rows(&self) -> Result<Vec<CohortRow>, StoreError> {
+    /// Every consultation of a consenting patient as a cohort row, ordered by study id, then
+    /// visit (consultations are numbered per patient in visit order).
+    pub fn cohort_export(&self) -> Result<CohortExport, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read cohort", source);
         let snapshot = self.conn.unchecked_transaction().map_err(read)?;
         let consultations = list_consultations(&snapshot, None).map_err(read)?;
         let mut rows = Vec::with_capacity(consultations.len());
         let mut current_patient = None;
         let mut number = 0u32;
+        let mut without_consent = std::collections::HashSet::new();
         for record in consultations {
             if current_patient.as_ref().is_none_or(|(id, _)| *id != record.patient_id) {
                 let patient = get_patient(&snapshot, record.patient_id)
@@ -34,6 +48,10 @@ impl Store {
             number += 1;
             let intubation = latest_version(&snapshot, record.id).map_err(read)?;
             if let Some((_, patient)) = &current_patient {
+                if !patient.patient.consent.given {
+                    without_consent.insert(patient.id);
+                    continue;
+                }
                 rows.push(CohortRow::new(
                     &patient.patient,
                     number,
@@ -42,10 +60,24 @@ impl Store {
                 ));
             }
         }
+        let patients_without_consent = without_consent.len()
+            + count_patients_without_consultations_or_consent(&snapshot).map_err(read)?;
         snapshot.finish().map_err(read)?;
         rows.sort_by(|a, b| (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number)));
-        Ok(rows)
+        Ok(CohortExport { rows, patients_without_consent })
     }
+}
+
+/// Patients without consent that the consultation loop never met (no consultation yet).
+fn count_patients_without_consultations_or_consent(conn: &rusqlite::Connection) -> rusqlite::Result<usize> {
+    conn.query_row(
+        "SELECT count(*) FROM patients p
+         WHERE NOT EXISTS (SELECT 1 FROM consultations k WHERE k.patient_id = p.id)
+           AND NOT EXISTS (SELECT 1 FROM consents c WHERE c.patient_id = p.id AND c.given = 1
+                             AND NOT EXISTS (SELECT 1 FROM consents n WHERE n.supersedes = c.id))",
+        [],
+        |row| row.get(0),
+    )
 }
 
 /// Writes rows as CSV with a header line (column names are the row's field names).

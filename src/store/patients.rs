@@ -4,7 +4,7 @@
 use rusqlite::{params, Connection};
 use serde::{Deserialize, Serialize};
 
-use crate::domain::{Consent, Identity, Patient, Sex, StudyId};
+use crate::domain::{Consent, Identity, Patient, Sex, StudyId, ValidationErrors};
 
 use super::ids::RowId;
 use super::sql;
@@ -115,6 +115,9 @@ impl Writer<'_> {
         }
         if current.patient.identity != patient.identity {
             let identity = &patient.identity;
+            if identity.date_of_birth != current.patient.identity.date_of_birth {
+                self.check_birth_date_against_visits(id, identity.date_of_birth)?;
+            }
             self.tx
                 .execute(
                     "UPDATE patient_identities SET full_name = ?2, date_of_birth = ?3, hospital_record_number = ?4
@@ -128,6 +131,24 @@ impl Writer<'_> {
             self.append_consent(id, Some(current.consent_id), &patient.consent)?;
         }
         Ok(())
+    }
+
+    /// A corrected date of birth must stay consistent with the visits already recorded
+    /// (none before birth, stated ages agreeing), as when each visit was entered.
+    fn check_birth_date_against_visits(&self, id: RowId, date_of_birth: Option<chrono::NaiveDate>) -> Result<(), StoreError> {
+        let visits = super::consultations::list_consultations(&self.tx, Some(id)).map_err(self.sqlite_error("read consultations"))?;
+        let mut errors = ValidationErrors::default();
+        for visit in &visits {
+            if let Err(problems) = visit.consultation.validate(date_of_birth) {
+                for problem in problems.problems {
+                    errors.push(
+                        "patient.identity.date_of_birth",
+                        format!("contradicts the consultation of {}: {problem}", visit.consultation.visit_date),
+                    );
+                }
+            }
+        }
+        errors.into_result().map_err(StoreError::from)
     }
 
     fn insert_identity(&self, patient_id: RowId, identity: &Identity) -> Result<(), StoreError> {

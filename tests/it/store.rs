@@ -725,6 +725,13 @@ fn out_of_range_values_are_rejected_naming_the_field() {
         ),
         other => panic!("unexpected {other}"),
     }
+    let mut later_birth = store.patient(patient_id).unwrap().unwrap().patient;
+    later_birth.identity.date_of_birth = Some(date(2016, 5, 1));
+    later_birth.consent = Consent::not_given();
+    match store.update_patient(ACTOR, patient_id, &later_birth).unwrap_err() {
+        StoreError::Validation(errors) => assert_eq!(errors.fields(), ["patient.identity.date_of_birth"]),
+        other => panic!("unexpected {other}"),
+    }
     let mut record = intubation();
     record.attempts = Some(0);
     let error = store.record_intubation(ACTOR, consultation_id, &record).unwrap_err();
@@ -816,6 +823,12 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
     let (_, first) = enrol(&mut store, "Zelda Quartermain");
     store.record_intubation(ACTOR, first, &intubation()).unwrap();
     let patient_id = store.list_patients().unwrap()[0].id;
+    let (refusing, _) = enrol(&mut store, "Refusing Person");
+    let mut refused = store.patient(refusing).unwrap().unwrap().patient;
+    refused.consent = Consent::not_given();
+    store.update_patient(ACTOR, refusing, &refused).unwrap();
+    store.create_patient(ACTOR, &Patient { consent: Consent::not_given(), ..patient(StudyId::parse("AB-0000000009").unwrap(), "No Visit") }).unwrap();
+    assert_eq!(store.cohort_export().unwrap().patients_without_consent, 2);
     let mut later = consultation();
     later.visit_date = date(2017, 1, 5);
     store.add_consultation(ACTOR, patient_id, &later).unwrap();
@@ -825,6 +838,7 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
     export_cli::run(&ExportCommand::Cohort { out: Some(out_file.clone()) }, &data, &mut message).unwrap();
     assert!(String::from_utf8(message).unwrap().contains("exported 2 consultation(s)"));
     let text = std::fs::read_to_string(&out_file).unwrap();
+    assert!(!text.contains(refused.study_id.as_str()), "a patient without consent was exported");
     for identifying in ["Zelda", "Quartermain", "1961", "H-770012", "2016-04-12"] {
         assert!(!text.contains(identifying), "{identifying:?} leaked into the export:\n{text}");
     }
@@ -837,7 +851,7 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
     let mut reader = csv::Reader::from_reader(text.as_bytes());
     let header = reader.headers().unwrap().clone();
     let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
-    assert_eq!(rows.len(), 2);
+    assert_eq!(rows.len(), 2, "only the consenting patient's two consultations");
     let field = |row: &csv::StringRecord, name: &str| row.get(header.iter().position(|h| h == name).unwrap()).unwrap().to_owned();
     let number = |row: &csv::StringRecord, name: &str| field(row, name).parse::<f64>().unwrap();
     let first_row = &rows[0];
