@@ -507,8 +507,9 @@ mod tests {
         // Arné: questionable history → 0, no disease, no symptom, IG 3.5–5 with SLux = 0 → 3,
         // TMD 6.2 < 6.5 → 4, 95° → 2, class 3 → 6: 15 (> 11, difficult).
         assert_eq!(scores.arne.value(), Some(15.0));
-        // Naguib I: 4.9504 + 1.1003·6.5 − 2.6076·3 + 0.9684·6.2 − 0.3966·44 = −7.16677.
-        assert!((scores.naguib_i.value().unwrap() - -7.16677).abs() < 1e-9);
+        // Naguib I: 4.9504 + 1.1003·6.5 − 2.6076·3 + 0.9684·6.2 − 0.3966·44 = −7.16677,
+        // reported to the coefficients' four decimals: −7.1668.
+        assert!((scores.naguib_i.value().unwrap() - -7.1668).abs() < 1e-9);
         // Naguib II: 0.2262 − 0.4621·6.2 + 2.5516·3 − 1.1461·3.8 + 0.0433·168 = 7.9352.
         assert!((scores.naguib_ii.value().unwrap() - 7.9352).abs() < 1e-9);
         // El-Ganzouri: IG < 4 → 1, TMD 6.0–6.5 → 1, class 3 → 2, 95° > 90 → 0, cannot

@@ -390,6 +390,14 @@ pub fn arne_simplified_score(a: &BedsideAssessment) -> ScoreResult {
     )
 }
 
+/// Rounds a discriminant to 4 decimals, the precision of its published coefficients: further
+/// digits are binary floating-point noise (`-7.166770000000001`) that would only clutter the
+/// JSON and CSV outputs. The verdict is taken on the rounded value so that it always agrees
+/// with the number shown.
+fn round_to_coefficient_precision(value: f64) -> f64 {
+    (value * 1e4).round() / 1e4
+}
+
 /// Naguib I clinical discriminant function (Naguib et al. 1999; thesis section 2.2.6):
 /// `l = 4.9504 + 1.1003·TSD − 2.6076·Mallampati + 0.9684·TMD − 0.3966·NC`,
 /// with thyrosternal distance, thyromental distance and neck circumference in centimetres and
@@ -407,8 +415,10 @@ pub fn naguib_i(a: &BedsideAssessment) -> ScoreResult {
     else {
         return needs.incomplete(ScoreName::NaguibI);
     };
-    let value = 4.9504 + 1.1003 * tsd - 2.6076 * f64::from(mallampati.number()) + 0.9684 * tmd
-        - 0.3966 * nc;
+    let value = round_to_coefficient_precision(
+        4.9504 + 1.1003 * tsd - 2.6076 * f64::from(mallampati.number()) + 0.9684 * tmd
+            - 0.3966 * nc,
+    );
     ScoreResult::complete(
         ScoreName::NaguibI,
         value,
@@ -447,8 +457,10 @@ pub fn naguib_ii(a: &BedsideAssessment) -> ScoreResult {
     else {
         return needs.incomplete(ScoreName::NaguibII);
     };
-    let value = 0.2262 - 0.4621 * tmd + 2.5516 * f64::from(mallampati.number()) - 1.1461 * gap
-        + 0.0433 * height;
+    let value = round_to_coefficient_precision(
+        0.2262 - 0.4621 * tmd + 2.5516 * f64::from(mallampati.number()) - 1.1461 * gap
+            + 0.0433 * height,
+    );
     ScoreResult::complete(
         ScoreName::NaguibII,
         value,
@@ -826,14 +838,14 @@ mod tests {
                 value: 0.0
             }
         );
-        // Wide mouth opening: TMD 8, class 1, IG 6.5 cm, 160 cm:
-        // 0.2262 − 3.6968 + 2.5516 − 7.44965 + 6.928 = −1.44065 ≤ 0: not difficult.
+        // Wide mouth opening: TMD 8, class 1, IG 6.4 cm, 160 cm:
+        // 0.2262 − 3.6968 + 2.5516 − 7.33504 + 6.928 = −1.32604 → −1.3260 ≤ 0: not difficult.
         let open = with(favourable(), |a| {
-            a.measurements.interincisor_gap_cm = Some(Centimetres(6.5));
+            a.measurements.interincisor_gap_cm = Some(Centimetres(6.4));
             a.height_cm = Some(Centimetres(160.0));
         });
         let (value, _, _, difficult) = complete(&naguib_ii(&open));
-        assert!((value - -1.44065).abs() < 1e-9, "{value}");
+        assert!((value - -1.3260).abs() < 1e-9, "{value}");
         assert!(!difficult);
     }
 
@@ -997,6 +1009,13 @@ mod tests {
         assert_eq!(json["naguib_i"]["maximum"], serde_json::Value::Null);
         let back: BedsideScores = serde_json::from_value(json).unwrap();
         assert_eq!(back, scores);
+    }
+
+    #[test]
+    fn discriminants_are_rounded_to_the_coefficients_four_decimals() {
+        assert_eq!(round_to_coefficient_precision(-7.166770000000001), -7.1668);
+        assert_eq!(round_to_coefficient_precision(7.935199999999999), 7.9352);
+        assert_eq!(round_to_coefficient_precision(0.00004), 0.0);
     }
 
     #[test]
