@@ -897,3 +897,36 @@ fn cli_lists_patients_and_refuses_a_missing_database() {
     db_cli::run(&DbCommand::Migrate, &data, &mut migrate).unwrap();
     assert!(String::from_utf8(migrate).unwrap().contains("nothing to migrate"));
 }
+
+#[test]
+fn db_check_reports_rows_whose_parent_is_missing() {
+    let (dir, mut store) = temp_store();
+    let (_, consultation_id) = enrol(&mut store, "Parent Person");
+    drop(store);
+    let data = DataDir::at(dir.path());
+    {
+        // A hand edit with foreign keys off (the only way past the store's own checks).
+        let conn = rusqlite::Connection::open(data.database_path()).unwrap();
+        conn.pragma_update(None, "foreign_keys", false).unwrap();
+        conn.execute("DELETE FROM bedside_measurements WHERE consultation_id = ?1", [consultation_id.to_string()]).unwrap();
+        conn.execute("DELETE FROM consultations WHERE id = ?1", [consultation_id.to_string()]).unwrap();
+        conn.execute("INSERT INTO bedside_measurements (consultation_id) VALUES (?1)", [consultation_id.to_string()]).unwrap();
+    }
+    let store = Store::open(&data).unwrap();
+    let report = check(&store).unwrap();
+    assert_eq!(report.foreign_key_violations.len(), 1, "{report}");
+    assert_eq!(
+        (report.foreign_key_violations[0].table.as_str(), report.foreign_key_violations[0].parent.as_str()),
+        ("bedside_measurements", "consultations")
+    );
+    assert!(!report.data_intact());
+}
+
+#[test]
+fn a_file_that_is_not_a_database_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = DataDir::at(dir.path());
+    std::fs::write(data.database_path(), b"these are not the pages you are looking for, not at all").unwrap();
+    let message = Store::open(&data).unwrap_err().to_string();
+    assert!(message.contains(&data.database_path().display().to_string()) && message.contains("not a database"), "{message}");
+}
