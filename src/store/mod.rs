@@ -67,22 +67,32 @@ impl std::fmt::Debug for Store {
 impl Store {
     /// Opens (creating if needed) the data directory and its database, refusing a database
     /// written by a newer airway-booth, then applies pending migrations. Before migrating a
-    /// database that already holds data, an online backup `airway-booth.sqlite.pre-vN` is
-    /// taken so an unexpected migration problem can be undone by hand.
+    /// database that already holds data, an online backup `airway-booth.sqlite.vN-backup`
+    /// (N = its version before the upgrade) is taken so an unexpected migration problem can
+    /// be undone by hand.
     pub fn open(data_dir: &DataDir) -> Result<Self, StoreError> {
+        Self::open_with(data_dir, schema::MIGRATIONS)
+    }
+
+    /// [`Store::open`] with an explicit migration list, so the upgrade path (safety copy,
+    /// then migration) can be tested with a list longer than the released one.
+    fn open_with(data_dir: &DataDir, migrations: &[schema::Migration]) -> Result<Self, StoreError> {
         data_dir.create()?;
         let path = data_dir.database_path();
+        let supported = migrations.last().map_or(0, |migration| migration.version);
         let mut conn = open_connection(&path, OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE)?;
-        let found = schema::ensure_not_newer(&conn, &path)?;
-        configure(&conn, &path)?;
-        if found > 0 && found < schema::latest_version() {
-            let safety_copy = path.with_extension(format!("sqlite.pre-v{}", schema::latest_version()));
-            backup::backup_connection(&conn, &path, &safety_copy)?;
+        let found = schema::current_version(&conn, &path)?;
+        if found > supported {
+            return Err(StoreError::NewerSchema { path, found, supported });
         }
-        let migration = if found == schema::latest_version() {
+        configure(&conn, &path)?;
+        let migration = if found == supported {
             MigrationReport { from_version: found, to_version: found, applied: Vec::new() }
         } else {
-            schema::migrate(&mut conn, &path)?
+            if found > 0 {
+                backup::backup_connection(&conn, &path, &safety_copy_path(&path, found))?;
+            }
+            schema::apply(&mut conn, &path, migrations)?
         };
         let local_site = ensure_local_site(&mut conn, &path)?;
         Ok(Self { conn, data_dir: data_dir.clone(), media: MediaStore::new(data_dir.media_dir()), path, local_site, migration })
@@ -191,6 +201,13 @@ impl Writer<'_> {
     }
 }
 
+/// Where the copy taken before upgrading a version-`version` database goes.
+fn safety_copy_path(database: &Path, version: i64) -> PathBuf {
+    let mut name = database.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".v{version}-backup"));
+    database.with_file_name(name)
+}
+
 /// The current time as stored: RFC 3339 UTC with milliseconds, which sorts as text.
 pub(crate) fn now_text() -> String {
     chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
@@ -256,4 +273,47 @@ fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreE
     };
     tx.commit().map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
     Ok(site)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upgrading_keeps_a_safety_copy_at_the_old_version() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = DataDir::at(dir.path());
+        let mut store = Store::open(&data).unwrap();
+        store
+            .write("tester", |w| {
+                w.tx.execute("INSERT INTO sites (id, name, is_local, created_at) VALUES (?1, 'partner', 0, ?2)", rusqlite::params![RowId::new(), w.now])
+                    .map_err(w.sqlite_error("insert site"))?;
+                Ok(())
+            })
+            .unwrap();
+        drop(store);
+        let old = schema::latest_version();
+        let next = schema::Migration {
+            version: old + 1,
+            name: "test_next.sql",
+            sql: "CREATE TABLE exchange_batches (id TEXT PRIMARY KEY) STRICT;",
+        };
+        let migrations: Vec<schema::Migration> = schema::MIGRATIONS.iter().copied().chain([next]).collect();
+        let upgraded = Store::open_with(&data, &migrations).unwrap();
+        assert_eq!(upgraded.migration_report().applied, vec!["test_next.sql"]);
+        assert_eq!(upgraded.schema_version().unwrap(), old + 1);
+
+        let copy_path = safety_copy_path(&data.database_path(), old);
+        assert_eq!(copy_path, dir.path().join(format!("airway-booth.sqlite.v{old}-backup")));
+        let copy = Connection::open(&copy_path).unwrap();
+        let version: i64 = copy.query_row("PRAGMA user_version", [], |row| row.get(0)).unwrap();
+        let sites: i64 = copy.query_row("SELECT count(*) FROM sites", [], |row| row.get(0)).unwrap();
+        let new_tables: i64 = copy
+            .query_row("SELECT count(*) FROM sqlite_schema WHERE name = 'exchange_batches'", [], |row| row.get(0))
+            .unwrap();
+        assert_eq!((version, sites, new_tables), (old, 2, 0), "the copy is the database as it was before the upgrade");
+        drop(upgraded);
+        let reopened = Store::open_with(&data, &migrations).unwrap();
+        assert!(reopened.migration_report().applied.is_empty());
+    }
 }

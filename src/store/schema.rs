@@ -49,16 +49,6 @@ pub fn current_version(conn: &Connection, path: &Path) -> Result<i64, StoreError
         .map_err(|source| StoreError::sqlite(path, "read schema version", source))
 }
 
-/// Refuses a database whose schema is newer than this build's.
-pub fn ensure_not_newer(conn: &Connection, path: &Path) -> Result<i64, StoreError> {
-    let found = current_version(conn, path)?;
-    let supported = latest_version();
-    if found > supported {
-        return Err(StoreError::NewerSchema { path: path.to_path_buf(), found, supported });
-    }
-    Ok(found)
-}
-
 /// Applies every pending migration in a single transaction.
 pub fn migrate(conn: &mut Connection, path: &Path) -> Result<MigrationReport, StoreError> {
     apply(conn, path, MIGRATIONS)
@@ -67,7 +57,7 @@ pub fn migrate(conn: &mut Connection, path: &Path) -> Result<MigrationReport, St
 /// Applies the migrations of `migrations` newer than the database, in order, in one
 /// transaction (separate from [`migrate`] so the upgrade path can be tested with a list
 /// longer than the released one).
-fn apply(conn: &mut Connection, path: &Path, migrations: &[Migration]) -> Result<MigrationReport, StoreError> {
+pub(crate) fn apply(conn: &mut Connection, path: &Path, migrations: &[Migration]) -> Result<MigrationReport, StoreError> {
     let supported = migrations.last().map_or(0, |migration| migration.version);
     let tx = conn
         .transaction_with_behavior(TransactionBehavior::Immediate)
