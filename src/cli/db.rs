@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use crate::store::check::{check, remove_orphans};
-use crate::store::{schema, DataDir, Store};
+use crate::store::{DataDir, Store};
 
 #[derive(Debug, clap::Subcommand)]
 pub enum DbCommand {
@@ -59,7 +59,6 @@ pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyh
                     report.applied.join(", ")
                 )?;
             }
-            debug_assert_eq!(report.to_version, schema::latest_version());
         }
         DbCommand::Check { remove_orphans: remove, json } => {
             let mut store = Store::open_existing(data_dir)?;

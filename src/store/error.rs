@@ -48,9 +48,6 @@ pub enum StoreError {
     #[error("invalid {field}: {reason}")]
     Invalid { field: String, reason: String },
 
-    #[error("stored value of {table}.{column} in row {row} is unreadable: {reason}")]
-    CorruptValue { table: &'static str, column: &'static str, row: String, reason: String },
-
     #[error("media file {} has SHA-256 {actual}, expected {expected}", path.display())]
     MediaHashMismatch { path: PathBuf, expected: String, actual: String },
 

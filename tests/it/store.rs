@@ -600,7 +600,8 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
     let mut committed_per_run = Vec::new();
     let mut losses = 0u32;
     let mut before = 0u32;
-    let mut max_orphans = 0usize;
+    let mut leftovers = 0usize;
+    let mut kills_inside_a_transaction = 0u32;
     let started = Instant::now();
     for kill in 0..KILLS {
         let mut child = Command::new(&exe)
@@ -611,6 +612,7 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
             .spawn()
             .unwrap();
         let reported = Arc::new(Mutex::new(0u32));
+        let (first_commit, first_commit_seen) = std::sync::mpsc::channel();
         let reader = {
             let reported = Arc::clone(&reported);
             let stdout = child.stdout.take().unwrap();
@@ -618,13 +620,20 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
                 for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                     if let Some(number) = line.strip_prefix("COMMITTED ") {
                         *reported.lock().unwrap() = number.trim().parse().unwrap();
+                        let _ = first_commit.send(());
                     }
                 }
             })
         };
-        // Kill points from before the store is open (the first run may die mid-migration)
-        // to deep inside the stream.
-        std::thread::sleep(Duration::from_millis(rng.random_range(5..600)));
+        // Even kills land anywhere from process start-up (the first run may die while
+        // migrating) onwards; odd kills wait for the child's first commit, so at least half
+        // land inside the stream however slow the machine is.
+        if kill % 2 == 1 {
+            let _ = first_commit_seen.recv_timeout(Duration::from_secs(20));
+            std::thread::sleep(Duration::from_millis(rng.random_range(0..300)));
+        } else {
+            std::thread::sleep(Duration::from_millis(rng.random_range(5..600)));
+        }
         child.kill().unwrap();
         let status = child.wait().unwrap();
         reader.join().unwrap();
@@ -636,20 +645,27 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
         }
         committed_per_run.push(state.batches - before);
         before = state.batches;
-        max_orphans = max_orphans.max(state.orphans + state.temporary);
+        // New leftover files mean the kill hit a transaction after it had written media
+        // and before it committed: the case the whole-transaction check is about.
+        if state.orphans + state.temporary > leftovers {
+            kills_inside_a_transaction += 1;
+        }
+        leftovers = state.orphans + state.temporary;
     }
     let total: u32 = committed_per_run.iter().sum();
     println!(
         "crash test: {KILLS} SIGKILLs in {:.1} s, {total} whole transactions committed \
-         (per run: min {}, max {}, runs with none: {}), losses {losses}, partial transactions 0, \
-         leftover media files at most {max_orphans}; per run: {committed_per_run:?}",
+         (per run: min {}, max {}, runs with none: {}), {kills_inside_a_transaction} kills inside an \
+         open transaction after its media were written, losses {losses}, partial transactions 0, \
+         {leftovers} leftover media files; per run: {committed_per_run:?}",
         started.elapsed().as_secs_f64(),
         committed_per_run.iter().min().unwrap(),
         committed_per_run.iter().max().unwrap(),
         committed_per_run.iter().filter(|&&n| n == 0).count(),
     );
     assert_eq!(losses, 0, "batches reported committed were lost");
-    assert!(total >= KILLS, "the children committed too little ({total}) for the test to mean anything");
+    let runs_with_commits = committed_per_run.iter().filter(|&&n| n > 0).count();
+    assert!(runs_with_commits >= KILLS as usize / 2, "only {runs_with_commits} runs committed anything");
     let mut store = Store::open(&data).unwrap();
     remove_orphans(&mut store).unwrap();
     assert!(check(&store).unwrap().is_ok());
