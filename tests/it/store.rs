@@ -946,3 +946,48 @@ fn a_file_that_is_not_a_database_is_refused_naming_it() {
     let message = Store::open(&data).unwrap_err().to_string();
     assert!(message.contains(&data.database_path().display().to_string()) && message.contains("not a database"), "{message}");
 }
+
+/// `db backup` while another process streams inserts: every backup is a whole-transaction
+/// snapshot (the writer is the crash test's child, killed afterwards).
+#[test]
+fn online_backup_is_consistent_while_another_process_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = DataDir::at(dir.path().join("shared"));
+    drop(Store::open(&data).unwrap());
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "store::crash_writer_child", "--nocapture", "--test-threads=1", "-q"])
+        .env(CRASH_CHILD_ENV, data.root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines().map_while(Result::ok);
+    assert!(lines.any(|line| line.starts_with("COMMITTED")), "the writer process never committed");
+    let drain = std::thread::spawn(move || lines.count());
+    let store = Store::open(&data).unwrap();
+    let mut targets = Vec::new();
+    for index in 0..4 {
+        let target = dir.path().join(format!("during-{index}.sqlite"));
+        store.backup_to(&target).unwrap();
+        targets.push(target);
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    drain.join().unwrap();
+    let mut previous = 0;
+    let mut first = None;
+    for target in &targets {
+        let copy = rusqlite::Connection::open(target).unwrap();
+        let integrity: String = copy.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
+        let consultations: i64 = copy.query_row("SELECT count(*) FROM consultations", [], |r| r.get(0)).unwrap();
+        let captures: i64 = copy.query_row("SELECT count(*) FROM captures", [], |r| r.get(0)).unwrap();
+        let audit: i64 = copy.query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0)).unwrap();
+        assert_eq!(integrity, "ok");
+        assert!(consultations >= 1.max(previous), "{target:?}: {consultations} after {previous}");
+        assert_eq!((captures, audit), (consultations * i64::from(CRASH_FRAMES), consultations * CRASH_AUDIT_ROWS), "{target:?}");
+        previous = consultations;
+        first.get_or_insert(consultations);
+    }
+    assert!(first < Some(previous), "the writer committed nothing while the backups ran");
+}
