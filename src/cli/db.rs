@@ -156,6 +156,7 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
                         media,
                         frame_time_us: index as u64 * 33_333,
                         quality: serde_json::Map::new(),
+                        step_outcome_id: None,
                     })?;
                 }
                 Ok(())

@@ -46,6 +46,9 @@ pub struct NewCapture {
     pub frame_time_us: u64,
     /// Quality and gate metrics evaluated when the frame was accepted.
     pub quality: serde_json::Map<String, serde_json::Value>,
+    /// The protocol step outcome this frame was stored for ([`Writer::record_step_outcome`]);
+    /// `None` outside a protocol session.
+    pub step_outcome_id: Option<RowId>,
 }
 
 /// A stored capture.
@@ -209,12 +212,15 @@ impl Writer<'_> {
         })?;
         self.require_consultation(capture.consultation_id)?;
         self.require_media(&capture.media, "capture.media")?;
+        if let Some(outcome_id) = capture.step_outcome_id {
+            self.require_capturing_outcome(outcome_id, capture)?;
+        }
         let id = RowId::new();
         self.tx
             .execute(
                 "INSERT INTO captures (id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
-                    captured_at, captured_by, quality)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                    captured_at, captured_by, quality, step_outcome_id)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
                 params![
                     id,
                     capture.consultation_id,
@@ -224,7 +230,8 @@ impl Writer<'_> {
                     frame_time,
                     self.now,
                     self.actor,
-                    sql::to_json("capture.quality", &capture.quality)?
+                    sql::to_json("capture.quality", &capture.quality)?,
+                    capture.step_outcome_id
                 ],
             )
             .map_err(self.sqlite_error("insert capture"))?;
@@ -360,7 +367,7 @@ pub(crate) fn get_media(conn: &Connection, hash: &MediaHash) -> rusqlite::Result
 }
 
 const SELECT_CAPTURE: &str = "SELECT id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
-        captured_at, captured_by, quality FROM captures";
+        captured_at, captured_by, quality, step_outcome_id FROM captures";
 
 pub(crate) fn get_capture(conn: &Connection, id: RowId) -> rusqlite::Result<Option<CaptureRecord>> {
     sql::optional(conn.query_row(&format!("{SELECT_CAPTURE} WHERE id = ?1"), params![id], read_capture))
@@ -376,6 +383,7 @@ fn read_capture(row: &rusqlite::Row<'_>) -> rusqlite::Result<CaptureRecord> {
             media: row.get(4)?,
             frame_time_us: row.get(5)?,
             quality: sql::json_column(row, 8, "captures.quality")?,
+            step_outcome_id: row.get(9)?,
         },
         captured_at: row.get(6)?,
         captured_by: row.get(7)?,

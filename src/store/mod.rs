@@ -31,6 +31,7 @@ pub mod models;
 pub mod patients;
 pub mod schema;
 mod sql;
+pub mod steps;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

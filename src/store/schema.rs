@@ -24,11 +24,14 @@ pub struct Migration {
 }
 
 /// All migrations, in order. Append new files here; never edit a released one.
-pub const MIGRATIONS: &[Migration] = &[Migration {
-    version: 1,
-    name: "0001_initial.sql",
-    sql: include_str!("../../migrations/0001_initial.sql"),
-}];
+pub const MIGRATIONS: &[Migration] = &[
+    Migration { version: 1, name: "0001_initial.sql", sql: include_str!("../../migrations/0001_initial.sql") },
+    Migration {
+        version: 2,
+        name: "0002_protocol_step_outcomes.sql",
+        sql: include_str!("../../migrations/0002_protocol_step_outcomes.sql"),
+    },
+];
 
 /// The schema version this build writes.
 pub fn latest_version() -> i64 {

@@ -24,6 +24,7 @@ use airway_booth::domain::{
 };
 use airway_booth::store::audit::{entries_for_row, AuditAction};
 use airway_booth::store::captures::{NewCapture, NewScan};
+use airway_booth::protocol::StepOutcome;
 use airway_booth::store::check::{check, remove_orphans};
 use airway_booth::store::landmarks::{LandmarkPoint, LandmarkSource, NewLandmarkSet, ReviewVerdict, Visibility};
 use airway_booth::store::models::{ModelFile, NewModel, NewPrediction};
@@ -194,6 +195,7 @@ fn every_entity_round_trips() {
         media: hash,
         frame_time_us: 1_250_000,
         quality,
+        step_outcome_id: None,
     };
     let depth_capture = NewCapture { stream_role: "depth".into(), media: depth_hash, ..capture.clone() };
     let capture_id = store.write(ACTOR, |w| w.add_capture(&capture)).unwrap();
@@ -419,6 +421,7 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
             media: *hash,
             frame_time_us: 0,
             quality: serde_json::Map::new(),
+            step_outcome_id: None,
         };
         store.write(ACTOR, |w| w.add_capture(&capture)).unwrap();
     }
@@ -469,7 +472,8 @@ fn orphan_removal_deletes_only_unreferenced_files() {
 }
 
 /// One whole transaction of the writer streams: a patient, its consultation and intubation
-/// record, and `frames` captures each with its own media file. Batch `n` is recognisable by
+/// record, a protocol step outcome, and `frames` captures of that step each with its own
+/// media file. Batch `n` is recognisable by
 /// the consultation's operator, so a partial batch would be detectable.
 fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) {
     store
@@ -480,6 +484,7 @@ fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) 
             visit.operator = format!("batch-{batch}");
             let consultation_id = w.add_consultation(patient_id, &visit)?;
             w.record_intubation(consultation_id, &intubation())?;
+            let outcome = w.record_step_outcome(consultation_id, "neutral_frontal", &StepOutcome::Captured)?;
             for frame in 0..frames {
                 let bytes = frame_payload(batch, frame, frame_bytes);
                 let media = w.put_media(&bytes, "application/octet-stream", None)?;
@@ -490,6 +495,7 @@ fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) 
                     media,
                     frame_time_us: u64::from(frame) * 33_333,
                     quality: serde_json::Map::from_iter([("batch".to_owned(), serde_json::json!(batch))]),
+                    step_outcome_id: Some(outcome),
                 })?;
             }
             Ok(())
@@ -504,9 +510,9 @@ fn frame_payload(batch: u32, frame: u32, size: usize) -> Vec<u8> {
 
 const CRASH_FRAMES: u32 = 4;
 const CRASH_FRAME_BYTES: usize = 32 * 1024;
-/// Audit rows per batch: patient, identity, consent, consultation, intubation record, and
-/// per frame one media row and one capture.
-const CRASH_AUDIT_ROWS: i64 = 5 + 2 * CRASH_FRAMES as i64;
+/// Audit rows per batch: patient, identity, consent, consultation, intubation record, step
+/// outcome, and per frame one media row and one capture.
+const CRASH_AUDIT_ROWS: i64 = 6 + 2 * CRASH_FRAMES as i64;
 const CRASH_CHILD_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_DIR";
 
 /// What the database of a crash test holds after a kill.
@@ -545,6 +551,7 @@ fn verify_whole_batches(data: &DataDir) -> CrashState {
     assert_eq!(count(&store, "patient_identities"), n64);
     assert_eq!(count(&store, "consents"), n64);
     assert_eq!(count(&store, "bedside_measurements"), n64);
+    assert_eq!(count(&store, "protocol_step_outcomes"), n64);
     assert_eq!(count(&store, "media"), n64 * i64::from(CRASH_FRAMES));
     assert_eq!(count(&store, "audit_log"), n64 * CRASH_AUDIT_ROWS, "audit rows are not whole");
     for (number, frame) in (1..=n).flat_map(|b| (0..CRASH_FRAMES).map(move |f| (b, f))) {
@@ -713,7 +720,7 @@ fn online_backup_is_consistent_while_another_thread_writes() {
         let version: i64 = copy.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
         assert_eq!((integrity.as_str(), mode.as_str(), version), ("ok", "delete", latest_version()));
         assert_eq!(captures, 2 * patients, "the backup holds a partial transaction");
-        assert_eq!(audit, patients * 9, "the backup's audit log is not whole");
+        assert_eq!(audit, patients * 10, "the backup's audit log is not whole");
         counts.push(patients);
     }
     assert!(counts.windows(2).all(|w| w[0] <= w[1]));
@@ -777,6 +784,7 @@ fn out_of_range_values_are_rejected_naming_the_field() {
         media: MediaHash::of_bytes(b"never stored"),
         frame_time_us: 0,
         quality: serde_json::Map::new(),
+        step_outcome_id: None,
     };
     let error = store.write(ACTOR, |w| w.add_capture(&capture)).unwrap_err();
     assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.protocol_step"), "{error}");
@@ -990,4 +998,66 @@ fn online_backup_is_consistent_while_another_process_writes() {
         first.get_or_insert(consultations);
     }
     assert!(first < Some(previous), "the writer committed nothing while the backups ran");
+}
+
+/// The protocol session resumes from stored outcomes; a retake supersedes the earlier outcome
+/// and its captures stop being current, but both stay on record.
+#[test]
+fn step_outcomes_resume_a_session_and_retakes_supersede() {
+    let (_dir, mut store) = temp_store();
+    let (_, consultation_id) = enrol(&mut store, "Booth Person");
+    let frame = |store: &mut Store, outcome: RowId, seed: u8| {
+        store
+            .write(ACTOR, |w| {
+                let media = w.put_media(&png(8, 8, seed), "image/png", None)?;
+                w.add_capture(&NewCapture {
+                    consultation_id,
+                    protocol_step: "frontal_neutral".into(),
+                    stream_role: "frontal".into(),
+                    media,
+                    frame_time_us: u64::from(seed),
+                    quality: serde_json::Map::new(),
+                    step_outcome_id: Some(outcome),
+                })
+            })
+            .unwrap()
+    };
+    let first = store.write(ACTOR, |w| w.record_step_outcome(consultation_id, "frontal_neutral", &StepOutcome::Captured)).unwrap();
+    let first_frame = frame(&mut store, first, 1);
+    let skip = StepOutcome::Skipped { reason: "patient cannot open the mouth".into() };
+    store.write(ACTOR, |w| w.record_step_outcome(consultation_id, "mouth_open", &skip)).unwrap();
+    let manual = StepOutcome::CapturedManually { reason: "glasses reflect".into() };
+    let retake = store.write("nurse.k", |w| w.record_step_outcome(consultation_id, "frontal_neutral", &manual)).unwrap();
+    let retake_frame = frame(&mut store, retake, 2);
+
+    assert_eq!(
+        store.step_outcomes(consultation_id).unwrap(),
+        vec![("mouth_open".to_owned(), skip.clone()), ("frontal_neutral".to_owned(), manual)]
+    );
+    let current = store.current_step_outcomes(consultation_id).unwrap();
+    assert_eq!(current[1].supersedes, Some(first));
+    let current_frames: Vec<RowId> = store.current_captures(consultation_id).unwrap().iter().map(|c| c.id).collect();
+    assert_eq!(current_frames, vec![retake_frame]);
+    assert!(store.capture(first_frame).unwrap().is_some(), "the retaken frame stays on record");
+
+    let skipped_id = current[0].id;
+    let error = store
+        .write(ACTOR, |w| {
+            let media = w.put_media(&png(8, 8, 3), "image/png", None)?;
+            w.add_capture(&NewCapture {
+                consultation_id,
+                protocol_step: "mouth_open".into(),
+                stream_role: "frontal".into(),
+                media,
+                frame_time_us: 0,
+                quality: serde_json::Map::new(),
+                step_outcome_id: Some(skipped_id),
+            })
+        })
+        .unwrap_err();
+    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.step_outcome_id"), "{error}");
+    let error = store
+        .write(ACTOR, |w| w.record_step_outcome(consultation_id, "profile", &StepOutcome::Skipped { reason: " ".into() }))
+        .unwrap_err();
+    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "step_outcome.reason"), "{error}");
 }
