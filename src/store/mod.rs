@@ -280,6 +280,50 @@ fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreE
 mod tests {
     use super::*;
 
+    /// A real upgrade: a version-1 database with a capture gains the step outcome tables and
+    /// its capture reads back with no outcome.
+    #[test]
+    fn a_version_1_database_upgrades_to_the_current_schema() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = DataDir::at(dir.path());
+        let mut v1 = Store::open_with(&data, &schema::MIGRATIONS[..1]).unwrap();
+        let (consultation_id, media) = v1
+            .write("tester", |w| {
+                let patient = crate::domain::Patient {
+                    study_id: w.new_study_id()?,
+                    identity: crate::domain::Identity { full_name: "Old Row".into(), date_of_birth: None, hospital_record_number: None },
+                    sex: None,
+                    consent: crate::domain::Consent::not_given(),
+                };
+                let patient_id = w.create_patient(&patient)?;
+                let visit = crate::domain::Consultation {
+                    visit_date: chrono::NaiveDate::from_ymd_opt(2015, 6, 1).unwrap(),
+                    operator: "Dr Old".into(),
+                    stated_age_years: None,
+                    dentures: None,
+                    beard: None,
+                    assessment: Default::default(),
+                };
+                Ok((w.add_consultation(patient_id, &visit)?, w.put_media(b"old frame", "application/octet-stream", None)?))
+            })
+            .unwrap();
+        let capture_id = RowId::new();
+        v1.conn
+            .execute(
+                "INSERT INTO captures (id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
+                    captured_at, captured_by, quality) VALUES (?1, ?2, 'neutral', 'frontal', ?3, 0, 't', 'tester', '{}')",
+                rusqlite::params![capture_id, consultation_id, media],
+            )
+            .unwrap();
+        drop(v1);
+        let current = Store::open(&data).unwrap();
+        assert_eq!(current.migration_report().applied, vec!["0002_protocol_step_outcomes.sql"]);
+        let capture = current.capture(capture_id).unwrap().unwrap();
+        assert_eq!((capture.capture.media, capture.capture.step_outcome_id), (media, None));
+        assert!(safety_copy_path(&data.database_path(), 1).is_file());
+        assert!(check::check(&current).unwrap().is_ok());
+    }
+
     #[test]
     fn upgrading_keeps_a_safety_copy_at_the_old_version() {
         let dir = tempfile::tempdir().unwrap();
