@@ -308,7 +308,8 @@ impl Store {
         get_capture(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read capture", source))
     }
 
-    /// A consultation's captures in protocol order of storage (by frame time).
+    /// All captures of a consultation, retaken ones included, ordered by frame time
+    /// ([`Store::current_captures`] keeps only those of the step outcomes in force).
     pub fn captures_of(&self, consultation_id: RowId) -> Result<Vec<CaptureRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "list captures", source);
         let mut statement = self
