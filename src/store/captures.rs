@@ -314,7 +314,7 @@ impl Store {
         let read = |source| StoreError::sqlite(&self.path, "list captures", source);
         let mut statement = self
             .conn
-            .prepare(&format!("{SELECT_CAPTURE} WHERE consultation_id = ?1 ORDER BY frame_time_us, id"))
+            .prepare(&format!("{SELECT_CAPTURE} WHERE consultation_id = ?1 ORDER BY frame_time_us, rowid"))
             .map_err(read)?;
         let rows = statement.query_map(params![consultation_id], read_capture).map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
@@ -326,7 +326,7 @@ impl Store {
             .conn
             .prepare(
                 "SELECT id, consultation_id, media_sha256, method, parameters, source_captures, created_at, created_by
-                 FROM scans WHERE consultation_id = ?1 ORDER BY created_at, id",
+                 FROM scans WHERE consultation_id = ?1 ORDER BY rowid",
             )
             .map_err(read)?;
         let rows = statement

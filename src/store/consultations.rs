@@ -179,7 +179,7 @@ pub(crate) fn get_consultation(conn: &Connection, id: RowId) -> rusqlite::Result
 /// Consultations of one patient, or of every patient (ordered by patient, then visit).
 pub(crate) fn list_consultations(conn: &Connection, patient_id: Option<RowId>) -> rusqlite::Result<Vec<ConsultationRecord>> {
     let mut statement = conn.prepare(&format!(
-        "{SELECT_CONSULTATION} WHERE ?1 IS NULL OR c.patient_id = ?1 ORDER BY c.patient_id, c.visit_date, c.id"
+        "{SELECT_CONSULTATION} WHERE ?1 IS NULL OR c.patient_id = ?1 ORDER BY c.patient_id, c.visit_date, c.rowid"
     ))?;
     let rows = statement.query_map(params![patient_id], read_consultation)?;
     rows.collect()

@@ -240,14 +240,14 @@ impl Store {
 
     /// Every set on a capture, oldest first, including superseded ones.
     pub fn landmark_sets_of(&self, capture_id: RowId) -> Result<Vec<LandmarkSetRecord>, StoreError> {
-        self.query_sets("WHERE capture_id = ?1 ORDER BY created_at, id", capture_id)
+        self.query_sets("WHERE capture_id = ?1 ORDER BY rowid", capture_id)
     }
 
     /// The sets on a capture that no later set supersedes (one per annotator or model chain).
     pub fn current_landmark_sets(&self, capture_id: RowId) -> Result<Vec<LandmarkSetRecord>, StoreError> {
         self.query_sets(
             "WHERE capture_id = ?1 AND NOT EXISTS (SELECT 1 FROM landmark_sets n WHERE n.supersedes = landmark_sets.id)
-             ORDER BY created_at, id",
+             ORDER BY rowid",
             capture_id,
         )
     }
@@ -258,7 +258,7 @@ impl Store {
             .conn
             .prepare(
                 "SELECT id, landmark_set_id, reviewer, verdict, comment, reviewed_at FROM landmark_reviews
-                 WHERE landmark_set_id = ?1 ORDER BY reviewed_at, id",
+                 WHERE landmark_set_id = ?1 ORDER BY rowid",
             )
             .map_err(read)?;
         let rows = statement

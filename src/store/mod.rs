@@ -22,6 +22,8 @@
 //! ([`intubations`]); `media`, `captures`, `scans` ([`captures`]); `protocol_step_outcomes`
 //! ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]); `models`, `predictions`
 //! ([`models`]); `audit_log` ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
+//! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
+//! timestamps have millisecond resolution and two quick saves can share one.
 
 pub mod audit;
 pub mod backup;

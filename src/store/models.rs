@@ -216,7 +216,7 @@ impl Store {
             .conn
             .prepare(
                 "SELECT id, consultation_id, model_id, predicted_label, score, outputs, input_captures, created_at, created_by
-                 FROM predictions WHERE consultation_id = ?1 ORDER BY created_at, id",
+                 FROM predictions WHERE consultation_id = ?1 ORDER BY rowid",
             )
             .map_err(read)?;
         let rows = statement

@@ -216,7 +216,7 @@ impl Store {
     pub fn consent_history(&self, patient_id: RowId) -> Result<Vec<Consent>, StoreError> {
         let mut statement = self
             .conn
-            .prepare("SELECT given, signed_on, taken_by FROM consents WHERE patient_id = ?1 ORDER BY recorded_at, id")
+            .prepare("SELECT given, signed_on, taken_by FROM consents WHERE patient_id = ?1 ORDER BY rowid")
             .map_err(|source| StoreError::sqlite(&self.path, "read consents", source))?;
         let rows = statement
             .query_map(params![patient_id], read_consent)

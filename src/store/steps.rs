@@ -117,7 +117,7 @@ impl Store {
             .prepare(&format!(
                 "{SELECT_OUTCOME} WHERE consultation_id = ?1
                    AND NOT EXISTS (SELECT 1 FROM protocol_step_outcomes n WHERE n.supersedes = o.id)
-                 ORDER BY recorded_at, id"
+                 ORDER BY o.rowid"
             ))
             .map_err(read)?;
         let rows = statement.query_map(params![consultation_id], read_outcome).map_err(read)?;

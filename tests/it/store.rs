@@ -970,21 +970,26 @@ fn online_backup_is_consistent_while_another_process_writes() {
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines().map_while(Result::ok);
-    assert!(lines.any(|line| line.starts_with("COMMITTED")), "the writer process never committed");
-    let drain = std::thread::spawn(move || lines.count());
+    let mut committed_beyond = move |count: i64| {
+        lines.by_ref().any(|line| line.strip_prefix("COMMITTED ").and_then(|n| n.trim().parse::<i64>().ok()).is_some_and(|n| n > count))
+    };
+    assert!(committed_beyond(0), "the writer process never committed");
     let store = Store::open(&data).unwrap();
     let mut targets = Vec::new();
     for index in 0..4 {
         let target = dir.path().join(format!("during-{index}.sqlite"));
         store.backup_to(&target).unwrap();
+        let copied: i64 = rusqlite::Connection::open(&target)
+            .unwrap()
+            .query_row("SELECT count(*) FROM consultations", [], |r| r.get(0))
+            .unwrap();
         targets.push(target);
-        std::thread::sleep(Duration::from_millis(150));
+        // The next backup starts only after the writer committed beyond this copy.
+        assert!(committed_beyond(copied), "the writer process stopped");
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    drain.join().unwrap();
     let mut previous = 0;
-    let mut first = None;
     for target in &targets {
         let copy = rusqlite::Connection::open(target).unwrap();
         let integrity: String = copy.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
@@ -992,12 +997,10 @@ fn online_backup_is_consistent_while_another_process_writes() {
         let captures: i64 = copy.query_row("SELECT count(*) FROM captures", [], |r| r.get(0)).unwrap();
         let audit: i64 = copy.query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0)).unwrap();
         assert_eq!(integrity, "ok");
-        assert!(consultations >= 1.max(previous), "{target:?}: {consultations} after {previous}");
+        assert!(consultations >= 1 && consultations > previous, "{target:?}: {consultations} after {previous}");
         assert_eq!((captures, audit), (consultations * i64::from(CRASH_FRAMES), consultations * CRASH_AUDIT_ROWS), "{target:?}");
         previous = consultations;
-        first.get_or_insert(consultations);
     }
-    assert!(first < Some(previous), "the writer committed nothing while the backups ran");
 }
 
 /// The protocol session resumes from stored outcomes; a retake supersedes the earlier outcome
