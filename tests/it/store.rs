@@ -463,12 +463,22 @@ fn orphan_removal_deletes_only_unreferenced_files() {
     let temp = store.media().dir().join("ab");
     std::fs::create_dir_all(&temp).unwrap();
     std::fs::write(temp.join(".tmp-42"), b"interrupted").unwrap();
+    let second_orphan = store.media().put(b"also unreferenced").unwrap();
     let removed = remove_orphans(&mut store).unwrap();
-    assert_eq!(removed.len(), 2);
-    assert!(removed.contains(&store.media().path_of(&orphan)));
+    assert_eq!(removed.len(), 3);
+    assert!(removed.contains(&store.media().path_of(&orphan)) && removed.contains(&temp.join(".tmp-42")));
     let report = check(&store).unwrap();
     assert!(report.is_ok(), "{report}");
     assert_eq!(store.read_media(&kept).unwrap(), b"referenced");
+
+    let third_orphan = store.media().put(b"left by a crash").unwrap();
+    let mut out = Vec::new();
+    let data = store.data_dir().clone();
+    db_cli::run(&DbCommand::Check { remove_orphans: true, json: false }, &data, &mut out).unwrap();
+    let printed = String::from_utf8(out).unwrap();
+    assert!(printed.contains(&format!("removed {}", store.media().path_of(&third_orphan).display())), "{printed}");
+    assert!(printed.contains("result: ok"), "{printed}");
+    assert!(!store.media().path_of(&second_orphan).exists());
 }
 
 /// One whole transaction of the writer streams: a patient, its consultation and intubation
