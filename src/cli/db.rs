@@ -36,7 +36,8 @@ pub enum DbCommand {
 pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyhow::Result<()> {
     match command {
         DbCommand::Init => {
-            let store = Store::open(data_dir).with_context(|| format!("cannot initialise {}", data_dir.root().display()))?;
+            let store = Store::open(data_dir)
+                .with_context(|| format!("cannot initialise {}", data_dir.root().display()))?;
             writeln!(
                 out,
                 "database {} ready at schema version {}",
@@ -48,7 +49,11 @@ pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyh
             let store = Store::open_existing(data_dir)?;
             let report = store.migration_report();
             if report.applied.is_empty() {
-                writeln!(out, "schema version {} is current; nothing to migrate", report.to_version)?;
+                writeln!(
+                    out,
+                    "schema version {} is current; nothing to migrate",
+                    report.to_version
+                )?;
             } else {
                 writeln!(
                     out,
@@ -60,7 +65,10 @@ pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyh
                 )?;
             }
         }
-        DbCommand::Check { remove_orphans: remove, json } => {
+        DbCommand::Check {
+            remove_orphans: remove,
+            json,
+        } => {
             let mut store = Store::open_existing(data_dir)?;
             if *remove {
                 for path in remove_orphans(&mut store)? {
@@ -117,7 +125,10 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
     use rand::RngCore;
     use std::time::Instant;
 
-    anyhow::ensure!(args.transactions > 0 && args.frames > 0 && args.frame_bytes > 0, "all bench sizes must be positive");
+    anyhow::ensure!(
+        args.transactions > 0 && args.frames > 0 && args.frame_bytes > 0,
+        "all bench sizes must be positive"
+    );
     let scratch = std::env::temp_dir().join(format!("airway-booth-bench-{}", std::process::id()));
     let data_dir = DataDir::at(&scratch);
     let result = (|| -> anyhow::Result<()> {
@@ -133,7 +144,11 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
                 let study_id = w.new_study_id()?;
                 let patient = Patient {
                     study_id,
-                    identity: Identity { full_name: format!("Bench {transaction}"), date_of_birth: None, hospital_record_number: None },
+                    identity: Identity {
+                        full_name: format!("Bench {transaction}"),
+                        date_of_birth: None,
+                        hospital_record_number: None,
+                    },
                     sex: None,
                     consent: Consent::not_given(),
                 };
@@ -166,7 +181,8 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
         let total = started.elapsed().as_secs_f64();
         latencies.sort_by(f64::total_cmp);
         let percentile = |p: f64| latencies[((latencies.len() - 1) as f64 * p).round() as usize];
-        let megabytes = f64::from(args.transactions) * f64::from(args.frames) * args.frame_bytes as f64 / 1e6;
+        let megabytes =
+            f64::from(args.transactions) * f64::from(args.frames) * args.frame_bytes as f64 / 1e6;
         writeln!(
             out,
             "store bench: {} transactions of {} frames × {} B: {:.1} transactions/s, {:.1} frames/s, {:.1} MB/s; \
@@ -184,10 +200,18 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
         let backup_path = scratch.join("bench-backup.sqlite");
         let begun = Instant::now();
         let backup = store.backup_to(&backup_path)?;
-        writeln!(out, "online backup: {} bytes in {:.1} ms", backup.bytes, begun.elapsed().as_secs_f64() * 1e3)?;
+        writeln!(
+            out,
+            "online backup: {} bytes in {:.1} ms",
+            backup.bytes,
+            begun.elapsed().as_secs_f64() * 1e3
+        )?;
         let begun = Instant::now();
         let report = check(&store)?;
-        anyhow::ensure!(report.is_ok(), "the bench store failed its own check:\n{report}");
+        anyhow::ensure!(
+            report.is_ok(),
+            "the bench store failed its own check:\n{report}"
+        );
         writeln!(
             out,
             "db check: {} media files ({megabytes:.1} MB) verified in {:.1} ms",

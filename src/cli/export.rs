@@ -19,22 +19,35 @@ pub enum ExportCommand {
     },
 }
 
-pub fn run(command: &ExportCommand, data_dir: &DataDir, stdout: &mut dyn Write) -> anyhow::Result<()> {
+pub fn run(
+    command: &ExportCommand,
+    data_dir: &DataDir,
+    stdout: &mut dyn Write,
+) -> anyhow::Result<()> {
     match command {
         ExportCommand::Cohort { out } => {
             let store = Store::open_existing(data_dir)?;
             let export = store.cohort_export()?;
             let rows = export.rows;
             if export.patients_without_consent > 0 {
-                eprintln!("left out {} patient(s) whose consent is not given", export.patients_without_consent);
+                eprintln!(
+                    "left out {} patient(s) whose consent is not given",
+                    export.patients_without_consent
+                );
             }
             match out {
-                None => write_cohort_csv(&rows, stdout).context("cannot write the cohort to standard output")?,
+                None => write_cohort_csv(&rows, stdout)
+                    .context("cannot write the cohort to standard output")?,
                 Some(path) => {
                     let mut csv = Vec::new();
                     write_cohort_csv(&rows, &mut csv).context("cannot format the cohort as CSV")?;
                     write_atomically(path, &csv)?;
-                    writeln!(stdout, "exported {} consultation(s) to {}", rows.len(), path.display())?;
+                    writeln!(
+                        stdout,
+                        "exported {} consultation(s) to {}",
+                        rows.len(),
+                        path.display()
+                    )?;
                 }
             }
         }
@@ -45,8 +58,14 @@ pub fn run(command: &ExportCommand, data_dir: &DataDir, stdout: &mut dyn Write) 
 /// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`, so
 /// a reader (or a crash) never sees a half-written export.
 fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path.file_name().with_context(|| format!("{} has no file name", path.display()))?;
-    let temp = path.with_file_name(format!(".{}.partial-{}", name.to_string_lossy(), std::process::id()));
+    let name = path
+        .file_name()
+        .with_context(|| format!("{} has no file name", path.display()))?;
+    let temp = path.with_file_name(format!(
+        ".{}.partial-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
     let written = (|| -> std::io::Result<()> {
         let mut file = std::fs::File::create(&temp)?;
         file.write_all(bytes)?;

@@ -14,7 +14,11 @@ pub enum PatientsCommand {
     },
 }
 
-pub fn run(command: &PatientsCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyhow::Result<()> {
+pub fn run(
+    command: &PatientsCommand,
+    data_dir: &DataDir,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
     match command {
         PatientsCommand::List { json } => {
             let store = Store::open_existing(data_dir)?;
@@ -23,10 +27,17 @@ pub fn run(command: &PatientsCommand, data_dir: &DataDir, out: &mut dyn Write) -
                 writeln!(out, "{}", serde_json::to_string_pretty(&patients)?)?;
                 return Ok(());
             }
-            writeln!(out, "{:<13}  {:<6}  {:<7}  {:>13}  created", "study id", "sex", "consent", "consultations")?;
+            writeln!(
+                out,
+                "{:<13}  {:<6}  {:<7}  {:>13}  created",
+                "study id", "sex", "consent", "consultations"
+            )?;
             for patient in &patients {
                 let sex = match patient.sex {
-                    Some(sex) => serde_json::to_value(sex)?.as_str().unwrap_or("?").to_owned(),
+                    Some(sex) => serde_json::to_value(sex)?
+                        .as_str()
+                        .unwrap_or("?")
+                        .to_owned(),
                     None => "-".to_owned(),
                 };
                 let consent = if patient.consent_given { "given" } else { "no" };

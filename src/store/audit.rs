@@ -37,14 +37,25 @@ pub struct AuditEntry {
 
 impl Writer<'_> {
     /// Records that `row_id` of `table` was inserted with value `new`.
-    pub(crate) fn audit_insert<T: Serialize>(&self, table: &'static str, row_id: &str, new: &T) -> Result<(), StoreError> {
+    pub(crate) fn audit_insert<T: Serialize>(
+        &self,
+        table: &'static str,
+        row_id: &str,
+        new: &T,
+    ) -> Result<(), StoreError> {
         let new = sql::to_json(table, new)?;
         self.write_audit(table, row_id, AuditAction::Insert, None, Some(new))
     }
 
     /// Records that `row_id` of `table` changed from `old` to `new`; nothing is logged when
     /// the two are equal, so saving an unchanged form leaves no noise.
-    pub(crate) fn audit_update<T: Serialize>(&self, table: &'static str, row_id: &str, old: &T, new: &T) -> Result<(), StoreError> {
+    pub(crate) fn audit_update<T: Serialize>(
+        &self,
+        table: &'static str,
+        row_id: &str,
+        old: &T,
+        new: &T,
+    ) -> Result<(), StoreError> {
         let old = sql::to_json(table, old)?;
         let new = sql::to_json(table, new)?;
         if old == new {
@@ -73,7 +84,11 @@ impl Writer<'_> {
 }
 
 /// Audit entries about one row, oldest first.
-pub fn entries_for_row(conn: &rusqlite::Connection, table: &str, row_id: &str) -> Result<Vec<AuditEntry>, rusqlite::Error> {
+pub fn entries_for_row(
+    conn: &rusqlite::Connection,
+    table: &str,
+    row_id: &str,
+) -> Result<Vec<AuditEntry>, rusqlite::Error> {
     let mut statement = conn.prepare(
         "SELECT seq, id, at, actor, table_name, row_id, action, old_value, new_value
          FROM audit_log WHERE table_name = ?1 AND row_id = ?2 ORDER BY seq",

@@ -38,21 +38,37 @@ impl Store {
     /// overwritten by mistake).
     pub fn backup_to(&self, target: &Path) -> Result<BackupReport, StoreError> {
         if target.exists() {
-            return Err(StoreError::Backup { path: target.to_path_buf(), reason: "the file already exists".into() });
+            return Err(StoreError::Backup {
+                path: target.to_path_buf(),
+                reason: "the file already exists".into(),
+            });
         }
         backup_connection(&self.conn, &self.path, target)
     }
 }
 
 /// Copies the database open on `source` (at `source_path`) to `target` atomically.
-pub(crate) fn backup_connection(source: &Connection, source_path: &Path, target: &Path) -> Result<BackupReport, StoreError> {
-    let fail = |reason: String| StoreError::Backup { path: target.to_path_buf(), reason };
+pub(crate) fn backup_connection(
+    source: &Connection,
+    source_path: &Path,
+    target: &Path,
+) -> Result<BackupReport, StoreError> {
+    let fail = |reason: String| StoreError::Backup {
+        path: target.to_path_buf(),
+        reason,
+    };
     let directory = match target.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let file_name = target.file_name().ok_or_else(|| fail("the target has no file name".into()))?;
-    let temp = directory.join(format!(".{}.partial-{}", file_name.to_string_lossy(), std::process::id()));
+    let file_name = target
+        .file_name()
+        .ok_or_else(|| fail("the target has no file name".into()))?;
+    let temp = directory.join(format!(
+        ".{}.partial-{}",
+        file_name.to_string_lossy(),
+        std::process::id()
+    ));
     let result = copy_and_verify(source, source_path, &temp);
     let report = match result {
         Ok(report) => report,
@@ -61,21 +77,39 @@ pub(crate) fn backup_connection(source: &Connection, source_path: &Path, target:
             return Err(error);
         }
     };
-    std::fs::rename(&temp, target).map_err(|source| StoreError::io(target, "move backup into place", source))?;
+    std::fs::rename(&temp, target)
+        .map_err(|source| StoreError::io(target, "move backup into place", source))?;
     sync_dir(&directory)?;
-    let bytes = std::fs::metadata(target).map_err(|source| StoreError::io(target, "stat backup", source))?.len();
-    Ok(BackupReport { path: target.to_path_buf(), bytes, ..report })
+    let bytes = std::fs::metadata(target)
+        .map_err(|source| StoreError::io(target, "stat backup", source))?
+        .len();
+    Ok(BackupReport {
+        path: target.to_path_buf(),
+        bytes,
+        ..report
+    })
 }
 
-fn copy_and_verify(source: &Connection, source_path: &Path, temp: &Path) -> Result<BackupReport, StoreError> {
-    let fail = |reason: String| StoreError::Backup { path: temp.to_path_buf(), reason };
-    let mut destination = Connection::open(temp).map_err(|error| fail(format!("cannot create: {error}")))?;
+fn copy_and_verify(
+    source: &Connection,
+    source_path: &Path,
+    temp: &Path,
+) -> Result<BackupReport, StoreError> {
+    let fail = |reason: String| StoreError::Backup {
+        path: temp.to_path_buf(),
+        reason,
+    };
+    let mut destination =
+        Connection::open(temp).map_err(|error| fail(format!("cannot create: {error}")))?;
     {
         let backup = Backup::new(source, &mut destination)
             .map_err(|error| StoreError::sqlite(source_path, "start online backup", error))?;
         let mut retries = 0;
         loop {
-            match backup.step(-1).map_err(|error| StoreError::sqlite(source_path, "online backup step", error))? {
+            match backup
+                .step(-1)
+                .map_err(|error| StoreError::sqlite(source_path, "online backup step", error))?
+            {
                 StepResult::Done => break,
                 StepResult::More => {}
                 StepResult::Busy | StepResult::Locked => {
@@ -94,7 +128,11 @@ fn copy_and_verify(source: &Connection, source_path: &Path, temp: &Path) -> Resu
     }
     let mode: String = destination
         .pragma_update_and_check(None, "journal_mode", "DELETE", |row| row.get(0))
-        .map_err(|error| fail(format!("cannot switch the copy to a rollback journal: {error}")))?;
+        .map_err(|error| {
+            fail(format!(
+                "cannot switch the copy to a rollback journal: {error}"
+            ))
+        })?;
     if !mode.eq_ignore_ascii_case("delete") {
         return Err(fail(format!("the copy kept journal mode {mode:?}")));
     }
@@ -102,15 +140,24 @@ fn copy_and_verify(source: &Connection, source_path: &Path, temp: &Path) -> Resu
         .query_row("PRAGMA integrity_check", [], |row| row.get(0))
         .map_err(|error| fail(format!("cannot verify the copy: {error}")))?;
     if integrity != "ok" {
-        return Err(fail(format!("the copy failed integrity_check: {integrity}")));
+        return Err(fail(format!(
+            "the copy failed integrity_check: {integrity}"
+        )));
     }
     let schema_version = schema::current_version(&destination, temp)?;
     let pages: i64 = destination
         .query_row("PRAGMA page_count", [], |row| row.get(0))
         .map_err(|error| fail(format!("cannot count pages: {error}")))?;
-    destination.close().map_err(|(_, error)| fail(format!("cannot close the copy: {error}")))?;
+    destination
+        .close()
+        .map_err(|(_, error)| fail(format!("cannot close the copy: {error}")))?;
     std::fs::File::open(temp)
         .and_then(|file| file.sync_all())
         .map_err(|source| StoreError::io(temp, "sync backup", source))?;
-    Ok(BackupReport { path: temp.to_path_buf(), schema_version, pages, bytes: 0 })
+    Ok(BackupReport {
+        path: temp.to_path_buf(),
+        schema_version,
+        pages,
+        bytes: 0,
+    })
 }

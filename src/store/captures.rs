@@ -86,7 +86,9 @@ pub struct ScanRecord {
 pub(crate) fn check_identifier(field: &str, value: &str) -> Result<(), StoreError> {
     let valid = !value.is_empty()
         && value.len() <= MAX_IDENTIFIER_LEN
-        && value.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+        && value
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
     if valid {
         Ok(())
     } else {
@@ -102,18 +104,27 @@ pub(crate) fn check_identifier(field: &str, value: &str) -> Result<(), StoreErro
 
 fn check_mime(mime: &str) -> Result<(), StoreError> {
     let valid = mime.len() <= 127
-        && mime.split_once('/').is_some_and(|(kind, sub)| !kind.is_empty() && !sub.is_empty())
+        && mime
+            .split_once('/')
+            .is_some_and(|(kind, sub)| !kind.is_empty() && !sub.is_empty())
         && mime.bytes().all(|b| b.is_ascii_graphic());
     if valid {
         Ok(())
     } else {
-        Err(StoreError::Invalid { field: "media.mime".into(), reason: format!("{mime:?} is not a MIME type") })
+        Err(StoreError::Invalid {
+            field: "media.mime".into(),
+            reason: format!("{mime:?} is not a MIME type"),
+        })
     }
 }
 
 /// For PNG and JPEG the pixel size is read from the file header, so it cannot disagree with
 /// the file; other types (depth maps, meshes) state theirs.
-fn image_dimensions(bytes: &[u8], mime: &str, stated: Option<(u32, u32)>) -> Result<Option<(u32, u32)>, StoreError> {
+fn image_dimensions(
+    bytes: &[u8],
+    mime: &str,
+    stated: Option<(u32, u32)>,
+) -> Result<Option<(u32, u32)>, StoreError> {
     let format = match mime {
         "image/png" => image::ImageFormat::Png,
         "image/jpeg" => image::ImageFormat::Jpeg,
@@ -131,15 +142,20 @@ fn image_dimensions(bytes: &[u8], mime: &str, stated: Option<(u32, u32)>) -> Res
     };
     let mut reader = image::ImageReader::new(Cursor::new(bytes));
     reader.set_format(format);
-    let actual = reader.into_dimensions().map_err(|error| StoreError::Invalid {
-        field: "media".into(),
-        reason: format!("not a readable {mime} file: {error}"),
-    })?;
+    let actual = reader
+        .into_dimensions()
+        .map_err(|error| StoreError::Invalid {
+            field: "media".into(),
+            reason: format!("not a readable {mime} file: {error}"),
+        })?;
     if let Some(stated) = stated {
         if stated != actual {
             return Err(StoreError::Invalid {
                 field: "media.dimensions".into(),
-                reason: format!("stated {}×{} but the {mime} header says {}×{}", stated.0, stated.1, actual.0, actual.1),
+                reason: format!(
+                    "stated {}×{} but the {mime} header says {}×{}",
+                    stated.0, stated.1, actual.0, actual.1
+                ),
             });
         }
     }
@@ -149,7 +165,12 @@ fn image_dimensions(bytes: &[u8], mime: &str, stated: Option<(u32, u32)>) -> Res
 impl Writer<'_> {
     /// Writes `bytes` to the media directory (durably, before this transaction commits) and
     /// records its metadata. Storing the same bytes twice yields the same hash and one row.
-    pub fn put_media(&mut self, bytes: &[u8], mime: &str, dimensions: Option<(u32, u32)>) -> Result<MediaHash, StoreError> {
+    pub fn put_media(
+        &mut self,
+        bytes: &[u8],
+        mime: &str,
+        dimensions: Option<(u32, u32)>,
+    ) -> Result<MediaHash, StoreError> {
         check_mime(mime)?;
         let dimensions = image_dimensions(bytes, mime, dimensions)?;
         let hash = self.media.put(bytes)?;
@@ -159,18 +180,29 @@ impl Writer<'_> {
 
     /// Like [`Writer::put_media`] for a file on disk, copied in constant memory (large depth
     /// recordings and meshes). Image dimensions must be stated for non-PNG/JPEG types.
-    pub fn put_media_file(&mut self, path: &Path, mime: &str, dimensions: Option<(u32, u32)>) -> Result<MediaHash, StoreError> {
+    pub fn put_media_file(
+        &mut self,
+        path: &Path,
+        mime: &str,
+        dimensions: Option<(u32, u32)>,
+    ) -> Result<MediaHash, StoreError> {
         check_mime(mime)?;
         let (hash, size) = self.media.put_file(path)?;
         let dimensions = if matches!(mime, "image/png" | "image/jpeg") {
             let file = std::fs::File::open(self.media.path_of(&hash))
                 .map_err(|source| StoreError::io(path, "open media file", source))?;
             let mut reader = image::ImageReader::new(std::io::BufReader::new(file));
-            reader.set_format(if mime == "image/png" { image::ImageFormat::Png } else { image::ImageFormat::Jpeg });
-            let actual = reader.into_dimensions().map_err(|error| StoreError::Invalid {
-                field: "media".into(),
-                reason: format!("{} is not a readable {mime} file: {error}", path.display()),
-            })?;
+            reader.set_format(if mime == "image/png" {
+                image::ImageFormat::Png
+            } else {
+                image::ImageFormat::Jpeg
+            });
+            let actual = reader
+                .into_dimensions()
+                .map_err(|error| StoreError::Invalid {
+                    field: "media".into(),
+                    reason: format!("{} is not a readable {mime} file: {error}", path.display()),
+                })?;
             Some(actual)
         } else {
             dimensions
@@ -179,8 +211,17 @@ impl Writer<'_> {
         Ok(hash)
     }
 
-    fn insert_media_row(&self, hash: MediaHash, mime: &str, size: u64, dimensions: Option<(u32, u32)>) -> Result<(), StoreError> {
-        let size = i64::try_from(size).map_err(|_| StoreError::Invalid { field: "media.size".into(), reason: format!("{size} bytes") })?;
+    fn insert_media_row(
+        &self,
+        hash: MediaHash,
+        mime: &str,
+        size: u64,
+        dimensions: Option<(u32, u32)>,
+    ) -> Result<(), StoreError> {
+        let size = i64::try_from(size).map_err(|_| StoreError::Invalid {
+            field: "media.size".into(),
+            reason: format!("{size} bytes"),
+        })?;
         let inserted = self
             .tx
             .execute(
@@ -208,7 +249,10 @@ impl Writer<'_> {
         check_identifier("capture.stream_role", &capture.stream_role)?;
         let frame_time = i64::try_from(capture.frame_time_us).map_err(|_| StoreError::Invalid {
             field: "capture.frame_time_us".into(),
-            reason: format!("{} is beyond the 64-bit signed range", capture.frame_time_us),
+            reason: format!(
+                "{} is beyond the 64-bit signed range",
+                capture.frame_time_us
+            ),
         })?;
         self.require_consultation(capture.consultation_id)?;
         self.require_media(&capture.media, "capture.media")?;
@@ -247,7 +291,10 @@ impl Writer<'_> {
         for source in &scan.source_captures {
             let capture = get_capture(&self.tx, *source)
                 .map_err(self.sqlite_error("read capture"))?
-                .ok_or_else(|| StoreError::NotFound { entity: "capture", id: source.to_string() })?;
+                .ok_or_else(|| StoreError::NotFound {
+                    entity: "capture",
+                    id: source.to_string(),
+                })?;
             if capture.capture.consultation_id != scan.consultation_id {
                 return Err(StoreError::Invalid {
                     field: "scan.source_captures".into(),
@@ -279,7 +326,10 @@ impl Writer<'_> {
     pub(crate) fn require_consultation(&self, id: RowId) -> Result<(), StoreError> {
         match get_consultation(&self.tx, id).map_err(self.sqlite_error("read consultation"))? {
             Some(_) => Ok(()),
-            None => Err(StoreError::NotFound { entity: "consultation", id: id.to_string() }),
+            None => Err(StoreError::NotFound {
+                entity: "consultation",
+                id: id.to_string(),
+            }),
         }
     }
 
@@ -296,7 +346,8 @@ impl Writer<'_> {
 
 impl Store {
     pub fn media_info(&self, hash: &MediaHash) -> Result<Option<MediaInfo>, StoreError> {
-        get_media(&self.conn, hash).map_err(|source| StoreError::sqlite(&self.path, "read media", source))
+        get_media(&self.conn, hash)
+            .map_err(|source| StoreError::sqlite(&self.path, "read media", source))
     }
 
     /// Reads and verifies a media file's bytes.
@@ -305,7 +356,8 @@ impl Store {
     }
 
     pub fn capture(&self, id: RowId) -> Result<Option<CaptureRecord>, StoreError> {
-        get_capture(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read capture", source))
+        get_capture(&self.conn, id)
+            .map_err(|source| StoreError::sqlite(&self.path, "read capture", source))
     }
 
     /// All captures of a consultation, retaken ones included, ordered by frame time
@@ -314,9 +366,13 @@ impl Store {
         let read = |source| StoreError::sqlite(&self.path, "list captures", source);
         let mut statement = self
             .conn
-            .prepare(&format!("{SELECT_CAPTURE} WHERE consultation_id = ?1 ORDER BY frame_time_us, rowid"))
+            .prepare(&format!(
+                "{SELECT_CAPTURE} WHERE consultation_id = ?1 ORDER BY frame_time_us, rowid"
+            ))
             .map_err(read)?;
-        let rows = statement.query_map(params![consultation_id], read_capture).map_err(read)?;
+        let rows = statement
+            .query_map(params![consultation_id], read_capture)
+            .map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 
@@ -349,7 +405,10 @@ impl Store {
     }
 }
 
-pub(crate) fn get_media(conn: &Connection, hash: &MediaHash) -> rusqlite::Result<Option<MediaInfo>> {
+pub(crate) fn get_media(
+    conn: &Connection,
+    hash: &MediaHash,
+) -> rusqlite::Result<Option<MediaInfo>> {
     sql::optional(conn.query_row(
         "SELECT sha256, mime, size_bytes, width, height, created_at FROM media WHERE sha256 = ?1",
         params![hash],
@@ -367,11 +426,16 @@ pub(crate) fn get_media(conn: &Connection, hash: &MediaHash) -> rusqlite::Result
     ))
 }
 
-const SELECT_CAPTURE: &str = "SELECT id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
+const SELECT_CAPTURE: &str =
+    "SELECT id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
         captured_at, captured_by, quality, step_outcome_id FROM captures";
 
 pub(crate) fn get_capture(conn: &Connection, id: RowId) -> rusqlite::Result<Option<CaptureRecord>> {
-    sql::optional(conn.query_row(&format!("{SELECT_CAPTURE} WHERE id = ?1"), params![id], read_capture))
+    sql::optional(conn.query_row(
+        &format!("{SELECT_CAPTURE} WHERE id = ?1"),
+        params![id],
+        read_capture,
+    ))
 }
 
 fn read_capture(row: &rusqlite::Row<'_>) -> rusqlite::Result<CaptureRecord> {

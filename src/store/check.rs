@@ -81,15 +81,29 @@ impl CheckReport {
 
 impl fmt::Display for CheckReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let integrity = if self.integrity_problems.is_empty() { "ok".to_owned() } else { format!("{} problem(s)", self.integrity_problems.len()) };
+        let integrity = if self.integrity_problems.is_empty() {
+            "ok".to_owned()
+        } else {
+            format!("{} problem(s)", self.integrity_problems.len())
+        };
         writeln!(f, "integrity_check: {integrity}")?;
         for line in &self.integrity_problems {
             writeln!(f, "  {line}")?;
         }
-        writeln!(f, "foreign_key_check: {} violation(s)", self.foreign_key_violations.len())?;
+        writeln!(
+            f,
+            "foreign_key_check: {} violation(s)",
+            self.foreign_key_violations.len()
+        )?;
         for violation in &self.foreign_key_violations {
-            let rowid = violation.rowid.map_or_else(|| "?".to_owned(), |rowid| rowid.to_string());
-            writeln!(f, "  {} rowid {rowid} has no parent in {}", violation.table, violation.parent)?;
+            let rowid = violation
+                .rowid
+                .map_or_else(|| "?".to_owned(), |rowid| rowid.to_string());
+            writeln!(
+                f,
+                "  {} rowid {rowid} has no parent in {}",
+                violation.table, violation.parent
+            )?;
         }
         writeln!(f, "media rows checked: {}", self.media_rows)?;
         writeln!(f, "missing files: {}", self.missing_files.len())?;
@@ -98,7 +112,12 @@ impl fmt::Display for CheckReport {
         }
         writeln!(f, "corrupt files: {}", self.corrupt_files.len())?;
         for corrupt in &self.corrupt_files {
-            writeln!(f, "  {} hashes to {}", corrupt.path.display(), corrupt.actual)?;
+            writeln!(
+                f,
+                "  {} hashes to {}",
+                corrupt.path.display(),
+                corrupt.actual
+            )?;
         }
         writeln!(f, "orphaned files: {}", self.orphaned_files.len())?;
         for path in &self.orphaned_files {
@@ -112,7 +131,17 @@ impl fmt::Display for CheckReport {
         for path in &self.foreign_files {
             writeln!(f, "  {}", path.display())?;
         }
-        write!(f, "result: {}", if self.is_ok() { "ok" } else if self.data_intact() { "data intact, leftover files" } else { "DAMAGED" })
+        write!(
+            f,
+            "result: {}",
+            if self.is_ok() {
+                "ok"
+            } else if self.data_intact() {
+                "data intact, leftover files"
+            } else {
+                "DAMAGED"
+            }
+        )
     }
 }
 
@@ -123,16 +152,26 @@ pub fn check(store: &Store) -> Result<CheckReport, StoreError> {
     let sqlite = |context: &'static str| move |source| StoreError::sqlite(path, context, source);
     let mut report = CheckReport::default();
 
-    let mut statement = conn.prepare("PRAGMA integrity_check").map_err(sqlite("integrity_check"))?;
+    let mut statement = conn
+        .prepare("PRAGMA integrity_check")
+        .map_err(sqlite("integrity_check"))?;
     let lines = statement
         .query_map([], |row| row.get::<_, String>(0))
         .and_then(|rows| rows.collect::<rusqlite::Result<Vec<_>>>())
         .map_err(sqlite("integrity_check"))?;
     report.integrity_problems = lines.into_iter().filter(|line| line != "ok").collect();
 
-    let mut statement = conn.prepare("PRAGMA foreign_key_check").map_err(sqlite("foreign_key_check"))?;
+    let mut statement = conn
+        .prepare("PRAGMA foreign_key_check")
+        .map_err(sqlite("foreign_key_check"))?;
     report.foreign_key_violations = statement
-        .query_map([], |row| Ok(ForeignKeyViolation { table: row.get(0)?, rowid: row.get(1)?, parent: row.get(2)? }))
+        .query_map([], |row| {
+            Ok(ForeignKeyViolation {
+                table: row.get(0)?,
+                rowid: row.get(1)?,
+                parent: row.get(2)?,
+            })
+        })
         .and_then(|rows| rows.collect::<rusqlite::Result<Vec<_>>>())
         .map_err(sqlite("foreign_key_check"))?;
 
@@ -143,9 +182,11 @@ pub fn check(store: &Store) -> Result<CheckReport, StoreError> {
         match store.media().state(hash)? {
             FileState::Intact => {}
             FileState::Missing => report.missing_files.push(*hash),
-            FileState::Corrupt { actual } => {
-                report.corrupt_files.push(CorruptFile { sha256: *hash, actual, path: store.media().path_of(hash) })
-            }
+            FileState::Corrupt { actual } => report.corrupt_files.push(CorruptFile {
+                sha256: *hash,
+                actual,
+                path: store.media().path_of(hash),
+            }),
         }
     }
     classify_leftovers(&entries, &rows, &mut report);
@@ -168,7 +209,9 @@ fn media_rows(store: &Store) -> Result<HashSet<MediaHash>, StoreError> {
 fn classify_leftovers(entries: &[MediaEntry], rows: &HashSet<MediaHash>, report: &mut CheckReport) {
     for entry in entries {
         match entry {
-            MediaEntry::Content { hash, path } if !rows.contains(hash) => report.orphaned_files.push(path.clone()),
+            MediaEntry::Content { hash, path } if !rows.contains(hash) => {
+                report.orphaned_files.push(path.clone())
+            }
             MediaEntry::Content { .. } => {}
             MediaEntry::Temporary { path } => report.temporary_files.push(path.clone()),
             MediaEntry::Foreign { path } => report.foreign_files.push(path.clone()),
@@ -187,7 +230,9 @@ pub fn remove_orphans(store: &mut Store) -> Result<Vec<PathBuf>, StoreError> {
         .transaction_with_behavior(TransactionBehavior::Immediate)
         .map_err(|source| StoreError::sqlite(&path, "lock database for orphan removal", source))?;
     let entries = media.scan()?;
-    let mut statement = tx.prepare("SELECT sha256 FROM media").map_err(|source| StoreError::sqlite(&path, "list media", source))?;
+    let mut statement = tx
+        .prepare("SELECT sha256 FROM media")
+        .map_err(|source| StoreError::sqlite(&path, "list media", source))?;
     let rows = statement
         .query_map([], |row| row.get::<_, MediaHash>(0))
         .and_then(|rows| rows.collect::<rusqlite::Result<HashSet<_>>>())
@@ -196,10 +241,16 @@ pub fn remove_orphans(store: &mut Store) -> Result<Vec<PathBuf>, StoreError> {
     let mut leftovers = CheckReport::default();
     classify_leftovers(&entries, &rows, &mut leftovers);
     let mut removed = Vec::new();
-    for file in leftovers.orphaned_files.into_iter().chain(leftovers.temporary_files) {
-        std::fs::remove_file(&file).map_err(|source| StoreError::io(&file, "remove orphaned media file", source))?;
+    for file in leftovers
+        .orphaned_files
+        .into_iter()
+        .chain(leftovers.temporary_files)
+    {
+        std::fs::remove_file(&file)
+            .map_err(|source| StoreError::io(&file, "remove orphaned media file", source))?;
         removed.push(file);
     }
-    tx.rollback().map_err(|source| StoreError::sqlite(&path, "release database lock", source))?;
+    tx.rollback()
+        .map_err(|source| StoreError::sqlite(&path, "release database lock", source))?;
     Ok(removed)
 }

@@ -32,10 +32,17 @@ struct ConsultationAudit<'a> {
 impl Writer<'_> {
     /// Records a consultation with its bedside measurements for `patient_id`, validated
     /// against the patient's date of birth (a visit before birth is rejected).
-    pub fn add_consultation(&mut self, patient_id: RowId, consultation: &Consultation) -> Result<RowId, StoreError> {
+    pub fn add_consultation(
+        &mut self,
+        patient_id: RowId,
+        consultation: &Consultation,
+    ) -> Result<RowId, StoreError> {
         let patient = get_patient(&self.tx, patient_id)
             .map_err(self.sqlite_error("read patient"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "patient", id: patient_id.to_string() })?;
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "patient",
+                id: patient_id.to_string(),
+            })?;
         consultation.validate(patient.patient.identity.date_of_birth)?;
         let id = RowId::new();
         let a = &consultation.assessment;
@@ -71,19 +78,36 @@ impl Writer<'_> {
             )
             .map_err(self.sqlite_error("insert bedside measurements"))?;
         self.write_measurements(id, &a.measurements)?;
-        self.audit_insert("consultations", &id.to_string(), &ConsultationAudit { patient_id, consultation })?;
+        self.audit_insert(
+            "consultations",
+            &id.to_string(),
+            &ConsultationAudit {
+                patient_id,
+                consultation,
+            },
+        )?;
         Ok(id)
     }
 
     /// Replaces a consultation's fields and measurements (corrections of a form); the audit
     /// log keeps the previous values.
-    pub fn update_consultation(&mut self, id: RowId, consultation: &Consultation) -> Result<(), StoreError> {
+    pub fn update_consultation(
+        &mut self,
+        id: RowId,
+        consultation: &Consultation,
+    ) -> Result<(), StoreError> {
         let current = get_consultation(&self.tx, id)
             .map_err(self.sqlite_error("read consultation"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "consultation", id: id.to_string() })?;
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "consultation",
+                id: id.to_string(),
+            })?;
         let patient = get_patient(&self.tx, current.patient_id)
             .map_err(self.sqlite_error("read patient"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "patient", id: current.patient_id.to_string() })?;
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "patient",
+                id: current.patient_id.to_string(),
+            })?;
         consultation.validate(patient.patient.identity.date_of_birth)?;
         let a = &consultation.assessment;
         let h = &a.history;
@@ -112,8 +136,14 @@ impl Writer<'_> {
         self.audit_update(
             "consultations",
             &id.to_string(),
-            &ConsultationAudit { patient_id: current.patient_id, consultation: &current.consultation },
-            &ConsultationAudit { patient_id: current.patient_id, consultation },
+            &ConsultationAudit {
+                patient_id: current.patient_id,
+                consultation: &current.consultation,
+            },
+            &ConsultationAudit {
+                patient_id: current.patient_id,
+                consultation,
+            },
         )
     }
 
@@ -145,20 +175,36 @@ impl Writer<'_> {
 }
 
 impl Store {
-    pub fn add_consultation(&mut self, actor: &str, patient_id: RowId, consultation: &Consultation) -> Result<RowId, StoreError> {
-        self.write(actor, |writer| writer.add_consultation(patient_id, consultation))
+    pub fn add_consultation(
+        &mut self,
+        actor: &str,
+        patient_id: RowId,
+        consultation: &Consultation,
+    ) -> Result<RowId, StoreError> {
+        self.write(actor, |writer| {
+            writer.add_consultation(patient_id, consultation)
+        })
     }
 
-    pub fn update_consultation(&mut self, actor: &str, id: RowId, consultation: &Consultation) -> Result<(), StoreError> {
+    pub fn update_consultation(
+        &mut self,
+        actor: &str,
+        id: RowId,
+        consultation: &Consultation,
+    ) -> Result<(), StoreError> {
         self.write(actor, |writer| writer.update_consultation(id, consultation))
     }
 
     pub fn consultation(&self, id: RowId) -> Result<Option<ConsultationRecord>, StoreError> {
-        get_consultation(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read consultation", source))
+        get_consultation(&self.conn, id)
+            .map_err(|source| StoreError::sqlite(&self.path, "read consultation", source))
     }
 
     /// A patient's consultations, oldest visit first.
-    pub fn consultations_of(&self, patient_id: RowId) -> Result<Vec<ConsultationRecord>, StoreError> {
+    pub fn consultations_of(
+        &self,
+        patient_id: RowId,
+    ) -> Result<Vec<ConsultationRecord>, StoreError> {
         list_consultations(&self.conn, Some(patient_id))
             .map_err(|source| StoreError::sqlite(&self.path, "list consultations", source))
     }
@@ -172,12 +218,22 @@ const SELECT_CONSULTATION: &str = "SELECT c.id, c.patient_id, c.visit_date, c.op
         m.receding_mandible, m.buck_teeth
     FROM consultations c JOIN bedside_measurements m ON m.consultation_id = c.id";
 
-pub(crate) fn get_consultation(conn: &Connection, id: RowId) -> rusqlite::Result<Option<ConsultationRecord>> {
-    sql::optional(conn.query_row(&format!("{SELECT_CONSULTATION} WHERE c.id = ?1"), params![id], read_consultation))
+pub(crate) fn get_consultation(
+    conn: &Connection,
+    id: RowId,
+) -> rusqlite::Result<Option<ConsultationRecord>> {
+    sql::optional(conn.query_row(
+        &format!("{SELECT_CONSULTATION} WHERE c.id = ?1"),
+        params![id],
+        read_consultation,
+    ))
 }
 
 /// Consultations of one patient, or of every patient (ordered by patient, then visit).
-pub(crate) fn list_consultations(conn: &Connection, patient_id: Option<RowId>) -> rusqlite::Result<Vec<ConsultationRecord>> {
+pub(crate) fn list_consultations(
+    conn: &Connection,
+    patient_id: Option<RowId>,
+) -> rusqlite::Result<Vec<ConsultationRecord>> {
     let mut statement = conn.prepare(&format!(
         "{SELECT_CONSULTATION} WHERE ?1 IS NULL OR c.patient_id = ?1 ORDER BY c.patient_id, c.visit_date, c.rowid"
     ))?;
@@ -186,7 +242,9 @@ pub(crate) fn list_consultations(conn: &Connection, patient_id: Option<RowId>) -
 }
 
 fn read_consultation(row: &rusqlite::Row<'_>) -> rusqlite::Result<ConsultationRecord> {
-    let cm = |index: usize| -> rusqlite::Result<Option<Centimetres>> { Ok(row.get::<_, Option<f64>>(index)?.map(Centimetres)) };
+    let cm = |index: usize| -> rusqlite::Result<Option<Centimetres>> {
+        Ok(row.get::<_, Option<f64>>(index)?.map(Centimetres))
+    };
     Ok(ConsultationRecord {
         id: row.get(0)?,
         patient_id: row.get(1)?,
@@ -200,20 +258,40 @@ fn read_consultation(row: &rusqlite::Row<'_>) -> rusqlite::Result<ConsultationRe
                 height_cm: cm(7)?,
                 weight_kg: row.get::<_, Option<f64>>(8)?.map(Kilograms),
                 history: History {
-                    previous_difficult_intubation: sql::opt_enum_column(row, 9, "consultations.previous_difficult_intubation")?,
+                    previous_difficult_intubation: sql::opt_enum_column(
+                        row,
+                        9,
+                        "consultations.previous_difficult_intubation",
+                    )?,
                     diseases_associated_with_difficult_intubation: row.get(10)?,
                     airway_pathology_symptoms: row.get(11)?,
                 },
                 measurements: BedsideMeasurements {
-                    mallampati_class: sql::opt_int_enum_column(row, 14, "bedside_measurements.mallampati_class")?,
+                    mallampati_class: sql::opt_int_enum_column(
+                        row,
+                        14,
+                        "bedside_measurements.mallampati_class",
+                    )?,
                     thyromental_distance_cm: cm(15)?,
                     interincisor_gap_cm: cm(16)?,
-                    mandibular_subluxation: sql::opt_enum_column(row, 17, "bedside_measurements.mandibular_subluxation")?,
+                    mandibular_subluxation: sql::opt_enum_column(
+                        row,
+                        17,
+                        "bedside_measurements.mandibular_subluxation",
+                    )?,
                     head_neck_movement_deg: row.get::<_, Option<f64>>(18)?.map(Degrees),
-                    upper_lip_bite_class: sql::opt_enum_column(row, 19, "bedside_measurements.upper_lip_bite_class")?,
+                    upper_lip_bite_class: sql::opt_enum_column(
+                        row,
+                        19,
+                        "bedside_measurements.upper_lip_bite_class",
+                    )?,
                     neck_circumference_cm: cm(20)?,
                     thyrosternal_distance_cm: cm(21)?,
-                    receding_mandible: sql::opt_enum_column(row, 22, "bedside_measurements.receding_mandible")?,
+                    receding_mandible: sql::opt_enum_column(
+                        row,
+                        22,
+                        "bedside_measurements.receding_mandible",
+                    )?,
                     buck_teeth: sql::opt_enum_column(row, 23, "bedside_measurements.buck_teeth")?,
                 },
             },

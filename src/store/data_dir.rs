@@ -51,7 +51,8 @@ impl DataDir {
     /// Creates the directory and its `media/` subdirectory if they do not exist yet.
     pub fn create(&self) -> Result<(), StoreError> {
         for dir in [self.root.clone(), self.media_dir()] {
-            std::fs::create_dir_all(&dir).map_err(|source| StoreError::io(&dir, "create directory", source))?;
+            std::fs::create_dir_all(&dir)
+                .map_err(|source| StoreError::io(&dir, "create directory", source))?;
         }
         Ok(())
     }

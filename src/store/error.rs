@@ -13,7 +13,11 @@ pub enum StoreError {
     NoDataDir,
 
     #[error("cannot {action} {}: {cause}", path.display())]
-    Io { path: PathBuf, action: &'static str, cause: std::io::Error },
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        cause: std::io::Error,
+    },
 
     #[error(
         "no database at {}; run `airway-booth db init` to create one, or check --data-dir and \
@@ -23,17 +27,29 @@ pub enum StoreError {
     NoDatabase { path: PathBuf },
 
     #[error("database {}: {context}: {cause}", path.display())]
-    Sqlite { path: PathBuf, context: String, cause: rusqlite::Error },
+    Sqlite {
+        path: PathBuf,
+        context: String,
+        cause: rusqlite::Error,
+    },
 
     #[error(
         "database {} has schema version {found}, newer than version {supported} supported by this \
          airway-booth; install a newer airway-booth to open it (the file was left untouched)",
         path.display()
     )]
-    NewerSchema { path: PathBuf, found: i64, supported: i64 },
+    NewerSchema {
+        path: PathBuf,
+        found: i64,
+        supported: i64,
+    },
 
     #[error("migration {name} failed on database {}: {cause}", path.display())]
-    Migration { path: PathBuf, name: &'static str, cause: rusqlite::Error },
+    Migration {
+        path: PathBuf,
+        name: &'static str,
+        cause: rusqlite::Error,
+    },
 
     #[error("invalid row id {text:?}: expected a lowercase hyphenated UUID")]
     InvalidId { text: String },
@@ -49,10 +65,18 @@ pub enum StoreError {
     Invalid { field: String, reason: String },
 
     #[error("media file {} has SHA-256 {actual}, expected {expected}", path.display())]
-    MediaHashMismatch { path: PathBuf, expected: String, actual: String },
+    MediaHashMismatch {
+        path: PathBuf,
+        expected: String,
+        actual: String,
+    },
 
     #[error("media {sha256} is {size} bytes, larger than the limit of {limit} bytes")]
-    MediaTooLarge { sha256: String, size: u64, limit: u64 },
+    MediaTooLarge {
+        sha256: String,
+        size: u64,
+        limit: u64,
+    },
 
     #[error("backup to {} failed: {reason}", path.display())]
     Backup { path: PathBuf, reason: String },
@@ -60,11 +84,23 @@ pub enum StoreError {
 
 impl StoreError {
     /// A SQLite error with the database path and what the store was doing.
-    pub(crate) fn sqlite(path: &std::path::Path, context: impl Into<String>, source: rusqlite::Error) -> Self {
-        Self::Sqlite { path: path.to_path_buf(), context: context.into(), cause: source }
+    pub(crate) fn sqlite(
+        path: &std::path::Path,
+        context: impl Into<String>,
+        source: rusqlite::Error,
+    ) -> Self {
+        Self::Sqlite {
+            path: path.to_path_buf(),
+            context: context.into(),
+            cause: source,
+        }
     }
 
     pub(crate) fn io(path: &std::path::Path, action: &'static str, source: std::io::Error) -> Self {
-        Self::Io { path: path.to_path_buf(), action, cause: source }
+        Self::Io {
+            path: path.to_path_buf(),
+            action,
+            cause: source,
+        }
     }
 }

@@ -38,10 +38,16 @@ impl Store {
         let mut number = 0u32;
         let mut without_consent = std::collections::HashSet::new();
         for record in consultations {
-            if current_patient.as_ref().is_none_or(|(id, _)| *id != record.patient_id) {
+            if current_patient
+                .as_ref()
+                .is_none_or(|(id, _)| *id != record.patient_id)
+            {
                 let patient = get_patient(&snapshot, record.patient_id)
                     .map_err(read)?
-                    .ok_or_else(|| StoreError::NotFound { entity: "patient", id: record.patient_id.to_string() })?;
+                    .ok_or_else(|| StoreError::NotFound {
+                        entity: "patient",
+                        id: record.patient_id.to_string(),
+                    })?;
                 current_patient = Some((record.patient_id, patient));
                 number = 0;
             }
@@ -63,13 +69,20 @@ impl Store {
         let patients_without_consent = without_consent.len()
             + count_patients_without_consultations_or_consent(&snapshot).map_err(read)?;
         snapshot.finish().map_err(read)?;
-        rows.sort_by(|a, b| (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number)));
-        Ok(CohortExport { rows, patients_without_consent })
+        rows.sort_by(|a, b| {
+            (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number))
+        });
+        Ok(CohortExport {
+            rows,
+            patients_without_consent,
+        })
     }
 }
 
 /// Patients without consent that the consultation loop never met (no consultation yet).
-fn count_patients_without_consultations_or_consent(conn: &rusqlite::Connection) -> rusqlite::Result<usize> {
+fn count_patients_without_consultations_or_consent(
+    conn: &rusqlite::Connection,
+) -> rusqlite::Result<usize> {
     conn.query_row(
         "SELECT count(*) FROM patients p
          WHERE NOT EXISTS (SELECT 1 FROM consultations k WHERE k.patient_id = p.id)

@@ -67,7 +67,9 @@ impl FromStr for RowId {
     /// Accepts only the canonical hyphenated form, so every id in the database compares
     /// equal as text exactly when it is equal as a value.
     fn from_str(text: &str) -> Result<Self, Self::Err> {
-        let invalid = || StoreError::InvalidId { text: text.chars().take(64).collect() };
+        let invalid = || StoreError::InvalidId {
+            text: text.chars().take(64).collect(),
+        };
         let bytes = text.as_bytes();
         if bytes.len() != 36 {
             return Err(invalid());
@@ -128,7 +130,10 @@ mod tests {
         let text = id.to_string();
         assert_eq!(text.len(), 36);
         assert_eq!(&text[14..15], "7", "version nibble in {text}");
-        assert!(matches!(&text[19..20], "8" | "9" | "a" | "b"), "variant in {text}");
+        assert!(
+            matches!(&text[19..20], "8" | "9" | "a" | "b"),
+            "variant in {text}"
+        );
         assert_eq!(text.parse::<RowId>().unwrap(), id);
     }
 

@@ -37,12 +37,20 @@ impl Writer<'_> {
     /// Adds the next version of the consultation's intubation record and returns its id
     /// and version number. The previous version, if any, is superseded but kept. The record
     /// is validated against the consultation's visit date (an intubation cannot precede it).
-    pub fn record_intubation(&mut self, consultation_id: RowId, record: &IntubationRecord) -> Result<(RowId, u32), StoreError> {
+    pub fn record_intubation(
+        &mut self,
+        consultation_id: RowId,
+        record: &IntubationRecord,
+    ) -> Result<(RowId, u32), StoreError> {
         let consultation = get_consultation(&self.tx, consultation_id)
             .map_err(self.sqlite_error("read consultation"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "consultation", id: consultation_id.to_string() })?;
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "consultation",
+                id: consultation_id.to_string(),
+            })?;
         record.validate_after_visit(consultation.consultation.visit_date)?;
-        let previous = latest_version(&self.tx, consultation_id).map_err(self.sqlite_error("read intubation record"))?;
+        let previous = latest_version(&self.tx, consultation_id)
+            .map_err(self.sqlite_error("read intubation record"))?;
         let (version, supersedes) = match &previous {
             Some(previous) => (previous.version + 1, Some(previous.id)),
             None => (1, None),
@@ -90,31 +98,53 @@ impl Writer<'_> {
         self.audit_insert(
             "intubation_records",
             &id.to_string(),
-            &IntubationAudit { consultation_id, version, supersedes, record },
+            &IntubationAudit {
+                consultation_id,
+                version,
+                supersedes,
+                record,
+            },
         )?;
         Ok((id, version))
     }
 }
 
 impl Store {
-    pub fn record_intubation(&mut self, actor: &str, consultation_id: RowId, record: &IntubationRecord) -> Result<(RowId, u32), StoreError> {
-        self.write(actor, |writer| writer.record_intubation(consultation_id, record))
+    pub fn record_intubation(
+        &mut self,
+        actor: &str,
+        consultation_id: RowId,
+        record: &IntubationRecord,
+    ) -> Result<(RowId, u32), StoreError> {
+        self.write(actor, |writer| {
+            writer.record_intubation(consultation_id, record)
+        })
     }
 
     /// The version in force (the latest), if any record was entered.
-    pub fn current_intubation(&self, consultation_id: RowId) -> Result<Option<IntubationVersion>, StoreError> {
+    pub fn current_intubation(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Option<IntubationVersion>, StoreError> {
         latest_version(&self.conn, consultation_id)
             .map_err(|source| StoreError::sqlite(&self.path, "read intubation record", source))
     }
 
     /// Every version, oldest first.
-    pub fn intubation_history(&self, consultation_id: RowId) -> Result<Vec<IntubationVersion>, StoreError> {
+    pub fn intubation_history(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<IntubationVersion>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read intubation records", source);
         let mut statement = self
             .conn
-            .prepare(&format!("{SELECT_INTUBATION} WHERE consultation_id = ?1 ORDER BY version"))
+            .prepare(&format!(
+                "{SELECT_INTUBATION} WHERE consultation_id = ?1 ORDER BY version"
+            ))
             .map_err(read)?;
-        let rows = statement.query_map(params![consultation_id], read_version).map_err(read)?;
+        let rows = statement
+            .query_map(params![consultation_id], read_version)
+            .map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 }
@@ -125,7 +155,10 @@ const SELECT_INTUBATION: &str = "SELECT id, consultation_id, version, supersedes
         mask_ventilation, blade_kind, blade_size, intubator_training_years, accessories, airway_injuries, notes
     FROM intubation_records";
 
-pub(crate) fn latest_version(conn: &Connection, consultation_id: RowId) -> rusqlite::Result<Option<IntubationVersion>> {
+pub(crate) fn latest_version(
+    conn: &Connection,
+    consultation_id: RowId,
+) -> rusqlite::Result<Option<IntubationVersion>> {
     sql::optional(conn.query_row(
         &format!("{SELECT_INTUBATION} WHERE consultation_id = ?1 ORDER BY version DESC LIMIT 1"),
         params![consultation_id],
@@ -140,7 +173,11 @@ fn read_version(row: &rusqlite::Row<'_>) -> rusqlite::Result<IntubationVersion> 
     let cormack_lehane_grade = grade
         .map(|text| {
             crate::domain::CormackLehane::parse(&text).map_err(|error| {
-                rusqlite::Error::FromSqlConversionFailure(10, rusqlite::types::Type::Text, Box::new(error))
+                rusqlite::Error::FromSqlConversionFailure(
+                    10,
+                    rusqlite::types::Type::Text,
+                    Box::new(error),
+                )
             })
         })
         .transpose()?;
@@ -155,11 +192,19 @@ fn read_version(row: &rusqlite::Row<'_>) -> rusqlite::Result<IntubationVersion> 
             intubation_date: sql::opt_date_column(row, 6, "intubation_records.intubation_date")?,
             attempts: sql::opt_u32_column(row, 7, "intubation_records.attempts")?,
             operators: sql::opt_u32_column(row, 8, "intubation_records.operators")?,
-            alternative_techniques: sql::opt_json_column(row, 9, "intubation_records.alternative_techniques")?,
+            alternative_techniques: sql::opt_json_column(
+                row,
+                9,
+                "intubation_records.alternative_techniques",
+            )?,
             cormack_lehane_grade,
             blind_intubation_success: row.get(11)?,
             lifting_force: sql::opt_enum_column(row, 12, "intubation_records.lifting_force")?,
-            laryngeal_pressure: sql::opt_enum_column(row, 13, "intubation_records.laryngeal_pressure")?,
+            laryngeal_pressure: sql::opt_enum_column(
+                row,
+                13,
+                "intubation_records.laryngeal_pressure",
+            )?,
             vocal_cords: sql::opt_enum_column(row, 14, "intubation_records.vocal_cords")?,
             impossible_intubation: row.get(15)?,
             mask_ventilation: sql::opt_enum_column(row, 16, "intubation_records.mask_ventilation")?,
@@ -167,7 +212,11 @@ fn read_version(row: &rusqlite::Row<'_>) -> rusqlite::Result<IntubationVersion> 
                 (Some(kind), Some(size)) => Some(Blade { kind, size }),
                 _ => None,
             },
-            intubator_training_years: sql::opt_u32_column(row, 19, "intubation_records.intubator_training_years")?,
+            intubator_training_years: sql::opt_u32_column(
+                row,
+                19,
+                "intubation_records.intubator_training_years",
+            )?,
             accessories: sql::json_column(row, 20, "intubation_records.accessories")?,
             airway_injuries: sql::json_column(row, 21, "intubation_records.airway_injuries")?,
             notes: row.get(22)?,

@@ -95,14 +95,24 @@ impl NewLandmarkSet {
     pub fn from_json(text: &str) -> Result<Self, StoreError> {
         let value: serde_json::Value = serde_json::from_str(text)
             .map_err(|error| invalid("landmark_set", format!("not valid JSON: {error}")))?;
-        let object = as_object(&value, "landmark_set", &["capture_id", "scheme", "source", "supersedes", "points"])?;
+        let object = as_object(
+            &value,
+            "landmark_set",
+            &["capture_id", "scheme", "source", "supersedes", "points"],
+        )?;
         let points = match object.get("points") {
             Some(serde_json::Value::Array(points)) => points,
             Some(_) => return Err(invalid("landmark_set.points", "must be an array of points")),
             None => return Err(invalid("landmark_set.points", "is missing")),
         };
         if points.len() > MAX_LANDMARK_POINTS {
-            return Err(invalid("landmark_set.points", format!("has {} points, more than {MAX_LANDMARK_POINTS}", points.len())));
+            return Err(invalid(
+                "landmark_set.points",
+                format!(
+                    "has {} points, more than {MAX_LANDMARK_POINTS}",
+                    points.len()
+                ),
+            ));
         }
         let points = points
             .iter()
@@ -133,7 +143,10 @@ impl NewLandmarkSet {
         if self.points.is_empty() || self.points.len() > MAX_LANDMARK_POINTS {
             return Err(StoreError::Invalid {
                 field: "landmark_set.points".into(),
-                reason: format!("has {} points, expected 1–{MAX_LANDMARK_POINTS}", self.points.len()),
+                reason: format!(
+                    "has {} points, expected 1–{MAX_LANDMARK_POINTS}",
+                    self.points.len()
+                ),
             });
         }
         for (index, point) in self.points.iter().enumerate() {
@@ -146,7 +159,10 @@ impl NewLandmarkSet {
         }
         if let LandmarkSource::Manual { annotator } = &self.source {
             if annotator.trim().is_empty() {
-                return Err(StoreError::Invalid { field: "landmark_set.annotator".into(), reason: "must name the annotator".into() });
+                return Err(StoreError::Invalid {
+                    field: "landmark_set.annotator".into(),
+                    reason: "must name the annotator".into(),
+                });
             }
         }
         Ok(())
@@ -156,14 +172,25 @@ impl NewLandmarkSet {
 impl Writer<'_> {
     pub fn add_landmark_set(&mut self, set: &NewLandmarkSet) -> Result<RowId, StoreError> {
         set.validate()?;
-        if get_capture(&self.tx, set.capture_id).map_err(self.sqlite_error("read capture"))?.is_none() {
-            return Err(StoreError::NotFound { entity: "capture", id: set.capture_id.to_string() });
+        if get_capture(&self.tx, set.capture_id)
+            .map_err(self.sqlite_error("read capture"))?
+            .is_none()
+        {
+            return Err(StoreError::NotFound {
+                entity: "capture",
+                id: set.capture_id.to_string(),
+            });
         }
         if let Some(previous) = set.supersedes {
             let previous_set = get_landmark_set(&self.tx, previous)
                 .map_err(self.sqlite_error("read landmark set"))?
-                .ok_or_else(|| StoreError::NotFound { entity: "landmark set", id: previous.to_string() })?;
-            if previous_set.set.capture_id != set.capture_id || previous_set.set.scheme != set.scheme {
+                .ok_or_else(|| StoreError::NotFound {
+                    entity: "landmark set",
+                    id: previous.to_string(),
+                })?;
+            if previous_set.set.capture_id != set.capture_id
+                || previous_set.set.scheme != set.scheme
+            {
                 return Err(StoreError::Invalid {
                     field: "landmark_set.supersedes".into(),
                     reason: format!("set {previous} is on another capture or scheme"),
@@ -172,8 +199,14 @@ impl Writer<'_> {
         }
         let (source, model_id, annotator) = match &set.source {
             LandmarkSource::Auto { model_id } => {
-                if super::models::get_model(&self.tx, *model_id).map_err(self.sqlite_error("read model"))?.is_none() {
-                    return Err(StoreError::NotFound { entity: "model", id: model_id.to_string() });
+                if super::models::get_model(&self.tx, *model_id)
+                    .map_err(self.sqlite_error("read model"))?
+                    .is_none()
+                {
+                    return Err(StoreError::NotFound {
+                        entity: "model",
+                        id: model_id.to_string(),
+                    });
                 }
                 ("auto", Some(*model_id), None)
             }
@@ -204,9 +237,20 @@ impl Writer<'_> {
     }
 
     /// Records the acting user's verdict on a landmark set.
-    pub fn review_landmark_set(&mut self, set_id: RowId, verdict: ReviewVerdict, comment: Option<&str>) -> Result<RowId, StoreError> {
-        if get_landmark_set(&self.tx, set_id).map_err(self.sqlite_error("read landmark set"))?.is_none() {
-            return Err(StoreError::NotFound { entity: "landmark set", id: set_id.to_string() });
+    pub fn review_landmark_set(
+        &mut self,
+        set_id: RowId,
+        verdict: ReviewVerdict,
+        comment: Option<&str>,
+    ) -> Result<RowId, StoreError> {
+        if get_landmark_set(&self.tx, set_id)
+            .map_err(self.sqlite_error("read landmark set"))?
+            .is_none()
+        {
+            return Err(StoreError::NotFound {
+                entity: "landmark set",
+                id: set_id.to_string(),
+            });
         }
         let id = RowId::new();
         let review = LandmarkReview {
@@ -230,21 +274,32 @@ impl Writer<'_> {
 }
 
 impl Store {
-    pub fn add_landmark_set(&mut self, actor: &str, set: &NewLandmarkSet) -> Result<RowId, StoreError> {
+    pub fn add_landmark_set(
+        &mut self,
+        actor: &str,
+        set: &NewLandmarkSet,
+    ) -> Result<RowId, StoreError> {
         self.write(actor, |writer| writer.add_landmark_set(set))
     }
 
     pub fn landmark_set(&self, id: RowId) -> Result<Option<LandmarkSetRecord>, StoreError> {
-        get_landmark_set(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read landmark set", source))
+        get_landmark_set(&self.conn, id)
+            .map_err(|source| StoreError::sqlite(&self.path, "read landmark set", source))
     }
 
     /// Every set on a capture, oldest first, including superseded ones.
-    pub fn landmark_sets_of(&self, capture_id: RowId) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+    pub fn landmark_sets_of(
+        &self,
+        capture_id: RowId,
+    ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
         self.query_sets("WHERE capture_id = ?1 ORDER BY rowid", capture_id)
     }
 
     /// The sets on a capture that no later set supersedes (one per annotator or model chain).
-    pub fn current_landmark_sets(&self, capture_id: RowId) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+    pub fn current_landmark_sets(
+        &self,
+        capture_id: RowId,
+    ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
         self.query_sets(
             "WHERE capture_id = ?1 AND NOT EXISTS (SELECT 1 FROM landmark_sets n WHERE n.supersedes = landmark_sets.id)
              ORDER BY rowid",
@@ -276,16 +331,28 @@ impl Store {
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 
-    fn query_sets(&self, clause: &str, capture_id: RowId) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+    fn query_sets(
+        &self,
+        clause: &str,
+        capture_id: RowId,
+    ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read landmark sets", source);
-        let mut statement = self.conn.prepare(&format!("{SELECT_SET} {clause}")).map_err(read)?;
-        let rows = statement.query_map(params![capture_id], read_set).map_err(read)?;
+        let mut statement = self
+            .conn
+            .prepare(&format!("{SELECT_SET} {clause}"))
+            .map_err(read)?;
+        let rows = statement
+            .query_map(params![capture_id], read_set)
+            .map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 }
 
 fn invalid(field: &str, reason: impl Into<String>) -> StoreError {
-    StoreError::Invalid { field: field.to_owned(), reason: reason.into() }
+    StoreError::Invalid {
+        field: field.to_owned(),
+        reason: reason.into(),
+    }
 }
 
 /// The object at `path`, refusing keys outside `known`.
@@ -294,9 +361,14 @@ fn as_object<'a>(
     path: &str,
     known: &[&str],
 ) -> Result<&'a serde_json::Map<String, serde_json::Value>, StoreError> {
-    let object = value.as_object().ok_or_else(|| invalid(path, "must be a JSON object"))?;
+    let object = value
+        .as_object()
+        .ok_or_else(|| invalid(path, "must be a JSON object"))?;
     if let Some(unknown) = object.keys().find(|key| !known.contains(&key.as_str())) {
-        return Err(invalid(&format!("{path}.{unknown}"), format!("unknown field; expected one of {}", known.join(", "))));
+        return Err(invalid(
+            &format!("{path}.{unknown}"),
+            format!("unknown field; expected one of {}", known.join(", ")),
+        ));
     }
     Ok(object)
 }
@@ -308,7 +380,9 @@ fn optional<T: serde::de::DeserializeOwned>(
 ) -> Result<Option<T>, StoreError> {
     match object.get(name) {
         None | Some(serde_json::Value::Null) => Ok(None),
-        Some(value) => T::deserialize(value).map(Some).map_err(|error| invalid(&format!("{path}.{name}"), error.to_string())),
+        Some(value) => T::deserialize(value)
+            .map(Some)
+            .map_err(|error| invalid(&format!("{path}.{name}"), error.to_string())),
     }
 }
 
@@ -324,7 +398,11 @@ const SELECT_SET: &str =
     "SELECT id, capture_id, scheme, source, model_id, annotator, supersedes, created_at, points FROM landmark_sets";
 
 fn get_landmark_set(conn: &Connection, id: RowId) -> rusqlite::Result<Option<LandmarkSetRecord>> {
-    sql::optional(conn.query_row(&format!("{SELECT_SET} WHERE id = ?1"), params![id], read_set))
+    sql::optional(conn.query_row(
+        &format!("{SELECT_SET} WHERE id = ?1"),
+        params![id],
+        read_set,
+    ))
 }
 
 fn read_set(row: &rusqlite::Row<'_>) -> rusqlite::Result<LandmarkSetRecord> {

@@ -68,7 +68,10 @@ impl FromStr for MediaHash {
     fn from_str(text: &str) -> Result<Self, Self::Err> {
         let invalid = || StoreError::Invalid {
             field: "media sha256".into(),
-            reason: format!("{:?} is not 64 lowercase hex digits", text.chars().take(80).collect::<String>()),
+            reason: format!(
+                "{:?} is not 64 lowercase hex digits",
+                text.chars().take(80).collect::<String>()
+            ),
         };
         let bytes = text.as_bytes();
         if bytes.len() != 64 {
@@ -98,7 +101,9 @@ impl serde::Serialize for MediaHash {
 
 impl<'de> serde::Deserialize<'de> for MediaHash {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        String::deserialize(deserializer)?.parse().map_err(serde::de::Error::custom)
+        String::deserialize(deserializer)?
+            .parse()
+            .map_err(serde::de::Error::custom)
     }
 }
 
@@ -123,7 +128,9 @@ pub enum FileState {
     Intact,
     Missing,
     /// The file exists but its bytes hash to something else (bit rot, tampering, truncation).
-    Corrupt { actual: MediaHash },
+    Corrupt {
+        actual: MediaHash,
+    },
 }
 
 /// An entry found under `media/` while scanning.
@@ -185,10 +192,15 @@ impl MediaStore {
     pub fn put_file(&self, source_path: &Path) -> Result<(MediaHash, u64), StoreError> {
         let mut source = File::open(source_path)
             .map_err(|source| StoreError::io(source_path, "open media source", source))?;
-        fs::create_dir_all(&self.dir).map_err(|source| StoreError::io(&self.dir, "create directory", source))?;
+        fs::create_dir_all(&self.dir)
+            .map_err(|source| StoreError::io(&self.dir, "create directory", source))?;
         let (temp_path, file) = create_temp_file(&self.dir)?;
         let copied = (|| -> io::Result<(MediaHash, u64)> {
-            let mut tee = HashingWriter { inner: file, hasher: Sha256::new(), written: 0 };
+            let mut tee = HashingWriter {
+                inner: file,
+                hasher: Sha256::new(),
+                written: 0,
+            };
             io::copy(&mut source, &mut tee)?;
             tee.inner.sync_all()?;
             Ok((MediaHash(tee.hasher.finalize().into()), tee.written))
@@ -214,13 +226,18 @@ impl MediaStore {
     /// Reads a file and verifies its hash; refuses files above [`MAX_MEDIA_READ_BYTES`].
     pub fn read(&self, hash: &MediaHash) -> Result<Vec<u8>, StoreError> {
         let path = self.path_of(hash);
-        let file = File::open(&path).map_err(|source| StoreError::io(&path, "open media file", source))?;
+        let file =
+            File::open(&path).map_err(|source| StoreError::io(&path, "open media file", source))?;
         let size = file
             .metadata()
             .map_err(|source| StoreError::io(&path, "stat media file", source))?
             .len();
         if size > MAX_MEDIA_READ_BYTES {
-            return Err(StoreError::MediaTooLarge { sha256: hash.to_string(), size, limit: MAX_MEDIA_READ_BYTES });
+            return Err(StoreError::MediaTooLarge {
+                sha256: hash.to_string(),
+                size,
+                limit: MAX_MEDIA_READ_BYTES,
+            });
         }
         let mut bytes = Vec::with_capacity(size as usize);
         file.take(MAX_MEDIA_READ_BYTES + 1)
@@ -228,7 +245,11 @@ impl MediaStore {
             .map_err(|source| StoreError::io(&path, "read media file", source))?;
         let actual = MediaHash::of_bytes(&bytes);
         if actual != *hash {
-            return Err(StoreError::MediaHashMismatch { path, expected: hash.to_string(), actual: actual.to_string() });
+            return Err(StoreError::MediaHashMismatch {
+                path,
+                expected: hash.to_string(),
+                actual: actual.to_string(),
+            });
         }
         Ok(bytes)
     }
@@ -241,9 +262,13 @@ impl MediaStore {
             Err(error) if error.kind() == io::ErrorKind::NotFound => return Ok(FileState::Missing),
             Err(source) => return Err(StoreError::io(&path, "open media file", source)),
         };
-        let (actual, _) =
-            MediaHash::of_reader(file).map_err(|source| StoreError::io(&path, "read media file", source))?;
-        Ok(if actual == *hash { FileState::Intact } else { FileState::Corrupt { actual } })
+        let (actual, _) = MediaHash::of_reader(file)
+            .map_err(|source| StoreError::io(&path, "read media file", source))?;
+        Ok(if actual == *hash {
+            FileState::Intact
+        } else {
+            FileState::Corrupt { actual }
+        })
     }
 
     /// Every entry under `media/`, classified. A missing `media/` directory is empty.
@@ -255,7 +280,8 @@ impl MediaStore {
             Err(source) => return Err(StoreError::io(&self.dir, "list directory", source)),
         };
         for entry in top {
-            let entry = entry.map_err(|source| StoreError::io(&self.dir, "list directory", source))?;
+            let entry =
+                entry.map_err(|source| StoreError::io(&self.dir, "list directory", source))?;
             let path = entry.path();
             let name = entry.file_name().to_string_lossy().into_owned();
             let is_dir = entry
@@ -266,18 +292,26 @@ impl MediaStore {
                 entries.push(classify_stray(path, &name));
                 continue;
             }
-            let is_fan_out = name.len() == 2 && name.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+            let is_fan_out = name.len() == 2
+                && name
+                    .bytes()
+                    .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
             if !is_fan_out {
                 entries.push(MediaEntry::Foreign { path });
                 continue;
             }
-            let inner = fs::read_dir(&path).map_err(|source| StoreError::io(&path, "list directory", source))?;
+            let inner = fs::read_dir(&path)
+                .map_err(|source| StoreError::io(&path, "list directory", source))?;
             for file in inner {
-                let file = file.map_err(|source| StoreError::io(&path, "list directory", source))?;
+                let file =
+                    file.map_err(|source| StoreError::io(&path, "list directory", source))?;
                 let file_name = file.file_name().to_string_lossy().into_owned();
                 let file_path = file.path();
                 match format!("{name}{file_name}").parse::<MediaHash>() {
-                    Ok(hash) => entries.push(MediaEntry::Content { hash, path: file_path }),
+                    Ok(hash) => entries.push(MediaEntry::Content {
+                        hash,
+                        path: file_path,
+                    }),
                     Err(_) => entries.push(classify_stray(file_path, &file_name)),
                 }
             }
@@ -290,7 +324,8 @@ impl MediaStore {
     fn ensure_fan_out_dir(&self, target: &Path) -> Result<PathBuf, StoreError> {
         let parent = target.parent().unwrap_or(&self.dir).to_path_buf();
         if !parent.is_dir() {
-            fs::create_dir_all(&parent).map_err(|source| StoreError::io(&parent, "create directory", source))?;
+            fs::create_dir_all(&parent)
+                .map_err(|source| StoreError::io(&parent, "create directory", source))?;
             sync_dir(&self.dir)?;
         }
         Ok(parent)
@@ -303,7 +338,11 @@ impl MediaStore {
         set_read_only(temp_path)?;
         if let Err(source) = fs::rename(temp_path, target) {
             let _ = fs::remove_file(temp_path);
-            return Err(StoreError::io(target, "rename media file into place", source));
+            return Err(StoreError::io(
+                target,
+                "rename media file into place",
+                source,
+            ));
         }
         sync_dir(parent)
     }
@@ -319,7 +358,9 @@ fn classify_stray(path: PathBuf, name: &str) -> MediaEntry {
 
 fn entry_path(entry: &MediaEntry) -> &Path {
     match entry {
-        MediaEntry::Content { path, .. } | MediaEntry::Temporary { path } | MediaEntry::Foreign { path } => path,
+        MediaEntry::Content { path, .. }
+        | MediaEntry::Temporary { path }
+        | MediaEntry::Foreign { path } => path,
     }
 }
 
@@ -341,7 +382,8 @@ fn set_read_only(path: &Path) -> Result<(), StoreError> {
         .map_err(|source| StoreError::io(path, "stat media file", source))?
         .permissions();
     permissions.set_readonly(true);
-    fs::set_permissions(path, permissions).map_err(|source| StoreError::io(path, "make media file read-only", source))
+    fs::set_permissions(path, permissions)
+        .map_err(|source| StoreError::io(path, "make media file read-only", source))
 }
 
 /// fsync on a directory makes a rename or a new entry in it durable (POSIX leaves this to
@@ -387,7 +429,11 @@ mod tests {
     fn hash_text_round_trips_and_rejects_uppercase() {
         let hash = MediaHash::of_bytes(b"frame");
         assert_eq!(hash.to_string().parse::<MediaHash>().unwrap(), hash);
-        assert!(hash.to_string().to_uppercase().parse::<MediaHash>().is_err());
+        assert!(hash
+            .to_string()
+            .to_uppercase()
+            .parse::<MediaHash>()
+            .is_err());
         assert!("abc".parse::<MediaHash>().is_err());
     }
 
@@ -399,10 +445,19 @@ mod tests {
         let second = media.put(b"frontal frame").unwrap();
         assert_eq!(first, second);
         let hex = first.to_string();
-        assert_eq!(media.path_of(&first), dir.path().join("media").join(&hex[..2]).join(&hex[2..]));
+        assert_eq!(
+            media.path_of(&first),
+            dir.path().join("media").join(&hex[..2]).join(&hex[2..])
+        );
         assert_eq!(media.read(&first).unwrap(), b"frontal frame");
         let contents: Vec<_> = media.scan().unwrap();
-        assert_eq!(contents, vec![MediaEntry::Content { hash: first, path: media.path_of(&first) }]);
+        assert_eq!(
+            contents,
+            vec![MediaEntry::Content {
+                hash: first,
+                path: media.path_of(&first)
+            }]
+        );
     }
 
     #[test]
@@ -416,7 +471,11 @@ mod tests {
         assert_eq!(hash, MediaHash::of_bytes(&bytes));
         assert_eq!(size, bytes.len() as u64);
         assert_eq!(media.read(&hash).unwrap(), bytes);
-        assert!(media.scan().unwrap().iter().all(|entry| matches!(entry, MediaEntry::Content { .. })));
+        assert!(media
+            .scan()
+            .unwrap()
+            .iter()
+            .all(|entry| matches!(entry, MediaEntry::Content { .. })));
     }
 
     #[test]
@@ -433,9 +492,14 @@ mod tests {
         fs::write(&path, b"profile frame, edited").unwrap();
         assert_eq!(
             media.state(&hash).unwrap(),
-            FileState::Corrupt { actual: MediaHash::of_bytes(b"profile frame, edited") }
+            FileState::Corrupt {
+                actual: MediaHash::of_bytes(b"profile frame, edited")
+            }
         );
-        assert!(matches!(media.read(&hash), Err(StoreError::MediaHashMismatch { .. })));
+        assert!(matches!(
+            media.read(&hash),
+            Err(StoreError::MediaHashMismatch { .. })
+        ));
         media.put(b"profile frame").unwrap();
         assert_eq!(media.state(&hash).unwrap(), FileState::Intact);
         fs::remove_file(&path).unwrap();
@@ -452,7 +516,11 @@ mod tests {
         fs::write(media.dir().join("notes.txt"), b"?").unwrap();
         let entries = media.scan().unwrap();
         assert_eq!(entries.len(), 3);
-        assert!(entries.contains(&MediaEntry::Temporary { path: fan_out.join(".tmp-123") }));
-        assert!(entries.contains(&MediaEntry::Foreign { path: media.dir().join("notes.txt") }));
+        assert!(entries.contains(&MediaEntry::Temporary {
+            path: fan_out.join(".tmp-123")
+        }));
+        assert!(entries.contains(&MediaEntry::Foreign {
+            path: media.dir().join("notes.txt")
+        }));
     }
 }

@@ -71,7 +71,9 @@ pub struct Store {
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Store").field("path", &self.path).finish_non_exhaustive()
+        f.debug_struct("Store")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
     }
 }
 
@@ -91,14 +93,25 @@ impl Store {
         data_dir.create()?;
         let path = data_dir.database_path();
         let supported = migrations.last().map_or(0, |migration| migration.version);
-        let mut conn = open_connection(&path, OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE)?;
+        let mut conn = open_connection(
+            &path,
+            OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE,
+        )?;
         let found = schema::current_version(&conn, &path)?;
         if found > supported {
-            return Err(StoreError::NewerSchema { path, found, supported });
+            return Err(StoreError::NewerSchema {
+                path,
+                found,
+                supported,
+            });
         }
         configure(&conn, &path)?;
         let migration = if found == supported {
-            MigrationReport { from_version: found, to_version: found, applied: Vec::new() }
+            MigrationReport {
+                from_version: found,
+                to_version: found,
+                applied: Vec::new(),
+            }
         } else {
             if found > 0 {
                 backup::backup_connection(&conn, &path, &safety_copy_path(&path, found))?;
@@ -106,7 +119,14 @@ impl Store {
             schema::apply(&mut conn, &path, migrations)?
         };
         let local_site = ensure_local_site(&mut conn, &path)?;
-        Ok(Self { conn, data_dir: data_dir.clone(), media: MediaStore::new(data_dir.media_dir()), path, local_site, migration })
+        Ok(Self {
+            conn,
+            data_dir: data_dir.clone(),
+            media: MediaStore::new(data_dir.media_dir()),
+            path,
+            local_site,
+            migration,
+        })
     }
 
     /// Opens a data directory that must already hold a database (for `db check`, `backup`,
@@ -159,7 +179,10 @@ impl Store {
         work: impl FnOnce(&mut Writer<'_>) -> Result<T, StoreError>,
     ) -> Result<T, StoreError> {
         if actor.trim().is_empty() {
-            return Err(StoreError::Invalid { field: "actor".into(), reason: "must name the acting user".into() });
+            return Err(StoreError::Invalid {
+                field: "actor".into(),
+                reason: "must name the acting user".into(),
+            });
         }
         let tx = self
             .conn
@@ -174,7 +197,10 @@ impl Store {
             local_site: self.local_site,
         };
         let value = work(&mut writer)?;
-        writer.tx.commit().map_err(|source| StoreError::sqlite(&self.path, "commit transaction", source))?;
+        writer
+            .tx
+            .commit()
+            .map_err(|source| StoreError::sqlite(&self.path, "commit transaction", source))?;
         Ok(value)
     }
 }
@@ -206,7 +232,10 @@ impl Writer<'_> {
         &self.tx
     }
 
-    pub(crate) fn sqlite_error(&self, context: impl Into<String>) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
+    pub(crate) fn sqlite_error(
+        &self,
+        context: impl Into<String>,
+    ) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
         let context = context.into();
         move |source| StoreError::sqlite(self.path, context, source)
     }
@@ -252,7 +281,11 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
         .pragma_query_value(None, "foreign_keys", |row| row.get(0))
         .map_err(|source| StoreError::sqlite(path, "read foreign_keys", source))?;
     if !foreign_keys {
-        return Err(StoreError::sqlite(path, "enable foreign keys (SQLite refused)", rusqlite::Error::InvalidQuery));
+        return Err(StoreError::sqlite(
+            path,
+            "enable foreign keys (SQLite refused)",
+            rusqlite::Error::InvalidQuery,
+        ));
     }
     Ok(())
 }
@@ -260,8 +293,12 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
 /// Creates this installation's `sites` row on first open.
 fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreError> {
     let read = |conn: &Connection| {
-        sql::optional(conn.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| row.get::<_, RowId>(0)))
-            .map_err(|source| StoreError::sqlite(path, "read local site", source))
+        sql::optional(
+            conn.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| {
+                row.get::<_, RowId>(0)
+            }),
+        )
+        .map_err(|source| StoreError::sqlite(path, "read local site", source))
     };
     // Common case without taking the write lock, so read-only commands never wait for a writer.
     if let Some(site) = read(conn)? {
@@ -282,7 +319,8 @@ fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreE
             site
         }
     };
-    tx.commit().map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
+    tx.commit()
+        .map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
     Ok(site)
 }
 
@@ -301,7 +339,11 @@ mod tests {
             .write("tester", |w| {
                 let patient = crate::domain::Patient {
                     study_id: w.new_study_id()?,
-                    identity: crate::domain::Identity { full_name: "Old Row".into(), date_of_birth: None, hospital_record_number: None },
+                    identity: crate::domain::Identity {
+                        full_name: "Old Row".into(),
+                        date_of_birth: None,
+                        hospital_record_number: None,
+                    },
                     sex: None,
                     consent: crate::domain::Consent::not_given(),
                 };
@@ -314,7 +356,10 @@ mod tests {
                     beard: None,
                     assessment: Default::default(),
                 };
-                Ok((w.add_consultation(patient_id, &visit)?, w.put_media(b"old frame", "application/octet-stream", None)?))
+                Ok((
+                    w.add_consultation(patient_id, &visit)?,
+                    w.put_media(b"old frame", "application/octet-stream", None)?,
+                ))
             })
             .unwrap();
         let capture_id = RowId::new();
@@ -327,9 +372,15 @@ mod tests {
             .unwrap();
         drop(v1);
         let current = Store::open(&data).unwrap();
-        assert_eq!(current.migration_report().applied, vec!["0002_protocol_step_outcomes.sql"]);
+        assert_eq!(
+            current.migration_report().applied,
+            vec!["0002_protocol_step_outcomes.sql"]
+        );
         let capture = current.capture(capture_id).unwrap().unwrap();
-        assert_eq!((capture.capture.media, capture.capture.step_outcome_id), (media, None));
+        assert_eq!(
+            (capture.capture.media, capture.capture.step_outcome_id),
+            (media, None)
+        );
         assert!(safety_copy_path(&data.database_path(), 1).is_file());
         assert!(check::check(&current).unwrap().is_ok());
     }
@@ -353,20 +404,37 @@ mod tests {
             name: "test_next.sql",
             sql: "CREATE TABLE exchange_batches (id TEXT PRIMARY KEY) STRICT;",
         };
-        let migrations: Vec<schema::Migration> = schema::MIGRATIONS.iter().copied().chain([next]).collect();
+        let migrations: Vec<schema::Migration> =
+            schema::MIGRATIONS.iter().copied().chain([next]).collect();
         let upgraded = Store::open_with(&data, &migrations).unwrap();
         assert_eq!(upgraded.migration_report().applied, vec!["test_next.sql"]);
         assert_eq!(upgraded.schema_version().unwrap(), old + 1);
 
         let copy_path = safety_copy_path(&data.database_path(), old);
-        assert_eq!(copy_path, dir.path().join(format!("airway-booth.sqlite.v{old}-backup")));
+        assert_eq!(
+            copy_path,
+            dir.path()
+                .join(format!("airway-booth.sqlite.v{old}-backup"))
+        );
         let copy = Connection::open(&copy_path).unwrap();
-        let version: i64 = copy.query_row("PRAGMA user_version", [], |row| row.get(0)).unwrap();
-        let sites: i64 = copy.query_row("SELECT count(*) FROM sites", [], |row| row.get(0)).unwrap();
-        let new_tables: i64 = copy
-            .query_row("SELECT count(*) FROM sqlite_schema WHERE name = 'exchange_batches'", [], |row| row.get(0))
+        let version: i64 = copy
+            .query_row("PRAGMA user_version", [], |row| row.get(0))
             .unwrap();
-        assert_eq!((version, sites, new_tables), (old, 2, 0), "the copy is the database as it was before the upgrade");
+        let sites: i64 = copy
+            .query_row("SELECT count(*) FROM sites", [], |row| row.get(0))
+            .unwrap();
+        let new_tables: i64 = copy
+            .query_row(
+                "SELECT count(*) FROM sqlite_schema WHERE name = 'exchange_batches'",
+                [],
+                |row| row.get(0),
+            )
+            .unwrap();
+        assert_eq!(
+            (version, sites, new_tables),
+            (old, 2, 0),
+            "the copy is the database as it was before the upgrade"
+        );
         drop(upgraded);
         let reopened = Store::open_with(&data, &migrations).unwrap();
         assert!(reopened.migration_report().applied.is_empty());

@@ -85,25 +85,37 @@ impl Writer<'_> {
         let (file_sha256, external_path) = match &model.file {
             ModelFile::None => (None, None),
             ModelFile::Media(hash) => {
-                if super::captures::get_media(&self.tx, hash).map_err(self.sqlite_error("read media"))?.is_none() {
+                if super::captures::get_media(&self.tx, hash)
+                    .map_err(self.sqlite_error("read media"))?
+                    .is_none()
+                {
                     return Err(StoreError::Invalid {
                         field: "model.file".into(),
-                        reason: format!("media {hash} is not stored; store it with put_media first"),
+                        reason: format!(
+                            "media {hash} is not stored; store it with put_media first"
+                        ),
                     });
                 }
                 (Some(*hash), None)
             }
             ModelFile::External(path) => {
-                let text = path.to_str().filter(|text| !text.is_empty()).ok_or_else(|| StoreError::Invalid {
-                    field: "model.file".into(),
-                    reason: format!("external path {} must be non-empty UTF-8", path.display()),
-                })?;
+                let text = path
+                    .to_str()
+                    .filter(|text| !text.is_empty())
+                    .ok_or_else(|| StoreError::Invalid {
+                        field: "model.file".into(),
+                        reason: format!("external path {} must be non-empty UTF-8", path.display()),
+                    })?;
                 (None, Some(text.to_owned()))
             }
         };
         let version: u32 = self
             .tx
-            .query_row("SELECT coalesce(max(version), 0) + 1 FROM models WHERE kind = ?1", params![model.kind], |row| row.get(0))
+            .query_row(
+                "SELECT coalesce(max(version), 0) + 1 FROM models WHERE kind = ?1",
+                params![model.kind],
+                |row| row.get(0),
+            )
             .map_err(self.sqlite_error("number model version"))?;
         let id = RowId::new();
         self.tx
@@ -130,7 +142,10 @@ impl Writer<'_> {
     pub fn add_prediction(&mut self, prediction: &NewPrediction) -> Result<RowId, StoreError> {
         if let Some(score) = prediction.score {
             if !score.is_finite() {
-                return Err(StoreError::Invalid { field: "prediction.score".into(), reason: format!("{score} is not finite") });
+                return Err(StoreError::Invalid {
+                    field: "prediction.score".into(),
+                    reason: format!("{score} is not finite"),
+                });
             }
         }
         if prediction.predicted_label == Some(GroundTruthLabel::Unlabeled) {
@@ -140,13 +155,22 @@ impl Writer<'_> {
             });
         }
         self.require_consultation(prediction.consultation_id)?;
-        if get_model(&self.tx, prediction.model_id).map_err(self.sqlite_error("read model"))?.is_none() {
-            return Err(StoreError::NotFound { entity: "model", id: prediction.model_id.to_string() });
+        if get_model(&self.tx, prediction.model_id)
+            .map_err(self.sqlite_error("read model"))?
+            .is_none()
+        {
+            return Err(StoreError::NotFound {
+                entity: "model",
+                id: prediction.model_id.to_string(),
+            });
         }
         for capture_id in &prediction.input_captures {
             let capture = get_capture(&self.tx, *capture_id)
                 .map_err(self.sqlite_error("read capture"))?
-                .ok_or_else(|| StoreError::NotFound { entity: "capture", id: capture_id.to_string() })?;
+                .ok_or_else(|| StoreError::NotFound {
+                    entity: "capture",
+                    id: capture_id.to_string(),
+                })?;
             if capture.capture.consultation_id != prediction.consultation_id {
                 return Err(StoreError::Invalid {
                     field: "prediction.input_captures".into(),
@@ -179,12 +203,17 @@ impl Writer<'_> {
 }
 
 impl Store {
-    pub fn register_model(&mut self, actor: &str, model: &NewModel) -> Result<(RowId, u32), StoreError> {
+    pub fn register_model(
+        &mut self,
+        actor: &str,
+        model: &NewModel,
+    ) -> Result<(RowId, u32), StoreError> {
         self.write(actor, |writer| writer.register_model(model))
     }
 
     pub fn model(&self, id: RowId) -> Result<Option<ModelRecord>, StoreError> {
-        get_model(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read model", source))
+        get_model(&self.conn, id)
+            .map_err(|source| StoreError::sqlite(&self.path, "read model", source))
     }
 
     /// The highest version of a kind, if any is registered.
@@ -200,17 +229,27 @@ impl Store {
     /// Every model, by kind then version.
     pub fn list_models(&self) -> Result<Vec<ModelRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "list models", source);
-        let mut statement = self.conn.prepare(&format!("{SELECT_MODEL} ORDER BY kind, version")).map_err(read)?;
+        let mut statement = self
+            .conn
+            .prepare(&format!("{SELECT_MODEL} ORDER BY kind, version"))
+            .map_err(read)?;
         let rows = statement.query_map([], read_model).map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 
-    pub fn add_prediction(&mut self, actor: &str, prediction: &NewPrediction) -> Result<RowId, StoreError> {
+    pub fn add_prediction(
+        &mut self,
+        actor: &str,
+        prediction: &NewPrediction,
+    ) -> Result<RowId, StoreError> {
         self.write(actor, |writer| writer.add_prediction(prediction))
     }
 
     /// A consultation's predictions, oldest first.
-    pub fn predictions_of(&self, consultation_id: RowId) -> Result<Vec<PredictionRecord>, StoreError> {
+    pub fn predictions_of(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<PredictionRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "list predictions", source);
         let mut statement = self
             .conn
@@ -226,7 +265,11 @@ impl Store {
                     prediction: NewPrediction {
                         consultation_id: row.get(1)?,
                         model_id: row.get(2)?,
-                        predicted_label: sql::opt_enum_column(row, 3, "predictions.predicted_label")?,
+                        predicted_label: sql::opt_enum_column(
+                            row,
+                            3,
+                            "predictions.predicted_label",
+                        )?,
                         score: row.get(4)?,
                         outputs: sql::json_column(row, 5, "predictions.outputs")?,
                         input_captures: sql::json_column(row, 6, "predictions.input_captures")?,
@@ -244,7 +287,11 @@ const SELECT_MODEL: &str =
     "SELECT id, kind, version, parameters, metrics, file_sha256, external_path, created_at, created_by FROM models";
 
 pub(crate) fn get_model(conn: &Connection, id: RowId) -> rusqlite::Result<Option<ModelRecord>> {
-    sql::optional(conn.query_row(&format!("{SELECT_MODEL} WHERE id = ?1"), params![id], read_model))
+    sql::optional(conn.query_row(
+        &format!("{SELECT_MODEL} WHERE id = ?1"),
+        params![id],
+        read_model,
+    ))
 }
 
 fn read_model(row: &rusqlite::Row<'_>) -> rusqlite::Result<ModelRecord> {

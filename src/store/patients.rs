@@ -57,7 +57,10 @@ impl Writer<'_> {
         let mut rng = rand::rng();
         loop {
             let candidate = StudyId::generate(&mut rng);
-            if find_patient_id(&self.tx, &candidate).map_err(self.sqlite_error("look up study id"))?.is_none() {
+            if find_patient_id(&self.tx, &candidate)
+                .map_err(self.sqlite_error("look up study id"))?
+                .is_none()
+            {
                 return Ok(candidate);
             }
         }
@@ -66,7 +69,10 @@ impl Writer<'_> {
     /// Enrols a patient at this site, with its identity and consent.
     pub fn create_patient(&mut self, patient: &Patient) -> Result<RowId, StoreError> {
         patient.validate()?;
-        if find_patient_id(&self.tx, &patient.study_id).map_err(self.sqlite_error("look up study id"))?.is_some() {
+        if find_patient_id(&self.tx, &patient.study_id)
+            .map_err(self.sqlite_error("look up study id"))?
+            .is_some()
+        {
             return Err(StoreError::Invalid {
                 field: "patient.study_id".into(),
                 reason: format!("{} is already used by another patient", patient.study_id),
@@ -82,7 +88,11 @@ impl Writer<'_> {
         self.audit_insert(
             "patients",
             &id.to_string(),
-            &PatientRowAudit { study_id: &patient.study_id, sex: patient.sex, site_id: self.local_site },
+            &PatientRowAudit {
+                study_id: &patient.study_id,
+                sex: patient.sex,
+                site_id: self.local_site,
+            },
         )?;
         self.insert_identity(id, &patient.identity)?;
         self.append_consent(id, None, &patient.consent)?;
@@ -95,22 +105,39 @@ impl Writer<'_> {
         patient.validate()?;
         let current = get_patient(&self.tx, id)
             .map_err(self.sqlite_error("read patient"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "patient", id: id.to_string() })?;
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "patient",
+                id: id.to_string(),
+            })?;
         if current.patient.study_id != patient.study_id {
             return Err(StoreError::Invalid {
                 field: "patient.study_id".into(),
-                reason: format!("is permanent: {} cannot become {}", current.patient.study_id, patient.study_id),
+                reason: format!(
+                    "is permanent: {} cannot become {}",
+                    current.patient.study_id, patient.study_id
+                ),
             });
         }
         if current.patient.sex != patient.sex {
             self.tx
-                .execute("UPDATE patients SET sex = ?2 WHERE id = ?1", params![id, sql::opt_enum_text(&patient.sex)])
+                .execute(
+                    "UPDATE patients SET sex = ?2 WHERE id = ?1",
+                    params![id, sql::opt_enum_text(&patient.sex)],
+                )
                 .map_err(self.sqlite_error("update patient"))?;
             self.audit_update(
                 "patients",
                 &id.to_string(),
-                &PatientRowAudit { study_id: &current.patient.study_id, sex: current.patient.sex, site_id: current.site_id },
-                &PatientRowAudit { study_id: &patient.study_id, sex: patient.sex, site_id: current.site_id },
+                &PatientRowAudit {
+                    study_id: &current.patient.study_id,
+                    sex: current.patient.sex,
+                    site_id: current.site_id,
+                },
+                &PatientRowAudit {
+                    study_id: &patient.study_id,
+                    sex: patient.sex,
+                    site_id: current.site_id,
+                },
             )?;
         }
         if current.patient.identity != patient.identity {
@@ -125,7 +152,12 @@ impl Writer<'_> {
                     params![id, identity.full_name, identity.date_of_birth.map(|d| d.to_string()), identity.hospital_record_number],
                 )
                 .map_err(self.sqlite_error("update patient identity"))?;
-            self.audit_update("patient_identities", &id.to_string(), &current.patient.identity, identity)?;
+            self.audit_update(
+                "patient_identities",
+                &id.to_string(),
+                &current.patient.identity,
+                identity,
+            )?;
         }
         if current.patient.consent != patient.consent {
             self.append_consent(id, Some(current.consent_id), &patient.consent)?;
@@ -135,15 +167,23 @@ impl Writer<'_> {
 
     /// A corrected date of birth must stay consistent with the visits already recorded
     /// (none before birth, stated ages agreeing), as when each visit was entered.
-    fn check_birth_date_against_visits(&self, id: RowId, date_of_birth: Option<chrono::NaiveDate>) -> Result<(), StoreError> {
-        let visits = super::consultations::list_consultations(&self.tx, Some(id)).map_err(self.sqlite_error("read consultations"))?;
+    fn check_birth_date_against_visits(
+        &self,
+        id: RowId,
+        date_of_birth: Option<chrono::NaiveDate>,
+    ) -> Result<(), StoreError> {
+        let visits = super::consultations::list_consultations(&self.tx, Some(id))
+            .map_err(self.sqlite_error("read consultations"))?;
         let mut errors = ValidationErrors::default();
         for visit in &visits {
             if let Err(problems) = visit.consultation.validate(date_of_birth) {
                 for problem in problems.problems {
                     errors.push(
                         "patient.identity.date_of_birth",
-                        format!("contradicts the consultation of {}: {problem}", visit.consultation.visit_date),
+                        format!(
+                            "contradicts the consultation of {}: {problem}",
+                            visit.consultation.visit_date
+                        ),
                     );
                 }
             }
@@ -162,7 +202,12 @@ impl Writer<'_> {
         self.audit_insert("patient_identities", &patient_id.to_string(), identity)
     }
 
-    fn append_consent(&self, patient_id: RowId, supersedes: Option<RowId>, consent: &Consent) -> Result<RowId, StoreError> {
+    fn append_consent(
+        &self,
+        patient_id: RowId,
+        supersedes: Option<RowId>,
+        consent: &Consent,
+    ) -> Result<RowId, StoreError> {
         let id = RowId::new();
         self.tx
             .execute(
@@ -180,7 +225,15 @@ impl Writer<'_> {
                 ],
             )
             .map_err(self.sqlite_error("insert consent"))?;
-        self.audit_insert("consents", &id.to_string(), &ConsentAudit { patient_id, supersedes, consent })?;
+        self.audit_insert(
+            "consents",
+            &id.to_string(),
+            &ConsentAudit {
+                patient_id,
+                supersedes,
+                consent,
+            },
+        )?;
         Ok(id)
     }
 }
@@ -191,15 +244,24 @@ impl Store {
         self.write(actor, |writer| writer.create_patient(patient))
     }
 
-    pub fn update_patient(&mut self, actor: &str, id: RowId, patient: &Patient) -> Result<(), StoreError> {
+    pub fn update_patient(
+        &mut self,
+        actor: &str,
+        id: RowId,
+        patient: &Patient,
+    ) -> Result<(), StoreError> {
         self.write(actor, |writer| writer.update_patient(id, patient))
     }
 
     pub fn patient(&self, id: RowId) -> Result<Option<PatientRecord>, StoreError> {
-        get_patient(&self.conn, id).map_err(|source| StoreError::sqlite(&self.path, "read patient", source))
+        get_patient(&self.conn, id)
+            .map_err(|source| StoreError::sqlite(&self.path, "read patient", source))
     }
 
-    pub fn patient_by_study_id(&self, study_id: &StudyId) -> Result<Option<PatientRecord>, StoreError> {
+    pub fn patient_by_study_id(
+        &self,
+        study_id: &StudyId,
+    ) -> Result<Option<PatientRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read patient", source);
         match find_patient_id(&self.conn, study_id).map_err(read)? {
             Some(id) => get_patient(&self.conn, id).map_err(read),
@@ -209,7 +271,8 @@ impl Store {
 
     /// All patients by study id, without identifying fields.
     pub fn list_patients(&self) -> Result<Vec<PatientSummary>, StoreError> {
-        list_patients(&self.conn).map_err(|source| StoreError::sqlite(&self.path, "list patients", source))
+        list_patients(&self.conn)
+            .map_err(|source| StoreError::sqlite(&self.path, "list patients", source))
     }
 
     /// The consent history of a patient, oldest first.
@@ -227,7 +290,11 @@ impl Store {
 }
 
 fn find_patient_id(conn: &Connection, study_id: &StudyId) -> rusqlite::Result<Option<RowId>> {
-    sql::optional(conn.query_row("SELECT id FROM patients WHERE study_id = ?1", params![study_id.as_str()], |row| row.get(0)))
+    sql::optional(conn.query_row(
+        "SELECT id FROM patients WHERE study_id = ?1",
+        params![study_id.as_str()],
+        |row| row.get(0),
+    ))
 }
 
 fn read_consent(row: &rusqlite::Row<'_>) -> rusqlite::Result<Consent> {
@@ -248,7 +315,11 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
         |row| {
             let study_id: String = row.get(0)?;
             let study_id = StudyId::parse(&study_id).map_err(|error| {
-                rusqlite::Error::FromSqlConversionFailure(0, rusqlite::types::Type::Text, Box::new(error))
+                rusqlite::Error::FromSqlConversionFailure(
+                    0,
+                    rusqlite::types::Type::Text,
+                    Box::new(error),
+                )
             })?;
             Ok((
                 study_id,
@@ -258,7 +329,11 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
                 row.get::<_, String>(4)?,
                 Identity {
                     full_name: row.get(5)?,
-                    date_of_birth: sql::opt_date_column(row, 6, "patient_identities.date_of_birth")?,
+                    date_of_birth: sql::opt_date_column(
+                        row,
+                        6,
+                        "patient_identities.date_of_birth",
+                    )?,
                     hospital_record_number: row.get(7)?,
                 },
             ))
@@ -284,7 +359,12 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
     )?;
     Ok(Some(PatientRecord {
         id,
-        patient: Patient { study_id, identity, sex, consent },
+        patient: Patient {
+            study_id,
+            identity,
+            sex,
+            consent,
+        },
         site_id,
         created_at,
         created_by,
@@ -302,8 +382,13 @@ fn list_patients(conn: &Connection) -> rusqlite::Result<Vec<PatientSummary>> {
     )?;
     let rows = statement.query_map([], |row| {
         let study_id: String = row.get(1)?;
-        let study_id = StudyId::parse(&study_id)
-            .map_err(|error| rusqlite::Error::FromSqlConversionFailure(1, rusqlite::types::Type::Text, Box::new(error)))?;
+        let study_id = StudyId::parse(&study_id).map_err(|error| {
+            rusqlite::Error::FromSqlConversionFailure(
+                1,
+                rusqlite::types::Type::Text,
+                Box::new(error),
+            )
+        })?;
         Ok(PatientSummary {
             id: row.get(0)?,
             study_id,

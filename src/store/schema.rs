@@ -25,7 +25,11 @@ pub struct Migration {
 
 /// All migrations, in order. Append new files here; never edit a released one.
 pub const MIGRATIONS: &[Migration] = &[
-    Migration { version: 1, name: "0001_initial.sql", sql: include_str!("../../migrations/0001_initial.sql") },
+    Migration {
+        version: 1,
+        name: "0001_initial.sql",
+        sql: include_str!("../../migrations/0001_initial.sql"),
+    },
     Migration {
         version: 2,
         name: "0002_protocol_step_outcomes.sql",
@@ -60,7 +64,11 @@ pub fn migrate(conn: &mut Connection, path: &Path) -> Result<MigrationReport, St
 /// Applies the migrations of `migrations` newer than the database, in order, in one
 /// transaction (separate from [`migrate`] so the upgrade path can be tested with a list
 /// longer than the released one).
-pub(crate) fn apply(conn: &mut Connection, path: &Path, migrations: &[Migration]) -> Result<MigrationReport, StoreError> {
+pub(crate) fn apply(
+    conn: &mut Connection,
+    path: &Path,
+    migrations: &[Migration],
+) -> Result<MigrationReport, StoreError> {
     let supported = migrations.last().map_or(0, |migration| migration.version);
     let tx = conn
         .transaction_with_behavior(TransactionBehavior::Immediate)
@@ -68,18 +76,38 @@ pub(crate) fn apply(conn: &mut Connection, path: &Path, migrations: &[Migration]
     // Re-read under the write lock: another process may have migrated in the meantime.
     let from_version = current_version(&tx, path)?;
     if from_version > supported {
-        return Err(StoreError::NewerSchema { path: path.to_path_buf(), found: from_version, supported });
+        return Err(StoreError::NewerSchema {
+            path: path.to_path_buf(),
+            found: from_version,
+            supported,
+        });
     }
     let mut applied = Vec::new();
-    for migration in migrations.iter().filter(|migration| migration.version > from_version) {
+    for migration in migrations
+        .iter()
+        .filter(|migration| migration.version > from_version)
+    {
         tx.execute_batch(migration.sql)
-            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, cause: source })?;
+            .map_err(|source| StoreError::Migration {
+                path: path.to_path_buf(),
+                name: migration.name,
+                cause: source,
+            })?;
         tx.pragma_update(None, "user_version", migration.version)
-            .map_err(|source| StoreError::Migration { path: path.to_path_buf(), name: migration.name, cause: source })?;
+            .map_err(|source| StoreError::Migration {
+                path: path.to_path_buf(),
+                name: migration.name,
+                cause: source,
+            })?;
         applied.push(migration.name);
     }
-    tx.commit().map_err(|source| StoreError::sqlite(path, "commit migrations", source))?;
-    Ok(MigrationReport { from_version, to_version: supported, applied })
+    tx.commit()
+        .map_err(|source| StoreError::sqlite(path, "commit migrations", source))?;
+    Ok(MigrationReport {
+        from_version,
+        to_version: supported,
+        applied,
+    })
 }
 
 #[cfg(test)]
@@ -90,7 +118,13 @@ mod tests {
     fn migrations_are_numbered_consecutively_from_one() {
         for (index, migration) in MIGRATIONS.iter().enumerate() {
             assert_eq!(migration.version, index as i64 + 1);
-            assert!(migration.name.starts_with(&format!("{:04}_", migration.version)), "{}", migration.name);
+            assert!(
+                migration
+                    .name
+                    .starts_with(&format!("{:04}_", migration.version)),
+                "{}",
+                migration.name
+            );
             assert!(migration.name.ends_with(".sql"));
         }
     }
@@ -112,13 +146,20 @@ mod tests {
     fn newer_schema_is_refused_naming_both_versions() {
         let mut conn = Connection::open_in_memory().unwrap();
         let path = Path::new("/data/airway-booth.sqlite");
-        conn.pragma_update(None, "user_version", latest_version() + 3).unwrap();
+        conn.pragma_update(None, "user_version", latest_version() + 3)
+            .unwrap();
         let error = migrate(&mut conn, path).unwrap_err();
         let message = error.to_string();
         assert!(matches!(error, StoreError::NewerSchema { .. }));
         assert!(message.contains("/data/airway-booth.sqlite"), "{message}");
-        assert!(message.contains(&format!("version {}", latest_version() + 3)), "{message}");
-        assert!(message.contains(&format!("version {} supported", latest_version())), "{message}");
+        assert!(
+            message.contains(&format!("version {}", latest_version() + 3)),
+            "{message}"
+        );
+        assert!(
+            message.contains(&format!("version {} supported", latest_version())),
+            "{message}"
+        );
     }
 
     #[test]
@@ -138,8 +179,17 @@ mod tests {
         };
         let upgraded: Vec<Migration> = MIGRATIONS.iter().copied().chain([next]).collect();
         let report = apply(&mut conn, path, &upgraded).unwrap();
-        assert_eq!(report, MigrationReport { from_version: latest_version(), to_version: next.version, applied: vec!["test_next.sql"] });
-        let country: String = conn.query_row("SELECT country FROM sites", [], |row| row.get(0)).unwrap();
+        assert_eq!(
+            report,
+            MigrationReport {
+                from_version: latest_version(),
+                to_version: next.version,
+                applied: vec!["test_next.sql"]
+            }
+        );
+        let country: String = conn
+            .query_row("SELECT country FROM sites", [], |row| row.get(0))
+            .unwrap();
         assert_eq!(country, "CH");
         assert_eq!(current_version(&conn, path).unwrap(), next.version);
     }
@@ -148,12 +198,26 @@ mod tests {
     fn a_failing_migration_leaves_the_version_unchanged() {
         let mut conn = Connection::open_in_memory().unwrap();
         // A table that collides with the first migration makes it fail half-way.
-        conn.execute_batch("CREATE TABLE media (x INTEGER)").unwrap();
+        conn.execute_batch("CREATE TABLE media (x INTEGER)")
+            .unwrap();
         let error = migrate(&mut conn, Path::new(":memory:")).unwrap_err();
-        assert!(matches!(error, StoreError::Migration { name: "0001_initial.sql", .. }), "{error}");
+        assert!(
+            matches!(
+                error,
+                StoreError::Migration {
+                    name: "0001_initial.sql",
+                    ..
+                }
+            ),
+            "{error}"
+        );
         assert_eq!(current_version(&conn, Path::new(":memory:")).unwrap(), 0);
         let tables: i64 = conn
-            .query_row("SELECT count(*) FROM sqlite_schema WHERE type = 'table'", [], |row| row.get(0))
+            .query_row(
+                "SELECT count(*) FROM sqlite_schema WHERE type = 'table'",
+                [],
+                |row| row.get(0),
+            )
             .unwrap();
         assert_eq!(tables, 1, "the partial migration was rolled back");
     }

@@ -38,16 +38,29 @@ pub(crate) struct BadColumn {
     reason: String,
 }
 
-fn conversion_error(index: usize, column: &'static str, value: &str, reason: impl ToString) -> rusqlite::Error {
+fn conversion_error(
+    index: usize,
+    column: &'static str,
+    value: &str,
+    reason: impl ToString,
+) -> rusqlite::Error {
     rusqlite::Error::FromSqlConversionFailure(
         index,
         rusqlite::types::Type::Text,
-        Box::new(BadColumn { column, value: value.chars().take(200).collect(), reason: reason.to_string() }),
+        Box::new(BadColumn {
+            column,
+            value: value.chars().take(200).collect(),
+            reason: reason.to_string(),
+        }),
     )
 }
 
 /// Reads an enumeration stored by [`enum_text`] (a JSON string) at `index`.
-pub(crate) fn enum_column<T: DeserializeOwned>(row: &rusqlite::Row<'_>, index: usize, column: &'static str) -> rusqlite::Result<T> {
+pub(crate) fn enum_column<T: DeserializeOwned>(
+    row: &rusqlite::Row<'_>,
+    index: usize,
+    column: &'static str,
+) -> rusqlite::Result<T> {
     let text: String = row.get(index)?;
     serde_json::from_value(serde_json::Value::String(text.clone()))
         .map_err(|error| conversion_error(index, column, &text, error))
@@ -82,7 +95,11 @@ pub(crate) fn opt_int_enum_column<T: DeserializeOwned>(
 }
 
 /// Reads a JSON document column into `T`.
-pub(crate) fn json_column<T: DeserializeOwned>(row: &rusqlite::Row<'_>, index: usize, column: &'static str) -> rusqlite::Result<T> {
+pub(crate) fn json_column<T: DeserializeOwned>(
+    row: &rusqlite::Row<'_>,
+    index: usize,
+    column: &'static str,
+) -> rusqlite::Result<T> {
     let text: String = row.get(index)?;
     serde_json::from_str(&text).map_err(|error| conversion_error(index, column, &text, error))
 }
@@ -93,34 +110,55 @@ pub(crate) fn opt_json_column<T: DeserializeOwned>(
     column: &'static str,
 ) -> rusqlite::Result<Option<T>> {
     let text: Option<String> = row.get(index)?;
-    text.map(|text| serde_json::from_str(&text).map_err(|error| conversion_error(index, column, &text, error)))
-        .transpose()
-}
-
-/// Reads a `YYYY-MM-DD` date column.
-pub(crate) fn opt_date_column(row: &rusqlite::Row<'_>, index: usize, column: &'static str) -> rusqlite::Result<Option<chrono::NaiveDate>> {
-    let text: Option<String> = row.get(index)?;
     text.map(|text| {
-        chrono::NaiveDate::parse_from_str(&text, "%Y-%m-%d").map_err(|error| conversion_error(index, column, &text, error))
+        serde_json::from_str(&text).map_err(|error| conversion_error(index, column, &text, error))
     })
     .transpose()
 }
 
-pub(crate) fn date_column(row: &rusqlite::Row<'_>, index: usize, column: &'static str) -> rusqlite::Result<chrono::NaiveDate> {
+/// Reads a `YYYY-MM-DD` date column.
+pub(crate) fn opt_date_column(
+    row: &rusqlite::Row<'_>,
+    index: usize,
+    column: &'static str,
+) -> rusqlite::Result<Option<chrono::NaiveDate>> {
+    let text: Option<String> = row.get(index)?;
+    text.map(|text| {
+        chrono::NaiveDate::parse_from_str(&text, "%Y-%m-%d")
+            .map_err(|error| conversion_error(index, column, &text, error))
+    })
+    .transpose()
+}
+
+pub(crate) fn date_column(
+    row: &rusqlite::Row<'_>,
+    index: usize,
+    column: &'static str,
+) -> rusqlite::Result<chrono::NaiveDate> {
     let text: String = row.get(index)?;
-    chrono::NaiveDate::parse_from_str(&text, "%Y-%m-%d").map_err(|error| conversion_error(index, column, &text, error))
+    chrono::NaiveDate::parse_from_str(&text, "%Y-%m-%d")
+        .map_err(|error| conversion_error(index, column, &text, error))
 }
 
 /// Reads a non-negative integer column into `u32` (counts, years).
-pub(crate) fn opt_u32_column(row: &rusqlite::Row<'_>, index: usize, column: &'static str) -> rusqlite::Result<Option<u32>> {
+pub(crate) fn opt_u32_column(
+    row: &rusqlite::Row<'_>,
+    index: usize,
+    column: &'static str,
+) -> rusqlite::Result<Option<u32>> {
     let number: Option<i64> = row.get(index)?;
     number
-        .map(|number| u32::try_from(number).map_err(|error| conversion_error(index, column, &number.to_string(), error)))
+        .map(|number| {
+            u32::try_from(number)
+                .map_err(|error| conversion_error(index, column, &number.to_string(), error))
+        })
         .transpose()
 }
 
 /// JSON text of a serialisable value, for JSON columns and audit entries.
 pub(crate) fn to_json<T: Serialize>(field: &str, value: &T) -> Result<String, super::StoreError> {
-    serde_json::to_string(value)
-        .map_err(|error| super::StoreError::Invalid { field: field.to_owned(), reason: error.to_string() })
+    serde_json::to_string(value).map_err(|error| super::StoreError::Invalid {
+        field: field.to_owned(),
+        reason: error.to_string(),
+    })
 }

@@ -46,7 +46,12 @@ fn outcome_parts(outcome: &StepOutcome) -> (&'static str, Option<&str>) {
 impl Writer<'_> {
     /// Records how a step ended; an earlier outcome of the same step (a retake) is superseded
     /// but kept. Store the step's captures in the same transaction, naming the returned id.
-    pub fn record_step_outcome(&mut self, consultation_id: RowId, protocol_step: &str, outcome: &StepOutcome) -> Result<RowId, StoreError> {
+    pub fn record_step_outcome(
+        &mut self,
+        consultation_id: RowId,
+        protocol_step: &str,
+        outcome: &StepOutcome,
+    ) -> Result<RowId, StoreError> {
         check_identifier("step_outcome.protocol_step", protocol_step)?;
         let (kind, reason) = outcome_parts(outcome);
         if reason.is_some_and(|reason| reason.trim().is_empty()) {
@@ -71,17 +76,32 @@ impl Writer<'_> {
         self.audit_insert(
             "protocol_step_outcomes",
             &id.to_string(),
-            &StepOutcomeAudit { consultation_id, protocol_step, outcome: kind, reason, supersedes },
+            &StepOutcomeAudit {
+                consultation_id,
+                protocol_step,
+                outcome: kind,
+                reason,
+                supersedes,
+            },
         )?;
         Ok(id)
     }
 
     /// A capture may name only a capturing outcome of its own consultation and step.
-    pub(crate) fn require_capturing_outcome(&self, outcome_id: RowId, capture: &NewCapture) -> Result<(), StoreError> {
+    pub(crate) fn require_capturing_outcome(
+        &self,
+        outcome_id: RowId,
+        capture: &NewCapture,
+    ) -> Result<(), StoreError> {
         let outcome = get_outcome(&self.tx, outcome_id)
             .map_err(self.sqlite_error("read step outcome"))?
-            .ok_or_else(|| StoreError::NotFound { entity: "step outcome", id: outcome_id.to_string() })?;
-        let problem = if outcome.consultation_id != capture.consultation_id || outcome.protocol_step != capture.protocol_step {
+            .ok_or_else(|| StoreError::NotFound {
+                entity: "step outcome",
+                id: outcome_id.to_string(),
+            })?;
+        let problem = if outcome.consultation_id != capture.consultation_id
+            || outcome.protocol_step != capture.protocol_step
+        {
             Some("belongs to another consultation or step")
         } else if matches!(outcome.outcome, StepOutcome::Skipped { .. }) {
             Some("is a skipped step, which has no captures")
@@ -101,7 +121,10 @@ impl Writer<'_> {
 impl Store {
     /// The outcomes in force of a consultation's steps, in the order they were recorded, as
     /// `protocol::Session::resume` takes them.
-    pub fn step_outcomes(&self, consultation_id: RowId) -> Result<Vec<(String, StepOutcome)>, StoreError> {
+    pub fn step_outcomes(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<(String, StepOutcome)>, StoreError> {
         Ok(self
             .current_step_outcomes(consultation_id)?
             .into_iter()
@@ -110,7 +133,10 @@ impl Store {
     }
 
     /// The outcome records in force (not superseded by a retake), oldest first.
-    pub fn current_step_outcomes(&self, consultation_id: RowId) -> Result<Vec<StepOutcomeRecord>, StoreError> {
+    pub fn current_step_outcomes(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<StepOutcomeRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read step outcomes", source);
         let mut statement = self
             .conn
@@ -120,26 +146,44 @@ impl Store {
                  ORDER BY o.rowid"
             ))
             .map_err(read)?;
-        let rows = statement.query_map(params![consultation_id], read_outcome).map_err(read)?;
+        let rows = statement
+            .query_map(params![consultation_id], read_outcome)
+            .map_err(read)?;
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 
     /// The captures in force of a consultation: those of its current step outcomes.
-    pub fn current_captures(&self, consultation_id: RowId) -> Result<Vec<super::captures::CaptureRecord>, StoreError> {
-        let current: std::collections::HashSet<RowId> =
-            self.current_step_outcomes(consultation_id)?.into_iter().map(|record| record.id).collect();
+    pub fn current_captures(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<super::captures::CaptureRecord>, StoreError> {
+        let current: std::collections::HashSet<RowId> = self
+            .current_step_outcomes(consultation_id)?
+            .into_iter()
+            .map(|record| record.id)
+            .collect();
         Ok(self
             .captures_of(consultation_id)?
             .into_iter()
-            .filter(|capture| capture.capture.step_outcome_id.is_some_and(|id| current.contains(&id)))
+            .filter(|capture| {
+                capture
+                    .capture
+                    .step_outcome_id
+                    .is_some_and(|id| current.contains(&id))
+            })
             .collect())
     }
 }
 
-const SELECT_OUTCOME: &str = "SELECT o.id, o.consultation_id, o.protocol_step, o.outcome, o.reason, o.supersedes,
+const SELECT_OUTCOME: &str =
+    "SELECT o.id, o.consultation_id, o.protocol_step, o.outcome, o.reason, o.supersedes,
         o.recorded_at, o.recorded_by FROM protocol_step_outcomes o";
 
-fn current_outcome(conn: &Connection, consultation_id: RowId, protocol_step: &str) -> rusqlite::Result<Option<StepOutcomeRecord>> {
+fn current_outcome(
+    conn: &Connection,
+    consultation_id: RowId,
+    protocol_step: &str,
+) -> rusqlite::Result<Option<StepOutcomeRecord>> {
     sql::optional(conn.query_row(
         &format!(
             "{SELECT_OUTCOME} WHERE consultation_id = ?1 AND protocol_step = ?2
@@ -151,7 +195,11 @@ fn current_outcome(conn: &Connection, consultation_id: RowId, protocol_step: &st
 }
 
 fn get_outcome(conn: &Connection, id: RowId) -> rusqlite::Result<Option<StepOutcomeRecord>> {
-    sql::optional(conn.query_row(&format!("{SELECT_OUTCOME} WHERE o.id = ?1"), params![id], read_outcome))
+    sql::optional(conn.query_row(
+        &format!("{SELECT_OUTCOME} WHERE o.id = ?1"),
+        params![id],
+        read_outcome,
+    ))
 }
 
 fn read_outcome(row: &rusqlite::Row<'_>) -> rusqlite::Result<StepOutcomeRecord> {
@@ -165,7 +213,8 @@ fn read_outcome(row: &rusqlite::Row<'_>) -> rusqlite::Result<StepOutcomeRecord> 
             return Err(rusqlite::Error::FromSqlConversionFailure(
                 3,
                 rusqlite::types::Type::Text,
-                format!("protocol_step_outcomes.outcome {other:?} with an inconsistent reason").into(),
+                format!("protocol_step_outcomes.outcome {other:?} with an inconsistent reason")
+                    .into(),
             ))
         }
     };

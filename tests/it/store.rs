@@ -17,16 +17,19 @@ use airway_booth::cli::db::{self as db_cli, DbCommand};
 use airway_booth::cli::export::{self as export_cli, ExportCommand};
 use airway_booth::cli::patients::{self as patients_cli, PatientsCommand};
 use airway_booth::domain::{
-    Accessory, AlternativeTechnique, BedsideAssessment, BedsideMeasurements, Blade, BladeKind, Centimetres,
-    Consent, Consultation, CormackLehane, Degrees, GroundTruthLabel, History, Identity, IntubationRecord,
-    Kilograms, LaryngealPressure, LiftingForce, MallampatiClass, MandibularSubluxation, MaskVentilationGrade,
-    Patient, PreviousDifficultIntubation, Severity, Sex, StudyId, UpperLipBiteClass, VocalCords,
+    Accessory, AlternativeTechnique, BedsideAssessment, BedsideMeasurements, Blade, BladeKind,
+    Centimetres, Consent, Consultation, CormackLehane, Degrees, GroundTruthLabel, History,
+    Identity, IntubationRecord, Kilograms, LaryngealPressure, LiftingForce, MallampatiClass,
+    MandibularSubluxation, MaskVentilationGrade, Patient, PreviousDifficultIntubation, Severity,
+    Sex, StudyId, UpperLipBiteClass, VocalCords,
 };
+use airway_booth::protocol::StepOutcome;
 use airway_booth::store::audit::{entries_for_row, AuditAction};
 use airway_booth::store::captures::{NewCapture, NewScan};
-use airway_booth::protocol::StepOutcome;
 use airway_booth::store::check::{check, remove_orphans};
-use airway_booth::store::landmarks::{LandmarkPoint, LandmarkSource, NewLandmarkSet, ReviewVerdict, Visibility};
+use airway_booth::store::landmarks::{
+    LandmarkPoint, LandmarkSource, NewLandmarkSet, ReviewVerdict, Visibility,
+};
 use airway_booth::store::models::{ModelFile, NewModel, NewPrediction};
 use airway_booth::store::schema::latest_version;
 use airway_booth::store::{DataDir, MediaHash, RowId, Store, StoreError};
@@ -52,7 +55,11 @@ fn patient(study_id: StudyId, name: &str) -> Patient {
             hospital_record_number: Some("H-770012".into()),
         },
         sex: Some(Sex::Female),
-        consent: Consent { given: true, date: Some(date(2016, 4, 1)), recorded_by: Some("Dr Martin".into()) },
+        consent: Consent {
+            given: true,
+            date: Some(date(2016, 4, 1)),
+            recorded_by: Some("Dr Martin".into()),
+        },
     }
 }
 
@@ -103,7 +110,10 @@ fn intubation() -> IntubationRecord {
         vocal_cords: Some(VocalCords::Abducted),
         impossible_intubation: false,
         mask_ventilation: Some(MaskVentilationGrade::WithAdjuvant),
-        blade: Some(Blade { kind: BladeKind::Macintosh, size: 3 }),
+        blade: Some(Blade {
+            kind: BladeKind::Macintosh,
+            size: 3,
+        }),
         intubator_training_years: Some(4),
         accessories: vec![Accessory::ExternalLaryngealManipulation, Accessory::Bougie],
         airway_injuries: vec![],
@@ -112,14 +122,26 @@ fn intubation() -> IntubationRecord {
 }
 
 fn png(width: u32, height: u32, seed: u8) -> Vec<u8> {
-    let image = image::RgbImage::from_fn(width, height, |x, y| image::Rgb([seed, (x % 256) as u8, (y % 256) as u8]));
+    let image = image::RgbImage::from_fn(width, height, |x, y| {
+        image::Rgb([seed, (x % 256) as u8, (y % 256) as u8])
+    });
     let mut bytes = Vec::new();
-    image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).unwrap();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
     bytes
 }
 
 fn count(store: &Store, table: &str) -> i64 {
-    store.connection().query_row(&format!("SELECT count(*) FROM {table}"), [], |row| row.get(0)).unwrap()
+    store
+        .connection()
+        .query_row(&format!("SELECT count(*) FROM {table}"), [], |row| {
+            row.get(0)
+        })
+        .unwrap()
 }
 
 fn enrol(store: &mut Store, name: &str) -> (RowId, RowId) {
@@ -143,47 +165,94 @@ fn every_entity_round_trips() {
     assert_eq!(stored.patient, original);
     assert_eq!(stored.site_id, store.local_site());
     assert_eq!(stored.created_by, ACTOR);
-    assert_eq!(store.patient_by_study_id(&study_id).unwrap().unwrap().id, patient_id);
+    assert_eq!(
+        store.patient_by_study_id(&study_id).unwrap().unwrap().id,
+        patient_id
+    );
 
     let mut corrected = original.clone();
     corrected.identity.full_name = "Jane Doe-Smith".into();
     corrected.sex = Some(Sex::Other);
-    corrected.consent = Consent { given: false, date: None, recorded_by: None };
-    store.update_patient("nurse.k", patient_id, &corrected).unwrap();
-    assert_eq!(store.patient(patient_id).unwrap().unwrap().patient, corrected);
-    assert_eq!(store.consent_history(patient_id).unwrap(), vec![original.consent.clone(), corrected.consent.clone()]);
+    corrected.consent = Consent {
+        given: false,
+        date: None,
+        recorded_by: None,
+    };
+    store
+        .update_patient("nurse.k", patient_id, &corrected)
+        .unwrap();
+    assert_eq!(
+        store.patient(patient_id).unwrap().unwrap().patient,
+        corrected
+    );
+    assert_eq!(
+        store.consent_history(patient_id).unwrap(),
+        vec![original.consent.clone(), corrected.consent.clone()]
+    );
 
-    let consultation_id = store.add_consultation(ACTOR, patient_id, &consultation()).unwrap();
+    let consultation_id = store
+        .add_consultation(ACTOR, patient_id, &consultation())
+        .unwrap();
     let record = store.consultation(consultation_id).unwrap().unwrap();
     assert_eq!(record.consultation, consultation());
     assert_eq!(record.patient_id, patient_id);
     let mut revised = consultation();
     revised.assessment.measurements.mallampati_class = Some(MallampatiClass::Class4);
     revised.assessment.measurements.neck_circumference_cm = None;
-    store.update_consultation(ACTOR, consultation_id, &revised).unwrap();
+    store
+        .update_consultation(ACTOR, consultation_id, &revised)
+        .unwrap();
     assert_eq!(store.consultations_of(patient_id).unwrap().len(), 1);
-    assert_eq!(store.consultation(consultation_id).unwrap().unwrap().consultation, revised);
+    assert_eq!(
+        store
+            .consultation(consultation_id)
+            .unwrap()
+            .unwrap()
+            .consultation,
+        revised
+    );
 
-    let (first_id, first_version) = store.record_intubation(ACTOR, consultation_id, &intubation()).unwrap();
+    let (first_id, first_version) = store
+        .record_intubation(ACTOR, consultation_id, &intubation())
+        .unwrap();
     let mut second = intubation();
     second.cormack_lehane_grade = Some(CormackLehane::Grade3);
     second.blade = None;
     second.alternative_techniques = None;
-    let (second_id, second_version) = store.record_intubation("dr.b", consultation_id, &second).unwrap();
+    let (second_id, second_version) = store
+        .record_intubation("dr.b", consultation_id, &second)
+        .unwrap();
     assert_eq!((first_version, second_version), (1, 2));
     let current = store.current_intubation(consultation_id).unwrap().unwrap();
-    assert_eq!((current.id, current.supersedes, &current.record), (second_id, Some(first_id), &second));
+    assert_eq!(
+        (current.id, current.supersedes, &current.record),
+        (second_id, Some(first_id), &second)
+    );
     let history = store.intubation_history(consultation_id).unwrap();
-    assert_eq!(history.iter().map(|v| &v.record).collect::<Vec<_>>(), vec![&intubation(), &second]);
+    assert_eq!(
+        history.iter().map(|v| &v.record).collect::<Vec<_>>(),
+        vec![&intubation(), &second]
+    );
 
     let frame = png(64, 48, 1);
     let (hash, depth_hash) = store
-        .write(ACTOR, |w| Ok((w.put_media(&frame, "image/png", None)?, w.put_media(&[7u8; 640 * 2], "image/x-depth16", Some((40, 16)))?)))
+        .write(ACTOR, |w| {
+            Ok((
+                w.put_media(&frame, "image/png", None)?,
+                w.put_media(&[7u8; 640 * 2], "image/x-depth16", Some((40, 16)))?,
+            ))
+        })
         .unwrap();
     let info = store.media_info(&hash).unwrap().unwrap();
-    assert_eq!((info.mime.as_str(), info.size_bytes, info.dimensions), ("image/png", frame.len() as u64, Some((64, 48))));
+    assert_eq!(
+        (info.mime.as_str(), info.size_bytes, info.dimensions),
+        ("image/png", frame.len() as u64, Some((64, 48)))
+    );
     assert_eq!(store.read_media(&hash).unwrap(), frame);
-    assert_eq!(store.media_info(&depth_hash).unwrap().unwrap().dimensions, Some((40, 16)));
+    assert_eq!(
+        store.media_info(&depth_hash).unwrap().unwrap().dimensions,
+        Some((40, 16))
+    );
 
     let mut quality = serde_json::Map::new();
     quality.insert("sharpness".into(), serde_json::json!(0.82));
@@ -197,9 +266,15 @@ fn every_entity_round_trips() {
         quality,
         step_outcome_id: None,
     };
-    let depth_capture = NewCapture { stream_role: "depth".into(), media: depth_hash, ..capture.clone() };
+    let depth_capture = NewCapture {
+        stream_role: "depth".into(),
+        media: depth_hash,
+        ..capture.clone()
+    };
     let capture_id = store.write(ACTOR, |w| w.add_capture(&capture)).unwrap();
-    let depth_capture_id = store.write(ACTOR, |w| w.add_capture(&depth_capture)).unwrap();
+    let depth_capture_id = store
+        .write(ACTOR, |w| w.add_capture(&depth_capture))
+        .unwrap();
     assert_eq!(store.capture(capture_id).unwrap().unwrap().capture, capture);
     assert_eq!(store.captures_of(consultation_id).unwrap().len(), 2);
 
@@ -213,7 +288,11 @@ fn every_entity_round_trips() {
     store.write(ACTOR, |w| w.add_scan(&scan)).unwrap();
     assert_eq!(store.scans_of(consultation_id).unwrap()[0].scan, scan);
 
-    let model_file = store.write(ACTOR, |w| w.put_media(b"trained regressor bytes", "application/octet-stream", None)).unwrap();
+    let model_file = store
+        .write(ACTOR, |w| {
+            w.put_media(b"trained regressor bytes", "application/octet-stream", None)
+        })
+        .unwrap();
     let landmark_model = NewModel {
         kind: "landmarks_ert".into(),
         parameters: serde_json::Map::from_iter([("cascades".to_owned(), serde_json::json!(10))]),
@@ -221,23 +300,48 @@ fn every_entity_round_trips() {
         file: ModelFile::Media(model_file),
     };
     let (model_id, v1) = store.register_model(ACTOR, &landmark_model).unwrap();
-    let dlib = NewModel { file: ModelFile::External("/usr/share/dlib/shape_predictor_68_face_landmarks.dat".into()), ..landmark_model.clone() };
+    let dlib = NewModel {
+        file: ModelFile::External("/usr/share/dlib/shape_predictor_68_face_landmarks.dat".into()),
+        ..landmark_model.clone()
+    };
     let (dlib_id, v2) = store.register_model(ACTOR, &dlib).unwrap();
     assert_eq!((v1, v2), (1, 2));
-    assert_eq!(store.model(model_id).unwrap().unwrap().model, landmark_model);
-    assert_eq!(store.latest_model("landmarks_ert").unwrap().unwrap().id, dlib_id);
+    assert_eq!(
+        store.model(model_id).unwrap().unwrap().model,
+        landmark_model
+    );
+    assert_eq!(
+        store.latest_model("landmarks_ert").unwrap().unwrap().id,
+        dlib_id
+    );
     assert_eq!(store.list_models().unwrap().len(), 2);
 
     let points: Vec<LandmarkPoint> = (0..68)
-        .map(|i| LandmarkPoint { x: 10.0 + f64::from(i) * 0.5, y: 20.25, visibility: if i < 60 { Visibility::Visible } else { Visibility::Occluded } })
+        .map(|i| LandmarkPoint {
+            x: 10.0 + f64::from(i) * 0.5,
+            y: 20.25,
+            visibility: if i < 60 {
+                Visibility::Visible
+            } else {
+                Visibility::Occluded
+            },
+        })
         .collect();
-    let auto = NewLandmarkSet { capture_id, scheme: "multipie68".into(), source: LandmarkSource::Auto { model_id }, supersedes: None, points: points.clone() };
+    let auto = NewLandmarkSet {
+        capture_id,
+        scheme: "multipie68".into(),
+        source: LandmarkSource::Auto { model_id },
+        supersedes: None,
+        points: points.clone(),
+    };
     let auto_id = store.add_landmark_set(ACTOR, &auto).unwrap();
     let mut moved = points.clone();
     moved[8].y += 3.0;
     moved[67].visibility = Visibility::Absent;
     let manual = NewLandmarkSet {
-        source: LandmarkSource::Manual { annotator: "annotator.a".into() },
+        source: LandmarkSource::Manual {
+            annotator: "annotator.a".into(),
+        },
         supersedes: Some(auto_id),
         points: moved,
         ..auto.clone()
@@ -246,11 +350,23 @@ fn every_entity_round_trips() {
     assert_eq!(store.landmark_set(auto_id).unwrap().unwrap().set, auto);
     assert_eq!(store.landmark_set(manual_id).unwrap().unwrap().set, manual);
     assert_eq!(store.landmark_sets_of(capture_id).unwrap().len(), 2);
-    let current: Vec<RowId> = store.current_landmark_sets(capture_id).unwrap().iter().map(|s| s.id).collect();
+    let current: Vec<RowId> = store
+        .current_landmark_sets(capture_id)
+        .unwrap()
+        .iter()
+        .map(|s| s.id)
+        .collect();
     assert_eq!(current, vec![manual_id]);
-    store.write("reviewer.r", |w| w.review_landmark_set(manual_id, ReviewVerdict::Accepted, Some("chin fixed"))).unwrap();
+    store
+        .write("reviewer.r", |w| {
+            w.review_landmark_set(manual_id, ReviewVerdict::Accepted, Some("chin fixed"))
+        })
+        .unwrap();
     let reviews = store.reviews_of(manual_id).unwrap();
-    assert_eq!((reviews[0].reviewer.as_str(), reviews[0].verdict), ("reviewer.r", ReviewVerdict::Accepted));
+    assert_eq!(
+        (reviews[0].reviewer.as_str(), reviews[0].verdict),
+        ("reviewer.r", ReviewVerdict::Accepted)
+    );
 
     let prediction = NewPrediction {
         consultation_id,
@@ -261,7 +377,10 @@ fn every_entity_round_trips() {
         input_captures: vec![capture_id],
     };
     store.add_prediction(ACTOR, &prediction).unwrap();
-    assert_eq!(store.predictions_of(consultation_id).unwrap()[0].prediction, prediction);
+    assert_eq!(
+        store.predictions_of(consultation_id).unwrap()[0].prediction,
+        prediction
+    );
     assert!(check(&store).unwrap().is_ok(), "{}", check(&store).unwrap());
 }
 
@@ -283,10 +402,23 @@ fn migrations_run_from_empty_and_reopening_is_idempotent() {
         assert_eq!(store.local_site(), site, "one site per installation");
         assert_eq!(count(&store, "sqlite_schema"), tables_before);
         assert!(store.patient(patient_id).unwrap().is_some());
-        let mode: String = store.connection().query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
-        let foreign_keys: i64 = store.connection().query_row("PRAGMA foreign_keys", [], |r| r.get(0)).unwrap();
-        let synchronous: i64 = store.connection().query_row("PRAGMA synchronous", [], |r| r.get(0)).unwrap();
-        assert_eq!((mode.as_str(), foreign_keys, synchronous), ("wal", 1, 2), "WAL, foreign keys, synchronous=FULL");
+        let mode: String = store
+            .connection()
+            .query_row("PRAGMA journal_mode", [], |r| r.get(0))
+            .unwrap();
+        let foreign_keys: i64 = store
+            .connection()
+            .query_row("PRAGMA foreign_keys", [], |r| r.get(0))
+            .unwrap();
+        let synchronous: i64 = store
+            .connection()
+            .query_row("PRAGMA synchronous", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(
+            (mode.as_str(), foreign_keys, synchronous),
+            ("wal", 1, 2),
+            "WAL, foreign keys, synchronous=FULL"
+        );
     }
 }
 
@@ -304,12 +436,28 @@ fn a_database_from_a_newer_version_is_refused_untouched() {
     let before = std::fs::read(data.database_path()).unwrap();
     let error = Store::open(&data).unwrap_err();
     let message = error.to_string();
-    assert!(matches!(error, StoreError::NewerSchema { found, supported, .. } if found == future && supported == latest_version()));
-    assert!(message.contains(&data.database_path().display().to_string()), "{message}");
-    assert!(message.contains(&format!("version {future}")) && message.contains(&format!("version {}", latest_version())), "{message}");
-    assert_eq!(std::fs::read(data.database_path()).unwrap(), before, "the newer database was modified");
+    assert!(
+        matches!(error, StoreError::NewerSchema { found, supported, .. } if found == future && supported == latest_version())
+    );
+    assert!(
+        message.contains(&data.database_path().display().to_string()),
+        "{message}"
+    );
+    assert!(
+        message.contains(&format!("version {future}"))
+            && message.contains(&format!("version {}", latest_version())),
+        "{message}"
+    );
+    assert_eq!(
+        std::fs::read(data.database_path()).unwrap(),
+        before,
+        "the newer database was modified"
+    );
     let cli = db_cli::run(&DbCommand::Migrate, &data, &mut Vec::new()).unwrap_err();
-    assert!(format!("{cli:#}").contains(&format!("version {future}")), "{cli:#}");
+    assert!(
+        format!("{cli:#}").contains(&format!("version {future}")),
+        "{cli:#}"
+    );
 }
 
 /// A reader's transaction sees one snapshot while another connection keeps committing, and
@@ -337,13 +485,24 @@ fn a_reader_sees_a_consistent_snapshot_while_a_writer_commits() {
     let deadline = Instant::now() + Duration::from_secs(3);
     while Instant::now() < deadline {
         let tx = reader.connection().unchecked_transaction().unwrap();
-        let patients: i64 = tx.query_row("SELECT count(*) FROM patients", [], |r| r.get(0)).unwrap();
+        let patients: i64 = tx
+            .query_row("SELECT count(*) FROM patients", [], |r| r.get(0))
+            .unwrap();
         std::thread::sleep(Duration::from_millis(15));
-        let consultations: i64 = tx.query_row("SELECT count(*) FROM consultations", [], |r| r.get(0)).unwrap();
-        let captures: i64 = tx.query_row("SELECT count(*) FROM captures", [], |r| r.get(0)).unwrap();
-        let patients_again: i64 = tx.query_row("SELECT count(*) FROM patients", [], |r| r.get(0)).unwrap();
+        let consultations: i64 = tx
+            .query_row("SELECT count(*) FROM consultations", [], |r| r.get(0))
+            .unwrap();
+        let captures: i64 = tx
+            .query_row("SELECT count(*) FROM captures", [], |r| r.get(0))
+            .unwrap();
+        let patients_again: i64 = tx
+            .query_row("SELECT count(*) FROM patients", [], |r| r.get(0))
+            .unwrap();
         tx.finish().unwrap();
-        assert_eq!(patients, patients_again, "the snapshot moved inside one read transaction");
+        assert_eq!(
+            patients, patients_again,
+            "the snapshot moved inside one read transaction"
+        );
         assert_eq!(consultations, patients);
         assert_eq!(captures, 3 * patients);
         assert!(patients >= last_seen);
@@ -352,7 +511,10 @@ fn a_reader_sees_a_consistent_snapshot_while_a_writer_commits() {
     }
     stop.store(true, Ordering::Relaxed);
     let committed = writer.join().unwrap();
-    assert!(last_seen > 0 && i64::from(committed) >= last_seen, "reader saw {last_seen} of {committed}");
+    assert!(
+        last_seen > 0 && i64::from(committed) >= last_seen,
+        "reader saw {last_seen} of {committed}"
+    );
     assert!(snapshots > 10);
     assert_eq!(count(&reader, "patients"), i64::from(committed));
 }
@@ -363,30 +525,76 @@ fn audit_rows_commit_and_roll_back_with_their_change() {
     let failed: Result<(), StoreError> = store.write(ACTOR, |w| {
         let study_id = w.new_study_id()?;
         w.create_patient(&patient(study_id, "Rolled Back"))?;
-        Err(StoreError::Invalid { field: "test".into(), reason: "abort after the insert".into() })
+        Err(StoreError::Invalid {
+            field: "test".into(),
+            reason: "abort after the insert".into(),
+        })
     });
     assert!(failed.is_err());
-    assert_eq!((count(&store, "patients"), count(&store, "audit_log")), (0, 0));
+    assert_eq!(
+        (count(&store, "patients"), count(&store, "audit_log")),
+        (0, 0)
+    );
 
     let (patient_id, consultation_id) = enrol(&mut store, "Audited Person");
-    let inserted = entries_for_row(store.connection(), "patients", &patient_id.to_string()).unwrap();
+    let inserted =
+        entries_for_row(store.connection(), "patients", &patient_id.to_string()).unwrap();
     assert_eq!(inserted.len(), 1);
-    assert_eq!((inserted[0].actor.as_str(), inserted[0].action, &inserted[0].old_value), (ACTOR, AuditAction::Insert, &None));
+    assert_eq!(
+        (
+            inserted[0].actor.as_str(),
+            inserted[0].action,
+            &inserted[0].old_value
+        ),
+        (ACTOR, AuditAction::Insert, &None)
+    );
 
     let mut revised = consultation();
     revised.assessment.weight_kg = Some(Kilograms(101.5));
-    store.update_consultation("nurse.k", consultation_id, &revised).unwrap();
-    let entries = entries_for_row(store.connection(), "consultations", &consultation_id.to_string()).unwrap();
+    store
+        .update_consultation("nurse.k", consultation_id, &revised)
+        .unwrap();
+    let entries = entries_for_row(
+        store.connection(),
+        "consultations",
+        &consultation_id.to_string(),
+    )
+    .unwrap();
     let update = entries.last().unwrap();
-    assert_eq!((update.actor.as_str(), update.action), ("nurse.k", AuditAction::Update));
-    let weight = |value: &Option<serde_json::Value>| value.as_ref().unwrap()["consultation"]["assessment"]["weight_kg"].as_f64();
-    assert_eq!((weight(&update.old_value), weight(&update.new_value)), (Some(95.0), Some(101.5)));
-    store.update_consultation("nurse.k", consultation_id, &revised).unwrap();
-    assert_eq!(entries_for_row(store.connection(), "consultations", &consultation_id.to_string()).unwrap().len(), entries.len(), "unchanged save is not logged");
+    assert_eq!(
+        (update.actor.as_str(), update.action),
+        ("nurse.k", AuditAction::Update)
+    );
+    let weight = |value: &Option<serde_json::Value>| {
+        value.as_ref().unwrap()["consultation"]["assessment"]["weight_kg"].as_f64()
+    };
+    assert_eq!(
+        (weight(&update.old_value), weight(&update.new_value)),
+        (Some(95.0), Some(101.5))
+    );
+    store
+        .update_consultation("nurse.k", consultation_id, &revised)
+        .unwrap();
+    assert_eq!(
+        entries_for_row(
+            store.connection(),
+            "consultations",
+            &consultation_id.to_string()
+        )
+        .unwrap()
+        .len(),
+        entries.len(),
+        "unchanged save is not logged"
+    );
 
-    let blank_actor = store.create_patient("  ", &patient(StudyId::parse("AB-0000000001").unwrap(), "X"));
+    let blank_actor = store.create_patient(
+        "  ",
+        &patient(StudyId::parse("AB-0000000001").unwrap(), "X"),
+    );
     assert!(matches!(blank_actor, Err(StoreError::Invalid { ref field, .. }) if field == "actor"));
-    let tamper = store.connection().execute("UPDATE audit_log SET actor = 'someone else'", []);
+    let tamper = store
+        .connection()
+        .execute("UPDATE audit_log SET actor = 'someone else'", []);
     assert!(tamper.unwrap_err().to_string().contains("append-only"));
 }
 
@@ -394,7 +602,9 @@ fn audit_rows_commit_and_roll_back_with_their_change() {
 fn intubation_records_are_never_overwritten() {
     let (_dir, mut store) = temp_store();
     let (_, consultation_id) = enrol(&mut store, "Versioned Person");
-    let (id, _) = store.record_intubation(ACTOR, consultation_id, &intubation()).unwrap();
+    let (id, _) = store
+        .record_intubation(ACTOR, consultation_id, &intubation())
+        .unwrap();
     for statement in [
         format!("UPDATE intubation_records SET attempts = 1 WHERE id = '{id}'"),
         format!("DELETE FROM intubation_records WHERE id = '{id}'"),
@@ -402,7 +612,14 @@ fn intubation_records_are_never_overwritten() {
         let error = store.connection().execute(&statement, []).unwrap_err();
         assert!(error.to_string().contains("append-only"), "{error}");
     }
-    assert_eq!(store.current_intubation(consultation_id).unwrap().unwrap().record, intubation());
+    assert_eq!(
+        store
+            .current_intubation(consultation_id)
+            .unwrap()
+            .unwrap()
+            .record,
+        intubation()
+    );
 }
 
 #[test]
@@ -411,7 +628,11 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
     let data = DataDir::at(dir.path());
     let (_, consultation_id) = enrol(&mut store, "Checked Person");
     let hashes: Vec<MediaHash> = store
-        .write(ACTOR, |w| (0..3).map(|i| w.put_media(&png(8, 8, i), "image/png", None)).collect())
+        .write(ACTOR, |w| {
+            (0..3)
+                .map(|i| w.put_media(&png(8, 8, i), "image/png", None))
+                .collect()
+        })
         .unwrap();
     for hash in &hashes {
         let capture = NewCapture {
@@ -426,7 +647,15 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
         store.write(ACTOR, |w| w.add_capture(&capture)).unwrap();
     }
     let mut out = Vec::new();
-    db_cli::run(&DbCommand::Check { remove_orphans: false, json: false }, &data, &mut out).unwrap();
+    db_cli::run(
+        &DbCommand::Check {
+            remove_orphans: false,
+            json: false,
+        },
+        &data,
+        &mut out,
+    )
+    .unwrap();
     assert!(String::from_utf8(out).unwrap().contains("result: ok"));
 
     std::fs::remove_file(store.media().path_of(&hashes[0])).unwrap();
@@ -435,7 +664,12 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
     #[allow(clippy::permissions_set_readonly_false)]
     permissions.set_readonly(false);
     std::fs::set_permissions(&tampered, permissions).unwrap();
-    std::fs::OpenOptions::new().append(true).open(&tampered).unwrap().write_all(b"!").unwrap();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(&tampered)
+        .unwrap()
+        .write_all(b"!")
+        .unwrap();
     let orphan = store.media().put(b"a file no row refers to").unwrap();
 
     let report = check(&store).unwrap();
@@ -448,17 +682,34 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
     assert!(!report.is_ok() && !report.data_intact());
 
     let mut out = Vec::new();
-    let error = db_cli::run(&DbCommand::Check { remove_orphans: false, json: false }, &data, &mut out).unwrap_err();
+    let error = db_cli::run(
+        &DbCommand::Check {
+            remove_orphans: false,
+            json: false,
+        },
+        &data,
+        &mut out,
+    )
+    .unwrap_err();
     let printed = String::from_utf8(out).unwrap();
     assert!(error.to_string().contains("db check found problems"));
-    assert!(printed.contains("missing files: 1") && printed.contains("corrupt files: 1") && printed.contains("orphaned files: 1"), "{printed}");
+    assert!(
+        printed.contains("missing files: 1")
+            && printed.contains("corrupt files: 1")
+            && printed.contains("orphaned files: 1"),
+        "{printed}"
+    );
     assert!(printed.contains(&hashes[0].to_string()), "{printed}");
 }
 
 #[test]
 fn orphan_removal_deletes_only_unreferenced_files() {
     let (_dir, mut store) = temp_store();
-    let kept = store.write(ACTOR, |w| w.put_media(b"referenced", "application/octet-stream", None)).unwrap();
+    let kept = store
+        .write(ACTOR, |w| {
+            w.put_media(b"referenced", "application/octet-stream", None)
+        })
+        .unwrap();
     let orphan = store.media().put(b"unreferenced").unwrap();
     let temp = store.media().dir().join("ab");
     std::fs::create_dir_all(&temp).unwrap();
@@ -466,7 +717,10 @@ fn orphan_removal_deletes_only_unreferenced_files() {
     let second_orphan = store.media().put(b"also unreferenced").unwrap();
     let removed = remove_orphans(&mut store).unwrap();
     assert_eq!(removed.len(), 3);
-    assert!(removed.contains(&store.media().path_of(&orphan)) && removed.contains(&temp.join(".tmp-42")));
+    assert!(
+        removed.contains(&store.media().path_of(&orphan))
+            && removed.contains(&temp.join(".tmp-42"))
+    );
     let report = check(&store).unwrap();
     assert!(report.is_ok(), "{report}");
     assert_eq!(store.read_media(&kept).unwrap(), b"referenced");
@@ -474,9 +728,23 @@ fn orphan_removal_deletes_only_unreferenced_files() {
     let third_orphan = store.media().put(b"left by a crash").unwrap();
     let mut out = Vec::new();
     let data = store.data_dir().clone();
-    db_cli::run(&DbCommand::Check { remove_orphans: true, json: false }, &data, &mut out).unwrap();
+    db_cli::run(
+        &DbCommand::Check {
+            remove_orphans: true,
+            json: false,
+        },
+        &data,
+        &mut out,
+    )
+    .unwrap();
     let printed = String::from_utf8(out).unwrap();
-    assert!(printed.contains(&format!("removed {}", store.media().path_of(&third_orphan).display())), "{printed}");
+    assert!(
+        printed.contains(&format!(
+            "removed {}",
+            store.media().path_of(&third_orphan).display()
+        )),
+        "{printed}"
+    );
     assert!(printed.contains("result: ok"), "{printed}");
     assert!(!store.media().path_of(&second_orphan).exists());
 }
@@ -494,7 +762,8 @@ fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) 
             visit.operator = format!("batch-{batch}");
             let consultation_id = w.add_consultation(patient_id, &visit)?;
             w.record_intubation(consultation_id, &intubation())?;
-            let outcome = w.record_step_outcome(consultation_id, "neutral_frontal", &StepOutcome::Captured)?;
+            let outcome =
+                w.record_step_outcome(consultation_id, "neutral_frontal", &StepOutcome::Captured)?;
             for frame in 0..frames {
                 let bytes = frame_payload(batch, frame, frame_bytes);
                 let media = w.put_media(&bytes, "application/octet-stream", None)?;
@@ -504,7 +773,10 @@ fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) 
                     stream_role: "frontal".into(),
                     media,
                     frame_time_us: u64::from(frame) * 33_333,
-                    quality: serde_json::Map::from_iter([("batch".to_owned(), serde_json::json!(batch))]),
+                    quality: serde_json::Map::from_iter([(
+                        "batch".to_owned(),
+                        serde_json::json!(batch),
+                    )]),
                     step_outcome_id: Some(outcome),
                 })?;
             }
@@ -546,16 +818,27 @@ fn verify_whole_batches(data: &DataDir) -> CrashState {
              FROM consultations c",
         )
         .unwrap();
-    let batches: Vec<(String, i64, i64)> =
-        statement.query_map([], |row| Ok((row.get(0)?, row.get(1)?, row.get(2)?))).unwrap().map(Result::unwrap).collect();
+    let batches: Vec<(String, i64, i64)> = statement
+        .query_map([], |row| Ok((row.get(0)?, row.get(1)?, row.get(2)?)))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
     let mut numbers = HashSet::new();
     for (operator, captures, intubations) in &batches {
-        assert_eq!((*captures, *intubations), (i64::from(CRASH_FRAMES), 1), "partial batch {operator}");
+        assert_eq!(
+            (*captures, *intubations),
+            (i64::from(CRASH_FRAMES), 1),
+            "partial batch {operator}"
+        );
         let number: u32 = operator.strip_prefix("batch-").unwrap().parse().unwrap();
         assert!(numbers.insert(number), "batch {number} stored twice");
     }
     let n = batches.len() as u32;
-    assert_eq!(numbers, (1..=n).collect::<HashSet<_>>(), "batches are not contiguous");
+    assert_eq!(
+        numbers,
+        (1..=n).collect::<HashSet<_>>(),
+        "batches are not contiguous"
+    );
     let n64 = i64::from(n);
     assert_eq!(count(&store, "patients"), n64);
     assert_eq!(count(&store, "patient_identities"), n64);
@@ -563,12 +846,23 @@ fn verify_whole_batches(data: &DataDir) -> CrashState {
     assert_eq!(count(&store, "bedside_measurements"), n64);
     assert_eq!(count(&store, "protocol_step_outcomes"), n64);
     assert_eq!(count(&store, "media"), n64 * i64::from(CRASH_FRAMES));
-    assert_eq!(count(&store, "audit_log"), n64 * CRASH_AUDIT_ROWS, "audit rows are not whole");
+    assert_eq!(
+        count(&store, "audit_log"),
+        n64 * CRASH_AUDIT_ROWS,
+        "audit rows are not whole"
+    );
     for (number, frame) in (1..=n).flat_map(|b| (0..CRASH_FRAMES).map(move |f| (b, f))) {
         let hash = MediaHash::of_bytes(&frame_payload(number, frame, CRASH_FRAME_BYTES));
-        assert!(store.media_info(&hash).unwrap().is_some(), "batch {number} frame {frame} lost its media row");
+        assert!(
+            store.media_info(&hash).unwrap().is_some(),
+            "batch {number} frame {frame} lost its media row"
+        );
     }
-    CrashState { batches: n, orphans: report.orphaned_files.len(), temporary: report.temporary_files.len() }
+    CrashState {
+        batches: n,
+        orphans: report.orphaned_files.len(),
+        temporary: report.temporary_files.len(),
+    }
 }
 
 /// Child mode of the crash test (selected by the environment variable): appends batches to
@@ -622,7 +916,13 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
     let started = Instant::now();
     for kill in 0..KILLS {
         let mut child = Command::new(&exe)
-            .args(["--exact", "store::crash_writer_child", "--nocapture", "--test-threads=1", "-q"])
+            .args([
+                "--exact",
+                "store::crash_writer_child",
+                "--nocapture",
+                "--test-threads=1",
+                "-q",
+            ])
             .env(CRASH_CHILD_ENV, data.root())
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
@@ -654,7 +954,10 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
         child.kill().unwrap();
         let status = child.wait().unwrap();
         reader.join().unwrap();
-        assert!(!status.success(), "kill {kill}: the child exited on its own: {status}");
+        assert!(
+            !status.success(),
+            "kill {kill}: the child exited on its own: {status}"
+        );
         let last_reported = *reported.lock().unwrap();
         let state = verify_whole_batches(&data);
         if last_reported > state.batches {
@@ -682,7 +985,10 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
     );
     assert_eq!(losses, 0, "batches reported committed were lost");
     let runs_with_commits = committed_per_run.iter().filter(|&&n| n > 0).count();
-    assert!(runs_with_commits >= KILLS as usize / 2, "only {runs_with_commits} runs committed anything");
+    assert!(
+        runs_with_commits >= KILLS as usize / 2,
+        "only {runs_with_commits} runs committed anything"
+    );
     let mut store = Store::open(&data).unwrap();
     remove_orphans(&mut store).unwrap();
     assert!(check(&store).unwrap().is_ok());
@@ -712,7 +1018,14 @@ fn online_backup_is_consistent_while_another_thread_writes() {
     for index in 0..3 {
         let target = dir.path().join(format!("backup-{index}.sqlite"));
         let mut out = Vec::new();
-        db_cli::run(&DbCommand::Backup { file: target.clone() }, &data, &mut out).unwrap();
+        db_cli::run(
+            &DbCommand::Backup {
+                file: target.clone(),
+            },
+            &data,
+            &mut out,
+        )
+        .unwrap();
         assert!(String::from_utf8(out).unwrap().contains("integrity ok"));
         backed_up.push(target);
         std::thread::sleep(Duration::from_millis(50));
@@ -722,21 +1035,43 @@ fn online_backup_is_consistent_while_another_thread_writes() {
     let mut counts = Vec::new();
     for target in &backed_up {
         let copy = rusqlite::Connection::open(target).unwrap();
-        let integrity: String = copy.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
-        let mode: String = copy.query_row("PRAGMA journal_mode", [], |r| r.get(0)).unwrap();
-        let patients: i64 = copy.query_row("SELECT count(*) FROM patients", [], |r| r.get(0)).unwrap();
-        let captures: i64 = copy.query_row("SELECT count(*) FROM captures", [], |r| r.get(0)).unwrap();
-        let audit: i64 = copy.query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0)).unwrap();
-        let version: i64 = copy.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
-        assert_eq!((integrity.as_str(), mode.as_str(), version), ("ok", "delete", latest_version()));
-        assert_eq!(captures, 2 * patients, "the backup holds a partial transaction");
+        let integrity: String = copy
+            .query_row("PRAGMA integrity_check", [], |r| r.get(0))
+            .unwrap();
+        let mode: String = copy
+            .query_row("PRAGMA journal_mode", [], |r| r.get(0))
+            .unwrap();
+        let patients: i64 = copy
+            .query_row("SELECT count(*) FROM patients", [], |r| r.get(0))
+            .unwrap();
+        let captures: i64 = copy
+            .query_row("SELECT count(*) FROM captures", [], |r| r.get(0))
+            .unwrap();
+        let audit: i64 = copy
+            .query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0))
+            .unwrap();
+        let version: i64 = copy
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(
+            (integrity.as_str(), mode.as_str(), version),
+            ("ok", "delete", latest_version())
+        );
+        assert_eq!(
+            captures,
+            2 * patients,
+            "the backup holds a partial transaction"
+        );
         assert_eq!(audit, patients * 10, "the backup's audit log is not whole");
         counts.push(patients);
     }
     assert!(counts.windows(2).all(|w| w[0] <= w[1]));
     assert!(i64::from(written) >= *counts.last().unwrap() && counts[0] >= 1);
     let existing = reader.backup_to(&backed_up[0]).unwrap_err();
-    assert!(existing.to_string().contains("already exists"), "{existing}");
+    assert!(
+        existing.to_string().contains("already exists"),
+        "{existing}"
+    );
 }
 
 #[test]
@@ -761,17 +1096,37 @@ fn out_of_range_values_are_rejected_naming_the_field() {
     let mut later_birth = store.patient(patient_id).unwrap().unwrap().patient;
     later_birth.identity.date_of_birth = Some(date(2016, 5, 1));
     later_birth.consent = Consent::not_given();
-    match store.update_patient(ACTOR, patient_id, &later_birth).unwrap_err() {
-        StoreError::Validation(errors) => assert_eq!(errors.fields(), ["patient.identity.date_of_birth"]),
+    match store
+        .update_patient(ACTOR, patient_id, &later_birth)
+        .unwrap_err()
+    {
+        StoreError::Validation(errors) => {
+            assert_eq!(errors.fields(), ["patient.identity.date_of_birth"])
+        }
         other => panic!("unexpected {other}"),
     }
     let mut record = intubation();
     record.attempts = Some(0);
-    let error = store.record_intubation(ACTOR, consultation_id, &record).unwrap_err();
-    assert!(error.to_string().contains("intubation.attempts: must be at least 1, got 0"), "{error}");
-    let early = IntubationRecord { intubation_date: Some(date(2016, 4, 11)), ..intubation() };
-    match store.record_intubation(ACTOR, consultation_id, &early).unwrap_err() {
-        StoreError::Validation(errors) => assert_eq!(errors.fields(), ["intubation.intubation_date"]),
+    let error = store
+        .record_intubation(ACTOR, consultation_id, &record)
+        .unwrap_err();
+    assert!(
+        error
+            .to_string()
+            .contains("intubation.attempts: must be at least 1, got 0"),
+        "{error}"
+    );
+    let early = IntubationRecord {
+        intubation_date: Some(date(2016, 4, 11)),
+        ..intubation()
+    };
+    match store
+        .record_intubation(ACTOR, consultation_id, &early)
+        .unwrap_err()
+    {
+        StoreError::Validation(errors) => {
+            assert_eq!(errors.fields(), ["intubation.intubation_date"])
+        }
         other => panic!("unexpected {other}"),
     }
     assert_eq!(count(&store, "consultations"), 1);
@@ -797,20 +1152,47 @@ fn out_of_range_values_are_rejected_naming_the_field() {
         step_outcome_id: None,
     };
     let error = store.write(ACTOR, |w| w.add_capture(&capture)).unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.protocol_step"), "{error}");
-    let error = store.write(ACTOR, |w| w.add_capture(&NewCapture { protocol_step: "neutral".into(), ..capture.clone() })).unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.media"), "{error}");
-    let error = store.write(ACTOR, |w| w.put_media(b"not a png", "image/png", None)).unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "media"), "{error}");
-    let error = store.write(ACTOR, |w| w.put_media(&png(4, 4, 0), "image/png", Some((5, 4)))).unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "media.dimensions"), "{error}");
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.protocol_step"),
+        "{error}"
+    );
+    let error = store
+        .write(ACTOR, |w| {
+            w.add_capture(&NewCapture {
+                protocol_step: "neutral".into(),
+                ..capture.clone()
+            })
+        })
+        .unwrap_err();
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.media"),
+        "{error}"
+    );
+    let error = store
+        .write(ACTOR, |w| w.put_media(b"not a png", "image/png", None))
+        .unwrap_err();
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "media"),
+        "{error}"
+    );
+    let error = store
+        .write(ACTOR, |w| {
+            w.put_media(&png(4, 4, 0), "image/png", Some((5, 4)))
+        })
+        .unwrap_err();
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "media.dimensions"),
+        "{error}"
+    );
 }
 
 #[test]
 fn malformed_json_is_rejected_naming_the_field() {
     let bad_class = r#"{"visit_date": "2016-04-12", "operator": "Dr M", "stated_age_years": null, "dentures": null,
         "beard": null, "assessment": {"measurements": {"mallampati_class": 7}}}"#;
-    let error = serde_json::from_str::<Consultation>(bad_class).unwrap_err().to_string();
+    let error = serde_json::from_str::<Consultation>(bad_class)
+        .unwrap_err()
+        .to_string();
     assert!(error.contains("measurements.mallampati_class"), "{error}");
 
     let capture_id = RowId::new();
@@ -820,19 +1202,46 @@ fn malformed_json_is_rejected_naming_the_field() {
     );
     assert_eq!(NewLandmarkSet::from_json(&valid).unwrap().points.len(), 1);
     for (text, field) in [
-        (valid.replace("\"visibility\": \"visible\"", "\"visibility\": \"hidden\""), "landmark_set.points[0].visibility"),
+        (
+            valid.replace("\"visibility\": \"visible\"", "\"visibility\": \"hidden\""),
+            "landmark_set.points[0].visibility",
+        ),
         (valid.replace("\"y\": 2.0,", ""), "landmark_set.points[0].y"),
-        (valid.replace("\"x\": 1.5", "\"x\": \"left\""), "landmark_set.points[0].x"),
-        (valid.replace("\"scheme\"", "\"schema\""), "landmark_set.schema"),
-        (valid.replace(&capture_id.to_string(), "42"), "landmark_set.capture_id"),
-        (valid.replace("[{", "{").replace("}]}", "}}"), "landmark_set.points"),
-        (valid.replace("multipie68", "Multi PIE"), "landmark_set.scheme"),
-        (valid.replace(r#""annotator": "a""#, r#""annotator": " ""#), "landmark_set.annotator"),
-        (valid.replace(r#""kind": "manual""#, r#""kind": "crowd""#), "landmark_set.source"),
+        (
+            valid.replace("\"x\": 1.5", "\"x\": \"left\""),
+            "landmark_set.points[0].x",
+        ),
+        (
+            valid.replace("\"scheme\"", "\"schema\""),
+            "landmark_set.schema",
+        ),
+        (
+            valid.replace(&capture_id.to_string(), "42"),
+            "landmark_set.capture_id",
+        ),
+        (
+            valid.replace("[{", "{").replace("}]}", "}}"),
+            "landmark_set.points",
+        ),
+        (
+            valid.replace("multipie68", "Multi PIE"),
+            "landmark_set.scheme",
+        ),
+        (
+            valid.replace(r#""annotator": "a""#, r#""annotator": " ""#),
+            "landmark_set.annotator",
+        ),
+        (
+            valid.replace(r#""kind": "manual""#, r#""kind": "crowd""#),
+            "landmark_set.source",
+        ),
         (valid.replace("}]}", "}]"), "landmark_set"),
     ] {
         match NewLandmarkSet::from_json(&text) {
-            Err(StoreError::Invalid { field: named, reason }) => assert_eq!(named, field, "{reason}"),
+            Err(StoreError::Invalid {
+                field: named,
+                reason,
+            }) => assert_eq!(named, field, "{reason}"),
             other => panic!("expected {field} to be rejected, got {other:?}"),
         }
     }
@@ -855,13 +1264,23 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
     export_cli::run(&ExportCommand::Cohort { out: None }, &data, &mut empty).unwrap();
 
     let (_, first) = enrol(&mut store, "Zelda Quartermain");
-    store.record_intubation(ACTOR, first, &intubation()).unwrap();
+    store
+        .record_intubation(ACTOR, first, &intubation())
+        .unwrap();
     let patient_id = store.list_patients().unwrap()[0].id;
     let (refusing, _) = enrol(&mut store, "Refusing Person");
     let mut refused = store.patient(refusing).unwrap().unwrap().patient;
     refused.consent = Consent::not_given();
     store.update_patient(ACTOR, refusing, &refused).unwrap();
-    store.create_patient(ACTOR, &Patient { consent: Consent::not_given(), ..patient(StudyId::parse("AB-0000000009").unwrap(), "No Visit") }).unwrap();
+    store
+        .create_patient(
+            ACTOR,
+            &Patient {
+                consent: Consent::not_given(),
+                ..patient(StudyId::parse("AB-0000000009").unwrap(), "No Visit")
+            },
+        )
+        .unwrap();
     assert_eq!(store.cohort_export().unwrap().patients_without_consent, 2);
     let mut later = consultation();
     later.visit_date = date(2017, 1, 5);
@@ -869,12 +1288,27 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
 
     let out_file = dir.path().join("cohort.csv");
     let mut message = Vec::new();
-    export_cli::run(&ExportCommand::Cohort { out: Some(out_file.clone()) }, &data, &mut message).unwrap();
-    assert!(String::from_utf8(message).unwrap().contains("exported 2 consultation(s)"));
+    export_cli::run(
+        &ExportCommand::Cohort {
+            out: Some(out_file.clone()),
+        },
+        &data,
+        &mut message,
+    )
+    .unwrap();
+    assert!(String::from_utf8(message)
+        .unwrap()
+        .contains("exported 2 consultation(s)"));
     let text = std::fs::read_to_string(&out_file).unwrap();
-    assert!(!text.contains(refused.study_id.as_str()), "a patient without consent was exported");
+    assert!(
+        !text.contains(refused.study_id.as_str()),
+        "a patient without consent was exported"
+    );
     for identifying in ["Zelda", "Quartermain", "1961", "H-770012", "2016-04-12"] {
-        assert!(!text.contains(identifying), "{identifying:?} leaked into the export:\n{text}");
+        assert!(
+            !text.contains(identifying),
+            "{identifying:?} leaked into the export:\n{text}"
+        );
     }
     assert_eq!(
         String::from_utf8(empty).unwrap().lines().next(),
@@ -885,8 +1319,16 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
     let mut reader = csv::Reader::from_reader(text.as_bytes());
     let header = reader.headers().unwrap().clone();
     let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
-    assert_eq!(rows.len(), 2, "only the consenting patient's two consultations");
-    let field = |row: &csv::StringRecord, name: &str| row.get(header.iter().position(|h| h == name).unwrap()).unwrap().to_owned();
+    assert_eq!(
+        rows.len(),
+        2,
+        "only the consenting patient's two consultations"
+    );
+    let field = |row: &csv::StringRecord, name: &str| {
+        row.get(header.iter().position(|h| h == name).unwrap())
+            .unwrap()
+            .to_owned()
+    };
     let number = |row: &csv::StringRecord, name: &str| field(row, name).parse::<f64>().unwrap();
     let first_row = &rows[0];
     assert_eq!(field(first_row, "consultation_number"), "1");
@@ -907,13 +1349,23 @@ fn cohort_export_has_scores_and_labels_but_no_identifying_field() {
 fn cli_lists_patients_and_refuses_a_missing_database() {
     let dir = tempfile::tempdir().unwrap();
     let data = DataDir::at(dir.path().join("typo"));
-    let error = patients_cli::run(&PatientsCommand::List { json: false }, &data, &mut Vec::new()).unwrap_err();
+    let error = patients_cli::run(
+        &PatientsCommand::List { json: false },
+        &data,
+        &mut Vec::new(),
+    )
+    .unwrap_err();
     assert!(format!("{error:#}").contains("db init"), "{error:#}");
-    assert!(!data.database_path().exists(), "a missing database must not be created by a read command");
+    assert!(
+        !data.database_path().exists(),
+        "a missing database must not be created by a read command"
+    );
 
     let mut out = Vec::new();
     db_cli::run(&DbCommand::Init, &data, &mut out).unwrap();
-    assert!(String::from_utf8(out).unwrap().contains(&format!("schema version {}", latest_version())));
+    assert!(String::from_utf8(out)
+        .unwrap()
+        .contains(&format!("schema version {}", latest_version())));
     let mut store = Store::open(&data).unwrap();
     enrol(&mut store, "Listed Person");
     enrol(&mut store, "Other Person");
@@ -926,10 +1378,15 @@ fn cli_lists_patients_and_refuses_a_missing_database() {
     let mut table = Vec::new();
     patients_cli::run(&PatientsCommand::List { json: false }, &data, &mut table).unwrap();
     let table = String::from_utf8(table).unwrap();
-    assert!(table.contains("2 patient(s)") && !table.contains("Listed Person"), "{table}");
+    assert!(
+        table.contains("2 patient(s)") && !table.contains("Listed Person"),
+        "{table}"
+    );
     let mut migrate = Vec::new();
     db_cli::run(&DbCommand::Migrate, &data, &mut migrate).unwrap();
-    assert!(String::from_utf8(migrate).unwrap().contains("nothing to migrate"));
+    assert!(String::from_utf8(migrate)
+        .unwrap()
+        .contains("nothing to migrate"));
 }
 
 #[test]
@@ -942,15 +1399,30 @@ fn db_check_reports_rows_whose_parent_is_missing() {
         // A hand edit with foreign keys off (the only way past the store's own checks).
         let conn = rusqlite::Connection::open(data.database_path()).unwrap();
         conn.pragma_update(None, "foreign_keys", false).unwrap();
-        conn.execute("DELETE FROM bedside_measurements WHERE consultation_id = ?1", [consultation_id.to_string()]).unwrap();
-        conn.execute("DELETE FROM consultations WHERE id = ?1", [consultation_id.to_string()]).unwrap();
-        conn.execute("INSERT INTO bedside_measurements (consultation_id) VALUES (?1)", [consultation_id.to_string()]).unwrap();
+        conn.execute(
+            "DELETE FROM bedside_measurements WHERE consultation_id = ?1",
+            [consultation_id.to_string()],
+        )
+        .unwrap();
+        conn.execute(
+            "DELETE FROM consultations WHERE id = ?1",
+            [consultation_id.to_string()],
+        )
+        .unwrap();
+        conn.execute(
+            "INSERT INTO bedside_measurements (consultation_id) VALUES (?1)",
+            [consultation_id.to_string()],
+        )
+        .unwrap();
     }
     let store = Store::open(&data).unwrap();
     let report = check(&store).unwrap();
     assert_eq!(report.foreign_key_violations.len(), 1, "{report}");
     assert_eq!(
-        (report.foreign_key_violations[0].table.as_str(), report.foreign_key_violations[0].parent.as_str()),
+        (
+            report.foreign_key_violations[0].table.as_str(),
+            report.foreign_key_violations[0].parent.as_str()
+        ),
         ("bedside_measurements", "consultations")
     );
     assert!(!report.data_intact());
@@ -960,9 +1432,17 @@ fn db_check_reports_rows_whose_parent_is_missing() {
 fn a_file_that_is_not_a_database_is_refused_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let data = DataDir::at(dir.path());
-    std::fs::write(data.database_path(), b"these are not the pages you are looking for, not at all").unwrap();
+    std::fs::write(
+        data.database_path(),
+        b"these are not the pages you are looking for, not at all",
+    )
+    .unwrap();
     let message = Store::open(&data).unwrap_err().to_string();
-    assert!(message.contains(&data.database_path().display().to_string()) && message.contains("not a database"), "{message}");
+    assert!(
+        message.contains(&data.database_path().display().to_string())
+            && message.contains("not a database"),
+        "{message}"
+    );
 }
 
 /// `db backup` while another process streams inserts: every backup is a whole-transaction
@@ -973,15 +1453,27 @@ fn online_backup_is_consistent_while_another_process_writes() {
     let data = DataDir::at(dir.path().join("shared"));
     drop(Store::open(&data).unwrap());
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "store::crash_writer_child", "--nocapture", "--test-threads=1", "-q"])
+        .args([
+            "--exact",
+            "store::crash_writer_child",
+            "--nocapture",
+            "--test-threads=1",
+            "-q",
+        ])
         .env(CRASH_CHILD_ENV, data.root())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines().map_while(Result::ok);
+    let mut lines = BufReader::new(child.stdout.take().unwrap())
+        .lines()
+        .map_while(Result::ok);
     let mut committed_beyond = move |count: i64| {
-        lines.by_ref().any(|line| line.strip_prefix("COMMITTED ").and_then(|n| n.trim().parse::<i64>().ok()).is_some_and(|n| n > count))
+        lines.by_ref().any(|line| {
+            line.strip_prefix("COMMITTED ")
+                .and_then(|n| n.trim().parse::<i64>().ok())
+                .is_some_and(|n| n > count)
+        })
     };
     assert!(committed_beyond(0), "the writer process never committed");
     let store = Store::open(&data).unwrap();
@@ -1002,13 +1494,31 @@ fn online_backup_is_consistent_while_another_process_writes() {
     let mut previous = 0;
     for target in &targets {
         let copy = rusqlite::Connection::open(target).unwrap();
-        let integrity: String = copy.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
-        let consultations: i64 = copy.query_row("SELECT count(*) FROM consultations", [], |r| r.get(0)).unwrap();
-        let captures: i64 = copy.query_row("SELECT count(*) FROM captures", [], |r| r.get(0)).unwrap();
-        let audit: i64 = copy.query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0)).unwrap();
+        let integrity: String = copy
+            .query_row("PRAGMA integrity_check", [], |r| r.get(0))
+            .unwrap();
+        let consultations: i64 = copy
+            .query_row("SELECT count(*) FROM consultations", [], |r| r.get(0))
+            .unwrap();
+        let captures: i64 = copy
+            .query_row("SELECT count(*) FROM captures", [], |r| r.get(0))
+            .unwrap();
+        let audit: i64 = copy
+            .query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0))
+            .unwrap();
         assert_eq!(integrity, "ok");
-        assert!(consultations >= 1 && consultations > previous, "{target:?}: {consultations} after {previous}");
-        assert_eq!((captures, audit), (consultations * i64::from(CRASH_FRAMES), consultations * CRASH_AUDIT_ROWS), "{target:?}");
+        assert!(
+            consultations >= 1 && consultations > previous,
+            "{target:?}: {consultations} after {previous}"
+        );
+        assert_eq!(
+            (captures, audit),
+            (
+                consultations * i64::from(CRASH_FRAMES),
+                consultations * CRASH_AUDIT_ROWS
+            ),
+            "{target:?}"
+        );
         previous = consultations;
     }
 }
@@ -1035,23 +1545,50 @@ fn step_outcomes_resume_a_session_and_retakes_supersede() {
             })
             .unwrap()
     };
-    let first = store.write(ACTOR, |w| w.record_step_outcome(consultation_id, "frontal_neutral", &StepOutcome::Captured)).unwrap();
+    let first = store
+        .write(ACTOR, |w| {
+            w.record_step_outcome(consultation_id, "frontal_neutral", &StepOutcome::Captured)
+        })
+        .unwrap();
     let first_frame = frame(&mut store, first, 1);
-    let skip = StepOutcome::Skipped { reason: "patient cannot open the mouth".into() };
-    store.write(ACTOR, |w| w.record_step_outcome(consultation_id, "mouth_open", &skip)).unwrap();
-    let manual = StepOutcome::CapturedManually { reason: "glasses reflect".into() };
-    let retake = store.write("nurse.k", |w| w.record_step_outcome(consultation_id, "frontal_neutral", &manual)).unwrap();
+    let skip = StepOutcome::Skipped {
+        reason: "patient cannot open the mouth".into(),
+    };
+    store
+        .write(ACTOR, |w| {
+            w.record_step_outcome(consultation_id, "mouth_open", &skip)
+        })
+        .unwrap();
+    let manual = StepOutcome::CapturedManually {
+        reason: "glasses reflect".into(),
+    };
+    let retake = store
+        .write("nurse.k", |w| {
+            w.record_step_outcome(consultation_id, "frontal_neutral", &manual)
+        })
+        .unwrap();
     let retake_frame = frame(&mut store, retake, 2);
 
     assert_eq!(
         store.step_outcomes(consultation_id).unwrap(),
-        vec![("mouth_open".to_owned(), skip.clone()), ("frontal_neutral".to_owned(), manual)]
+        vec![
+            ("mouth_open".to_owned(), skip.clone()),
+            ("frontal_neutral".to_owned(), manual)
+        ]
     );
     let current = store.current_step_outcomes(consultation_id).unwrap();
     assert_eq!(current[1].supersedes, Some(first));
-    let current_frames: Vec<RowId> = store.current_captures(consultation_id).unwrap().iter().map(|c| c.id).collect();
+    let current_frames: Vec<RowId> = store
+        .current_captures(consultation_id)
+        .unwrap()
+        .iter()
+        .map(|c| c.id)
+        .collect();
     assert_eq!(current_frames, vec![retake_frame]);
-    assert!(store.capture(first_frame).unwrap().is_some(), "the retaken frame stays on record");
+    assert!(
+        store.capture(first_frame).unwrap().is_some(),
+        "the retaken frame stays on record"
+    );
 
     let skipped_id = current[0].id;
     let error = store
@@ -1068,9 +1605,21 @@ fn step_outcomes_resume_a_session_and_retakes_supersede() {
             })
         })
         .unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.step_outcome_id"), "{error}");
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.step_outcome_id"),
+        "{error}"
+    );
     let error = store
-        .write(ACTOR, |w| w.record_step_outcome(consultation_id, "profile", &StepOutcome::Skipped { reason: " ".into() }))
+        .write(ACTOR, |w| {
+            w.record_step_outcome(
+                consultation_id,
+                "profile",
+                &StepOutcome::Skipped { reason: " ".into() },
+            )
+        })
         .unwrap_err();
-    assert!(matches!(error, StoreError::Invalid { ref field, .. } if field == "step_outcome.reason"), "{error}");
+    assert!(
+        matches!(error, StoreError::Invalid { ref field, .. } if field == "step_outcome.reason"),
+        "{error}"
+    );
 }
