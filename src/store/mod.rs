@@ -14,6 +14,16 @@
 //!   entry are committed together or not at all.
 //! - Media files are written and fsynced *before* the row that names them is committed
 //!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
+//!
+//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql)
+//! `sites`, `patients` + `patient_identities` (identifying fields apart, so exports and
+//! exchange drop one table) + `consents` ([`patients`]); `consultations` +
+//! `bedside_measurements` ([`consultations`]); `intubation_records`, versioned
+//! ([`intubations`]); `media`, `captures`, `scans` ([`captures`]); `protocol_step_outcomes`
+//! ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]); `models`, `predictions`
+//! ([`models`]); `audit_log` ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
+//! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
+//! timestamps have millisecond resolution and two quick saves can share one.
 
 pub mod audit;
 pub mod backup;
@@ -31,6 +41,7 @@ pub mod models;
 pub mod patients;
 pub mod schema;
 mod sql;
+pub mod steps;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -60,32 +71,62 @@ pub struct Store {
 
 impl std::fmt::Debug for Store {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Store").field("path", &self.path).finish_non_exhaustive()
+        f.debug_struct("Store")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
     }
 }
 
 impl Store {
     /// Opens (creating if needed) the data directory and its database, refusing a database
     /// written by a newer airway-booth, then applies pending migrations. Before migrating a
-    /// database that already holds data, an online backup `airway-booth.sqlite.pre-vN` is
-    /// taken so an unexpected migration problem can be undone by hand.
+    /// database that already holds data, an online backup `airway-booth.sqlite.vN-backup`
+    /// (N = its version before the upgrade) is taken so an unexpected migration problem can
+    /// be undone by hand.
     pub fn open(data_dir: &DataDir) -> Result<Self, StoreError> {
+        Self::open_with(data_dir, schema::MIGRATIONS)
+    }
+
+    /// [`Store::open`] with an explicit migration list, so the upgrade path (safety copy,
+    /// then migration) can be tested with a list longer than the released one.
+    fn open_with(data_dir: &DataDir, migrations: &[schema::Migration]) -> Result<Self, StoreError> {
         data_dir.create()?;
         let path = data_dir.database_path();
-        let mut conn = open_connection(&path, OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE)?;
-        let found = schema::ensure_not_newer(&conn, &path)?;
-        configure(&conn, &path)?;
-        if found > 0 && found < schema::latest_version() {
-            let safety_copy = path.with_extension(format!("sqlite.pre-v{}", schema::latest_version()));
-            backup::backup_connection(&conn, &path, &safety_copy)?;
+        let supported = migrations.last().map_or(0, |migration| migration.version);
+        let mut conn = open_connection(
+            &path,
+            OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE,
+        )?;
+        let found = schema::current_version(&conn, &path)?;
+        if found > supported {
+            return Err(StoreError::NewerSchema {
+                path,
+                found,
+                supported,
+            });
         }
-        let migration = if found == schema::latest_version() {
-            MigrationReport { from_version: found, to_version: found, applied: Vec::new() }
+        configure(&conn, &path)?;
+        let migration = if found == supported {
+            MigrationReport {
+                from_version: found,
+                to_version: found,
+                applied: Vec::new(),
+            }
         } else {
-            schema::migrate(&mut conn, &path)?
+            if found > 0 {
+                backup::backup_connection(&conn, &path, &safety_copy_path(&path, found))?;
+            }
+            schema::apply(&mut conn, &path, migrations)?
         };
         let local_site = ensure_local_site(&mut conn, &path)?;
-        Ok(Self { conn, data_dir: data_dir.clone(), media: MediaStore::new(data_dir.media_dir()), path, local_site, migration })
+        Ok(Self {
+            conn,
+            data_dir: data_dir.clone(),
+            media: MediaStore::new(data_dir.media_dir()),
+            path,
+            local_site,
+            migration,
+        })
     }
 
     /// Opens a data directory that must already hold a database (for `db check`, `backup`,
@@ -138,7 +179,10 @@ impl Store {
         work: impl FnOnce(&mut Writer<'_>) -> Result<T, StoreError>,
     ) -> Result<T, StoreError> {
         if actor.trim().is_empty() {
-            return Err(StoreError::Invalid { field: "actor".into(), reason: "must name the acting user".into() });
+            return Err(StoreError::Invalid {
+                field: "actor".into(),
+                reason: "must name the acting user".into(),
+            });
         }
         let tx = self
             .conn
@@ -153,7 +197,10 @@ impl Store {
             local_site: self.local_site,
         };
         let value = work(&mut writer)?;
-        writer.tx.commit().map_err(|source| StoreError::sqlite(&self.path, "commit transaction", source))?;
+        writer
+            .tx
+            .commit()
+            .map_err(|source| StoreError::sqlite(&self.path, "commit transaction", source))?;
         Ok(value)
     }
 }
@@ -185,10 +232,20 @@ impl Writer<'_> {
         &self.tx
     }
 
-    pub(crate) fn sqlite_error(&self, context: impl Into<String>) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
+    pub(crate) fn sqlite_error(
+        &self,
+        context: impl Into<String>,
+    ) -> impl FnOnce(rusqlite::Error) -> StoreError + '_ {
         let context = context.into();
         move |source| StoreError::sqlite(self.path, context, source)
     }
+}
+
+/// Where the copy taken before upgrading a version-`version` database goes.
+fn safety_copy_path(database: &Path, version: i64) -> PathBuf {
+    let mut name = database.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".v{version}-backup"));
+    database.with_file_name(name)
 }
 
 /// The current time as stored: RFC 3339 UTC with milliseconds, which sorts as text.
@@ -224,7 +281,11 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
         .pragma_query_value(None, "foreign_keys", |row| row.get(0))
         .map_err(|source| StoreError::sqlite(path, "read foreign_keys", source))?;
     if !foreign_keys {
-        return Err(StoreError::sqlite(path, "enable foreign keys (SQLite refused)", rusqlite::Error::InvalidQuery));
+        return Err(StoreError::sqlite(
+            path,
+            "enable foreign keys (SQLite refused)",
+            rusqlite::Error::InvalidQuery,
+        ));
     }
     Ok(())
 }
@@ -232,8 +293,12 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
 /// Creates this installation's `sites` row on first open.
 fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreError> {
     let read = |conn: &Connection| {
-        sql::optional(conn.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| row.get::<_, RowId>(0)))
-            .map_err(|source| StoreError::sqlite(path, "read local site", source))
+        sql::optional(
+            conn.query_row("SELECT id FROM sites WHERE is_local = 1", [], |row| {
+                row.get::<_, RowId>(0)
+            }),
+        )
+        .map_err(|source| StoreError::sqlite(path, "read local site", source))
     };
     // Common case without taking the write lock, so read-only commands never wait for a writer.
     if let Some(site) = read(conn)? {
@@ -254,6 +319,124 @@ fn ensure_local_site(conn: &mut Connection, path: &Path) -> Result<RowId, StoreE
             site
         }
     };
-    tx.commit().map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
+    tx.commit()
+        .map_err(|source| StoreError::sqlite(path, "commit site registration", source))?;
     Ok(site)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A real upgrade: a version-1 database with a capture gains the step outcome tables and
+    /// its capture reads back with no outcome.
+    #[test]
+    fn a_version_1_database_upgrades_to_the_current_schema() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = DataDir::at(dir.path());
+        let mut v1 = Store::open_with(&data, &schema::MIGRATIONS[..1]).unwrap();
+        let (consultation_id, media) = v1
+            .write("tester", |w| {
+                let patient = crate::domain::Patient {
+                    study_id: w.new_study_id()?,
+                    identity: crate::domain::Identity {
+                        full_name: "Old Row".into(),
+                        date_of_birth: None,
+                        hospital_record_number: None,
+                    },
+                    sex: None,
+                    consent: crate::domain::Consent::not_given(),
+                };
+                let patient_id = w.create_patient(&patient)?;
+                let visit = crate::domain::Consultation {
+                    visit_date: chrono::NaiveDate::from_ymd_opt(2015, 6, 1).unwrap(),
+                    operator: "Dr Old".into(),
+                    stated_age_years: None,
+                    dentures: None,
+                    beard: None,
+                    assessment: Default::default(),
+                };
+                Ok((
+                    w.add_consultation(patient_id, &visit)?,
+                    w.put_media(b"old frame", "application/octet-stream", None)?,
+                ))
+            })
+            .unwrap();
+        let capture_id = RowId::new();
+        v1.conn
+            .execute(
+                "INSERT INTO captures (id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
+                    captured_at, captured_by, quality) VALUES (?1, ?2, 'neutral', 'frontal', ?3, 0, 't', 'tester', '{}')",
+                rusqlite::params![capture_id, consultation_id, media],
+            )
+            .unwrap();
+        drop(v1);
+        let current = Store::open(&data).unwrap();
+        assert_eq!(
+            current.migration_report().applied,
+            vec!["0002_protocol_step_outcomes.sql"]
+        );
+        let capture = current.capture(capture_id).unwrap().unwrap();
+        assert_eq!(
+            (capture.capture.media, capture.capture.step_outcome_id),
+            (media, None)
+        );
+        assert!(safety_copy_path(&data.database_path(), 1).is_file());
+        assert!(check::check(&current).unwrap().is_ok());
+    }
+
+    #[test]
+    fn upgrading_keeps_a_safety_copy_at_the_old_version() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = DataDir::at(dir.path());
+        let mut store = Store::open(&data).unwrap();
+        store
+            .write("tester", |w| {
+                w.tx.execute("INSERT INTO sites (id, name, is_local, created_at) VALUES (?1, 'partner', 0, ?2)", rusqlite::params![RowId::new(), w.now])
+                    .map_err(w.sqlite_error("insert site"))?;
+                Ok(())
+            })
+            .unwrap();
+        drop(store);
+        let old = schema::latest_version();
+        let next = schema::Migration {
+            version: old + 1,
+            name: "test_next.sql",
+            sql: "CREATE TABLE exchange_batches (id TEXT PRIMARY KEY) STRICT;",
+        };
+        let migrations: Vec<schema::Migration> =
+            schema::MIGRATIONS.iter().copied().chain([next]).collect();
+        let upgraded = Store::open_with(&data, &migrations).unwrap();
+        assert_eq!(upgraded.migration_report().applied, vec!["test_next.sql"]);
+        assert_eq!(upgraded.schema_version().unwrap(), old + 1);
+
+        let copy_path = safety_copy_path(&data.database_path(), old);
+        assert_eq!(
+            copy_path,
+            dir.path()
+                .join(format!("airway-booth.sqlite.v{old}-backup"))
+        );
+        let copy = Connection::open(&copy_path).unwrap();
+        let version: i64 = copy
+            .query_row("PRAGMA user_version", [], |row| row.get(0))
+            .unwrap();
+        let sites: i64 = copy
+            .query_row("SELECT count(*) FROM sites", [], |row| row.get(0))
+            .unwrap();
+        let new_tables: i64 = copy
+            .query_row(
+                "SELECT count(*) FROM sqlite_schema WHERE name = 'exchange_batches'",
+                [],
+                |row| row.get(0),
+            )
+            .unwrap();
+        assert_eq!(
+            (version, sites, new_tables),
+            (old, 2, 0),
+            "the copy is the database as it was before the upgrade"
+        );
+        drop(upgraded);
+        let reopened = Store::open_with(&data, &migrations).unwrap();
+        assert!(reopened.migration_report().applied.is_empty());
+    }
 }
