@@ -6,8 +6,8 @@
 //!
 //! Every capture — the best frame of each of the step's streams, the clip of a movement step,
 //! the automatic landmarks and the gate metrics — is written in one transaction together with
-//! the step's outcome, so a crash never leaves half a step, and a restarted consultation
-//! resumes at the first step without an outcome ([`resume_outcomes`]).
+//! the step's outcome (`protocol_step_outcomes`), so a crash never leaves half a step, and a
+//! restarted consultation resumes at the first step without an outcome ([`resume_outcomes`]).
 
 mod frames;
 mod metrics;
@@ -23,7 +23,6 @@ use crossbeam_channel::{Receiver, Sender};
 use crate::capture::devices::{self, CameraMode, DeviceSpec};
 use crate::capture::{Frame, LiveStream, StreamRole as CaptureRole, WhenFull};
 use crate::protocol::{self, Action, Observations, Phase, Protocol, Session, StepOutcome, StreamRole};
-use crate::store::step_outcomes::StepOutcomeKind;
 use crate::store::{DataDir, RowId, Store, StoreError};
 use crate::vision::ert::{ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
 use crate::vision::pipeline::{FaceTracker, LivePipeline, TrackerConfig};
@@ -155,23 +154,7 @@ pub enum BoothError {
 
 /// The outcomes already stored for `consultation`, as the protocol session resumes from them.
 pub fn resume_outcomes(store: &Store, consultation: RowId) -> Result<Vec<(String, StepOutcome)>, StoreError> {
-    Ok(store
-        .current_step_outcomes(consultation)?
-        .into_iter()
-        .filter_map(|record| {
-            let outcome = match record.outcome {
-                StepOutcomeKind::Captured | StepOutcomeKind::Accepted | StepOutcomeKind::FlaggedForAnnotation => {
-                    StepOutcome::Captured
-                }
-                StepOutcomeKind::CapturedManually => {
-                    StepOutcome::CapturedManually { reason: record.reason.clone().unwrap_or_default() }
-                }
-                StepOutcomeKind::Skipped => StepOutcome::Skipped { reason: record.reason.clone().unwrap_or_default() },
-                StepOutcomeKind::RetakeRequested => return None,
-            };
-            Some((record.protocol_step, outcome))
-        })
-        .collect())
+    store.step_outcomes(consultation)
 }
 
 /// The booth thread and the handles the UI talks to.
@@ -436,10 +419,10 @@ impl BoothCore {
             BoothCommand::Skip { reason } => {
                 let step = self.session.current_step().map(|s| s.id.clone());
                 match (step, self.session.skip(&reason)) {
-                    (Some(step), Ok(_)) => {
-                        let protocol_id = self.session.protocol().id.clone();
+                    (Some(step), Ok(outcome)) => {
+                        let consultation = self.consultation;
                         self.store
-                            .record_step_outcome(&self.operator, self.consultation, &protocol_id, &step, StepOutcomeKind::Skipped, Some(&reason))
+                            .write(&self.operator, |w| w.record_step_outcome(consultation, &step, &outcome))
                             .map(|_| ())
                             .map_err(|e| format!("the skip was not saved: {e}"))
                     }
@@ -447,16 +430,9 @@ impl BoothCore {
                     (None, Ok(_)) => Ok(()),
                 }
             }
-            BoothCommand::Retake { step_id } => match self.session.retake(&step_id) {
-                Ok(()) => {
-                    let protocol_id = self.session.protocol().id.clone();
-                    self.store
-                        .record_step_outcome(&self.operator, self.consultation, &protocol_id, &step_id, StepOutcomeKind::RetakeRequested, None)
-                        .map(|_| ())
-                        .map_err(|e| format!("the retake was not saved: {e}"))
-                }
-                Err(e) => Err(e.to_string()),
-            },
+            // The earlier outcome stays in force until the new capture supersedes it in its own
+            // transaction, so a crash during a retake loses nothing.
+            BoothCommand::Retake { step_id } => self.session.retake(&step_id).map_err(|e| e.to_string()),
         };
         self.message = result.err();
     }
@@ -465,7 +441,6 @@ impl BoothCore {
     fn store_capture(&mut self, action: &Action, origin_ns: i64) {
         let Action::Capture { step_id, best_time, best_score, clip, manual_reason } = action;
         let Some(step) = self.session.protocol().step(step_id).cloned() else { return };
-        let protocol_id = self.session.protocol().id.clone();
         let to_ns = |t: f64| origin_ns + (t * 1e9).round() as i64;
         let best_ns = to_ns(*best_time);
         let clip_ns = clip.map(|(a, b)| (to_ns(a), to_ns(b)));
@@ -485,7 +460,12 @@ impl BoothCore {
         }
         let consultation = self.consultation;
         let model_id = self.model_id;
+        let outcome = match manual_reason {
+            Some(reason) => StepOutcome::CapturedManually { reason: reason.clone() },
+            None => StepOutcome::Captured,
+        };
         let result = self.store.write(&self.operator, |w| {
+            let outcome_id = w.record_step_outcome(consultation, &step.id, &outcome)?;
             for (clip_index, (role, frame, best)) in plan.iter().enumerate() {
                 let (bytes, mime) = frames::encode_for_store(frame)?;
                 let media = w.put_media(&bytes, mime, Some((frame.width, frame.height)))?;
@@ -512,6 +492,7 @@ impl BoothCore {
                     media,
                     frame_time_us: u64::try_from(frame.timestamp_ns / 1000).unwrap_or(0),
                     quality,
+                    step_outcome_id: Some(outcome_id),
                 })?;
                 if let (Some(o), true) = (observation, *best) {
                     w.add_landmark_set(&crate::store::landmarks::NewLandmarkSet {
@@ -531,11 +512,6 @@ impl BoothCore {
                     })?;
                 }
             }
-            let (outcome, reason) = match manual_reason {
-                Some(reason) => (StepOutcomeKind::CapturedManually, Some(reason.as_str())),
-                None => (StepOutcomeKind::Captured, None),
-            };
-            w.record_step_outcome(consultation, &protocol_id, &step.id, outcome, reason)?;
             Ok(plan.len())
         });
         match result {

@@ -35,6 +35,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0002_protocol_step_outcomes.sql",
         sql: include_str!("../../migrations/0002_protocol_step_outcomes.sql"),
     },
+    Migration {
+        version: 3,
+        name: "0003_step_reviews.sql",
+        sql: include_str!("../../migrations/0003_step_reviews.sql"),
+    },
 ];
 
 /// The schema version this build writes.

@@ -228,3 +228,81 @@ fn read_outcome(row: &rusqlite::Row<'_>) -> rusqlite::Result<StepOutcomeRecord> 
         recorded_by: row.get(7)?,
     })
 }
+
+/// A reviewer's verdict on a captured step (migration 0003).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepVerdict {
+    /// The step's captures are good for features and training.
+    Accepted,
+    /// The landmarks need an annotator before the captures are used.
+    FlaggedForAnnotation,
+}
+
+#[derive(Serialize)]
+struct StepReviewAudit<'a> {
+    step_outcome_id: RowId,
+    verdict: StepVerdict,
+    note: Option<&'a str>,
+}
+
+impl Store {
+    /// Records a reviewer's verdict on the outcome in force of `protocol_step`.
+    pub fn review_step(
+        &mut self,
+        actor: &str,
+        consultation_id: RowId,
+        protocol_step: &str,
+        verdict: StepVerdict,
+        note: Option<&str>,
+    ) -> Result<RowId, StoreError> {
+        self.write(actor, |w| {
+            let outcome = current_outcome(&w.tx, consultation_id, protocol_step)
+                .map_err(w.sqlite_error("read step outcome"))?
+                .ok_or_else(|| StoreError::NotFound { entity: "step outcome", id: protocol_step.to_string() })?;
+            if matches!(outcome.outcome, StepOutcome::Skipped { .. }) {
+                return Err(StoreError::Invalid {
+                    field: "step_review.step_outcome_id".into(),
+                    reason: format!("{protocol_step} was skipped: there is nothing to review"),
+                });
+            }
+            let note = note.map(str::trim).filter(|n| !n.is_empty());
+            let id = RowId::new();
+            w.tx.execute(
+                "INSERT INTO protocol_step_reviews (id, step_outcome_id, verdict, note, recorded_at, recorded_by)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![id, outcome.id, sql::enum_text(&verdict), note, w.now, w.actor],
+            )
+            .map_err(w.sqlite_error("insert step review"))?;
+            w.audit_insert("protocol_step_reviews", &id.to_string(), &StepReviewAudit { step_outcome_id: outcome.id, verdict, note })?;
+            Ok(id)
+        })
+    }
+
+    /// The latest verdict on each current step outcome of the consultation, by step.
+    pub fn step_verdicts(&self, consultation_id: RowId) -> Result<Vec<(String, StepVerdict)>, StoreError> {
+        let read = |source| StoreError::sqlite(&self.path, "read step reviews", source);
+        let mut verdicts = Vec::new();
+        for outcome in self.current_step_outcomes(consultation_id)? {
+            let latest: Option<String> = sql::optional(self.conn.query_row(
+                "SELECT verdict FROM protocol_step_reviews WHERE step_outcome_id = ?1 ORDER BY rowid DESC LIMIT 1",
+                params![outcome.id],
+                |row| row.get(0),
+            ))
+            .map_err(read)?;
+            let verdict = match latest.as_deref() {
+                Some("accepted") => StepVerdict::Accepted,
+                Some("flagged_for_annotation") => StepVerdict::FlaggedForAnnotation,
+                Some(other) => {
+                    return Err(StoreError::Invalid {
+                        field: format!("protocol_step_reviews.verdict of outcome {}", outcome.id),
+                        reason: format!("unknown verdict {other:?} (written by a newer airway-booth?)"),
+                    })
+                }
+                None => continue,
+            };
+            verdicts.push((outcome.protocol_step, verdict));
+        }
+        Ok(verdicts)
+    }
+}

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use crate::booth::{BoothCommand, BoothRunner, BoothView, StreamView};
 use crate::protocol::{Phase, StepOutcome};
-use crate::store::step_outcomes::StepOutcomeKind;
+use crate::store::steps::StepVerdict;
 use crate::store::{RowId, Store};
 
 /// A texture cached per stream, re-uploaded only when the booth publishes a new frame.
@@ -19,7 +19,6 @@ struct StreamTexture {
 pub struct CaptureScreen {
     runner: BoothRunner,
     consultation: RowId,
-    protocol_id: String,
     reason: String,
     reason_missing: bool,
     textures: Vec<(crate::capture::StreamRole, StreamTexture)>,
@@ -27,11 +26,10 @@ pub struct CaptureScreen {
 }
 
 impl CaptureScreen {
-    pub fn new(runner: BoothRunner, consultation: RowId, protocol_id: String) -> CaptureScreen {
+    pub fn new(runner: BoothRunner, consultation: RowId) -> CaptureScreen {
         CaptureScreen {
             runner,
             consultation,
-            protocol_id,
             reason: String::new(),
             reason_missing: false,
             textures: Vec::new(),
@@ -157,8 +155,8 @@ impl CaptureScreen {
         if let Some(message) = &self.review_message {
             ui.label(message);
         }
-        let captures = store.captures_of(self.consultation).unwrap_or_default();
-        let reviewed = store.current_step_outcomes(self.consultation).unwrap_or_default();
+        let captures = store.current_captures(self.consultation).unwrap_or_default();
+        let verdicts = store.step_verdicts(self.consultation).unwrap_or_default();
         egui::ScrollArea::vertical().show(ui, |ui| {
             egui::Grid::new("review_grid").num_columns(5).striped(true).spacing([16.0, 8.0]).show(ui, |ui| {
                 for title in ["Step", "Outcome", "Frames stored", "Landmarks", ""] {
@@ -174,24 +172,26 @@ impl CaptureScreen {
                         .map(|sets| sets.len())
                         .sum();
                     ui.label(&step.title);
-                    let review = reviewed.iter().find(|r| r.protocol_step == step.id).map(|r| r.outcome);
-                    ui.label(match review {
-                        Some(StepOutcomeKind::Accepted) => "accepted".to_string(),
-                        Some(StepOutcomeKind::FlaggedForAnnotation) => "flagged for annotation".to_string(),
-                        _ => outcome_text(step.outcome.as_ref()),
+                    let verdict = verdicts.iter().find(|(id, _)| *id == step.id).map(|(_, v)| *v);
+                    ui.label(match verdict {
+                        Some(StepVerdict::Accepted) => format!("{} — accepted", outcome_text(step.outcome.as_ref())),
+                        Some(StepVerdict::FlaggedForAnnotation) => {
+                            format!("{} — flagged for annotation", outcome_text(step.outcome.as_ref()))
+                        }
+                        None => outcome_text(step.outcome.as_ref()),
                     });
                     ui.label(of_step.len().to_string());
                     ui.label(if landmarks > 0 { format!("{landmarks} set(s)") } else { "–".into() });
                     ui.horizontal(|ui| {
                         let captured = !of_step.is_empty();
                         if ui.add_enabled(captured, egui::Button::new("Accept")).clicked() {
-                            self.record(store, operator, &step.id, StepOutcomeKind::Accepted);
+                            self.record(store, operator, &step.id, StepVerdict::Accepted);
                         }
                         if ui.button("Retake").clicked() {
                             self.runner.send(BoothCommand::Retake { step_id: step.id.clone() });
                         }
                         if ui.add_enabled(captured, egui::Button::new("Flag for annotation")).clicked() {
-                            self.record(store, operator, &step.id, StepOutcomeKind::FlaggedForAnnotation);
+                            self.record(store, operator, &step.id, StepVerdict::FlaggedForAnnotation);
                         }
                     });
                     ui.end_row();
@@ -200,8 +200,8 @@ impl CaptureScreen {
         });
     }
 
-    fn record(&mut self, store: &mut Store, operator: &str, step: &str, outcome: StepOutcomeKind) {
-        self.review_message = Some(match store.record_step_outcome(operator, self.consultation, &self.protocol_id, step, outcome, None) {
+    fn record(&mut self, store: &mut Store, operator: &str, step: &str, verdict: StepVerdict) {
+        self.review_message = Some(match store.review_step(operator, self.consultation, step, verdict, None) {
             Ok(_) => format!("{step}: saved."),
             Err(e) => format!("{step}: not saved: {e}"),
         });

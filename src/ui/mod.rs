@@ -131,7 +131,7 @@ impl BoothApp {
         let data_dir = self.store.data_dir().clone();
         match BoothRunner::start(&data_dir, consultation, &self.operator, self.settings.clone()) {
             Ok(runner) => {
-                self.capture = Some(CaptureScreen::new(runner, consultation, self.settings.protocol.id.clone()));
+                self.capture = Some(CaptureScreen::new(runner, consultation));
                 self.screen = Screen::Capture;
                 self.error = None;
             }

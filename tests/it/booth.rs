@@ -77,7 +77,7 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     drop(runner);
 
     let store = Store::open(&data_dir).unwrap();
-    let captures = store.captures_of(consultation).unwrap();
+    let captures = store.current_captures(consultation).unwrap();
     let neutral: Vec<_> = captures.iter().filter(|c| c.capture.protocol_step == "frontal_neutral").collect();
     let best_frontal = neutral
         .iter()

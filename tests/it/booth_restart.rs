@@ -15,7 +15,6 @@ use std::time::{Duration, Instant};
 use airway_booth::booth::{BoothCommand, BoothRunner, BoothSettings, BoothView};
 use airway_booth::protocol::{Protocol, StepOutcome, StreamRole};
 use airway_booth::store::check::{check, remove_orphans};
-use airway_booth::store::step_outcomes::{StepOutcomeKind, StepOutcomeRecord};
 use airway_booth::store::{DataDir, RowId, Store};
 
 use crate::booth::{consultation_fixture, dlib_model_available};
@@ -136,19 +135,10 @@ fn capture_role_name(role: StreamRole) -> &'static str {
     }
 }
 
-/// The stored outcome as the session shows it: the reason the child gave, nothing invented.
-fn expected_view_outcome(record: &StepOutcomeRecord) -> Option<StepOutcome> {
-    match record.outcome {
-        StepOutcomeKind::Captured => Some(StepOutcome::Captured),
-        StepOutcomeKind::CapturedManually => Some(StepOutcome::CapturedManually { reason: MANUAL_REASON.into() }),
-        StepOutcomeKind::Skipped => Some(StepOutcome::Skipped { reason: MANUAL_REASON.into() }),
-        StepOutcomeKind::RetakeRequested | StepOutcomeKind::Accepted | StepOutcomeKind::FlaggedForAnnotation => None,
-    }
-}
-
 /// Every step outcome stored is whole: a captured step has a best frame of each of its streams
-/// the booth records, all its captures come from the transaction of its outcome (same
-/// timestamp, set once per transaction), and no capture belongs to a step without an outcome.
+/// the booth records, all its captures come from the transaction of its outcome (linked to it,
+/// same timestamp, which is set once per transaction), no capture lacks its step's outcome,
+/// and no step was stored twice (nothing here retakes, so no outcome supersedes another).
 /// Returns the number of captures.
 fn assert_steps_whole(store: &Store, consultation: RowId, protocol: &Protocol, recorded_roles: &[&str]) -> usize {
     let outcomes = store.current_step_outcomes(consultation).unwrap();
@@ -157,13 +147,19 @@ fn assert_steps_whole(store: &Store, consultation: RowId, protocol: &Protocol, r
         let step = &capture.capture.protocol_step;
         let outcome = outcomes.iter().find(|o| &o.protocol_step == step);
         assert!(outcome.is_some(), "capture {} of step {step} has no outcome: a half-written step", capture.id);
+        assert_eq!(
+            capture.capture.step_outcome_id,
+            outcome.map(|o| o.id),
+            "capture {} of step {step} is not linked to the step's outcome",
+            capture.id
+        );
     }
     for record in &outcomes {
         let step = protocol.step(&record.protocol_step).expect("outcome of a protocol step");
-        assert_eq!(record.protocol_id, protocol.id);
+        assert_eq!(record.supersedes, None, "step {} was stored twice", step.id);
         let of_step: Vec<_> = captures.iter().filter(|c| c.capture.protocol_step == step.id).collect();
-        match record.outcome {
-            StepOutcomeKind::Captured | StepOutcomeKind::CapturedManually => {
+        match &record.outcome {
+            StepOutcome::Captured | StepOutcome::CapturedManually { .. } => {
                 for role in step.streams.iter().map(|r| capture_role_name(*r)).filter(|r| recorded_roles.contains(r)) {
                     assert!(
                         of_step.iter().any(|c| c.capture.stream_role == role && c.capture.quality["best_frame"] == true),
@@ -179,12 +175,12 @@ fn assert_steps_whole(store: &Store, consultation: RowId, protocol: &Protocol, r
                         capture.id, step.id
                     );
                 }
-                if record.outcome == StepOutcomeKind::CapturedManually {
-                    assert_eq!(record.reason.as_deref(), Some(MANUAL_REASON));
+                if let StepOutcome::CapturedManually { reason } = &record.outcome {
+                    assert_eq!(reason, MANUAL_REASON);
                     assert!(of_step.iter().all(|c| c.capture.quality["manual_reason"] == MANUAL_REASON));
                 }
             }
-            other => panic!("step {} has outcome {other:?}, which nothing in this test records", step.id),
+            StepOutcome::Skipped { .. } => panic!("step {} is skipped, which nothing in this test does", step.id),
         }
     }
     captures.len()
@@ -245,12 +241,12 @@ fn killed_booth_keeps_captured_steps_and_resumes_at_the_first_open_step() {
         let first_open = protocol.steps.iter().position(|s| !found.iter().any(|f| f.protocol_step == s.id));
         assert_eq!(view.current, first_open, "resumed at the wrong step: {view:?}");
         for (index, step) in protocol.steps.iter().enumerate() {
-            let stored = found.iter().find(|f| f.protocol_step == step.id).and_then(expected_view_outcome);
+            let stored = found.iter().find(|f| f.protocol_step == step.id).map(|f| f.outcome.clone());
             assert_eq!(view.steps[index].outcome, stored, "step {} after the restart", step.id);
         }
         assert_eq!(
-            found.iter().find(|f| f.protocol_step == protocol.steps[0].id).map(|f| f.outcome),
-            Some(StepOutcomeKind::Captured),
+            found.iter().find(|f| f.protocol_step == protocol.steps[0].id).map(|f| &f.outcome),
+            Some(&StepOutcome::Captured),
             "frontal_neutral is captured by its gates on the demo"
         );
         drop(runner);
@@ -265,8 +261,9 @@ fn killed_booth_keeps_captured_steps_and_resumes_at_the_first_open_step() {
         });
     }
 
-    // The last restart finishes the consultation: every step ends with exactly one outcome,
-    // so no kill made the booth store a step twice or forget one.
+    // The last restart finishes the consultation: every step ends with exactly one outcome
+    // (none superseded, checked by assert_steps_whole), so no kill made the booth store a step
+    // twice or forget one.
     let runner = BoothRunner::start(&data_dir, consultation, OPERATOR, BoothSettings::demo().unwrap()).unwrap();
     let recorded_roles: Vec<&str> = runner.view().streams.iter().map(|s| s.role.name()).collect();
     let started = Instant::now();
@@ -288,10 +285,10 @@ fn killed_booth_keeps_captured_steps_and_resumes_at_the_first_open_step() {
         std::thread::sleep(Duration::from_millis(10));
     }
     drop(runner);
-    let history = store.step_outcomes(consultation).unwrap();
+    let outcomes = store.current_step_outcomes(consultation).unwrap();
     for step in &protocol.steps {
-        let count = history.iter().filter(|r| r.protocol_step == step.id).count();
-        assert_eq!(count, 1, "step {} has {count} outcomes: {history:?}", step.id);
+        let count = outcomes.iter().filter(|r| r.protocol_step == step.id).count();
+        assert_eq!(count, 1, "step {} has {count} outcomes: {outcomes:?}", step.id);
     }
     let captures = assert_steps_whole(&store, consultation, &protocol, &recorded_roles);
     let report = check(&store).unwrap();
