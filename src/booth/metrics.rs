@@ -133,6 +133,11 @@ impl FrontalAnalyser {
         self.history.iter().find(|o| o.timestamp_ns == timestamp_ns).cloned()
     }
 
+    /// Capture time of the latest analysed frame.
+    pub fn latest_timestamp(&self) -> Option<i64> {
+        self.history.back().map(|o| o.timestamp_ns)
+    }
+
     /// Capture-to-metrics latency of the latest result.
     pub fn latency_ms(&self) -> Option<f64> {
         self.latency_ms

@@ -407,7 +407,9 @@ impl BoothCore {
 
     fn handle(&mut self, command: BoothCommand) {
         let origin = self.origin_ns.unwrap_or(0);
-        let now = self.streams.iter().filter_map(|s| s.ring.newest_timestamp()).max().map_or(0.0, |t| (t - origin) as f64 * 1e-9);
+        // A manual capture keeps the latest analysed frontal frame, so it has its landmarks.
+        let latest = self.frontal.latest_timestamp().or_else(|| self.streams.iter().filter_map(|s| s.ring.newest_timestamp()).max());
+        let now = latest.map_or(0.0, |t| (t - origin) as f64 * 1e-9);
         let result = match command {
             BoothCommand::ManualCapture { reason } => match self.session.manual_capture(now, &reason) {
                 Ok(action) => {

@@ -163,7 +163,7 @@ fn gate_label(gate: &Gate) -> String {
     match gate {
         Gate::FaceFound { stream } => format!("face on {stream:?} camera"),
         Gate::Frontal { max_degrees, .. } => format!("facing camera (±{max_degrees:.0}°)"),
-        Gate::MouthOpenAtLeast { min_ratio, .. } => format!("mouth open ≥ {min_ratio:.2}"),
+        Gate::MouthOpenAtLeast { min_ratio, .. } => format!("mouth open >= {min_ratio:.2}"),
         Gate::MouthClosedAtMost { .. } => "mouth closed".to_string(),
         Gate::Still { seconds, .. } => format!("still for {seconds:.1} s"),
         Gate::YawReached { degrees, .. } => {

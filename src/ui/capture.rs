@@ -220,14 +220,16 @@ fn outcome_text(outcome: Option<&StepOutcome>) -> String {
 fn steps_ui(ui: &mut egui::Ui, view: &BoothView) {
     ui.heading("Protocol");
     for (index, step) in view.steps.iter().enumerate() {
+        // Words rather than symbols: the default fonts have no check marks, and a word is
+        // clearer from a step away.
         let marker = match (&step.outcome, view.current == Some(index)) {
-            (_, true) => "▶",
-            (Some(StepOutcome::Captured), _) => "✔",
-            (Some(StepOutcome::CapturedManually { .. }), _) => "✋",
-            (Some(StepOutcome::Skipped { .. }), _) => "⏭",
-            (None, _) => "·",
+            (_, true) => "NOW",
+            (Some(StepOutcome::Captured), _) => "done",
+            (Some(StepOutcome::CapturedManually { .. }), _) => "by hand",
+            (Some(StepOutcome::Skipped { .. }), _) => "skipped",
+            (None, _) => "to do",
         };
-        let text = egui::RichText::new(format!("{marker} {}", step.title));
+        let text = egui::RichText::new(format!("{marker}: {}", step.title));
         ui.label(if view.current == Some(index) { text.strong() } else { text });
     }
     ui.separator();
@@ -242,11 +244,11 @@ fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {
     ui.horizontal_wrapped(|ui| {
         for gate in &view.gates {
             let (mark, colour) = if gate.satisfied {
-                ("✔", egui::Color32::from_rgb(80, 200, 110))
+                ("OK", egui::Color32::from_rgb(80, 200, 110))
             } else {
-                ("✖", egui::Color32::from_rgb(230, 120, 60))
+                ("NOT YET", egui::Color32::from_rgb(230, 120, 60))
             };
-            ui.colored_label(colour, egui::RichText::new(format!("{mark} {}", gate.label)).size(16.0));
+            ui.colored_label(colour, egui::RichText::new(format!("{mark}: {}", gate.label)).size(16.0));
             ui.add_space(12.0);
         }
     });

@@ -121,3 +121,112 @@ fn consultation_form_validates_inline_and_scores_live() {
     assert_eq!(visits.len(), 1);
     assert_eq!(visits[0].consultation.assessment.weight_kg.map(|w| w.0), Some(120.0));
 }
+
+/// Steps the UI for `seconds` of real time (the booth runs on its own thread in real time)
+/// until `done` holds.
+fn step_until(harness: &mut Harness<'_>, seconds: f64, what: &str, done: impl Fn(&Harness<'_>) -> bool) {
+    let start = std::time::Instant::now();
+    while !done(harness) {
+        assert!(start.elapsed().as_secs_f64() < seconds, "{what} did not happen within {seconds} s");
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        harness.step();
+    }
+}
+
+/// The whole protocol through the window on the demo recording: enrol, consult, capture
+/// (automatically where the recording lets the gates hold, by hand with a reason where it
+/// cannot), review, and find everything in SQLite. Snapshots of each screen are checked in.
+#[test]
+fn whole_booth_protocol_through_the_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let store = Store::open(&data_dir).unwrap();
+    let settings = airway_booth::booth::BoothSettings::demo().unwrap();
+    let steps = settings.protocol.steps.len();
+    let mut app = BoothApp::new(store, "nurse".into(), settings);
+    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 900.0)).build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("New patient").click();
+    harness.run();
+    type_into(&mut harness, "Full name", "Eileen Demo");
+    harness.get_by_label("Save patient").click();
+    harness.run();
+    harness.snapshot_options("patients", &varying_ids_and_dates());
+    let reader = Store::open(&data_dir).unwrap();
+    let study_id = reader.list_patients().unwrap()[0].study_id.to_string();
+    harness.get_by_label(&study_id).click();
+    harness.run();
+    harness.get_by_label("Open consultations").click();
+    harness.run();
+    type_into(&mut harness, "Weight", "68");
+    type_into(&mut harness, "Height", "166");
+    harness.get_by_label("Save consultation").click();
+    harness.run();
+    harness.snapshot_options("consultation", &varying_ids_and_dates());
+    harness.get_by_label("Start booth capture").click();
+    harness.step();
+
+    // frontal_neutral captures itself on the demo portrait.
+    step_until(&mut harness, 40.0, "automatic capture of the neutral pose", |h| {
+        h.query_by_label("NOW: Mouth wide open").is_some()
+    });
+    harness
+        .try_snapshot_options(
+            "capture",
+            // The live frame and the fps figures differ between runs; the 1400×900 layout
+            // (panels, instruction, gates, controls) must not. The stream area is at most
+            // 3 × 390 × 390 px.
+            &egui_kittest::SnapshotOptions::new().max_failed_pixels(3 * 390 * 390),
+        )
+        .unwrap();
+    // The other poses are not in the demo recording: capture them by hand, with the reason.
+    for index in 1..steps {
+        type_into(&mut harness, "Reason (needed to capture by hand or skip):", "pose not in the demo recording");
+        harness.get_by_label("Capture now (Space)").click();
+        harness.step();
+        step_until(&mut harness, 10.0, "the next step", |h| {
+            if index + 1 < steps {
+                Store::open(&data_dir).unwrap().step_outcomes(first_consultation(&data_dir)).unwrap().len() > index
+                    && h.query_by_label_contains("NOW: ").is_some()
+            } else {
+                h.query_by_label("Review").is_some()
+            }
+        });
+    }
+    harness.run_steps(3);
+    harness.snapshot_options("review", &varying_ids_and_dates());
+    harness.get_all_by_label("Accept").next().unwrap().click();
+    harness.run_steps(3);
+    harness.get_by_label("frontal_neutral: saved.");
+
+    let consultation = first_consultation(&data_dir);
+    let reader = Store::open(&data_dir).unwrap();
+    let outcomes = reader.step_outcomes(consultation).unwrap();
+    assert_eq!(outcomes.len(), steps);
+    assert_eq!(outcomes[0].1, airway_booth::protocol::StepOutcome::Captured);
+    assert!(outcomes[1..].iter().all(|(_, o)| matches!(o, airway_booth::protocol::StepOutcome::CapturedManually { .. })));
+    let captures = reader.current_captures(consultation).unwrap();
+    let best = captures
+        .iter()
+        .find(|c| c.capture.protocol_step == "frontal_neutral" && c.capture.stream_role == "frontal")
+        .unwrap();
+    assert!(best.capture.quality["gate_metrics"]["inter_ocular_px"].as_f64().unwrap() > 20.0);
+    assert_eq!(reader.landmark_sets_of(best.id).unwrap()[0].set.points.len(), 68);
+    assert_eq!(
+        reader.step_verdicts(consultation).unwrap(),
+        vec![("frontal_neutral".to_string(), airway_booth::store::steps::StepVerdict::Accepted)]
+    );
+}
+
+/// The study id is random and the visit is dated today: their text (two short labels of
+/// about 120 × 16 px each, plus the temporary data folder in the top bar) may differ between
+/// runs, nothing else may.
+fn varying_ids_and_dates() -> egui_kittest::SnapshotOptions {
+    egui_kittest::SnapshotOptions::new().max_failed_pixels(3 * 130 * 18)
+}
+
+fn first_consultation(data_dir: &DataDir) -> airway_booth::store::RowId {
+    let store = Store::open(data_dir).unwrap();
+    let patient = store.list_patients().unwrap()[0].id;
+    store.consultations_of(patient).unwrap()[0].id
+}
