@@ -132,6 +132,10 @@ pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Smallest face side the booth needs at 640×480: a face at the booth's working distance spans
+/// well over a quarter of the frame height, so 80 pixels leaves a wide margin.
+const BOOTH_MIN_FACE: u32 = 80;
+
 /// One detector configuration timed on the benchmark frame.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DetectorTiming {
@@ -254,24 +258,29 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
     let frame_name = format!("{}×{} astronaut", frame.width(), frame.height());
     let mut timings = Vec::new();
 
-    let seeta = SeetaDetector::new(SeetaParams::default())?;
-    let (median_ms, min_ms, faces) = time_detector(&seeta, &frame, repetitions)?;
-    let p = seeta.params();
-    timings.push(DetectorTiming {
-        detector: DetectorKind::Seeta,
-        settings: format!(
-            "score ≥ {}, pyramid {}, step {}",
-            p.score_threshold, p.pyramid_scale_factor, p.window_step
-        ),
-        frame: frame_name.clone(),
-        repetitions,
-        median_ms,
-        min_ms,
-        faces,
-        opencv_median_ms: None,
-        opencv_faces: None,
-        ratio_to_opencv: None,
-    });
+    for min_face_size in [SeetaParams::default().min_face_size, BOOTH_MIN_FACE] {
+        let seeta = SeetaDetector::new(SeetaParams {
+            min_face_size,
+            ..SeetaParams::default()
+        })?;
+        let (median_ms, min_ms, faces) = time_detector(&seeta, &frame, repetitions)?;
+        let p = seeta.params();
+        timings.push(DetectorTiming {
+            detector: DetectorKind::Seeta,
+            settings: format!(
+                "score ≥ {}, pyramid {}, step {}, min face {}",
+                p.score_threshold, p.pyramid_scale_factor, p.window_step, p.min_face_size
+            ),
+            frame: frame_name.clone(),
+            repetitions,
+            median_ms,
+            min_ms,
+            faces,
+            opencv_median_ms: None,
+            opencv_faces: None,
+            ratio_to_opencv: None,
+        });
+    }
 
     let booth = HaarParams {
         min_size: (80, 80),

@@ -29,6 +29,11 @@ pub struct SeetaParams {
     pub pyramid_scale_factor: f32,
     /// Sliding-window step in pixels (≥ 1).
     pub window_step: u32,
+    /// Smallest face searched for, in pixels (≥ [`SEETA_WINDOW`]). SeetaFace's pyramid always
+    /// starts at the full image (rustface does not apply its own minimum face size), so larger
+    /// values shrink the frame by `SEETA_WINDOW / min_face_size` before the scan: the booth's
+    /// faces are large, and this is where the time goes.
+    pub min_face_size: u32,
 }
 
 impl Default for SeetaParams {
@@ -37,6 +42,7 @@ impl Default for SeetaParams {
             score_threshold: 2.0,
             pyramid_scale_factor: 0.8,
             window_step: 4,
+            min_face_size: SEETA_WINDOW,
         }
     }
 }
@@ -73,6 +79,16 @@ impl SeetaDetector {
             )
             .into());
         }
+        if params.min_face_size < SEETA_WINDOW {
+            return Err(invalid(
+                "min_face_size",
+                format!(
+                    "{} is below SeetaFace's {SEETA_WINDOW}-pixel window",
+                    params.min_face_size
+                ),
+            )
+            .into());
+        }
         if params.window_step == 0 {
             return Err(invalid("window_step", "must be at least 1 pixel".into()).into());
         }
@@ -103,17 +119,45 @@ impl FaceDetector for SeetaDetector {
         detector.set_score_thresh(self.params.score_threshold);
         detector.set_pyramid_scale_factor(self.params.pyramid_scale_factor);
         detector.set_slide_window_step(self.params.window_step, self.params.window_step);
-        let data = rustface::ImageData::new(image.as_raw(), image.width(), image.height());
+        let shrink = SEETA_WINDOW as f32 / self.params.min_face_size as f32;
+        let (width, height) = (
+            ((image.width() as f32 * shrink).round() as u32).max(1),
+            ((image.height() as f32 * shrink).round() as u32).max(1),
+        );
+        if width.min(height) < SEETA_WINDOW {
+            return Ok(Vec::new());
+        }
+        let mut shrunk = Vec::new();
+        let pixels: &[u8] = if (width, height) == image.dimensions() {
+            image.as_raw()
+        } else {
+            let mut rows = [Vec::new(), Vec::new()];
+            super::haar::resize::resize_linear_exact(
+                image.as_raw(),
+                image.width() as usize,
+                image.height() as usize,
+                &mut shrunk,
+                width as usize,
+                height as usize,
+                &mut rows,
+            );
+            &shrunk
+        };
+        let (back_x, back_y) = (
+            image.width() as f32 / width as f32,
+            image.height() as f32 / height as f32,
+        );
+        let data = rustface::ImageData::new(pixels, width, height);
         let mut boxes: Vec<FaceBox> = detector
             .detect(&data)
             .into_iter()
             .map(|face| {
                 let b = face.bbox();
                 FaceBox::new(
-                    b.x() as f32,
-                    b.y() as f32,
-                    b.width() as f32,
-                    b.height() as f32,
+                    b.x() as f32 * back_x,
+                    b.y() as f32 * back_y,
+                    b.width() as f32 * back_x,
+                    b.height() as f32 * back_y,
                     face.score() as f32,
                 )
             })

@@ -26,7 +26,7 @@
 pub mod cascade;
 mod group;
 mod integral;
-mod resize;
+pub(crate) mod resize;
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -131,7 +131,9 @@ struct FlatStage {
 /// A feature's table offsets relative to the window's top-left entry, for one table stride.
 #[derive(Clone, Copy, Default)]
 struct FeatureOffsets {
-    corners: [[usize; 4]; 3],
+    /// `u32` halves the table (≈ 125 kB for alt2's 2 094 features) so it stays in cache;
+    /// offsets are below 2³² because images are limited to [`MAX_PIXELS`].
+    corners: [[u32; 4]; 3],
     weights: [f32; 3],
 }
 
@@ -374,7 +376,8 @@ impl HaarDetector {
                             x + stride * (y + h),
                             x + w + stride * (y + h),
                         ]
-                    };
+                    }
+                    .map(|offset| offset as u32);
                 }
                 out
             })
@@ -420,11 +423,11 @@ impl HaarDetector {
 
         let value = |feature: usize| -> f32 {
             let f = &offsets[feature];
-            let rect_sum = |c: &[usize; 4]| {
-                sums[at + c[0]]
-                    .wrapping_sub(sums[at + c[1]])
-                    .wrapping_sub(sums[at + c[2]])
-                    .wrapping_add(sums[at + c[3]]) as f32
+            let rect_sum = |c: &[u32; 4]| {
+                sums[at + c[0] as usize]
+                    .wrapping_sub(sums[at + c[1] as usize])
+                    .wrapping_sub(sums[at + c[2] as usize])
+                    .wrapping_add(sums[at + c[3] as usize]) as f32
             };
             let mut total =
                 f.weights[0] * rect_sum(&f.corners[0]) + f.weights[1] * rect_sum(&f.corners[1]);

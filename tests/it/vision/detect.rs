@@ -354,6 +354,23 @@ fn seeta_finds_the_faces_opencv_finds_and_nothing_in_faceless_frames() {
             "{name}"
         );
     }
+    // A minimum face size shrinks the frame first; the ~100-pixel face is still found, in
+    // full-frame coordinates.
+    let shrinking = SeetaDetector::new(SeetaParams {
+        min_face_size: 80,
+        ..SeetaParams::default()
+    })
+    .expect("valid parameters");
+    let case = case("astronaut vga shifted");
+    let r = case.opencv[0];
+    let reference = FaceBox::new(r.x as f32, r.y as f32, r.width as f32, r.height as f32, 0.0);
+    let found = shrinking.detect(&frame(case)).expect("detects");
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!(
+        found[0].iou(&reference) >= 0.5,
+        "{:?} vs OpenCV {reference:?}",
+        found[0]
+    );
 }
 
 #[derive(clap::Parser)]
