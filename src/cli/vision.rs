@@ -13,7 +13,9 @@ use serde::Serialize;
 
 use crate::cli::detect::{bench_detectors, print_detector_timings, DetectorTiming};
 use crate::vision::detect::{DlibRect, FaceBox, FaceDetector};
-use crate::vision::ert::{dlib_gray, FitScratch, FittedShape, ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
+use crate::vision::ert::{
+    dlib_gray, FitScratch, FittedShape, ShapePredictor, DEFAULT_DLIB_MODEL_PATH,
+};
 use crate::vision::gates::GateMetrics;
 use crate::vision::haar::{HaarDetector, HaarParams};
 use crate::vision::pose::{CameraIntrinsics, HeadPose, HeadPoseEstimator};
@@ -102,7 +104,11 @@ fn load_image(path: &Path) -> anyhow::Result<RgbImage> {
 }
 
 fn points2(shape: &FittedShape) -> Vec<Point2<f64>> {
-    shape.points.iter().map(|p| Point2::new(p[0], p[1])).collect()
+    shape
+        .points
+        .iter()
+        .map(|p| Point2::new(p[0], p[1]))
+        .collect()
 }
 
 #[derive(Serialize)]
@@ -178,7 +184,13 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
             Err(e) => (None, Some(e.to_string())),
         }
     } else {
-        (None, Some(format!("head pose needs the 68 iBUG points; the model has {}", model.num_parts())))
+        (
+            None,
+            Some(format!(
+                "head pose needs the 68 iBUG points; the model has {}",
+                model.num_parts()
+            )),
+        )
     };
     let (gates, gates_error) = match GateMetrics::compute(&points, pose.as_ref(), None) {
         Ok(g) => (Some(g), None),
@@ -213,11 +225,21 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
-    println!("{} ({}×{}), model {}", report.image, report.width, report.height, report.model);
+    println!(
+        "{} ({}×{}), model {}",
+        report.image, report.width, report.height, report.model
+    );
     println!(
         "face box ({}): x {:.0} y {:.0} w {:.0} h {:.0} → dlib rect [{}, {}, {}, {}]",
-        report.box_source, face_box.x, face_box.y, face_box.width, face_box.height,
-        rect.left, rect.top, rect.right, rect.bottom
+        report.box_source,
+        face_box.x,
+        face_box.y,
+        face_box.width,
+        face_box.height,
+        rect.left,
+        rect.top,
+        rect.right,
+        rect.bottom
     );
     for (i, (p, r)) in report.points.iter().zip(&report.points_rounded).enumerate() {
         println!("{i:3}  {:8.2} {:8.2}   ({}, {})", p[0], p[1], r[0], r[1]);
@@ -341,7 +363,10 @@ fn frame_640x480(face: &RgbImage) -> (RgbImage, i64, i64) {
 
 fn run_dlib(args: &BenchVisionArgs, image: &Path, rects: &[DlibRect]) -> Result<Timing, String> {
     if !args.dlib_script.is_file() {
-        return Err(format!("dlib bench script {} not found", args.dlib_script.display()));
+        return Err(format!(
+            "dlib bench script {} not found",
+            args.dlib_script.display()
+        ));
     }
     let boxes = serde_json::to_string(rects).map_err(|e| e.to_string())?;
     let output = Command::new(&args.python)
@@ -392,7 +417,10 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         .map(|c| c.rect)
         .collect();
     if rects.is_empty() {
-        bail!("goldens {} have no case on the untransformed image", args.goldens.display());
+        bail!(
+            "goldens {} have no case on the untransformed image",
+            args.goldens.display()
+        );
     }
 
     let start = Instant::now();
@@ -473,8 +501,14 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
             t.mean_ms, t.median_ms, t.min_ms, t.runs
         )
     };
-    println!("model {} (load {:.0} ms)", report.model, report.model_load_ms);
-    println!("image {}, {} boxes, {} iterations", report.image, report.boxes, args.iterations);
+    println!(
+        "model {} (load {:.0} ms)",
+        report.model, report.model_load_ms
+    );
+    println!(
+        "image {}, {} boxes, {} iterations",
+        report.image, report.boxes, args.iterations
+    );
     println!("ERT per face (ours):   {}", fmt(&report.ert_per_face));
     match &report.dlib_per_face {
         Some(d) => println!("ERT per face (dlib):   {}", fmt(d)),
@@ -502,7 +536,15 @@ mod tests {
     fn box_argument_parses_and_rejects_bad_input() {
         let b = parse_box("10,20.5,100,120").unwrap();
         assert_eq!((b.x, b.y, b.width, b.height), (10.0, 20.5, 100.0, 120.0));
-        for bad in ["", "1,2,3", "1,2,3,4,5", "a,b,c,d", "0,0,0,10", "0,0,inf,10", "0,0,NaN,5"] {
+        for bad in [
+            "",
+            "1,2,3",
+            "1,2,3,4,5",
+            "a,b,c,d",
+            "0,0,0,10",
+            "0,0,inf,10",
+            "0,0,NaN,5",
+        ] {
             assert!(parse_box(bad).is_err(), "{bad:?} accepted");
         }
     }

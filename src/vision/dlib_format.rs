@@ -138,20 +138,32 @@ impl<'a> DlibReader<'a> {
     pub fn read_i64(&mut self, what: &'static str) -> Result<i64, DlibFormatError> {
         let (magnitude, negative) = self.read_magnitude(what, 8, true)?;
         let value = magnitude as i64;
-        Ok(if negative { value.wrapping_neg() } else { value })
+        Ok(if negative {
+            value.wrapping_neg()
+        } else {
+            value
+        })
     }
 
     /// A signed `int` (4 bytes).
     pub fn read_i32(&mut self, what: &'static str) -> Result<i32, DlibFormatError> {
         let (magnitude, negative) = self.read_magnitude(what, 4, true)?;
         let value = magnitude as u32 as i32;
-        Ok(if negative { value.wrapping_neg() } else { value })
+        Ok(if negative {
+            value.wrapping_neg()
+        } else {
+            value
+        })
     }
 
     fn read_i16(&mut self, what: &'static str) -> Result<i16, DlibFormatError> {
         let (magnitude, negative) = self.read_magnitude(what, 2, true)?;
         let value = magnitude as u16 as i16;
-        Ok(if negative { value.wrapping_neg() } else { value })
+        Ok(if negative {
+            value.wrapping_neg()
+        } else {
+            value
+        })
     }
 
     /// A `float` in dlib's `float_details` encoding, converted as dlib does:
@@ -404,7 +416,10 @@ mod tests {
         w.write_u64(7);
         let bytes = w.into_bytes();
         let err = DlibReader::new(&bytes).read_len("count", 2, usize::MAX);
-        assert!(matches!(err, Err(DlibFormatError::LengthTooLarge { len: 1000, .. })));
+        assert!(matches!(
+            err,
+            Err(DlibFormatError::LengthTooLarge { len: 1000, .. })
+        ));
         let mut r = DlibReader::new(&bytes);
         assert!(r.read_len("count", 1, 10).is_err());
     }

@@ -43,7 +43,8 @@ const MAX_PARTS: usize = 4096;
 const MAX_CASCADES: usize = 256;
 const MAX_TREES_PER_CASCADE: usize = 100_000;
 const MAX_TREE_DEPTH: u32 = 16;
-const MAX_FEATURE_PIXELS: usize = 1 << 20;
+/// Feature pixels per cascade; indices of at most 16 bits keep the split table small.
+const MAX_FEATURE_PIXELS: usize = 1 << 16;
 /// Largest model file accepted (dlib's 68-point model is 99.7 MB).
 const MAX_MODEL_FILE_BYTES: u64 = 2 << 30;
 
@@ -85,29 +86,28 @@ pub enum ModelError {
     },
 }
 
-/// One split node: go left when `pixel(idx1) − pixel(idx2) > threshold`.
-///
-/// Pixel differences are integers in [−255, 255], so `d > t` is the same as `d > floor(t)`:
-/// the threshold is stored as that integer for an integer-only comparison at fit time, and the
-/// original `f32` is kept for exact re-export.
+/// One split node as stored in model files: go left when
+/// `pixel(idx1) − pixel(idx2) > threshold`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Split {
     idx1: u32,
     idx2: u32,
     threshold: f32,
-    threshold_floor: i32,
 }
 
-impl Split {
-    fn new(idx1: u32, idx2: u32, threshold: f32) -> Self {
-        let threshold_floor = threshold.floor().clamp(-1024.0, 1024.0) as i32;
-        Self {
-            idx1,
-            idx2,
-            threshold,
-            threshold_floor,
-        }
-    }
+/// The same split packed for fitting (6 bytes instead of 12, so a depth-4 tree's splits span
+/// two cache lines): 16-bit pixel indices and an integer threshold. Pixel differences are
+/// integers in [−255, 255], so `d > t` is the same as `d > floor(t)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FitSplit {
+    idx1: u16,
+    idx2: u16,
+    threshold_floor: i16,
+}
+
+/// `floor(t)` clamped to ±1024: beyond ±255 every pixel difference falls on the same side.
+fn threshold_floor(threshold: f32) -> i16 {
+    threshold.floor().clamp(-1024.0, 1024.0) as i16
 }
 
 /// One level of the cascade (one `R_t` of Algorithm 1): its feature pixels and its forest.
@@ -122,10 +122,57 @@ struct Cascade {
     depth: u32,
     num_trees: usize,
     splits: Vec<Split>,
+    fit_splits: Vec<FitSplit>,
+    leaves: Vec<f32>,
+}
+
+/// A forest as decoded, before its cascade's feature pixels are known.
+struct Forest {
+    depth: u32,
+    num_trees: usize,
+    splits: Vec<Split>,
     leaves: Vec<f32>,
 }
 
 impl Cascade {
+    /// Checks that every split reads one of the cascade's feature pixels and packs the splits.
+    fn new(
+        index: usize,
+        anchor_idx: Vec<u32>,
+        deltas: Vec<[f32; 2]>,
+        forest: Forest,
+    ) -> Result<Self, ModelFormatError> {
+        let num_pixels = anchor_idx.len();
+        let fit_splits = forest
+            .splits
+            .iter()
+            .map(|s| match (u16::try_from(s.idx1), u16::try_from(s.idx2)) {
+                (Ok(idx1), Ok(idx2))
+                    if usize::from(idx1) < num_pixels && usize::from(idx2) < num_pixels =>
+                {
+                    Ok(FitSplit {
+                        idx1,
+                        idx2,
+                        threshold_floor: threshold_floor(s.threshold),
+                    })
+                }
+                _ => Err(invalid(format!(
+                    "cascade {index}: split reads feature pixel {} of only {num_pixels}",
+                    s.idx1.max(s.idx2)
+                ))),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            anchor_idx,
+            deltas,
+            depth: forest.depth,
+            num_trees: forest.num_trees,
+            splits: forest.splits,
+            fit_splits,
+            leaves: forest.leaves,
+        })
+    }
+
     fn splits_per_tree(&self) -> usize {
         (1usize << self.depth) - 1
     }
@@ -209,8 +256,7 @@ pub fn dlib_gray(rgb: &RgbImage) -> GrayImage {
         .chunks_exact(3)
         .map(|p| ((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8)
         .collect();
-    GrayImage::from_raw(width, height, data)
-        .unwrap_or_else(|| GrayImage::new(width, height))
+    GrayImage::from_raw(width, height, data).unwrap_or_else(|| GrayImage::new(width, height))
 }
 
 /// The unit-box → image transform of dlib's `unnormalizing_tform`: (0,0) ↦ top-left corner,
@@ -369,7 +415,7 @@ impl ShapePredictor {
         // A split is at least 8 bytes (two 2-byte integers, a 4-byte float); a tree at least
         // 2 bytes (two lengths); a leaf at least 4 bytes (two matrix dimensions).
         let num_cascades = r.read_len("number of cascades", 2, MAX_CASCADES)?;
-        let mut cascades = Vec::with_capacity(num_cascades);
+        let mut forests = Vec::with_capacity(num_cascades);
         for c in 0..num_cascades {
             let num_trees = r.read_len("number of trees", 2, MAX_TREES_PER_CASCADE)?;
             let mut depth = None;
@@ -412,7 +458,11 @@ impl ShapePredictor {
                             idx1.max(idx2)
                         )));
                     };
-                    splits.push(Split::new(idx1, idx2, threshold));
+                    splits.push(Split {
+                        idx1,
+                        idx2,
+                        threshold,
+                    });
                 }
                 let num_leaves = r.read_len("number of leaves", 4, 1 << MAX_TREE_DEPTH)?;
                 if num_leaves != num_splits + 1 {
@@ -439,9 +489,7 @@ impl ShapePredictor {
                     check_finite(&leaves[start..], "leaf value")?;
                 }
             }
-            cascades.push(Cascade {
-                anchor_idx: Vec::new(),
-                deltas: Vec::new(),
+            forests.push(Forest {
                 depth: depth.unwrap_or(0),
                 num_trees,
                 splits,
@@ -456,13 +504,14 @@ impl ShapePredictor {
             )));
         }
         let num_parts = shape_len / 2;
-        for (c, cascade) in cascades.iter_mut().enumerate() {
+        let mut anchor_sets = Vec::with_capacity(num_cascades);
+        for c in 0..num_cascades {
             let n = r.read_len("number of anchor indices", 2, MAX_FEATURE_PIXELS)?;
-            cascade.anchor_idx.reserve(n);
+            let mut anchors = Vec::with_capacity(n);
             for _ in 0..n {
                 let anchor = r.read_u64("anchor index")?;
                 match u32::try_from(anchor) {
-                    Ok(a) if (a as usize) < num_parts => cascade.anchor_idx.push(a),
+                    Ok(a) if (a as usize) < num_parts => anchors.push(a),
                     _ => {
                         return Err(invalid(format!(
                             "cascade {c}: anchor index {anchor} is not one of the {num_parts} parts"
@@ -470,6 +519,7 @@ impl ShapePredictor {
                     }
                 }
             }
+            anchor_sets.push(anchors);
         }
         let num_delta_sets = r.read_len("number of delta sets", 1, MAX_CASCADES)?;
         if num_delta_sets != num_cascades {
@@ -477,34 +527,37 @@ impl ShapePredictor {
                 "{num_delta_sets} delta sets for {num_cascades} cascades"
             )));
         }
-        for (c, cascade) in cascades.iter_mut().enumerate() {
+        let mut cascades = Vec::with_capacity(num_cascades);
+        for (c, (anchors, forest)) in anchor_sets.into_iter().zip(forests).enumerate() {
             // A delta is two floats of at least 4 bytes each.
             let n = r.read_len("number of deltas", 8, MAX_FEATURE_PIXELS)?;
-            if n != cascade.anchor_idx.len() {
+            if n != anchors.len() {
                 return Err(invalid(format!(
                     "cascade {c}: {n} deltas for {} anchor indices",
-                    cascade.anchor_idx.len()
+                    anchors.len()
                 )));
             }
-            cascade.deltas.reserve(n);
+            let mut deltas = Vec::with_capacity(n);
             for _ in 0..n {
                 let dx = r.read_f32("delta x")?;
                 let dy = r.read_f32("delta y")?;
-                cascade.deltas.push([dx, dy]);
+                if !(dx.is_finite() && dy.is_finite()) {
+                    return Err(invalid(format!(
+                        "cascade {c}: delta ({dx}, {dy}) is not finite"
+                    )));
+                }
+                deltas.push([dx, dy]);
             }
-            let flat: Vec<f32> = cascade.deltas.iter().flatten().copied().collect();
-            check_finite(&flat, "delta")?;
+            cascades.push(Cascade::new(c, anchors, deltas, forest)?);
         }
         if r.remaining() != 0 {
             return Err(ModelFormatError::TrailingBytes(r.remaining()));
         }
-        let model = Self {
+        Ok(Self {
             initial_shape,
             cascades,
             description: String::new(),
-        };
-        model.validate()?;
-        Ok(model)
+        })
     }
 
     /// Encodes the model in dlib's serialization, readable by dlib's `deserialize` and by
@@ -548,24 +601,6 @@ impl ShapePredictor {
             }
         }
         w.into_bytes()
-    }
-
-    /// Cross-field checks shared by both decoders: split indices within the cascade's pixels.
-    fn validate(&self) -> Result<(), ModelFormatError> {
-        for (c, cascade) in self.cascades.iter().enumerate() {
-            let num_pixels = cascade.anchor_idx.len();
-            if let Some(bad) = cascade
-                .splits
-                .iter()
-                .find(|s| s.idx1 as usize >= num_pixels || s.idx2 as usize >= num_pixels)
-            {
-                return Err(invalid(format!(
-                    "cascade {c}: split reads feature pixel {} of only {num_pixels}",
-                    bad.idx1.max(bad.idx2)
-                )));
-            }
-        }
-        Ok(())
     }
 
     /// The least-squares similarity (scale·rotation `[a −b; b a]` and translation) taking the
@@ -633,7 +668,8 @@ impl ShapePredictor {
     /// scale-free). Fits that drift off a face collapse or distort the shape, so the live
     /// pipeline re-detects when this grows. `None` for a degenerate shape.
     pub fn shape_residual(&self, shape: &FittedShape) -> Option<f64> {
-        self.mean_shape_alignment(shape).map(|f| f.relative_residual)
+        self.mean_shape_alignment(shape)
+            .map(|f| f.relative_residual)
     }
 
     /// Fits the shape in `rect` of a grey image (use [`dlib_gray`] for colour frames).
@@ -646,7 +682,12 @@ impl ShapePredictor {
     /// Thesis Algorithm 1 with dlib's ERT regressors: per cascade, sample the feature pixels
     /// relative to the current shape, find every tree's leaf (trees of a cascade read the same
     /// features), then add the leaves' increments in tree order.
-    pub fn fit_with(&self, image: &GrayImage, rect: DlibRect, scratch: &mut FitScratch) -> FittedShape {
+    pub fn fit_with(
+        &self,
+        image: &GrayImage,
+        rect: DlibRect,
+        scratch: &mut FitScratch,
+    ) -> FittedShape {
         let to_image = UnitBoxToImage::new(rect);
         let shape_len = self.initial_shape.len();
         scratch.shape.clear();
@@ -674,15 +715,21 @@ impl ShapePredictor {
             let spt = cascade.splits_per_tree();
             let leaf_block = cascade.leaves_per_tree() * shape_len;
             scratch.leaf_offsets.clear();
-            for (t, tree) in cascade.splits.chunks_exact(spt.max(1)).enumerate() {
+            for (t, tree) in cascade.fit_splits.chunks_exact(spt.max(1)).enumerate() {
                 let mut node = 0usize;
                 while node < spt {
                     let s = &tree[node];
                     let diff = i32::from(scratch.pixels[s.idx1 as usize])
                         - i32::from(scratch.pixels[s.idx2 as usize]);
-                    node = if diff > s.threshold_floor { 2 * node + 1 } else { 2 * node + 2 };
+                    node = if diff > i32::from(s.threshold_floor) {
+                        2 * node + 1
+                    } else {
+                        2 * node + 2
+                    };
                 }
-                scratch.leaf_offsets.push(t * leaf_block + (node - spt) * shape_len);
+                scratch
+                    .leaf_offsets
+                    .push(t * leaf_block + (node - spt) * shape_len);
             }
             if spt == 0 {
                 scratch
@@ -783,8 +830,8 @@ impl ShapePredictor {
             )));
         }
         let (header_json, payload) = rest.split_at(header_len as usize);
-        let header: NativeHeader = serde_json::from_slice(header_json)
-            .map_err(|e| native(format!("header JSON: {e}")))?;
+        let header: NativeHeader =
+            serde_json::from_slice(header_json).map_err(|e| native(format!("header JSON: {e}")))?;
         if header.num_parts == 0 || header.num_parts > MAX_PARTS {
             return Err(native(format!(
                 "header field num_parts = {} is outside 1..={MAX_PARTS}",
@@ -854,30 +901,29 @@ impl ShapePredictor {
                 if !threshold.is_finite() {
                     return Err(invalid(format!("cascade {c}: split threshold {threshold}")));
                 }
-                splits.push(Split::new(idx[0], idx[1], threshold));
+                splits.push(Split {
+                    idx1: idx[0],
+                    idx2: idx[1],
+                    threshold,
+                });
             }
             let leaves = p.f32s(ch.trees * (1usize << ch.tree_depth) * shape_len);
             check_finite(&leaves, "leaf value")?;
-            cascades.push(Cascade {
-                anchor_idx,
-                deltas,
+            let flat: Vec<f32> = deltas.iter().flatten().copied().collect();
+            check_finite(&flat, "delta")?;
+            let forest = Forest {
                 depth: ch.tree_depth,
                 num_trees: ch.trees,
                 splits,
                 leaves,
-            });
+            };
+            cascades.push(Cascade::new(c, anchor_idx, deltas, forest)?);
         }
-        for cascade in &cascades {
-            let flat: Vec<f32> = cascade.deltas.iter().flatten().copied().collect();
-            check_finite(&flat, "delta")?;
-        }
-        let model = Self {
+        Ok(Self {
             initial_shape,
             cascades,
             description: header.description,
-        };
-        model.validate()?;
-        Ok(model)
+        })
     }
 }
 
@@ -1038,17 +1084,24 @@ mod tests {
     fn small_model() -> ShapePredictor {
         let initial_shape = vec![0.2, 0.3, 0.8, 0.3, 0.5, 0.75];
         let cascades = (0..2u32)
-            .map(|c| Cascade {
-                anchor_idx: vec![0, 1, 2, c % 3],
-                deltas: vec![[0.01, -0.02], [0.0, 0.05], [-0.03, 0.0], [0.1, 0.1]],
-                depth: 2,
-                num_trees: 3,
-                splits: (0..9u32)
-                    .map(|i| Split::new(i % 4, (i + 1 + c) % 4, i as f32 * 3.5 - 10.0))
-                    .collect(),
-                leaves: (0..3 * 4 * 6)
-                    .map(|i| ((i * 7 + c as usize) % 11) as f32 * 0.001 - 0.005)
-                    .collect(),
+            .map(|c| {
+                let forest = Forest {
+                    depth: 2,
+                    num_trees: 3,
+                    splits: (0..9u32)
+                        .map(|i| Split {
+                            idx1: i % 4,
+                            idx2: (i + 1 + c) % 4,
+                            threshold: i as f32 * 3.5 - 10.0,
+                        })
+                        .collect(),
+                    leaves: (0..3 * 4 * 6)
+                        .map(|i| ((i * 7 + c as usize) % 11) as f32 * 0.001 - 0.005)
+                        .collect(),
+                };
+                let anchors = vec![0, 1, 2, c % 3];
+                let deltas = vec![[0.01, -0.02], [0.0, 0.05], [-0.03, 0.0], [0.1, 0.1]];
+                Cascade::new(c as usize, anchors, deltas, forest).unwrap()
             })
             .collect();
         ShapePredictor {
@@ -1066,7 +1119,10 @@ mod tests {
         let fit = model.fit(&image, rect(10, 20, 110, 70));
         let expected = [[30.0, 35.0], [90.0, 35.0], [60.0, 57.5]];
         for (p, e) in fit.points.iter().zip(expected) {
-            assert!((p[0] - e[0]).abs() < 1e-4 && (p[1] - e[1]).abs() < 1e-4, "{p:?} {e:?}");
+            assert!(
+                (p[0] - e[0]).abs() < 1e-4 && (p[1] - e[1]).abs() < 1e-4,
+                "{p:?} {e:?}"
+            );
         }
         assert_eq!(fit.rounded(), vec![[30, 35], [90, 35], [60, 58]]);
     }
@@ -1078,14 +1134,22 @@ mod tests {
         leaves[0] = 0.1;
         ShapePredictor {
             initial_shape: vec![0.25, 0.5, 0.75, 0.5],
-            cascades: vec![Cascade {
-                anchor_idx: vec![0, 1],
-                deltas: vec![[0.0, 0.0], [0.0, 0.0]],
-                depth: 1,
-                num_trees: 1,
-                splits: vec![Split::new(0, 1, 10.0)],
-                leaves,
-            }],
+            cascades: vec![Cascade::new(
+                0,
+                vec![0, 1],
+                vec![[0.0, 0.0], [0.0, 0.0]],
+                Forest {
+                    depth: 1,
+                    num_trees: 1,
+                    splits: vec![Split {
+                        idx1: 0,
+                        idx2: 1,
+                        threshold: 10.0,
+                    }],
+                    leaves,
+                },
+            )
+            .unwrap()],
             description: String::new(),
         }
     }
@@ -1093,7 +1157,8 @@ mod tests {
     #[test]
     fn a_split_compares_the_pixels_under_the_shape() {
         let model = pixel_comparison_model();
-        let bright_left = GrayImage::from_fn(101, 101, |x, _| image::Luma([if x < 50 { 200 } else { 0 }]));
+        let bright_left =
+            GrayImage::from_fn(101, 101, |x, _| image::Luma([if x < 50 { 200 } else { 0 }]));
         let fit = model.fit(&bright_left, rect(0, 0, 100, 100));
         assert!((fit.points[0][0] - 35.0).abs() < 1e-4, "{:?}", fit.points);
         let uniform = GrayImage::from_pixel(101, 101, image::Luma([90]));
@@ -1107,10 +1172,12 @@ mod tests {
 
     #[test]
     fn split_threshold_on_integer_differences_matches_the_float_comparison() {
-        for t in [-3.5f32, -3.0, -0.25, 0.0, 0.25, 2.0, 2.999, 254.5, 1e9, -1e9] {
-            let s = Split::new(0, 1, t);
+        for t in [
+            -3.5f32, -3.0, -0.25, 0.0, 0.25, 2.0, 2.999, 254.5, 1e9, -1e9,
+        ] {
+            let floor = i32::from(threshold_floor(t));
             for d in -255i32..=255 {
-                assert_eq!(d > s.threshold_floor, d as f32 > t, "d={d} t={t}");
+                assert_eq!(d > floor, d as f32 > t, "d={d} t={t}");
             }
         }
     }
@@ -1188,7 +1255,10 @@ mod tests {
         w.write_i64(-(1i64 << 40));
         w.write_i64(-1);
         let err = ShapePredictor::from_dlib_bytes(&w.into_bytes()).unwrap_err();
-        assert!(matches!(err, ModelFormatError::Dlib(DlibFormatError::LengthTooLarge { .. })));
+        assert!(matches!(
+            err,
+            ModelFormatError::Dlib(DlibFormatError::LengthTooLarge { .. })
+        ));
 
         let mut w = DlibWriter::new();
         w.write_i32(1);
@@ -1196,7 +1266,10 @@ mod tests {
         w.write_len(1);
         w.write_len(usize::MAX);
         let err = ShapePredictor::from_dlib_bytes(&w.into_bytes()).unwrap_err();
-        assert!(matches!(err, ModelFormatError::Dlib(DlibFormatError::LengthTooLarge { .. })));
+        assert!(matches!(
+            err,
+            ModelFormatError::Dlib(DlibFormatError::LengthTooLarge { .. })
+        ));
 
         let mut native = small_model().to_native_bytes();
         let header_start = 16;

@@ -202,7 +202,10 @@ impl FaceTracker {
             let shape = self
                 .predictor
                 .fit_with(gray, detection.to_dlib_rect(), &mut self.scratch);
-            let residual = self.predictor.shape_residual(&shape).unwrap_or(f64::INFINITY);
+            let residual = self
+                .predictor
+                .shape_residual(&shape)
+                .unwrap_or(f64::INFINITY);
             (detection, shape, residual)
         });
         self.frames_since_detection = 0;
@@ -317,7 +320,12 @@ impl LivePipeline {
     }
 }
 
-fn process_frame(tracker: &mut FaceTracker, frame: &Frame, index: u64, dropped: u64) -> FrameResult {
+fn process_frame(
+    tracker: &mut FaceTracker,
+    frame: &Frame,
+    index: u64,
+    dropped: u64,
+) -> FrameResult {
     let start = Instant::now();
     let gray = dlib_gray(&frame.image);
     let grayscale = start.elapsed();

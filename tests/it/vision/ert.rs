@@ -132,7 +132,10 @@ fn ert_reproduces_dlib_shape_predictor_on_goldens() {
     let source = image::open(dir.join(&golden.source_image))
         .expect("open golden source image")
         .to_rgb8();
-    assert!(golden.cases.len() >= 20, "issue 4 asks for at least 20 cases");
+    assert!(
+        golden.cases.len() >= 20,
+        "issue 4 asks for at least 20 cases"
+    );
 
     let model = dlib_model();
     let mut identical_faces = 0;
@@ -140,8 +143,18 @@ fn ert_reproduces_dlib_shape_predictor_on_goldens() {
     let mut report = Vec::new();
     for case in &golden.cases {
         let rgb = augment(&source, &case.ops);
-        assert_eq!((rgb.width(), rgb.height()), (case.width, case.height), "{}", case.name);
-        assert_eq!(hex_sha256(rgb.as_raw()), case.rgb_sha256, "{}: augmented pixels differ", case.name);
+        assert_eq!(
+            (rgb.width(), rgb.height()),
+            (case.width, case.height),
+            "{}",
+            case.name
+        );
+        assert_eq!(
+            hex_sha256(rgb.as_raw()),
+            case.rgb_sha256,
+            "{}: augmented pixels differ",
+            case.name
+        );
         let fit = model.fit(&dlib_gray(&rgb), case.rect);
         let ours = fit.rounded();
         assert_eq!(ours.len(), case.parts.len(), "{}", case.name);
@@ -175,7 +188,10 @@ fn dlib_model_round_trips_through_both_formats() {
     assert_eq!(model.num_cascades(), 15);
     assert_eq!(model.num_trees(), 15 * 500);
     let original = std::fs::read(DEFAULT_DLIB_MODEL_PATH).expect("read the dlib model");
-    assert!(model.to_dlib_bytes() == original, "re-encoded dlib bytes differ");
+    assert!(
+        model.to_dlib_bytes() == original,
+        "re-encoded dlib bytes differ"
+    );
 
     let native = model.to_native_bytes();
     let back = ShapePredictor::from_native_bytes(&native).expect("decode native");
@@ -191,7 +207,9 @@ fn golden_original() -> (RgbImage, DlibRect) {
         .iter()
         .find(|c| c.name == "original")
         .expect("golden case 'original'");
-    let image = image::open(dir.join(&golden.source_image)).unwrap().to_rgb8();
+    let image = image::open(dir.join(&golden.source_image))
+        .unwrap()
+        .to_rgb8();
     (image, case.rect)
 }
 
@@ -202,7 +220,9 @@ fn real_face_fits_pass_the_tracking_checks() {
     let dir = goldens_dir();
     let golden: Golden =
         serde_json::from_slice(&std::fs::read(dir.join("ert_dlib68.json")).unwrap()).unwrap();
-    let source = image::open(dir.join(&golden.source_image)).unwrap().to_rgb8();
+    let source = image::open(dir.join(&golden.source_image))
+        .unwrap()
+        .to_rgb8();
     let config = TrackerConfig::default();
     let model = dlib_model();
     let mut worst_residual: f64 = 0.0;
@@ -214,9 +234,17 @@ fn real_face_fits_pass_the_tracking_checks() {
         worst_residual = worst_residual.max(model.shape_residual(&fit).unwrap());
         lowest_contrast = lowest_contrast.min(scratch.sampled_contrast());
     }
-    eprintln!("golden fits: worst residual {worst_residual:.4}, lowest contrast {lowest_contrast:.1}");
-    assert!(worst_residual < config.max_shape_residual, "{worst_residual}");
-    assert!(lowest_contrast > config.min_sampled_contrast, "{lowest_contrast}");
+    eprintln!(
+        "golden fits: worst residual {worst_residual:.4}, lowest contrast {lowest_contrast:.1}"
+    );
+    assert!(
+        worst_residual < config.max_shape_residual,
+        "{worst_residual}"
+    );
+    assert!(
+        lowest_contrast > config.min_sampled_contrast,
+        "{lowest_contrast}"
+    );
 }
 
 /// Test double for the detector dependency: reports `face` on any frame with texture (grey-level
@@ -232,7 +260,11 @@ impl FaceDetector for FaceWhereTextured {
         let (lo, hi) = image
             .pixels()
             .fold((255u8, 0u8), |(lo, hi), p| (lo.min(p.0[0]), hi.max(p.0[0])));
-        Ok(if hi - lo > 20 { vec![self.face] } else { Vec::new() })
+        Ok(if hi - lo > 20 {
+            vec![self.face]
+        } else {
+            Vec::new()
+        })
     }
 }
 
@@ -257,7 +289,9 @@ fn max_point_distance(a: &FittedShape, b: &FittedShape) -> f64 {
 fn eye_distance(s: &FittedShape) -> f64 {
     let centre = |r: std::ops::Range<usize>| {
         let n = r.len() as f64;
-        let (x, y) = r.fold((0.0, 0.0), |(x, y), i| (x + s.points[i][0], y + s.points[i][1]));
+        let (x, y) = r.fold((0.0, 0.0), |(x, y), i| {
+            (x + s.points[i][0], y + s.points[i][1])
+        });
         (x / n, y / n)
     };
     let (l, r) = (centre(36..42), centre(42..48));
@@ -289,7 +323,10 @@ fn tracker_redetects_every_n_frames_on_a_still_face() {
             assert_eq!(face.source, FaceSource::Tracked);
         }
         let drift = max_point_distance(&face.shape, &first.shape);
-        assert!(drift <= 0.05 * iod, "frame {frame}: {drift:.2} px of {iod:.1} px IOD");
+        assert!(
+            drift <= 0.05 * iod,
+            "frame {frame}: {drift:.2} px of {iod:.1} px IOD"
+        );
     }
     assert_eq!(detected_on, vec![5, 10]);
     assert_eq!(calls.load(Ordering::SeqCst), 3);
@@ -317,7 +354,10 @@ fn tracker_follows_a_moving_face() {
     let (mut tracker, calls) = tracker(start, config);
     let centroid = |s: &FittedShape| {
         let n = s.points.len() as f64;
-        let (x, y) = s.points.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
+        let (x, y) = s
+            .points
+            .iter()
+            .fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
         (x / n, y / n)
     };
     let mut previous = centroid(&tracker.step(&frame_at(0)).unwrap().face.unwrap().shape);
@@ -325,8 +365,12 @@ fn tracker_follows_a_moving_face() {
         let step = tracker.step(&frame_at(6 * k)).unwrap();
         assert!(!step.detection_ran, "frame {k} needed the detector");
         let c = centroid(&step.face.unwrap().shape);
-        assert!((c.0 - previous.0 - 6.0).abs() <= 1.5 && (c.1 - previous.1).abs() <= 1.5,
-            "frame {k}: centroid moved by ({:.2}, {:.2})", c.0 - previous.0, c.1 - previous.1);
+        assert!(
+            (c.0 - previous.0 - 6.0).abs() <= 1.5 && (c.1 - previous.1).abs() <= 1.5,
+            "frame {k}: centroid moved by ({:.2}, {:.2})",
+            c.0 - previous.0,
+            c.1 - previous.1
+        );
         previous = c;
     }
     assert_eq!(calls.load(Ordering::SeqCst), 1);
@@ -373,10 +417,57 @@ fn live_pipeline_publishes_the_latest_result() {
         assert_eq!(face.shape.points.len(), 68);
         assert!(result.timings.total >= result.timings.landmarks);
         assert!(result.timings.landmarks > Duration::ZERO);
-        assert_eq!((result.width, result.height), (image.width(), image.height()));
+        assert_eq!(
+            (result.width, result.height),
+            (image.width(), image.height())
+        );
         last_index = Some(result.frame_index);
     }
     assert_eq!(last_index, Some(2));
     drop(sender);
     pipeline.join().unwrap();
+}
+
+/// `airway-booth landmarks IMAGE --box … --json` end to end: dlib's parts for the golden box,
+/// plus a head pose and gate metrics for the 68 points.
+#[test]
+fn landmarks_command_prints_dlib_parts_pose_and_gates() {
+    let dir = goldens_dir();
+    let golden: Golden =
+        serde_json::from_slice(&std::fs::read(dir.join("ert_dlib68.json")).unwrap()).unwrap();
+    let case = golden.cases.iter().find(|c| c.name == "original").unwrap();
+    let r = case.rect;
+    let face_box = format!(
+        "{},{},{},{}",
+        r.left,
+        r.top,
+        r.right - r.left + 1,
+        r.bottom - r.top + 1
+    );
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_airway-booth"))
+        .arg("landmarks")
+        .arg(dir.join(&golden.source_image))
+        .args(["--box", &face_box, "--json"])
+        .output()
+        .expect("run airway-booth");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("JSON report");
+    let parts: Vec<[i64; 2]> = serde_json::from_value(report["points_rounded"].clone()).unwrap();
+    assert_eq!(parts, case.parts);
+    assert_eq!(report["rect"]["left"], r.left);
+    // The astronaut looks almost straight at the camera: within 15° of frontal.
+    let frontalness = report["gates"]["frontalness_deg"].as_f64().expect("frontalness");
+    assert!(frontalness < 15.0, "{frontalness}");
+    assert!(report["pose"]["yaw_deg"].is_f64());
+
+    let missing = std::process::Command::new(env!("CARGO_BIN_EXE_airway-booth"))
+        .args(["landmarks", "/nonexistent/face.png"])
+        .output()
+        .expect("run airway-booth");
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/face.png"));
 }
