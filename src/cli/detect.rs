@@ -1,6 +1,7 @@
 //! `airway-booth detect IMAGE [--detector seeta|haar-frontal|haar-profile] [--json]`, and the
 //! detector part of `airway-booth bench vision` ([`bench_detectors`]).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -110,10 +111,13 @@ pub fn detect_report(args: &DetectArgs) -> anyhow::Result<DetectReport> {
 
 pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
     let report = detect_report(args)?;
+    // Write through a locked handle so a closed pipe is an error, not a panic.
+    let mut out = std::io::stdout().lock();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        println!(
+        writeln!(
+            out,
             "{}: {}×{}, {} face(s) in {:.1} ms ({:?})",
             report.image.display(),
             report.width,
@@ -121,12 +125,13 @@ pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
             report.boxes.len(),
             report.detect_ms,
             report.detector
-        );
+        )?;
         for b in &report.boxes {
-            println!(
+            writeln!(
+                out,
                 "  x {:.0} y {:.0} w {:.0} h {:.0} score {:.2}",
                 b.x, b.y, b.width, b.height, b.score
-            );
+            )?;
         }
     }
     Ok(())

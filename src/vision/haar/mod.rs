@@ -395,21 +395,19 @@ impl HaarDetector {
         let (win_w, win_h) = (self.cascade.window_width, self.cascade.window_height);
         // OpenCV's normrect: the window shrunk by one pixel on every side.
         let norm = [
-            at + stride + 1,
-            at + stride + win_w - 1,
-            at + stride * (win_h - 1) + 1,
-            at + stride * (win_h - 1) + win_w - 1,
+            stride + 1,
+            stride + win_w - 1,
+            stride * (win_h - 1) + 1,
+            stride * (win_h - 1) + win_w - 1,
         ];
         let sums = &tables.sums;
         let squares = &tables.squares;
-        let window_sum = sums[norm[0]]
-            .wrapping_sub(sums[norm[1]])
-            .wrapping_sub(sums[norm[2]])
-            .wrapping_add(sums[norm[3]]);
-        let window_squares = squares[norm[0]]
-            .wrapping_sub(squares[norm[1]])
-            .wrapping_sub(squares[norm[2]])
-            .wrapping_add(squares[norm[3]]);
+        let sq = |k: usize| squares[at.wrapping_add(norm[k])];
+        let window_sum = corner_sum(sums, at, norm.map(|o| o as u32));
+        let window_squares = sq(0)
+            .wrapping_sub(sq(1))
+            .wrapping_sub(sq(2))
+            .wrapping_add(sq(3));
         let area = ((win_w - 2) * (win_h - 2)) as f64;
         let spread =
             area * f64::from(window_squares) - f64::from(window_sum) * f64::from(window_sum);
@@ -420,67 +418,85 @@ impl HaarDetector {
         if area * f64::from(norm_factor) >= 0.1 {
             return WindowOutcome::Flat;
         }
-
-        let value = |feature: usize| -> f32 {
-            let f = &offsets[feature];
-            let rect_sum = |c: &[u32; 4]| {
-                sums[at + c[0] as usize]
-                    .wrapping_sub(sums[at + c[1] as usize])
-                    .wrapping_sub(sums[at + c[2] as usize])
-                    .wrapping_add(sums[at + c[3] as usize]) as f32
-            };
-            let mut total =
-                f.weights[0] * rect_sum(&f.corners[0]) + f.weights[1] * rect_sum(&f.corners[1]);
-            if f.weights[2] != 0.0 {
-                total += f.weights[2] * rect_sum(&f.corners[2]);
-            }
-            total * norm_factor
+        let passed = match &self.weak {
+            Weak::Stumps(stumps) => self.run_stumps(stumps, offsets, sums, at, norm_factor),
+            Weak::Trees {
+                nodes,
+                trees,
+                leaves,
+            } => self.run_trees(nodes, trees, leaves, offsets, sums, at, norm_factor),
         };
+        match passed {
+            None => WindowOutcome::Face,
+            Some(0) => WindowOutcome::RejectedAtFirstStage,
+            Some(_) => WindowOutcome::RejectedLater,
+        }
+    }
 
+    /// OpenCV's `predictOrderedStump`: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    fn run_stumps(
+        &self,
+        stumps: &[Stump],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
         for (index, stage) in self.stages.iter().enumerate() {
             // OpenCV accumulates the f32 leaf values in double precision.
             let mut score = 0.0f64;
-            match &self.weak {
-                Weak::Stumps(stumps) => {
-                    for stump in &stumps[stage.first..stage.first + stage.count] {
-                        score += f64::from(if value(stump.feature) < stump.threshold {
-                            stump.below
-                        } else {
-                            stump.above
-                        });
-                    }
-                }
-                Weak::Trees {
-                    nodes,
-                    trees,
-                    leaves,
-                } => {
-                    for tree in &trees[stage.first..stage.first + stage.count] {
-                        let mut child = 0i32;
-                        loop {
-                            let node = &nodes[tree.first_node + child as usize];
-                            child = if value(node.feature) < node.threshold {
-                                node.left
-                            } else {
-                                node.right
-                            };
-                            if child <= 0 {
-                                break;
-                            }
-                        }
-                        score += f64::from(leaves[tree.first_leaf + (-child) as usize]);
-                    }
-                }
+            for stump in &stumps[stage.first..stage.first + stage.count] {
+                let value = feature_value(&offsets[stump.feature], sums, at, norm_factor);
+                score += f64::from(if value < stump.threshold {
+                    stump.below
+                } else {
+                    stump.above
+                });
             }
             if score < f64::from(stage.threshold) {
-                return if index == 0 {
-                    WindowOutcome::RejectedAtFirstStage
-                } else {
-                    WindowOutcome::RejectedLater
-                };
+                return Some(index);
             }
         }
-        WindowOutcome::Face
+        None
+    }
+
+    /// OpenCV's `predictOrdered`: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn run_trees(
+        &self,
+        nodes: &[FlatNode],
+        trees: &[FlatTree],
+        leaves: &[f32],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
+        for (index, stage) in self.stages.iter().enumerate() {
+            let mut score = 0.0f64;
+            for tree in &trees[stage.first..stage.first + stage.count] {
+                let mut child = 0i32;
+                loop {
+                    let node = &nodes[tree.first_node + child as usize];
+                    let value = feature_value(&offsets[node.feature], sums, at, norm_factor);
+                    child = if value < node.threshold {
+                        node.left
+                    } else {
+                        node.right
+                    };
+                    if child <= 0 {
+                        break;
+                    }
+                }
+                score += f64::from(leaves[tree.first_leaf + child.unsigned_abs() as usize]);
+            }
+            if score < f64::from(stage.threshold) {
+                return Some(index);
+            }
+        }
+        None
     }
 
     /// Runs the scan on `image` as configured by [`Mirroring`].
@@ -645,6 +661,30 @@ fn pyramid_scales(
         chosen.extend(best);
     }
     chosen
+}
+
+/// Sum over a rectangle from its four table corners (thesis figure 1.3), relative to `at`.
+/// Wrapping arithmetic: the tables hold sums modulo 2³², and an index can only be out of range
+/// through a bug, which the slice bounds check still catches.
+#[inline(always)]
+fn corner_sum(sums: &[i32], at: usize, corners: [u32; 4]) -> i32 {
+    let entry = |k: usize| sums[at.wrapping_add(corners[k] as usize)];
+    entry(0)
+        .wrapping_sub(entry(1))
+        .wrapping_sub(entry(2))
+        .wrapping_add(entry(3))
+}
+
+/// A feature's variance-normalised value, with OpenCV's operation order in f32:
+/// `(w₀·s₀ + w₁·s₁ [+ w₂·s₂]) · norm_factor` (`HaarEvaluator::OptFeature::calc`).
+#[inline(always)]
+fn feature_value(f: &FeatureOffsets, sums: &[i32], at: usize, norm_factor: f32) -> f32 {
+    let mut total = f.weights[0] * corner_sum(sums, at, f.corners[0]) as f32
+        + f.weights[1] * corner_sum(sums, at, f.corners[1]) as f32;
+    if f.weights[2] != 0.0 {
+        total += f.weights[2] * corner_sum(sums, at, f.corners[2]) as f32;
+    }
+    total * norm_factor
 }
 
 /// Intersection with the image (OpenCV's `clipObjects`); `None` when nothing remains.
