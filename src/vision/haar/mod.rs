@@ -96,11 +96,55 @@ enum Weak {
     /// All weak classifiers single splits: OpenCV's stump path (`predictOrderedStump`), which
     /// takes the first leaf below the threshold and the second otherwise.
     Stumps(Vec<Stump>),
+    /// All weak classifiers two-split trees whose root leads to the second split on one side
+    /// and to a leaf on the other (every tree of `haarcascade_frontalface_alt2.xml`).
+    Pairs(Vec<SplitPair>),
     Trees {
         nodes: Vec<FlatNode>,
         trees: Vec<FlatTree>,
         leaves: Vec<f32>,
     },
+}
+
+/// A two-split tree evaluated without branching: both features are computed and the leaf is
+/// selected, which gives OpenCV's result (features have no side effects) while avoiding the
+/// unpredictable "descend or stop" branch of the general tree walk.
+struct SplitPair {
+    root_feature: usize,
+    root_threshold: f32,
+    /// Whether the root's "below threshold" side leads to the second split.
+    second_on_below: bool,
+    /// The leaf the root's other side leads to.
+    root_leaf: f32,
+    second_feature: usize,
+    second_threshold: f32,
+    second_below: f32,
+    second_above: f32,
+}
+
+impl SplitPair {
+    /// The pair form of `tree`, when it has that shape.
+    fn from_tree(tree: &cascade::WeakTree) -> Option<Self> {
+        let [root, second] = tree.nodes.as_slice() else {
+            return None;
+        };
+        let leaf = |child: i32| (child <= 0).then(|| tree.leaves[child.unsigned_abs() as usize]);
+        let (second_on_below, root_leaf) = match (root.left, root.right) {
+            (1, other) => (true, leaf(other)?),
+            (other, 1) => (false, leaf(other)?),
+            _ => return None,
+        };
+        Some(Self {
+            root_feature: root.feature,
+            root_threshold: root.threshold,
+            second_on_below,
+            root_leaf,
+            second_feature: second.feature,
+            second_threshold: second.threshold,
+            second_below: leaf(second.left)?,
+            second_above: leaf(second.right)?,
+        })
+    }
 }
 
 struct Stump {
@@ -215,8 +259,20 @@ impl HaarDetector {
                 count: stage.trees.len(),
             });
         }
+        let pairs: Option<Vec<SplitPair>> = (!stump_based)
+            .then(|| {
+                cascade
+                    .stages
+                    .iter()
+                    .flat_map(|s| &s.trees)
+                    .map(SplitPair::from_tree)
+                    .collect()
+            })
+            .flatten();
         let weak = if stump_based {
             Weak::Stumps(stumps)
+        } else if let Some(pairs) = pairs {
+            Weak::Pairs(pairs)
         } else {
             Weak::Trees {
                 nodes,
@@ -420,6 +476,7 @@ impl HaarDetector {
         }
         let passed = match &self.weak {
             Weak::Stumps(stumps) => self.run_stumps(stumps, offsets, sums, at, norm_factor),
+            Weak::Pairs(pairs) => self.run_pairs(pairs, offsets, sums, at, norm_factor),
             Weak::Trees {
                 nodes,
                 trees,
@@ -452,6 +509,40 @@ impl HaarDetector {
                     stump.below
                 } else {
                     stump.above
+                });
+            }
+            if score < f64::from(stage.threshold) {
+                return Some(index);
+            }
+        }
+        None
+    }
+
+    /// [`Weak::Pairs`]: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    fn run_pairs(
+        &self,
+        pairs: &[SplitPair],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
+        for (index, stage) in self.stages.iter().enumerate() {
+            let mut score = 0.0f64;
+            for pair in &pairs[stage.first..stage.first + stage.count] {
+                let root = feature_value(&offsets[pair.root_feature], sums, at, norm_factor);
+                let second = feature_value(&offsets[pair.second_feature], sums, at, norm_factor);
+                let second_leaf = if second < pair.second_threshold {
+                    pair.second_below
+                } else {
+                    pair.second_above
+                };
+                let via_second = (root < pair.root_threshold) == pair.second_on_below;
+                score += f64::from(if via_second {
+                    second_leaf
+                } else {
+                    pair.root_leaf
                 });
             }
             if score < f64::from(stage.threshold) {

@@ -233,6 +233,20 @@ fn tilted_feature_cascade_is_exercised_and_goldens_cover_faces_and_non_faces() {
     assert!(cascade("haarcascade_frontalcatface_extended.xml").has_tilted_features());
     assert!(!cascade("haarcascade_frontalface_alt2.xml").is_stump_based());
     assert!(cascade("haarcascade_profileface.xml").is_stump_based());
+    // The general tree walk (three-split trees) and two-split trees of another shape.
+    let three_split = cascade("haarcascade_eye_tree_eyeglasses.xml");
+    assert!(three_split
+        .stages
+        .iter()
+        .flat_map(|s| &s.trees)
+        .all(|t| t.nodes.len() == 3));
+    assert!(!case("astronaut eyes three-split trees raw hits")
+        .opencv
+        .is_empty());
+    assert_eq!(case("astronaut eyes three-split trees").opencv.len(), 2);
+    assert!(!case("astronaut left eye two-split trees raw hits")
+        .opencv
+        .is_empty());
     assert!(!case("chelsea tilted cat cascade").opencv.is_empty());
     assert!(case("coffee no face").opencv.is_empty());
     assert!(case("uniform grey").opencv.is_empty());
