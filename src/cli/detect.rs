@@ -149,15 +149,19 @@ pub struct DetectorTiming {
     pub settings: String,
     pub frame: String,
     pub repetitions: usize,
+    /// Wall time per frame.
     pub median_ms: f64,
     pub min_ms: f64,
+    /// Thread CPU time per frame (Linux), robust to other processes sharing the cores.
+    pub median_cpu_ms: Option<f64>,
     pub faces: usize,
     /// OpenCV's `detectMultiScale` on the same cascade, frame and settings, one thread, timed in
     /// the same run by tests/data/vision/scripts/opencv_haar_timing.py; `None` when Python with
     /// OpenCV 4 is not available (or for SeetaFace, which OpenCV does not implement).
     pub opencv_median_ms: Option<f64>,
+    pub opencv_median_cpu_ms: Option<f64>,
     pub opencv_faces: Option<usize>,
-    /// Our median time over OpenCV's.
+    /// Our median time over OpenCV's: CPU times when both are known, wall times otherwise.
     pub ratio_to_opencv: Option<f64>,
 }
 
@@ -182,25 +186,66 @@ pub fn bench_frame() -> anyhow::Result<GrayImage> {
     }))
 }
 
+/// CPU time consumed so far by the calling thread, in milliseconds. The benchmark machine may be
+/// shared: wall time then measures the load, thread CPU time still measures the detector.
+#[cfg(target_os = "linux")]
+fn thread_cpu_ms() -> Option<f64> {
+    let mut now = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec passed to it, which lives on this stack.
+    let status = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut now) };
+    (status == 0).then(|| now.tv_sec as f64 * 1e3 + now.tv_nsec as f64 / 1e6)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_ms() -> Option<f64> {
+    None
+}
+
+struct Measured {
+    median_ms: f64,
+    min_ms: f64,
+    median_cpu_ms: Option<f64>,
+    faces: usize,
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
 fn time_detector(
     detector: &dyn FaceDetector,
     frame: &GrayImage,
     repetitions: usize,
-) -> anyhow::Result<(f64, f64, usize)> {
+) -> anyhow::Result<Measured> {
     let faces = detector.detect(frame)?.len();
-    let mut times = Vec::with_capacity(repetitions);
+    let mut wall = Vec::with_capacity(repetitions);
+    let mut cpu = Vec::with_capacity(repetitions);
     for _ in 0..repetitions.max(1) {
-        let start = Instant::now();
+        let (start, cpu_start) = (Instant::now(), thread_cpu_ms());
         detector.detect(frame)?;
-        times.push(start.elapsed().as_secs_f64() * 1e3);
+        wall.push(start.elapsed().as_secs_f64() * 1e3);
+        if let (Some(before), Some(after)) = (cpu_start, thread_cpu_ms()) {
+            cpu.push(after - before);
+        }
     }
-    times.sort_by(f64::total_cmp);
-    Ok((times[times.len() / 2], times[0], faces))
+    let min_ms = wall.iter().copied().fold(f64::INFINITY, f64::min);
+    let median_cpu_ms = (cpu.len() == wall.len()).then(|| median(&mut cpu));
+    Ok(Measured {
+        median_ms: median(&mut wall),
+        min_ms,
+        median_cpu_ms,
+        faces,
+    })
 }
 
 #[derive(serde::Deserialize)]
 struct OpenCvTiming {
     median_ms: f64,
+    median_cpu_ms: Option<f64>,
     boxes: usize,
 }
 
@@ -268,7 +313,7 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
             min_face_size,
             ..SeetaParams::default()
         })?;
-        let (median_ms, min_ms, faces) = time_detector(&seeta, &frame, repetitions)?;
+        let measured = time_detector(&seeta, &frame, repetitions)?;
         let p = seeta.params();
         timings.push(DetectorTiming {
             detector: DetectorKind::Seeta,
@@ -278,17 +323,19 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
             ),
             frame: frame_name.clone(),
             repetitions,
-            median_ms,
-            min_ms,
-            faces,
+            median_ms: measured.median_ms,
+            min_ms: measured.min_ms,
+            median_cpu_ms: measured.median_cpu_ms,
+            faces: measured.faces,
             opencv_median_ms: None,
+            opencv_median_cpu_ms: None,
             opencv_faces: None,
             ratio_to_opencv: None,
         });
     }
 
     let booth = HaarParams {
-        min_size: (80, 80),
+        min_size: (BOOTH_MIN_FACE, BOOTH_MIN_FACE),
         ..HaarParams::default()
     };
     let configurations = [
@@ -321,7 +368,7 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
         let cascade = crate::vision::haar::HaarCascade::load(Path::new(cascade_path))
             .context("Debian's opencv-data package provides the stock cascades")?;
         let detector = HaarDetector::new(cascade, params, mirroring)?;
-        let (median_ms, min_ms, faces) = time_detector(&detector, &frame, repetitions)?;
+        let measured = time_detector(&detector, &frame, repetitions)?;
         let both_sides = mirroring == Mirroring::BothSides;
         let opencv = opencv_timing(&frame_path, cascade_path, &params, both_sides, repetitions);
         let cascade_name = Path::new(cascade_path)
@@ -343,12 +390,19 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
             ),
             frame: frame_name.clone(),
             repetitions,
-            median_ms,
-            min_ms,
-            faces,
+            median_ms: measured.median_ms,
+            min_ms: measured.min_ms,
+            median_cpu_ms: measured.median_cpu_ms,
+            faces: measured.faces,
             opencv_median_ms: opencv.as_ref().map(|o| o.median_ms),
+            opencv_median_cpu_ms: opencv.as_ref().and_then(|o| o.median_cpu_ms),
             opencv_faces: opencv.as_ref().map(|o| o.boxes),
-            ratio_to_opencv: opencv.as_ref().map(|o| median_ms / o.median_ms),
+            ratio_to_opencv: opencv.as_ref().map(|o| {
+                match (measured.median_cpu_ms, o.median_cpu_ms) {
+                    (Some(ours), Some(theirs)) => ours / theirs,
+                    _ => measured.median_ms / o.median_ms,
+                }
+            }),
         });
     }
     // Best effort: a stale temporary frame is harmless.
@@ -359,19 +413,24 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
 /// Prints [`bench_detectors`] results as a table.
 pub fn print_detector_timings(timings: &[DetectorTiming]) {
     println!(
-        "face detection, {} (median of {} runs, one thread)",
+        "face detection, {} (median of {} runs, one thread; wall / thread CPU time)",
         timings.first().map_or("", |t| t.frame.as_str()),
         timings.first().map_or(0, |t| t.repetitions)
     );
+    let cpu = |ms: Option<f64>| ms.map_or("n/a".to_string(), |ms| format!("{ms:.1}"));
     for t in timings {
         let opencv = match (t.opencv_median_ms, t.ratio_to_opencv) {
-            (Some(ms), Some(ratio)) => format!("OpenCV {ms:7.1} ms  ratio {ratio:.2}"),
+            (Some(ms), Some(ratio)) => format!(
+                "OpenCV {ms:.1} / {} ms, ratio {ratio:.2}",
+                cpu(t.opencv_median_cpu_ms)
+            ),
             _ => "OpenCV n/a".to_string(),
         };
         println!(
-            "  {:<13} {:8.1} ms  {} face(s)  {opencv}  [{}]",
+            "  {:<12} {:.1} / {} ms, {} face(s); {opencv}  [{}]",
             format!("{:?}", t.detector),
             t.median_ms,
+            cpu(t.median_cpu_ms),
             t.faces,
             t.settings
         );

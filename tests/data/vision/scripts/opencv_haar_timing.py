@@ -5,9 +5,10 @@
         [--scale-factor 1.1] [--min-neighbors 3] [--min-size 0] [--mirror] [--repetitions 20]
 
 Runs cv2.CascadeClassifier.detectMultiScale on one core (cv2.setNumThreads(1)) on the grey
-frame and prints one JSON object: OpenCV's version, the median and minimum wall time per
-detection in milliseconds and the number of boxes. With --mirror the mirrored frame is also
-scanned inside the timed region (the profile camera's two-sided search). Needs
+frame and prints one JSON object: OpenCV's version, the median and minimum wall time and the
+median thread CPU time per detection in milliseconds, and the number of boxes. With --mirror
+the mirrored frame is also scanned inside the timed region (the profile camera's two-sided
+search). Needs
 opencv-python-headless < 5 (OpenCV 5 dropped CascadeClassifier).
 """
 
@@ -50,14 +51,16 @@ def main():
         return count
 
     run()
-    times, count = [], 0
+    times, cpu_times, count = [], [], 0
     for _ in range(max(1, args.repetitions)):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         count = run()
         times.append((time.perf_counter() - start) * 1000.0)
+        cpu_times.append((time.thread_time() - cpu_start) * 1000.0)
     print(json.dumps({
         "opencv_version": cv2.__version__,
         "median_ms": statistics.median(times),
+        "median_cpu_ms": statistics.median(cpu_times),
         "min_ms": min(times),
         "boxes": count,
     }))
