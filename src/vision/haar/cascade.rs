@@ -631,4 +631,48 @@ mod tests {
         let err = HaarCascade::load(Path::new("/nonexistent/cascade.xml")).unwrap_err();
         assert!(err.to_string().contains("/nonexistent/cascade.xml"));
     }
+
+    /// Byte edits of the tiny cascade: (position, new byte, kind) where kind 0 replaces, 1
+    /// inserts, 2 deletes and 3 truncates.
+    fn mutated_cascade() -> impl proptest::strategy::Strategy<Value = Vec<u8>> {
+        use proptest::prelude::*;
+        let len = TINY.len();
+        proptest::collection::vec((0..len, any::<u8>(), 0u8..4), 1..8).prop_map(|edits| {
+            let mut bytes = TINY.as_bytes().to_vec();
+            for (position, byte, kind) in edits {
+                let at = position.min(bytes.len().saturating_sub(1));
+                match kind {
+                    0 if !bytes.is_empty() => bytes[at] = byte,
+                    1 => bytes.insert(at, byte),
+                    2 if !bytes.is_empty() => {
+                        bytes.remove(at);
+                    }
+                    _ => bytes.truncate(at),
+                }
+            }
+            bytes
+        })
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(2000))]
+        /// Damaged cascade files never panic: they are rejected with the file named, or (when
+        /// the damage leaves a valid cascade) the detector built from them runs on an image.
+        #[test]
+        fn damaged_cascades_are_rejected_or_usable_never_a_panic(bytes in mutated_cascade()) {
+            let text = String::from_utf8_lossy(&bytes);
+            match HaarCascade::from_xml(&text, Path::new("damaged.xml")) {
+                Err(error) => proptest::prop_assert!(error.to_string().contains("damaged.xml")),
+                Ok(cascade) => {
+                    let params = crate::vision::haar::HaarParams::default();
+                    let mirroring = crate::vision::haar::Mirroring::BothSides;
+                    if let Ok(detector) = crate::vision::haar::HaarDetector::new(cascade, params, mirroring) {
+                        let image = image::GrayImage::from_fn(37, 29, |x, y| image::Luma([((x * 7 + y * 13) % 256) as u8]));
+                        use crate::vision::detect::FaceDetector;
+                        proptest::prop_assert!(detector.detect(&image).is_ok());
+                    }
+                }
+            }
+        }
+    }
 }

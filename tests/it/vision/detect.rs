@@ -455,3 +455,17 @@ fn detect_command_finds_the_golden_face_and_names_unreadable_files() {
     );
     assert!(DetectCli::try_parse_from(["detect", image, "--detector", "hog"]).is_err());
 }
+
+#[test]
+fn truncated_stock_cascades_are_rejected_with_the_file_named() {
+    let full = std::fs::read(Path::new(CASCADE_DIR).join("haarcascade_frontalface_alt2.xml"))
+        .expect("Debian's opencv-data is installed");
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let path = dir.path().join("truncated_alt2.xml");
+    for fraction in [0.0, 0.01, 0.2, 0.5, 0.9, 0.999] {
+        let cut = (full.len() as f64 * fraction) as usize;
+        std::fs::write(&path, &full[..cut]).expect("write truncated copy");
+        let error = HaarCascade::load(&path).expect_err("a truncated cascade is invalid");
+        assert!(error.to_string().contains("truncated_alt2.xml"), "{error}");
+    }
+}
