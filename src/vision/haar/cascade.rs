@@ -158,7 +158,7 @@ impl HaarCascade {
         let window_height: usize =
             parser.number(parser.child(root, "height", "cascade")?, "height")?;
         for (side, name) in [(window_width, "width"), (window_height, "height")] {
-            if side < 3 || side > MAX_WINDOW_SIDE {
+            if !(3..=MAX_WINDOW_SIDE).contains(&side) {
                 return Err(parser.invalid(
                     name,
                     format!("is {side}; the window side must lie in 3..={MAX_WINDOW_SIDE}"),
@@ -277,11 +277,10 @@ impl Parser<'_> {
         node: roxmltree::Node<'a, '_>,
         element: &str,
     ) -> Result<&'a str, CascadeError> {
-        Ok(node
-            .text()
+        node.text()
             .map(str::trim)
             .filter(|t| !t.is_empty())
-            .ok_or_else(|| self.invalid(element, "has no text".into()))?)
+            .ok_or_else(|| self.invalid(element, "has no text".into()))
     }
 
     fn number<T: std::str::FromStr>(

@@ -187,7 +187,7 @@ mod tests {
     #[test]
     fn small_box_inside_better_supported_big_box_is_removed() {
         let mut hits = vec![rect(200, 200, 20); 2];
-        hits.extend(std::iter::repeat(rect(190, 190, 60)).take(5));
+        hits.extend(std::iter::repeat_n(rect(190, 190, 60), 5));
         let grouped = group_rectangles(&hits, 1, 0.2);
         assert_eq!(grouped, vec![(rect(190, 190, 60), 5)]);
     }

@@ -604,10 +604,7 @@ impl HaarDetector {
         let scratch = &mut *guard;
         let mut found = Vec::new();
         if matches!(self.mirroring, Mirroring::AsTrained | Mirroring::BothSides) {
-            found.extend(
-                self.detect_multiscale(image.as_raw(), width, height, scratch)
-                    .into_iter(),
-            );
+            found.extend(self.detect_multiscale(image.as_raw(), width, height, scratch));
         }
         if matches!(self.mirroring, Mirroring::Mirrored | Mirroring::BothSides) {
             let mut mirrored = std::mem::take(&mut scratch.mirrored);
