@@ -52,11 +52,21 @@ impl IntegralTables {
         let plane = stride * rows;
         self.stride = stride;
         self.tilted_offset = plane;
-        self.sums.clear();
-        self.sums
-            .resize(if with_tilted { 2 * plane } else { plane }, 0);
-        self.squares.clear();
-        self.squares.resize(plane, 0);
+        let sums_len = if with_tilted { 2 * plane } else { plane };
+        // Buffers keep their size across the levels of a pyramid; only this level's zero row and
+        // column need clearing, since every other entry it can read is written below.
+        if self.sums.len() != sums_len || self.squares.len() != plane {
+            self.sums.clear();
+            self.sums.resize(sums_len, 0);
+            self.squares.clear();
+            self.squares.resize(plane, 0);
+        }
+        self.sums[..=width].fill(0);
+        self.squares[..=width].fill(0);
+        for y in 1..=height {
+            self.sums[y * stride] = 0;
+            self.squares[y * stride] = 0;
+        }
 
         for y in 0..height {
             let line = &pixels[y * width..(y + 1) * width];
@@ -168,6 +178,28 @@ mod tests {
                 .sum();
             let from_table = at(rx, ry) - at(rx + rw, ry) - at(rx, ry + rh) + at(rx + rw, ry + rh);
             assert_eq!(from_table, direct);
+        }
+    }
+
+    #[test]
+    fn reused_tables_give_the_same_sums_as_fresh_ones() {
+        let big = pseudo_random_image(30, 20, 1);
+        let small = pseudo_random_image(17, 11, 2);
+        let mut reused = IntegralTables::new();
+        reused.compute(&big, 30, 20, 31, 21, true);
+        reused.compute(&small, 17, 11, 31, 21, true);
+        let mut fresh = IntegralTables::new();
+        fresh.compute(&small, 17, 11, 31, 21, true);
+        for y in 0..=11 {
+            for x in 0..=17 {
+                let i = y * 31 + x;
+                assert_eq!(reused.sums[i], fresh.sums[i]);
+                assert_eq!(reused.squares[i], fresh.squares[i]);
+                assert_eq!(
+                    reused.sums[reused.tilted_offset + i],
+                    fresh.sums[fresh.tilted_offset + i]
+                );
+            }
         }
     }
 
