@@ -69,9 +69,11 @@ fn build_detector(
     cascade: Option<&Path>,
 ) -> anyhow::Result<Box<dyn FaceDetector>> {
     let haar = |default: &str, mirroring| -> anyhow::Result<Box<dyn FaceDetector>> {
-        let path = cascade.unwrap_or(Path::new(default));
-        let cascade = crate::vision::haar::HaarCascade::load(path)
-            .with_context(|| "Debian's opencv-data package provides the stock cascades")?;
+        let cascade = match cascade {
+            Some(path) => crate::vision::haar::HaarCascade::load(path)?,
+            None => crate::vision::haar::HaarCascade::load(Path::new(default))
+                .context("Debian's opencv-data package provides the stock cascades")?,
+        };
         Ok(Box::new(HaarDetector::new(cascade, params, mirroring)?))
     };
     match kind {
