@@ -26,7 +26,7 @@
 pub mod cascade;
 mod group;
 mod integral;
-mod resize;
+pub(crate) mod resize;
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -96,11 +96,55 @@ enum Weak {
     /// All weak classifiers single splits: OpenCV's stump path (`predictOrderedStump`), which
     /// takes the first leaf below the threshold and the second otherwise.
     Stumps(Vec<Stump>),
+    /// All weak classifiers two-split trees whose root leads to the second split on one side
+    /// and to a leaf on the other (every tree of `haarcascade_frontalface_alt2.xml`).
+    Pairs(Vec<SplitPair>),
     Trees {
         nodes: Vec<FlatNode>,
         trees: Vec<FlatTree>,
         leaves: Vec<f32>,
     },
+}
+
+/// A two-split tree evaluated without branching: both features are computed and the leaf is
+/// selected, which gives OpenCV's result (features have no side effects) while avoiding the
+/// unpredictable "descend or stop" branch of the general tree walk.
+struct SplitPair {
+    root_feature: usize,
+    root_threshold: f32,
+    /// Whether the root's "below threshold" side leads to the second split.
+    second_on_below: bool,
+    /// The leaf the root's other side leads to.
+    root_leaf: f32,
+    second_feature: usize,
+    second_threshold: f32,
+    second_below: f32,
+    second_above: f32,
+}
+
+impl SplitPair {
+    /// The pair form of `tree`, when it has that shape.
+    fn from_tree(tree: &cascade::WeakTree) -> Option<Self> {
+        let [root, second] = tree.nodes.as_slice() else {
+            return None;
+        };
+        let leaf = |child: i32| (child <= 0).then(|| tree.leaves[child.unsigned_abs() as usize]);
+        let (second_on_below, root_leaf) = match (root.left, root.right) {
+            (1, other) => (true, leaf(other)?),
+            (other, 1) => (false, leaf(other)?),
+            _ => return None,
+        };
+        Some(Self {
+            root_feature: root.feature,
+            root_threshold: root.threshold,
+            second_on_below,
+            root_leaf,
+            second_feature: second.feature,
+            second_threshold: second.threshold,
+            second_below: leaf(second.left)?,
+            second_above: leaf(second.right)?,
+        })
+    }
 }
 
 struct Stump {
@@ -131,7 +175,9 @@ struct FlatStage {
 /// A feature's table offsets relative to the window's top-left entry, for one table stride.
 #[derive(Clone, Copy, Default)]
 struct FeatureOffsets {
-    corners: [[usize; 4]; 3],
+    /// `u32` halves the table (≈ 125 kB for alt2's 2 094 features) so it stays in cache;
+    /// offsets are below 2³² because images are limited to [`MAX_PIXELS`].
+    corners: [[u32; 4]; 3],
     weights: [f32; 3],
 }
 
@@ -213,8 +259,20 @@ impl HaarDetector {
                 count: stage.trees.len(),
             });
         }
+        let pairs: Option<Vec<SplitPair>> = (!stump_based)
+            .then(|| {
+                cascade
+                    .stages
+                    .iter()
+                    .flat_map(|s| &s.trees)
+                    .map(SplitPair::from_tree)
+                    .collect()
+            })
+            .flatten();
         let weak = if stump_based {
             Weak::Stumps(stumps)
+        } else if let Some(pairs) = pairs {
+            Weak::Pairs(pairs)
         } else {
             Weak::Trees {
                 nodes,
@@ -374,7 +432,8 @@ impl HaarDetector {
                             x + stride * (y + h),
                             x + w + stride * (y + h),
                         ]
-                    };
+                    }
+                    .map(|offset| offset as u32);
                 }
                 out
             })
@@ -392,21 +451,19 @@ impl HaarDetector {
         let (win_w, win_h) = (self.cascade.window_width, self.cascade.window_height);
         // OpenCV's normrect: the window shrunk by one pixel on every side.
         let norm = [
-            at + stride + 1,
-            at + stride + win_w - 1,
-            at + stride * (win_h - 1) + 1,
-            at + stride * (win_h - 1) + win_w - 1,
+            stride + 1,
+            stride + win_w - 1,
+            stride * (win_h - 1) + 1,
+            stride * (win_h - 1) + win_w - 1,
         ];
         let sums = &tables.sums;
         let squares = &tables.squares;
-        let window_sum = sums[norm[0]]
-            .wrapping_sub(sums[norm[1]])
-            .wrapping_sub(sums[norm[2]])
-            .wrapping_add(sums[norm[3]]);
-        let window_squares = squares[norm[0]]
-            .wrapping_sub(squares[norm[1]])
-            .wrapping_sub(squares[norm[2]])
-            .wrapping_add(squares[norm[3]]);
+        let sq = |k: usize| squares[at.wrapping_add(norm[k])];
+        let window_sum = corner_sum(sums, at, norm.map(|o| o as u32));
+        let window_squares = sq(0)
+            .wrapping_sub(sq(1))
+            .wrapping_sub(sq(2))
+            .wrapping_add(sq(3));
         let area = ((win_w - 2) * (win_h - 2)) as f64;
         let spread =
             area * f64::from(window_squares) - f64::from(window_sum) * f64::from(window_sum);
@@ -417,67 +474,120 @@ impl HaarDetector {
         if area * f64::from(norm_factor) >= 0.1 {
             return WindowOutcome::Flat;
         }
-
-        let value = |feature: usize| -> f32 {
-            let f = &offsets[feature];
-            let rect_sum = |c: &[usize; 4]| {
-                sums[at + c[0]]
-                    .wrapping_sub(sums[at + c[1]])
-                    .wrapping_sub(sums[at + c[2]])
-                    .wrapping_add(sums[at + c[3]]) as f32
-            };
-            let mut total =
-                f.weights[0] * rect_sum(&f.corners[0]) + f.weights[1] * rect_sum(&f.corners[1]);
-            if f.weights[2] != 0.0 {
-                total += f.weights[2] * rect_sum(&f.corners[2]);
-            }
-            total * norm_factor
+        let passed = match &self.weak {
+            Weak::Stumps(stumps) => self.run_stumps(stumps, offsets, sums, at, norm_factor),
+            Weak::Pairs(pairs) => self.run_pairs(pairs, offsets, sums, at, norm_factor),
+            Weak::Trees {
+                nodes,
+                trees,
+                leaves,
+            } => self.run_trees(nodes, trees, leaves, offsets, sums, at, norm_factor),
         };
+        match passed {
+            None => WindowOutcome::Face,
+            Some(0) => WindowOutcome::RejectedAtFirstStage,
+            Some(_) => WindowOutcome::RejectedLater,
+        }
+    }
 
+    /// OpenCV's `predictOrderedStump`: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    fn run_stumps(
+        &self,
+        stumps: &[Stump],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
         for (index, stage) in self.stages.iter().enumerate() {
             // OpenCV accumulates the f32 leaf values in double precision.
             let mut score = 0.0f64;
-            match &self.weak {
-                Weak::Stumps(stumps) => {
-                    for stump in &stumps[stage.first..stage.first + stage.count] {
-                        score += f64::from(if value(stump.feature) < stump.threshold {
-                            stump.below
-                        } else {
-                            stump.above
-                        });
-                    }
-                }
-                Weak::Trees {
-                    nodes,
-                    trees,
-                    leaves,
-                } => {
-                    for tree in &trees[stage.first..stage.first + stage.count] {
-                        let mut child = 0i32;
-                        loop {
-                            let node = &nodes[tree.first_node + child as usize];
-                            child = if value(node.feature) < node.threshold {
-                                node.left
-                            } else {
-                                node.right
-                            };
-                            if child <= 0 {
-                                break;
-                            }
-                        }
-                        score += f64::from(leaves[tree.first_leaf + (-child) as usize]);
-                    }
-                }
+            for stump in &stumps[stage.first..stage.first + stage.count] {
+                let value = feature_value(&offsets[stump.feature], sums, at, norm_factor);
+                score += f64::from(if value < stump.threshold {
+                    stump.below
+                } else {
+                    stump.above
+                });
             }
             if score < f64::from(stage.threshold) {
-                return if index == 0 {
-                    WindowOutcome::RejectedAtFirstStage
-                } else {
-                    WindowOutcome::RejectedLater
-                };
+                return Some(index);
             }
         }
-        WindowOutcome::Face
+        None
+    }
+
+    /// [`Weak::Pairs`]: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    fn run_pairs(
+        &self,
+        pairs: &[SplitPair],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
+        for (index, stage) in self.stages.iter().enumerate() {
+            let mut score = 0.0f64;
+            for pair in &pairs[stage.first..stage.first + stage.count] {
+                let root = feature_value(&offsets[pair.root_feature], sums, at, norm_factor);
+                let second = feature_value(&offsets[pair.second_feature], sums, at, norm_factor);
+                let second_leaf = if second < pair.second_threshold {
+                    pair.second_below
+                } else {
+                    pair.second_above
+                };
+                let via_second = (root < pair.root_threshold) == pair.second_on_below;
+                score += f64::from(if via_second {
+                    second_leaf
+                } else {
+                    pair.root_leaf
+                });
+            }
+            if score < f64::from(stage.threshold) {
+                return Some(index);
+            }
+        }
+        None
+    }
+
+    /// OpenCV's `predictOrdered`: the index of the rejecting stage, `None` if all pass.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn run_trees(
+        &self,
+        nodes: &[FlatNode],
+        trees: &[FlatTree],
+        leaves: &[f32],
+        offsets: &[FeatureOffsets],
+        sums: &[i32],
+        at: usize,
+        norm_factor: f32,
+    ) -> Option<usize> {
+        for (index, stage) in self.stages.iter().enumerate() {
+            let mut score = 0.0f64;
+            for tree in &trees[stage.first..stage.first + stage.count] {
+                let mut child = 0i32;
+                loop {
+                    let node = &nodes[tree.first_node + child as usize];
+                    let value = feature_value(&offsets[node.feature], sums, at, norm_factor);
+                    child = if value < node.threshold {
+                        node.left
+                    } else {
+                        node.right
+                    };
+                    if child <= 0 {
+                        break;
+                    }
+                }
+                score += f64::from(leaves[tree.first_leaf + child.unsigned_abs() as usize]);
+            }
+            if score < f64::from(stage.threshold) {
+                return Some(index);
+            }
+        }
+        None
     }
 
     /// Runs the scan on `image` as configured by [`Mirroring`].
@@ -494,10 +604,7 @@ impl HaarDetector {
         let scratch = &mut *guard;
         let mut found = Vec::new();
         if matches!(self.mirroring, Mirroring::AsTrained | Mirroring::BothSides) {
-            found.extend(
-                self.detect_multiscale(image.as_raw(), width, height, scratch)
-                    .into_iter(),
-            );
+            found.extend(self.detect_multiscale(image.as_raw(), width, height, scratch));
         }
         if matches!(self.mirroring, Mirroring::Mirrored | Mirroring::BothSides) {
             let mut mirrored = std::mem::take(&mut scratch.mirrored);
@@ -642,6 +749,30 @@ fn pyramid_scales(
         chosen.extend(best);
     }
     chosen
+}
+
+/// Sum over a rectangle from its four table corners (thesis figure 1.3), relative to `at`.
+/// Wrapping arithmetic: the tables hold sums modulo 2³², and an index can only be out of range
+/// through a bug, which the slice bounds check still catches.
+#[inline(always)]
+fn corner_sum(sums: &[i32], at: usize, corners: [u32; 4]) -> i32 {
+    let entry = |k: usize| sums[at.wrapping_add(corners[k] as usize)];
+    entry(0)
+        .wrapping_sub(entry(1))
+        .wrapping_sub(entry(2))
+        .wrapping_add(entry(3))
+}
+
+/// A feature's variance-normalised value, with OpenCV's operation order in f32:
+/// `(w₀·s₀ + w₁·s₁ [+ w₂·s₂]) · norm_factor` (`HaarEvaluator::OptFeature::calc`).
+#[inline(always)]
+fn feature_value(f: &FeatureOffsets, sums: &[i32], at: usize, norm_factor: f32) -> f32 {
+    let mut total = f.weights[0] * corner_sum(sums, at, f.corners[0]) as f32
+        + f.weights[1] * corner_sum(sums, at, f.corners[1]) as f32;
+    if f.weights[2] != 0.0 {
+        total += f.weights[2] * corner_sum(sums, at, f.corners[2]) as f32;
+    }
+    total * norm_factor
 }
 
 /// Intersection with the image (OpenCV's `clipObjects`); `None` when nothing remains.

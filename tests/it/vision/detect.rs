@@ -233,6 +233,20 @@ fn tilted_feature_cascade_is_exercised_and_goldens_cover_faces_and_non_faces() {
     assert!(cascade("haarcascade_frontalcatface_extended.xml").has_tilted_features());
     assert!(!cascade("haarcascade_frontalface_alt2.xml").is_stump_based());
     assert!(cascade("haarcascade_profileface.xml").is_stump_based());
+    // The general tree walk (three-split trees) and two-split trees of another shape.
+    let three_split = cascade("haarcascade_eye_tree_eyeglasses.xml");
+    assert!(three_split
+        .stages
+        .iter()
+        .flat_map(|s| &s.trees)
+        .all(|t| t.nodes.len() == 3));
+    assert!(!case("astronaut eyes three-split trees raw hits")
+        .opencv
+        .is_empty());
+    assert_eq!(case("astronaut eyes three-split trees").opencv.len(), 2);
+    assert!(!case("astronaut left eye two-split trees raw hits")
+        .opencv
+        .is_empty());
     assert!(!case("chelsea tilted cat cascade").opencv.is_empty());
     assert!(case("coffee no face").opencv.is_empty());
     assert!(case("uniform grey").opencv.is_empty());
@@ -354,6 +368,23 @@ fn seeta_finds_the_faces_opencv_finds_and_nothing_in_faceless_frames() {
             "{name}"
         );
     }
+    // A minimum face size shrinks the frame first; the ~100-pixel face is still found, in
+    // full-frame coordinates.
+    let shrinking = SeetaDetector::new(SeetaParams {
+        min_face_size: 80,
+        ..SeetaParams::default()
+    })
+    .expect("valid parameters");
+    let case = case("astronaut vga shifted");
+    let r = case.opencv[0];
+    let reference = FaceBox::new(r.x as f32, r.y as f32, r.width as f32, r.height as f32, 0.0);
+    let found = shrinking.detect(&frame(case)).expect("detects");
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!(
+        found[0].iou(&reference) >= 0.5,
+        "{:?} vs OpenCV {reference:?}",
+        found[0]
+    );
 }
 
 #[derive(clap::Parser)]
@@ -423,4 +454,18 @@ fn detect_command_finds_the_golden_face_and_names_unreadable_files() {
         "{error:#}"
     );
     assert!(DetectCli::try_parse_from(["detect", image, "--detector", "hog"]).is_err());
+}
+
+#[test]
+fn truncated_stock_cascades_are_rejected_with_the_file_named() {
+    let full = std::fs::read(Path::new(CASCADE_DIR).join("haarcascade_frontalface_alt2.xml"))
+        .expect("Debian's opencv-data is installed");
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let path = dir.path().join("truncated_alt2.xml");
+    for fraction in [0.0, 0.01, 0.2, 0.5, 0.9, 0.999] {
+        let cut = (full.len() as f64 * fraction) as usize;
+        std::fs::write(&path, &full[..cut]).expect("write truncated copy");
+        let error = HaarCascade::load(&path).expect_err("a truncated cascade is invalid");
+        assert!(error.to_string().contains("truncated_alt2.xml"), "{error}");
+    }
 }
