@@ -6,3 +6,4 @@
 //! the EPFL thesis described in `docs/architecture.md`, which maps every module to its chapter.
 
 pub mod cli;
+pub mod predict;

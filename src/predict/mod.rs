@@ -1,0 +1,22 @@
+//! Difficult-intubation prediction (thesis 4.3.3–4.4): random forests with out-of-bag
+//! permutation-importance feature selection, the three threshold methods, and the evaluation
+//! protocol of repeated stratified partitions for the two scenarios of the results chapter.
+//!
+//! - [`forest`]: CART random forest with the entropy criterion (our own implementation; why is
+//!   documented there) and permutation importance;
+//! - [`roc`]: ROC, AUC, thresholds (eq. 4.5, distance to (0,1), Youden), mean ROC, intervals;
+//! - [`split`]: stratified train/test partitions and folds;
+//! - [`cohort`]: the features CSV with easy/intermediate/difficult labels and the scenarios;
+//! - [`protocol`]: the training pipeline and the R-partition evaluation;
+//! - [`demo`]: the synthetic demo cohort with a known signal;
+//! - [`bench`]: timing figures for `airway-booth bench predict`.
+//!
+//! Pure computation apart from [`cohort::Cohort::read`]; the CLI lives in `crate::cli::predict`.
+
+pub mod bench;
+pub mod cohort;
+pub mod demo;
+pub mod forest;
+pub mod protocol;
+pub mod roc;
+pub mod split;
