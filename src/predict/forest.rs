@@ -59,6 +59,8 @@ pub enum ForestError {
     FeatureIndex { index: usize, n_features: usize },
     #[error("sample index {index} is out of range for {n_samples} samples")]
     SampleIndex { index: usize, n_samples: usize },
+    #[error("stored forest is malformed: tree {tree}, node {node}: {reason}")]
+    Malformed { tree: usize, node: usize, reason: String },
 }
 
 /// Samples × features, stored column by column (a feature's values are contiguous, which is what
@@ -163,7 +165,7 @@ const LEAF: u32 = u32::MAX;
 /// One node of a tree: an internal node sends samples with `value(feature) <= threshold` to
 /// `left`, the others to `right`; a leaf (`feature == LEAF`) keeps in `left` the offset of its
 /// class probabilities in [`Tree::leaf_probabilities`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Node {
     feature: u32,
     threshold: f64,
@@ -171,15 +173,18 @@ struct Node {
     right: u32,
 }
 
-/// A fully grown CART tree.
-#[derive(Debug, Clone, PartialEq)]
+/// A fully grown CART tree. Serialised with its nodes and leaf probabilities only; the training
+/// bookkeeping (out-of-bag samples, features used) is not kept in a stored model.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Tree {
     nodes: Vec<Node>,
     leaf_probabilities: Vec<f64>,
     n_classes: usize,
     /// Training samples not drawn into this tree's bootstrap sample (Breiman's out-of-bag set).
+    #[serde(skip)]
     out_of_bag: Vec<u32>,
     /// Which features appear in at least one split (permuting any other changes nothing).
+    #[serde(skip)]
     uses_feature: Vec<bool>,
 }
 
@@ -216,8 +221,9 @@ fn argmax(values: &[f64]) -> usize {
     best
 }
 
-/// A trained random forest.
-#[derive(Debug, Clone, PartialEq)]
+/// A trained random forest. A deserialised forest must pass [`RandomForest::validate`] before
+/// use (the model loader does this).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RandomForest {
     trees: Vec<Tree>,
     n_features: usize,
@@ -304,6 +310,44 @@ impl RandomForest {
         self.n_features
     }
 
+    /// Checks a forest read from a file: every split names an existing feature with a finite
+    /// threshold and points to children stored after it (so traversal always ends at a leaf),
+    /// every leaf holds a probability vector of the forest's class count. Without this a
+    /// corrupted model file could index out of bounds or loop forever.
+    pub fn validate(&self) -> Result<(), ForestError> {
+        let malformed = |tree, node, reason: String| Err(ForestError::Malformed { tree, node, reason });
+        if self.trees.is_empty() {
+            return malformed(0, 0, "the forest has no trees".into());
+        }
+        if self.n_classes < 2 || self.n_features == 0 {
+            return malformed(0, 0, format!("{} classes and {} features", self.n_classes, self.n_features));
+        }
+        for (t, tree) in self.trees.iter().enumerate() {
+            if tree.nodes.is_empty() {
+                return malformed(t, 0, "no nodes".into());
+            }
+            if tree.n_classes != self.n_classes {
+                return malformed(t, 0, format!("{} classes, the forest has {}", tree.n_classes, self.n_classes));
+            }
+            if tree.nodes.len() >= LEAF as usize || tree.leaf_probabilities.iter().any(|p| !(0.0..=1.0).contains(p)) {
+                return malformed(t, 0, "node count or leaf probabilities out of range".into());
+            }
+            for (i, node) in tree.nodes.iter().enumerate() {
+                if node.feature == LEAF {
+                    let start = node.left as usize;
+                    if start + self.n_classes > tree.leaf_probabilities.len() {
+                        return malformed(t, i, format!("leaf offset {start} beyond the stored probabilities"));
+                    }
+                } else if node.feature as usize >= self.n_features || !node.threshold.is_finite() {
+                    return malformed(t, i, format!("split on feature {} at {}", node.feature, node.threshold));
+                } else if node.left as usize <= i || node.right as usize <= i || node.left.max(node.right) as usize >= tree.nodes.len() {
+                    return malformed(t, i, format!("children {} and {}", node.left, node.right));
+                }
+            }
+        }
+        Ok(())
+    }
+
     pub fn n_classes(&self) -> usize {
         self.n_classes
     }
@@ -360,6 +404,12 @@ impl RandomForest {
         self.check_features(x)?;
         if x.n_samples() != self.n_training_samples || y.len() != x.n_samples() {
             return Err(ForestError::LabelCount { labels: y.len(), samples: self.n_training_samples });
+        }
+        if self.trees.iter().any(|t| t.uses_feature.len() != self.n_features) {
+            return Err(ForestError::InvalidParameter {
+                name: "forest",
+                reason: "a forest read from a file keeps no out-of-bag samples; importance needs the trained forest".into(),
+            });
         }
         let mut seeder = ChaCha8Rng::seed_from_u64(seed);
         let tree_seeds: Vec<u64> = (0..self.trees.len()).map(|_| seeder.next_u64()).collect();
@@ -771,6 +821,28 @@ mod tests {
         // than a tenth as much (permuting also sends some controls above 0.95 → wrong votes).
         assert!(balanced.error_increase[0] > 0.3, "{balanced:?}");
         assert!(plain.error_increase[0] < balanced.error_increase[0] / 2.0, "{plain:?}");
+    }
+
+    #[test]
+    fn stored_forests_round_trip_and_corruption_is_detected() {
+        let x = matrix(vec![(0..30).map(f64::from).collect(), (0..30).map(|i| f64::from(i % 4)).collect()]);
+        let y: Vec<usize> = (0..30).map(|i| usize::from(i >= 15)).collect();
+        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 5, max_features: 1, seed: 4, n_threads: 1 }).unwrap();
+        let json = serde_json::to_string(&forest).unwrap();
+        let loaded: RandomForest = serde_json::from_str(&json).unwrap();
+        loaded.validate().unwrap();
+        assert_eq!(loaded.predict_proba(&x).unwrap(), forest.predict_proba(&x).unwrap());
+
+        let mut cyclic = loaded.clone();
+        let internal = cyclic.trees[0].nodes.iter().position(|n| n.feature != LEAF).unwrap();
+        cyclic.trees[0].nodes[internal].left = internal as u32;
+        assert!(matches!(cyclic.validate(), Err(ForestError::Malformed { tree: 0, .. })));
+        let mut unknown_feature = loaded.clone();
+        unknown_feature.trees[0].nodes[internal].feature = 7;
+        assert!(matches!(unknown_feature.validate(), Err(ForestError::Malformed { .. })));
+        let mut short_leaf = loaded;
+        short_leaf.trees[1].leaf_probabilities.truncate(1);
+        assert!(short_leaf.validate().is_err());
     }
 
     #[test]

@@ -9,14 +9,16 @@
 //! - [`cohort`]: the features CSV with easy/intermediate/difficult labels and the scenarios;
 //! - [`protocol`]: the training pipeline and the R-partition evaluation;
 //! - [`demo`]: the synthetic demo cohort with a known signal;
+//! - [`model`]: the stored, versioned difficulty model with its model-card facts;
 //! - [`bench`]: timing figures for `airway-booth bench predict`.
 //!
-//! Pure computation apart from [`cohort::Cohort::read`]; the CLI lives in `crate::cli::predict`.
+//! Pure computation apart from reading cohorts and reading/writing models; the CLI lives in `crate::cli::predict`.
 
 pub mod bench;
 pub mod cohort;
 pub mod demo;
 pub mod forest;
+pub mod model;
 pub mod protocol;
 pub mod roc;
 pub mod split;

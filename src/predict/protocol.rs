@@ -472,7 +472,13 @@ fn summarise(
     cohort: &Cohort,
     started: Instant,
 ) -> ScenarioReport {
-    let summary = |values: Vec<f64>| Summary::of(&values).unwrap_or(Summary { mean: f64::NAN, sd: f64::NAN, ci95: [f64::NAN; 2], spread95: [f64::NAN; 2], n: 0 });
+    // Every summarised quantity (AUC, threshold, sensitivity, specificity) lies in [0, 1]; the
+    // protocol's partitions count is validated ≥ 1, so the slices are never empty.
+    let summary = |values: Vec<f64>| {
+        Summary::of(&values)
+            .unwrap_or(Summary { mean: f64::NAN, sd: f64::NAN, ci95: [f64::NAN; 2], spread95: [f64::NAN; 2], n: 0 })
+            .clipped_to(0.0, 1.0)
+    };
     let methods = ThresholdMethod::ALL
         .iter()
         .enumerate()

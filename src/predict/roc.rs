@@ -228,6 +228,15 @@ impl Summary {
     }
 }
 
+impl Summary {
+    /// The same summary with the confidence interval clipped to the range the quantity can take
+    /// (the normal approximation can pass 100% sensitivity when most partitions reach it).
+    pub fn clipped_to(mut self, low: f64, high: f64) -> Self {
+        self.ci95 = [self.ci95[0].clamp(low, high), self.ci95[1].clamp(low, high)];
+        self
+    }
+}
+
 /// Linear-interpolation percentile of sorted values (numpy's default "linear" method).
 fn percentile(sorted: &[f64], percent: f64) -> f64 {
     let position = percent / 100.0 * (sorted.len() - 1) as f64;
@@ -345,5 +354,8 @@ mod tests {
         // numpy.percentile([1..5], 2.5) = 1.1, 97.5 → 4.9.
         assert!((s.spread95[0] - 1.1).abs() < EPS && (s.spread95[1] - 4.9).abs() < EPS);
         assert!(Summary::of(&[]).is_none());
+        let near_one = Summary::of(&[1.0, 1.0, 0.5]).unwrap().clipped_to(0.0, 1.0);
+        assert_eq!(near_one.ci95[1], 1.0);
+        assert!(near_one.ci95[0] < near_one.mean);
     }
 }
