@@ -12,6 +12,7 @@ use crate::predict::bench::{self, BenchSettings};
 use crate::predict::cohort::{Cohort, Scenario};
 use crate::predict::demo::DemoCohortSpec;
 use crate::predict::forest::ImportanceMeasure;
+use crate::predict::mallampati;
 use crate::predict::protocol::{evaluate, EvaluationReport, PartitionExport, ProtocolConfig, ScenarioReport};
 use crate::predict::roc::Summary;
 
@@ -23,6 +24,27 @@ pub enum PredictCommand {
     /// Write a synthetic, seeded cohort with the thesis' class proportions and a known signal
     /// (DEMO — synthetic data, not for clinical use).
     DemoCohort(DemoCohortArgs),
+    /// Leave-one-subject-out evaluation of the Mallampati classifier (thesis chapter 3) on a
+    /// CSV of oral-cavity feature vectors.
+    EvaluateMallampati(EvaluateMallampatiArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvaluateMallampatiArgs {
+    /// CSV: a subject column, a class column (1–4) and numeric feature columns.
+    #[arg(long)]
+    pub features: PathBuf,
+    #[arg(long, default_value = "subject")]
+    pub subject: String,
+    #[arg(long, default_value = "mallampati")]
+    pub class: String,
+    /// Features kept per pair of classes after recursive feature elimination.
+    #[arg(long, default_value_t = 33)]
+    pub selected: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -108,6 +130,7 @@ pub fn run(command: PredictCommand) -> anyhow::Result<()> {
     match command {
         PredictCommand::Evaluate(args) => run_evaluate(args),
         PredictCommand::DemoCohort(args) => run_demo_cohort(args),
+        PredictCommand::EvaluateMallampati(args) => run_evaluate_mallampati(args),
     }
 }
 
@@ -231,7 +254,7 @@ fn format_scenario(out: &mut String, s: &ScenarioReport) {
     );
     let n = s.partitions.len();
     let top: Vec<String> =
-        s.selection.iter().take(8).map(|c| format!("{} ({}/{n})", c.feature, c.partitions)).collect();
+        s.selection.iter().take(8).map(|c| format!("{} ({}/{n}, mean rank {:.1})", c.feature, c.partitions, c.mean_rank.unwrap_or(f64::NAN))).collect();
     let _ = writeln!(out, "most selected features: {}", top.join(", "));
     let final_stage: f64 = s.partitions.iter().map(|p| p.final_stage_seconds).sum();
     let _ = writeln!(
@@ -263,6 +286,27 @@ fn run_demo_cohort(args: DemoCohortArgs) -> anyhow::Result<()> {
             spec.single_feature_auc(scenario)
         );
     }
+    Ok(())
+}
+
+fn run_evaluate_mallampati(args: EvaluateMallampatiArgs) -> anyhow::Result<()> {
+    let samples = mallampati::read_samples(&args.features, &args.subject, &args.class)?;
+    let config = mallampati::MallampatiConfig { selected_features: args.selected, seed: args.seed, ..Default::default() };
+    let report = mallampati::leave_one_subject_out(&samples, &config)
+        .with_context(|| format!("evaluating {}", args.features.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!("leave-one-subject-out, {} samples, {} features kept per pair", samples.len(), args.selected);
+    println!("true \\ predicted      1     2     3     4");
+    for (class, row) in report.confusion.iter().enumerate() {
+        println!("{:>16} {:5} {:5} {:5} {:5}", class + 1, row[0], row[1], row[2], row[3]);
+    }
+    println!(
+        "accuracy {:.3} ({} tied votes broken by probability); without the tied samples {:.3}",
+        report.accuracy, report.ties, report.accuracy_without_ties
+    );
     Ok(())
 }
 

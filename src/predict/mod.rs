@@ -10,6 +10,8 @@
 //! - [`protocol`]: the training pipeline and the R-partition evaluation;
 //! - [`demo`]: the synthetic demo cohort with a known signal;
 //! - [`model`]: the stored, versioned difficulty model with its model-card facts;
+//! - [`svm`] and [`mallampati`]: the Mallampati classifier of chapter 3 (linear-SVM RFE, RBF
+//!   SVMs one-against-one, majority vote, leave-one-subject-out);
 //! - [`bench`]: timing figures for `airway-booth bench predict`.
 //!
 //! Pure computation apart from reading cohorts and reading/writing models; the CLI lives in `crate::cli::predict`.
@@ -18,7 +20,9 @@ pub mod bench;
 pub mod cohort;
 pub mod demo;
 pub mod forest;
+pub mod mallampati;
 pub mod model;
 pub mod protocol;
 pub mod roc;
 pub mod split;
+pub mod svm;

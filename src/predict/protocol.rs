@@ -316,11 +316,12 @@ pub struct MethodSummary {
 }
 
 /// How often a feature was among the selected ones (thesis 4.4.1: "selected for all
-/// partitions").
+/// partitions") and its mean position in the importance ranking when selected (1 = first).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SelectionCount {
     pub feature: String,
     pub partitions: usize,
+    pub mean_rank: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -493,12 +494,20 @@ fn summarise(
         .features
         .names()
         .iter()
-        .map(|name| SelectionCount {
-            feature: name.clone(),
-            partitions: partitions.iter().filter(|p| p.selected_features.contains(name)).count(),
+        .map(|name| {
+            let ranks: Vec<usize> =
+                partitions.iter().filter_map(|p| p.selected_features.iter().position(|f| f == name)).map(|r| r + 1).collect();
+            SelectionCount {
+                feature: name.clone(),
+                partitions: ranks.len(),
+                mean_rank: (!ranks.is_empty()).then(|| ranks.iter().sum::<usize>() as f64 / ranks.len() as f64),
+            }
         })
         .collect();
-    selection.sort_by(|a, b| b.partitions.cmp(&a.partitions));
+    // Most often selected first; among equally often selected, the better mean rank first.
+    selection.sort_by(|a, b| {
+        b.partitions.cmp(&a.partitions).then(a.mean_rank.unwrap_or(f64::INFINITY).total_cmp(&b.mean_rank.unwrap_or(f64::INFINITY)))
+    });
     ScenarioReport {
         scenario,
         positives: problem.positives(),
