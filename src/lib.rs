@@ -9,6 +9,7 @@ pub mod booth;
 pub mod capture;
 pub mod cli;
 pub mod domain;
+pub mod predict;
 pub mod protocol;
 pub mod store;
 pub mod ui;

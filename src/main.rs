@@ -42,6 +42,8 @@ enum Command {
     Detect(cli::detect::DetectArgs),
     #[command(flatten)]
     Vision(cli::vision::VisionCommand),
+    #[command(flatten)]
+    Predict(cli::predict::PredictCommand),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -55,6 +57,8 @@ enum BenchCommand {
     Vision(cli::vision::BenchVisionArgs),
     /// Store durability costs: capture transactions, online backup, db check.
     Store(cli::db::StoreBenchArgs),
+    /// Random forest and training-pipeline timings.
+    Predict(cli::predict::BenchPredictArgs),
 }
 
 fn main() -> ExitCode {
@@ -83,6 +87,8 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Detect(detect)) => cli::detect::run(&detect)?,
         Some(Command::Vision(command)) => cli::vision::run(&command)?,
         Some(Command::Bench(BenchCommand::Vision(bench))) => cli::vision::run_bench(&bench)?,
+        Some(Command::Predict(command)) => cli::predict::run(command)?,
+        Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => cli::db::run_bench(&bench, &mut std::io::stdout().lock())?,
     }
     Ok(ExitCode::SUCCESS)

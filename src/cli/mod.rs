@@ -6,5 +6,6 @@ pub mod db;
 pub mod detect;
 pub mod export;
 pub mod patients;
+pub mod predict;
 pub mod scores;
 pub mod vision;

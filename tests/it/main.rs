@@ -3,6 +3,7 @@
 mod booth;
 mod booth_restart;
 mod capture;
+mod predict;
 mod scores;
 mod store;
 mod ui;
