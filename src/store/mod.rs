@@ -15,12 +15,12 @@
 //! - Media files are written and fsynced *before* the row that names them is committed
 //!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
 //!
-//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql)
+//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql, 0003_step_reviews.sql)
 //! `sites`, `patients` + `patient_identities` (identifying fields apart, so exports and
 //! exchange drop one table) + `consents` ([`patients`]); `consultations` +
 //! `bedside_measurements` ([`consultations`]); `intubation_records`, versioned
 //! ([`intubations`]); `media`, `captures`, `scans` ([`captures`]); `protocol_step_outcomes`
-//! ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]); `models`, `predictions`
+//! and `protocol_step_reviews` ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]); `models`, `predictions`
 //! ([`models`]); `audit_log` ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
 //! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
 //! timestamps have millisecond resolution and two quick saves can share one.

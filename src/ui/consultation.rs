@@ -384,10 +384,12 @@ fn scores_ui(ui: &mut egui::Ui, form: &ConsultationForm) {
     egui::Grid::new("scores_grid").num_columns(2).spacing([16.0, 8.0]).show(ui, |ui| {
         for score in scores.all() {
             ui.strong(score.name.title());
+            let full = score.to_string();
+            let text = full.strip_prefix(&format!("{}: ", score.name.title())).unwrap_or(&full).to_string();
             match score.predicts_difficult() {
-                Some(true) => ui.colored_label(egui::Color32::from_rgb(230, 120, 60), format!("{score} — predicts difficult")),
-                Some(false) => ui.label(format!("{score} — does not predict difficult")),
-                None => ui.weak(score.to_string()),
+                Some(true) => ui.colored_label(egui::Color32::from_rgb(230, 120, 60), format!("{text} — predicts difficult")),
+                Some(false) => ui.label(format!("{text} — does not predict difficult")),
+                None => ui.weak(text),
             };
             ui.end_row();
         }
