@@ -59,6 +59,8 @@ enum BenchCommand {
     Store(cli::db::StoreBenchArgs),
     /// Random forest and training-pipeline timings.
     Predict(cli::predict::BenchPredictArgs),
+    /// Capture-screen frame time with two 30 fps colour streams and live landmarks.
+    Ui(cli::ui_bench::BenchUiArgs),
 }
 
 fn main() -> ExitCode {
@@ -88,6 +90,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Vision(command)) => cli::vision::run(&command)?,
         Some(Command::Bench(BenchCommand::Vision(bench))) => cli::vision::run_bench(&bench)?,
         Some(Command::Predict(command)) => cli::predict::run(command)?,
+        Some(Command::Bench(BenchCommand::Ui(bench))) => cli::ui_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => cli::db::run_bench(&bench, &mut std::io::stdout().lock())?,
     }

@@ -8,4 +8,5 @@ pub mod export;
 pub mod patients;
 pub mod predict;
 pub mod scores;
+pub mod ui_bench;
 pub mod vision;

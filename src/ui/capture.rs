@@ -37,6 +37,11 @@ impl CaptureScreen {
         }
     }
 
+    /// The booth's latest state.
+    pub fn booth_view(&self) -> BoothView {
+        self.runner.view()
+    }
+
     pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
         let view = self.runner.view();
         // Keep the live view moving while the booth runs.

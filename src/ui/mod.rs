@@ -126,7 +126,7 @@ impl BoothApp {
 
 impl BoothApp {
     /// Starts the booth on `consultation` (resuming at its first step without an outcome).
-    fn start_capture(&mut self, consultation: crate::store::RowId) {
+    pub fn start_capture(&mut self, consultation: crate::store::RowId) {
         self.capture = None;
         let data_dir = self.store.data_dir().clone();
         match BoothRunner::start(&data_dir, consultation, &self.operator, self.settings.clone()) {
@@ -137,6 +137,13 @@ impl BoothApp {
             }
             Err(e) => self.error = Some(format!("Cannot start the booth: {e}")),
         }
+    }
+}
+
+impl BoothApp {
+    /// The running booth's state, when the capture screen is open.
+    pub fn booth_view(&self) -> Option<crate::booth::BoothView> {
+        self.capture.as_ref().map(|c| c.booth_view())
     }
 }
 
