@@ -250,13 +250,48 @@ fn round_half_up(v: f64) -> i64 {
 /// (`dlib/pixel.h`, `assign` grey ← rgb). dlib's `shape_predictor` on an RGB image samples
 /// exactly these values, so converting once and fitting on grey gives dlib's result.
 pub fn dlib_gray(rgb: &RgbImage) -> GrayImage {
-    let (width, height) = rgb.dimensions();
-    let data = rgb
-        .as_raw()
-        .chunks_exact(3)
-        .map(|p| ((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8)
-        .collect();
-    GrayImage::from_raw(width, height, data).unwrap_or_else(|| GrayImage::new(width, height))
+    let mut gray = GrayImage::new(rgb.width(), rgb.height());
+    for (g, p) in gray.iter_mut().zip(rgb.as_raw().chunks_exact(3)) {
+        *g = ((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8;
+    }
+    gray
+}
+
+/// Coordinates accumulated per pass of [`add_leaves`]: 16 `f32` are one cache line and fit in
+/// four SSE registers.
+const LEAF_CHUNK: usize = 16;
+
+/// `shape += leaf` for every leaf offset, in order — dlib's `current_shape += tree(...)`.
+///
+/// Each coordinate receives exactly dlib's additions in dlib's order, so the result is
+/// bit-identical; but the loop runs over a 16-coordinate chunk at a time with the partial sums
+/// in registers. The leaves are scattered over a model much larger than the caches, and this
+/// order makes the loads of successive trees independent of each other, so the processor
+/// overlaps their cache misses instead of waiting for each leaf in turn.
+fn add_leaves(shape: &mut [f32], leaves: &[f32], offsets: &[usize]) {
+    let shape_len = shape.len();
+    let mut start = 0;
+    while start + LEAF_CHUNK <= shape_len {
+        let mut acc = [0f32; LEAF_CHUNK];
+        acc.copy_from_slice(&shape[start..start + LEAF_CHUNK]);
+        for &offset in offsets {
+            let leaf = &leaves[offset + start..offset + start + LEAF_CHUNK];
+            for (a, l) in acc.iter_mut().zip(leaf) {
+                *a += *l;
+            }
+        }
+        shape[start..start + LEAF_CHUNK].copy_from_slice(&acc);
+        start += LEAF_CHUNK;
+    }
+    if start < shape_len {
+        let tail = &mut shape[start..];
+        for &offset in offsets {
+            let leaf = &leaves[offset + start..offset + shape_len];
+            for (a, l) in tail.iter_mut().zip(leaf) {
+                *a += *l;
+            }
+        }
+    }
 }
 
 /// The unit-box → image transform of dlib's `unnormalizing_tform`: (0,0) ↦ top-left corner,
@@ -736,12 +771,7 @@ impl ShapePredictor {
                     .leaf_offsets
                     .extend((0..cascade.num_trees).map(|t| t * leaf_block));
             }
-            for &offset in &scratch.leaf_offsets {
-                let leaf = &cascade.leaves[offset..offset + shape_len];
-                for (s, l) in scratch.shape.iter_mut().zip(leaf) {
-                    *s += *l;
-                }
-            }
+            add_leaves(&mut scratch.shape, &cascade.leaves, &scratch.leaf_offsets);
         }
         let points = scratch
             .shape
@@ -1180,6 +1210,32 @@ mod tests {
                 assert_eq!(d > floor, d as f32 > t, "d={d} t={t}");
             }
         }
+    }
+
+    #[test]
+    fn chunked_leaf_sums_are_bit_identical_to_sequential_sums() {
+        let shape_len = 2 * 68;
+        let leaves: Vec<f32> = (0..shape_len * 40)
+            .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.4999 + (i % 3) as f32 * 1e-7)
+            .collect();
+        let offsets: Vec<usize> = (0..40).rev().map(|t| t * shape_len).collect();
+        let mut expected: Vec<f32> = (0..shape_len).map(|i| i as f32 * 0.01).collect();
+        let mut chunked = expected.clone();
+        for &o in &offsets {
+            for (s, l) in expected.iter_mut().zip(&leaves[o..o + shape_len]) {
+                *s += *l;
+            }
+        }
+        add_leaves(&mut chunked, &leaves, &offsets);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&chunked), bits(&expected));
+    }
+
+    #[test]
+    fn grey_conversion_is_dlibs_integer_channel_mean() {
+        let rgb =
+            RgbImage::from_raw(4, 1, vec![255, 255, 254, 1, 1, 0, 10, 20, 31, 0, 0, 255]).unwrap();
+        assert_eq!(dlib_gray(&rgb).as_raw(), &vec![254, 0, 20, 85]);
     }
 
     #[test]

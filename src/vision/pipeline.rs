@@ -190,13 +190,16 @@ impl FaceTracker {
             }
         };
         let previous = self.tracked.map(|r| FaceBox::from_dlib_rect(r, 0.0));
-        let chosen = match previous {
-            Some(prev) => boxes
+        // The box overlapping the tracked face most keeps following the same person; without
+        // overlap (or without a tracked face) the detector's best box wins.
+        let overlapping = previous.and_then(|prev| {
+            boxes
                 .iter()
                 .copied()
-                .max_by(|a, b| a.iou(&prev).total_cmp(&b.iou(&prev))),
-            None => boxes.first().copied(),
-        };
+                .filter(|b| b.iou(&prev) > 0.0)
+                .max_by(|a, b| a.iou(&prev).total_cmp(&b.iou(&prev)))
+        });
+        let chosen = overlapping.or_else(|| boxes.first().copied());
         let fit_start = Instant::now();
         let face = chosen.map(|detection| {
             let shape = self
