@@ -13,7 +13,9 @@ use crate::predict::cohort::{Cohort, Scenario};
 use crate::predict::demo::DemoCohortSpec;
 use crate::predict::forest::ImportanceMeasure;
 use crate::predict::mallampati;
-use crate::predict::protocol::{evaluate, EvaluationReport, PartitionExport, ProtocolConfig, ScenarioReport};
+use crate::predict::protocol::{
+    evaluate, EvaluationReport, PartitionExport, ProtocolConfig, ScenarioReport,
+};
 use crate::predict::roc::Summary;
 
 #[derive(Debug, clap::Subcommand)]
@@ -150,7 +152,13 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     };
     let mut stderr = std::io::stderr();
     let report = evaluate(&cohort, &config, &scenarios, &mut |p| {
-        let _ = write!(stderr, "\r{}: partition {}/{}", p.scenario.as_str(), p.partitions_done, p.partitions_total);
+        let _ = write!(
+            stderr,
+            "\r{}: partition {}/{}",
+            p.scenario.as_str(),
+            p.partitions_done,
+            p.partitions_total
+        );
         if p.partitions_done == p.partitions_total {
             let _ = writeln!(stderr);
         }
@@ -159,7 +167,8 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
     .with_context(|| format!("evaluating {}", args.cohort.display()))?;
     if let Some(path) = &args.export_partitions {
         let export = serde_json::to_string(&PartitionExport::new(&report, &cohort))?;
-        std::fs::write(path, export).with_context(|| format!("writing partitions to {}", path.display()))?;
+        std::fs::write(path, export)
+            .with_context(|| format!("writing partitions to {}", path.display()))?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -170,7 +179,12 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
 }
 
 fn percent(summary: &Summary) -> String {
-    format!("{:5.1} [{:5.1}, {:5.1}]", 100.0 * summary.mean, 100.0 * summary.ci95[0], 100.0 * summary.ci95[1])
+    format!(
+        "{:5.1} [{:5.1}, {:5.1}]",
+        100.0 * summary.mean,
+        100.0 * summary.ci95[0],
+        100.0 * summary.ci95[1]
+    )
 }
 
 /// The readable table: per scenario the layout of thesis Tables 4.2–4.3.
@@ -232,7 +246,11 @@ fn format_scenario(out: &mut String, s: &ScenarioReport) {
         "AUC {:.3} [95% CI {:.3}, {:.3}] (single-partition spread {:.3}–{:.3})",
         s.auc.mean, s.auc.ci95[0], s.auc.ci95[1], s.auc.spread95[0], s.auc.spread95[1]
     );
-    let _ = writeln!(out, "{:<20} {:>9}  {:<22} {:<22}", "threshold method", "threshold", "Sens. [95% CI]", "Spec. [95% CI]");
+    let _ = writeln!(
+        out,
+        "{:<20} {:>9}  {:<22} {:<22}",
+        "threshold method", "threshold", "Sens. [95% CI]", "Spec. [95% CI]"
+    );
     for m in &s.methods {
         let _ = writeln!(
             out,
@@ -243,7 +261,12 @@ fn format_scenario(out: &mut String, s: &ScenarioReport) {
             percent(&m.specificity)
         );
     }
-    let at = |fpr: f64| s.mean_roc.iter().min_by(|a, b| (a.0 - fpr).abs().total_cmp(&(b.0 - fpr).abs())).map_or(f64::NAN, |p| p.1);
+    let at = |fpr: f64| {
+        s.mean_roc
+            .iter()
+            .min_by(|a, b| (a.0 - fpr).abs().total_cmp(&(b.0 - fpr).abs()))
+            .map_or(f64::NAN, |p| p.1)
+    };
     let _ = writeln!(
         out,
         "mean ROC: TPR {:.2} at FPR 0.1, {:.2} at 0.2, {:.2} at 0.3, {:.2} at 0.5",
@@ -253,8 +276,19 @@ fn format_scenario(out: &mut String, s: &ScenarioReport) {
         at(0.5)
     );
     let n = s.partitions.len();
-    let top: Vec<String> =
-        s.selection.iter().take(8).map(|c| format!("{} ({}/{n}, mean rank {:.1})", c.feature, c.partitions, c.mean_rank.unwrap_or(f64::NAN))).collect();
+    let top: Vec<String> = s
+        .selection
+        .iter()
+        .take(8)
+        .map(|c| {
+            format!(
+                "{} ({}/{n}, mean rank {:.1})",
+                c.feature,
+                c.partitions,
+                c.mean_rank.unwrap_or(f64::NAN)
+            )
+        })
+        .collect();
     let _ = writeln!(out, "most selected features: {}", top.join(", "));
     let final_stage: f64 = s.partitions.iter().map(|p| p.final_stage_seconds).sum();
     let _ = writeln!(
@@ -276,8 +310,13 @@ fn run_demo_cohort(args: DemoCohortArgs) -> anyhow::Result<()> {
         ..Default::default()
     };
     let demo = spec.generate()?;
-    std::fs::write(&args.out, demo.to_csv()).with_context(|| format!("writing {}", args.out.display()))?;
-    println!("wrote {} — {}", args.out.display(), crate::predict::cohort::DEMO_BANNER);
+    std::fs::write(&args.out, demo.to_csv())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "wrote {} — {}",
+        args.out.display(),
+        crate::predict::cohort::DEMO_BANNER
+    );
     for scenario in Scenario::BOTH {
         println!(
             "best achievable AUC {}: {:.4} (one informative feature alone: {:.4})",
@@ -291,17 +330,32 @@ fn run_demo_cohort(args: DemoCohortArgs) -> anyhow::Result<()> {
 
 fn run_evaluate_mallampati(args: EvaluateMallampatiArgs) -> anyhow::Result<()> {
     let samples = mallampati::read_samples(&args.features, &args.subject, &args.class)?;
-    let config = mallampati::MallampatiConfig { selected_features: args.selected, seed: args.seed, ..Default::default() };
+    let config = mallampati::MallampatiConfig {
+        selected_features: args.selected,
+        seed: args.seed,
+        ..Default::default()
+    };
     let report = mallampati::leave_one_subject_out(&samples, &config)
         .with_context(|| format!("evaluating {}", args.features.display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
-    println!("leave-one-subject-out, {} samples, {} features kept per pair", samples.len(), args.selected);
+    println!(
+        "leave-one-subject-out, {} samples, {} features kept per pair",
+        samples.len(),
+        args.selected
+    );
     println!("true \\ predicted      1     2     3     4");
     for (class, row) in report.confusion.iter().enumerate() {
-        println!("{:>16} {:5} {:5} {:5} {:5}", class + 1, row[0], row[1], row[2], row[3]);
+        println!(
+            "{:>16} {:5} {:5} {:5} {:5}",
+            class + 1,
+            row[0],
+            row[1],
+            row[2],
+            row[3]
+        );
     }
     println!(
         "accuracy {:.3} ({} tied votes broken by probability); without the tied samples {:.3}",
@@ -330,11 +384,23 @@ pub fn run_bench(args: BenchPredictArgs) -> anyhow::Result<()> {
         "random forest, {} trees, entropy, {} of {} features per split, {} training patients (demo cohort)",
         s.n_trees, figures.max_features, s.features, figures.training_patients
     );
-    println!("fit, 1 thread:            {:8.2} ms (median of {})", figures.fit_ms_one_thread, s.repetitions);
-    println!("fit, {} threads:           {:8.2} ms", s.n_threads, figures.fit_ms_threads);
+    println!(
+        "fit, 1 thread:            {:8.2} ms (median of {})",
+        figures.fit_ms_one_thread, s.repetitions
+    );
+    println!(
+        "fit, {} threads:           {:8.2} ms",
+        s.n_threads, figures.fit_ms_threads
+    );
     println!("predict test set:         {:8.2} ms", figures.predict_ms);
-    println!("permutation importance:   {:8.2} ms", figures.permutation_importance_ms);
-    println!("mean nodes per tree:      {:8.1}", figures.mean_nodes_per_tree);
+    println!(
+        "permutation importance:   {:8.2} ms",
+        figures.permutation_importance_ms
+    );
+    println!(
+        "mean nodes per tree:      {:8.1}",
+        figures.mean_nodes_per_tree
+    );
     if let Some(ms) = figures.pipeline_ms {
         println!("whole training pipeline:  {:8.0} ms (ranking + k × features-per-split grid, 4-fold CV, final forest)", ms);
     }

@@ -73,23 +73,40 @@ pub fn run(settings: &BenchSettings) -> Result<BenchFigures, BenchError> {
         seed: settings.seed,
         ..Default::default()
     };
-    let cohort = Cohort::parse(&spec.generate()?.to_csv(), "bench demo cohort", "id", "label")?;
+    let cohort = Cohort::parse(
+        &spec.generate()?.to_csv(),
+        "bench demo cohort",
+        "id",
+        "label",
+    )?;
     let problem = cohort.problem(Scenario::RealWorld);
     let all_features: Vec<usize> = (0..cohort.features.n_features()).collect();
-    let x = cohort.features.select(&problem.rows, &all_features).map_err(ProtocolError::from)?;
+    let x = cohort
+        .features
+        .select(&problem.rows, &all_features)
+        .map_err(ProtocolError::from)?;
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(settings.seed);
     let split = stratified_split(&problem.labels, 2, 0.2, &mut rng);
-    let x_train = x.select(&split.train, &all_features).map_err(ProtocolError::from)?;
-    let x_test = x.select(&split.test, &all_features).map_err(ProtocolError::from)?;
+    let x_train = x
+        .select(&split.train, &all_features)
+        .map_err(ProtocolError::from)?;
+    let x_test = x
+        .select(&split.test, &all_features)
+        .map_err(ProtocolError::from)?;
     let y_train: Vec<usize> = split.train.iter().map(|&i| problem.labels[i]).collect();
     let params = ForestParams::for_features(x.n_features(), settings.n_trees, settings.seed, 1);
     let fit = |n_threads: usize| -> Result<(Vec<f64>, RandomForest), ProtocolError> {
-        let with_seed = |repetition: usize| ForestParams { n_threads, seed: settings.seed + repetition as u64, ..params.clone() };
+        let with_seed = |repetition: usize| ForestParams {
+            n_threads,
+            seed: settings.seed + repetition as u64,
+            ..params.clone()
+        };
         let (first, seconds) = time(|| RandomForest::fit(&x_train, &y_train, 2, &with_seed(0)));
         let forest = first?;
         let mut times = vec![seconds];
         for repetition in 1..settings.repetitions {
-            let (fitted, seconds) = time(|| RandomForest::fit(&x_train, &y_train, 2, &with_seed(repetition)));
+            let (fitted, seconds) =
+                time(|| RandomForest::fit(&x_train, &y_train, 2, &with_seed(repetition)));
             fitted?;
             times.push(seconds);
         }
@@ -103,13 +120,27 @@ pub fn run(settings: &BenchSettings) -> Result<BenchFigures, BenchError> {
         let (scores, seconds) = time(|| forest.predict_positive(&x_test));
         scores.map_err(ProtocolError::from)?;
         predict_times.push(seconds);
-        let (importance, seconds) = time(|| forest.permutation_importance(&x_train, &y_train, ImportanceMeasure::BalancedError, settings.seed, settings.n_threads));
+        let (importance, seconds) = time(|| {
+            forest.permutation_importance(
+                &x_train,
+                &y_train,
+                ImportanceMeasure::BalancedError,
+                settings.seed,
+                settings.n_threads,
+            )
+        });
         importance.map_err(ProtocolError::from)?;
         importance_times.push(seconds);
     }
     let pipeline_ms = if settings.pipeline {
-        let config = ProtocolConfig { n_trees: settings.n_trees, n_threads: settings.n_threads, seed: settings.seed, ..Default::default() };
-        let (pipeline, seconds) = time(|| train_pipeline(&x_train, &y_train, &config, settings.seed));
+        let config = ProtocolConfig {
+            n_trees: settings.n_trees,
+            n_threads: settings.n_threads,
+            seed: settings.seed,
+            ..Default::default()
+        };
+        let (pipeline, seconds) =
+            time(|| train_pipeline(&x_train, &y_train, &config, settings.seed));
         pipeline?;
         Some(seconds * 1000.0)
     } else {

@@ -23,29 +23,72 @@ pub const DEMO_BANNER: &str = "DEMO — synthetic data, not for clinical use";
 #[derive(Debug, thiserror::Error)]
 pub enum CohortError {
     #[error("cannot read cohort file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("cohort file {path} is {bytes} bytes, more than the {limit}-byte limit")]
-    TooLarge { path: String, bytes: u64, limit: u64 },
+    TooLarge {
+        path: String,
+        bytes: u64,
+        limit: u64,
+    },
     #[error("cohort file {path}, line {line}: malformed CSV: {message}")]
-    Csv { path: String, line: u64, message: String },
+    Csv {
+        path: String,
+        line: u64,
+        message: String,
+    },
     #[error("cohort file {path} has no column named '{column}' (columns: {available})")]
-    MissingColumn { path: String, column: String, available: String },
+    MissingColumn {
+        path: String,
+        column: String,
+        available: String,
+    },
     #[error("cohort file {path} has two columns named '{column}'")]
     DuplicateColumn { path: String, column: String },
     #[error("cohort file {path} has no feature columns besides '{id}' and '{label}'")]
-    NoFeatures { path: String, id: String, label: String },
+    NoFeatures {
+        path: String,
+        id: String,
+        label: String,
+    },
     #[error("cohort file {path} has no patients")]
     Empty { path: String },
     #[error("cohort file {path}, line {line}: {found} cells, the header has {expected}")]
-    RowLength { path: String, line: u64, expected: usize, found: usize },
+    RowLength {
+        path: String,
+        line: u64,
+        expected: usize,
+        found: usize,
+    },
     #[error("cohort file {path}, line {line}, column '{column}': '{value}' is not one of easy, intermediate, difficult")]
-    BadLabel { path: String, line: u64, column: String, value: String },
+    BadLabel {
+        path: String,
+        line: u64,
+        column: String,
+        value: String,
+    },
     #[error("cohort file {path}, line {line}, column '{column}': '{value}' is not a finite number (missing values are not imputed)")]
-    BadNumber { path: String, line: u64, column: String, value: String },
+    BadNumber {
+        path: String,
+        line: u64,
+        column: String,
+        value: String,
+    },
     #[error("cohort file {path}, line {line}: empty patient identifier in column '{column}'")]
-    EmptyId { path: String, line: u64, column: String },
+    EmptyId {
+        path: String,
+        line: u64,
+        column: String,
+    },
     #[error("cohort file {path}, line {line}: patient '{id}' appears twice (first on line {first_line})")]
-    DuplicateId { path: String, line: u64, id: String, first_line: u64 },
+    DuplicateId {
+        path: String,
+        line: u64,
+        id: String,
+        first_line: u64,
+    },
     #[error("cohort file {path}: {source}")]
     Matrix { path: String, source: ForestError },
 }
@@ -74,7 +117,9 @@ impl DifficultyLabel {
     /// Parses a label cell, case-insensitively and ignoring surrounding spaces.
     pub fn parse(cell: &str) -> Option<Self> {
         let cell = cell.trim();
-        Self::ALL.into_iter().find(|l| l.as_str().eq_ignore_ascii_case(cell))
+        Self::ALL
+            .into_iter()
+            .find(|l| l.as_str().eq_ignore_ascii_case(cell))
     }
 }
 
@@ -144,43 +189,77 @@ impl Cohort {
     /// Reads a cohort file; `id_column` and `label_column` name the identifier and label columns.
     pub fn read(path: &Path, id_column: &str, label_column: &str) -> Result<Self, CohortError> {
         let display = path.display().to_string();
-        let io = |source| CohortError::Io { path: display.clone(), source };
+        let io = |source| CohortError::Io {
+            path: display.clone(),
+            source,
+        };
         let bytes = std::fs::metadata(path).map_err(io)?.len();
         if bytes > MAX_COHORT_BYTES {
-            return Err(CohortError::TooLarge { path: display, bytes, limit: MAX_COHORT_BYTES });
+            return Err(CohortError::TooLarge {
+                path: display,
+                bytes,
+                limit: MAX_COHORT_BYTES,
+            });
         }
         let text = std::fs::read_to_string(path).map_err(io)?;
         Self::parse(&text, &display, id_column, label_column)
     }
 
     /// Parses cohort CSV text; `source` names it in errors.
-    pub fn parse(text: &str, source: &str, id_column: &str, label_column: &str) -> Result<Self, CohortError> {
+    pub fn parse(
+        text: &str,
+        source: &str,
+        id_column: &str,
+        label_column: &str,
+    ) -> Result<Self, CohortError> {
         let path = source.to_string();
-        let demo = text.lines().any(|l| l.trim_start().starts_with('#') && l.contains("DEMO"));
-        let mut reader = csv::ReaderBuilder::new().comment(Some(b'#')).flexible(true).from_reader(text.as_bytes());
+        let demo = text
+            .lines()
+            .any(|l| l.trim_start().starts_with('#') && l.contains("DEMO"));
+        let mut reader = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .flexible(true)
+            .from_reader(text.as_bytes());
         let csv_error = |e: csv::Error| CohortError::Csv {
             path: path.clone(),
             line: e.position().map_or(0, |p| p.line()),
             message: e.to_string(),
         };
-        let header: Vec<String> = reader.headers().map_err(csv_error)?.iter().map(|h| h.trim().to_string()).collect();
+        let header: Vec<String> = reader
+            .headers()
+            .map_err(csv_error)?
+            .iter()
+            .map(|h| h.trim().to_string())
+            .collect();
         for (i, name) in header.iter().enumerate() {
             if header[..i].contains(name) {
-                return Err(CohortError::DuplicateColumn { path, column: name.clone() });
+                return Err(CohortError::DuplicateColumn {
+                    path,
+                    column: name.clone(),
+                });
             }
         }
         let find = |column: &str| {
-            header.iter().position(|h| h == column).ok_or_else(|| CohortError::MissingColumn {
-                path: path.clone(),
-                column: column.to_string(),
-                available: header.join(", "),
-            })
+            header
+                .iter()
+                .position(|h| h == column)
+                .ok_or_else(|| CohortError::MissingColumn {
+                    path: path.clone(),
+                    column: column.to_string(),
+                    available: header.join(", "),
+                })
         };
         let id_index = find(id_column)?;
         let label_index = find(label_column)?;
-        let feature_indices: Vec<usize> = (0..header.len()).filter(|&i| i != id_index && i != label_index).collect();
+        let feature_indices: Vec<usize> = (0..header.len())
+            .filter(|&i| i != id_index && i != label_index)
+            .collect();
         if feature_indices.is_empty() {
-            return Err(CohortError::NoFeatures { path, id: id_column.into(), label: label_column.into() });
+            return Err(CohortError::NoFeatures {
+                path,
+                id: id_column.into(),
+                label: label_column.into(),
+            });
         }
         let mut ids = Vec::new();
         let mut labels = Vec::new();
@@ -190,20 +269,36 @@ impl Cohort {
             let record = record.map_err(csv_error)?;
             let line = record.position().map_or(0, |p| p.line());
             if record.len() != header.len() {
-                return Err(CohortError::RowLength { path, line, expected: header.len(), found: record.len() });
+                return Err(CohortError::RowLength {
+                    path,
+                    line,
+                    expected: header.len(),
+                    found: record.len(),
+                });
             }
             let id = record[id_index].trim().to_string();
             if id.is_empty() {
-                return Err(CohortError::EmptyId { path, line, column: id_column.into() });
+                return Err(CohortError::EmptyId {
+                    path,
+                    line,
+                    column: id_column.into(),
+                });
             }
             if let Some(&first_line) = first_line_of_id.get(&id) {
-                return Err(CohortError::DuplicateId { path, line, id, first_line });
+                return Err(CohortError::DuplicateId {
+                    path,
+                    line,
+                    id,
+                    first_line,
+                });
             }
-            let label = DifficultyLabel::parse(&record[label_index]).ok_or_else(|| CohortError::BadLabel {
-                path: path.clone(),
-                line,
-                column: label_column.into(),
-                value: record[label_index].to_string(),
+            let label = DifficultyLabel::parse(&record[label_index]).ok_or_else(|| {
+                CohortError::BadLabel {
+                    path: path.clone(),
+                    line,
+                    column: label_column.into(),
+                    value: record[label_index].to_string(),
+                }
             })?;
             for (column, &cell_index) in columns.iter_mut().zip(&feature_indices) {
                 let cell = record[cell_index].trim();
@@ -228,8 +323,17 @@ impl Cohort {
         }
         let names = feature_indices.iter().map(|&i| header[i].clone()).collect();
         let features =
-            FeatureMatrix::from_columns(names, columns).map_err(|source| CohortError::Matrix { path: path.clone(), source })?;
-        Ok(Self { source: path, ids, labels, features, demo })
+            FeatureMatrix::from_columns(names, columns).map_err(|source| CohortError::Matrix {
+                path: path.clone(),
+                source,
+            })?;
+        Ok(Self {
+            source: path,
+            ids,
+            labels,
+            features,
+            demo,
+        })
     }
 
     /// Number of patients per label, in [`DifficultyLabel::ALL`] order.
@@ -249,7 +353,11 @@ impl Cohort {
             .enumerate()
             .filter_map(|(row, &label)| scenario.positive(label).map(|p| (row, usize::from(p))))
             .unzip();
-        BinaryProblem { scenario, rows, labels }
+        BinaryProblem {
+            scenario,
+            rows,
+            labels,
+        }
     }
 }
 
@@ -268,7 +376,14 @@ mod tests {
         let cohort = Cohort::parse(GOOD, "good.csv", "id", "label").unwrap();
         assert!(cohort.demo);
         assert_eq!(cohort.ids, ["p1", "p2", "p3"]);
-        assert_eq!(cohort.labels, [DifficultyLabel::Easy, DifficultyLabel::Intermediate, DifficultyLabel::Difficult]);
+        assert_eq!(
+            cohort.labels,
+            [
+                DifficultyLabel::Easy,
+                DifficultyLabel::Intermediate,
+                DifficultyLabel::Difficult
+            ]
+        );
         assert_eq!(cohort.features.names(), ["tmd", "neck"]);
         assert_eq!(cohort.features.column(0), [1.5, 1.25, 0.5]);
         assert_eq!(cohort.label_counts(), [1, 1, 1]);
@@ -278,33 +393,58 @@ mod tests {
     fn scenarios_select_and_relabel_patients() {
         let cohort = Cohort::parse(GOOD, "good.csv", "id", "label").unwrap();
         let easy_vs_difficult = cohort.problem(Scenario::EasyVsDifficult);
-        assert_eq!((easy_vs_difficult.rows.clone(), easy_vs_difficult.labels.clone()), (vec![0, 2], vec![0, 1]));
+        assert_eq!(
+            (
+                easy_vs_difficult.rows.clone(),
+                easy_vs_difficult.labels.clone()
+            ),
+            (vec![0, 2], vec![0, 1])
+        );
         let real_world = cohort.problem(Scenario::RealWorld);
-        assert_eq!((real_world.rows, real_world.labels), (vec![0, 1, 2], vec![0, 0, 1]));
+        assert_eq!(
+            (real_world.rows, real_world.labels),
+            (vec![0, 1, 2], vec![0, 0, 1])
+        );
     }
 
     #[test]
     fn bad_cells_name_the_line_and_column() {
         let text = "id,label,tmd\np1,easy,1.0\np2,easy,\n";
         let err = Cohort::parse(text, "c.csv", "id", "label").unwrap_err();
-        assert!(matches!(&err, CohortError::BadNumber { line: 3, column, .. } if column == "tmd"), "{err}");
+        assert!(
+            matches!(&err, CohortError::BadNumber { line: 3, column, .. } if column == "tmd"),
+            "{err}"
+        );
         assert!(err.to_string().contains("c.csv") && err.to_string().contains("'tmd'"));
 
         let text = "id,label,tmd\np1,hard,1.0\n";
         let err = Cohort::parse(text, "c.csv", "id", "label").unwrap_err();
-        assert!(matches!(&err, CohortError::BadLabel { line: 2, value, .. } if value == "hard"), "{err}");
+        assert!(
+            matches!(&err, CohortError::BadLabel { line: 2, value, .. } if value == "hard"),
+            "{err}"
+        );
 
         let text = "id,label,tmd\np1,easy,NaN\n";
-        assert!(matches!(Cohort::parse(text, "c.csv", "id", "label"), Err(CohortError::BadNumber { line: 2, .. })));
+        assert!(matches!(
+            Cohort::parse(text, "c.csv", "id", "label"),
+            Err(CohortError::BadNumber { line: 2, .. })
+        ));
 
         let text = "id,label,tmd\np1,easy,1\np1,easy,2\n";
         assert!(matches!(
             Cohort::parse(text, "c.csv", "id", "label"),
-            Err(CohortError::DuplicateId { line: 3, first_line: 2, .. })
+            Err(CohortError::DuplicateId {
+                line: 3,
+                first_line: 2,
+                ..
+            })
         ));
 
         let text = "id,label,tmd\np1,easy\n";
-        assert!(matches!(Cohort::parse(text, "c.csv", "id", "label"), Err(CohortError::RowLength { line: 2, .. })));
+        assert!(matches!(
+            Cohort::parse(text, "c.csv", "id", "label"),
+            Err(CohortError::RowLength { line: 2, .. })
+        ));
     }
 
     #[test]
@@ -312,8 +452,17 @@ mod tests {
         let err = Cohort::parse("id,grade,tmd\np1,easy,1\n", "c.csv", "id", "label").unwrap_err();
         assert!(matches!(&err, CohortError::MissingColumn { column, .. } if column == "label"));
         assert!(err.to_string().contains("id, grade, tmd"));
-        assert!(matches!(Cohort::parse("id,label\np1,easy\n", "c.csv", "id", "label"), Err(CohortError::NoFeatures { .. })));
-        assert!(matches!(Cohort::parse("id,label,tmd\n", "c.csv", "id", "label"), Err(CohortError::Empty { .. })));
-        assert!(matches!(Cohort::parse("id,label,id\n", "c.csv", "id", "label"), Err(CohortError::DuplicateColumn { .. })));
+        assert!(matches!(
+            Cohort::parse("id,label\np1,easy\n", "c.csv", "id", "label"),
+            Err(CohortError::NoFeatures { .. })
+        ));
+        assert!(matches!(
+            Cohort::parse("id,label,tmd\n", "c.csv", "id", "label"),
+            Err(CohortError::Empty { .. })
+        ));
+        assert!(matches!(
+            Cohort::parse("id,label,id\n", "c.csv", "id", "label"),
+            Err(CohortError::DuplicateColumn { .. })
+        ));
     }
 }

@@ -38,7 +38,14 @@ impl Default for DemoCohortSpec {
     /// 966 patients like the thesis; 6 informative features of d′ = 0.5 (a best AUC of 0.86 for
     /// easy vs difficult, close to the thesis' 0.81) among 40.
     fn default() -> Self {
-        Self { patients: 966, informative: 6, noise: 34, effect_size: 0.5, intermediate_shift: 0.25, seed: 1 }
+        Self {
+            patients: 966,
+            informative: 6,
+            noise: 34,
+            effect_size: 0.5,
+            intermediate_shift: 0.25,
+            seed: 1,
+        }
     }
 }
 
@@ -51,7 +58,11 @@ pub enum DemoError {
     #[error("demo cohort parameter {name} = {value} is not a finite number in its range")]
     BadParameter { name: &'static str, value: f64 },
     #[error("a demo cohort of {requested} patients × {features} features is larger than the {limit}-cell limit")]
-    TooLarge { requested: usize, features: usize, limit: usize },
+    TooLarge {
+        requested: usize,
+        features: usize,
+        limit: usize,
+    },
 }
 
 /// Largest demo cohort generated (cells), keeping the text file under a few hundred megabytes.
@@ -67,9 +78,15 @@ pub fn normal_cdf(x: f64) -> f64 {
             + t * (0.374_091_96
                 + t * (0.096_784_18
                     + t * (-0.186_288_06
-                        + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let erfc = t * polynomial.exp();
-    if x >= 0.0 { 1.0 - 0.5 * erfc } else { 0.5 * erfc }
+    if x >= 0.0 {
+        1.0 - 0.5 * erfc
+    } else {
+        0.5 * erfc
+    }
 }
 
 /// Class counts for `patients` in the proportions of Table 4.1c (largest remainder).
@@ -99,22 +116,38 @@ pub struct DemoCohort {
 
 impl DemoCohortSpec {
     fn validate(&self) -> Result<(), DemoError> {
-        let minimum = THESIS_CLASS_COUNTS.iter().sum::<usize>().div_ceil(THESIS_CLASS_COUNTS[2]);
+        let minimum = THESIS_CLASS_COUNTS
+            .iter()
+            .sum::<usize>()
+            .div_ceil(THESIS_CLASS_COUNTS[2]);
         if self.patients < minimum {
-            return Err(DemoError::TooFewPatients { requested: self.patients, minimum });
+            return Err(DemoError::TooFewPatients {
+                requested: self.patients,
+                minimum,
+            });
         }
         if self.informative == 0 {
             return Err(DemoError::NoInformativeFeature);
         }
         let features = self.informative + self.noise;
         if self.patients.saturating_mul(features) > MAX_DEMO_CELLS {
-            return Err(DemoError::TooLarge { requested: self.patients, features, limit: MAX_DEMO_CELLS });
+            return Err(DemoError::TooLarge {
+                requested: self.patients,
+                features,
+                limit: MAX_DEMO_CELLS,
+            });
         }
         if !self.effect_size.is_finite() || self.effect_size < 0.0 {
-            return Err(DemoError::BadParameter { name: "effect_size", value: self.effect_size });
+            return Err(DemoError::BadParameter {
+                name: "effect_size",
+                value: self.effect_size,
+            });
         }
         if !(0.0..=1.0).contains(&self.intermediate_shift) {
-            return Err(DemoError::BadParameter { name: "intermediate_shift", value: self.intermediate_shift });
+            return Err(DemoError::BadParameter {
+                name: "intermediate_shift",
+                value: self.intermediate_shift,
+            });
         }
         Ok(())
     }
@@ -135,12 +168,17 @@ impl DemoCohortSpec {
     }
 
     fn auc_with_features(&self, scenario: Scenario, m: usize) -> f64 {
-        let separation = |shift: f64| normal_cdf(self.effect_size * (m as f64).sqrt() * (1.0 - shift) / std::f64::consts::SQRT_2);
+        let separation = |shift: f64| {
+            normal_cdf(
+                self.effect_size * (m as f64).sqrt() * (1.0 - shift) / std::f64::consts::SQRT_2,
+            )
+        };
         let [easy, intermediate, _] = thesis_class_counts(self.patients);
         match scenario {
             Scenario::EasyVsDifficult => separation(0.0),
             Scenario::RealWorld => {
-                (easy as f64 * separation(0.0) + intermediate as f64 * separation(self.intermediate_shift))
+                (easy as f64 * separation(0.0)
+                    + intermediate as f64 * separation(self.intermediate_shift))
                     / (easy + intermediate) as f64
             }
         }
@@ -150,8 +188,11 @@ impl DemoCohortSpec {
         self.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let counts = thesis_class_counts(self.patients);
-        let mut labels: Vec<DifficultyLabel> =
-            DifficultyLabel::ALL.iter().zip(counts).flat_map(|(&l, n)| std::iter::repeat_n(l, n)).collect();
+        let mut labels: Vec<DifficultyLabel> = DifficultyLabel::ALL
+            .iter()
+            .zip(counts)
+            .flat_map(|(&l, n)| std::iter::repeat_n(l, n))
+            .collect();
         labels.shuffle(&mut rng);
         let n_features = self.informative + self.noise;
         let mut values = Vec::with_capacity(self.patients * n_features);
@@ -162,14 +203,20 @@ impl DemoCohortSpec {
                 DifficultyLabel::Difficult => self.effect_size,
             };
             for feature in 0..n_features {
-                let shift = if feature < self.informative { mean } else { 0.0 };
+                let shift = if feature < self.informative {
+                    mean
+                } else {
+                    0.0
+                };
                 values.push(shift + standard_normal(&mut rng));
             }
         }
         let width = self.patients.to_string().len().max(4);
         Ok(DemoCohort {
             spec: self.clone(),
-            ids: (1..=self.patients).map(|i| format!("DEMO-{i:0width$}")).collect(),
+            ids: (1..=self.patients)
+                .map(|i| format!("DEMO-{i:0width$}"))
+                .collect(),
             labels,
             feature_names: (1..=self.informative)
                 .map(|i| format!("informative_{i:02}"))
@@ -245,16 +292,28 @@ mod tests {
 
     #[test]
     fn generated_cohort_has_the_designed_means_and_reads_back_as_demo() {
-        let spec = DemoCohortSpec { patients: 3000, informative: 2, noise: 1, effect_size: 1.0, ..Default::default() };
+        let spec = DemoCohortSpec {
+            patients: 3000,
+            informative: 2,
+            noise: 1,
+            effect_size: 1.0,
+            ..Default::default()
+        };
         let demo = spec.generate().unwrap();
         let cohort = Cohort::parse(&demo.to_csv(), "demo.csv", "id", "label").unwrap();
         assert!(cohort.demo);
         assert_eq!(cohort.label_counts(), thesis_class_counts(3000));
         // Class means of informative_01: 0 (easy, n≈1742), 0.25 (intermediate), 1 (difficult,
         // n≈186); with unit variance the standard error is ≤ 1/√186 ≈ 0.073, tolerance 4 SE.
-        for (label, expected) in [(DifficultyLabel::Easy, 0.0), (DifficultyLabel::Intermediate, 0.25), (DifficultyLabel::Difficult, 1.0)] {
-            let values: Vec<f64> =
-                (0..cohort.ids.len()).filter(|&r| cohort.labels[r] == label).map(|r| cohort.features.value(r, 0)).collect();
+        for (label, expected) in [
+            (DifficultyLabel::Easy, 0.0),
+            (DifficultyLabel::Intermediate, 0.25),
+            (DifficultyLabel::Difficult, 1.0),
+        ] {
+            let values: Vec<f64> = (0..cohort.ids.len())
+                .filter(|&r| cohort.labels[r] == label)
+                .map(|r| cohort.features.value(r, 0))
+                .collect();
             let mean = values.iter().sum::<f64>() / values.len() as f64;
             let tolerance = 4.0 / (values.len() as f64).sqrt();
             assert!((mean - expected).abs() < tolerance, "{label:?}: {mean}");
@@ -264,7 +323,12 @@ mod tests {
 
     #[test]
     fn analytic_aucs() {
-        let spec = DemoCohortSpec { informative: 4, effect_size: 1.0, intermediate_shift: 0.5, ..Default::default() };
+        let spec = DemoCohortSpec {
+            informative: 4,
+            effect_size: 1.0,
+            intermediate_shift: 0.5,
+            ..Default::default()
+        };
         // Φ(1·2/√2) = Φ(1.4142) = 0.92135; one feature: Φ(0.7071) = 0.76025.
         assert!((spec.bayes_auc(Scenario::EasyVsDifficult) - 0.921_35).abs() < 1e-4);
         assert!((spec.single_feature_auc(Scenario::EasyVsDifficult) - 0.760_25).abs() < 1e-4);
@@ -275,11 +339,32 @@ mod tests {
 
     #[test]
     fn invalid_specs_are_rejected() {
-        assert!(matches!(DemoCohortSpec { patients: 10, ..Default::default() }.generate(), Err(DemoError::TooFewPatients { .. })));
-        assert!(matches!(DemoCohortSpec { informative: 0, ..Default::default() }.generate(), Err(DemoError::NoInformativeFeature)));
         assert!(matches!(
-            DemoCohortSpec { effect_size: f64::NAN, ..Default::default() }.generate(),
-            Err(DemoError::BadParameter { name: "effect_size", .. })
+            DemoCohortSpec {
+                patients: 10,
+                ..Default::default()
+            }
+            .generate(),
+            Err(DemoError::TooFewPatients { .. })
+        ));
+        assert!(matches!(
+            DemoCohortSpec {
+                informative: 0,
+                ..Default::default()
+            }
+            .generate(),
+            Err(DemoError::NoInformativeFeature)
+        ));
+        assert!(matches!(
+            DemoCohortSpec {
+                effect_size: f64::NAN,
+                ..Default::default()
+            }
+            .generate(),
+            Err(DemoError::BadParameter {
+                name: "effect_size",
+                ..
+            })
         ));
     }
 }

@@ -38,9 +38,17 @@ use rand_chacha::ChaCha8Rng;
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ForestError {
     #[error("feature column '{feature}' has a non-finite value ({value}) at sample {sample}")]
-    NonFinite { feature: String, sample: usize, value: f64 },
+    NonFinite {
+        feature: String,
+        sample: usize,
+        value: f64,
+    },
     #[error("feature column '{feature}' has {found} values, expected {expected}")]
-    ColumnLength { feature: String, expected: usize, found: usize },
+    ColumnLength {
+        feature: String,
+        expected: usize,
+        found: usize,
+    },
     #[error("{names} feature names given for {columns} feature columns")]
     NameCount { names: usize, columns: usize },
     #[error("cannot train a forest on an empty training set")]
@@ -50,7 +58,11 @@ pub enum ForestError {
     #[error("{labels} labels given for {samples} samples")]
     LabelCount { labels: usize, samples: usize },
     #[error("label {label} of sample {sample} is not below the number of classes {n_classes}")]
-    LabelOutOfRange { sample: usize, label: usize, n_classes: usize },
+    LabelOutOfRange {
+        sample: usize,
+        label: usize,
+        n_classes: usize,
+    },
     #[error("invalid forest parameter {name}: {reason}")]
     InvalidParameter { name: &'static str, reason: String },
     #[error("the forest was trained on {expected} features but the samples have {found}")]
@@ -60,7 +72,11 @@ pub enum ForestError {
     #[error("sample index {index} is out of range for {n_samples} samples")]
     SampleIndex { index: usize, n_samples: usize },
     #[error("stored forest is malformed: tree {tree}, node {node}: {reason}")]
-    Malformed { tree: usize, node: usize, reason: String },
+    Malformed {
+        tree: usize,
+        node: usize,
+        reason: String,
+    },
 }
 
 /// Samples × features, stored column by column (a feature's values are contiguous, which is what
@@ -77,7 +93,10 @@ impl FeatureMatrix {
     /// finite values (the error names the column and the sample).
     pub fn from_columns(names: Vec<String>, columns: Vec<Vec<f64>>) -> Result<Self, ForestError> {
         if names.len() != columns.len() {
-            return Err(ForestError::NameCount { names: names.len(), columns: columns.len() });
+            return Err(ForestError::NameCount {
+                names: names.len(),
+                columns: columns.len(),
+            });
         }
         let n_samples = columns.first().map_or(0, Vec::len);
         let mut values = Vec::with_capacity(n_samples * columns.len());
@@ -89,12 +108,21 @@ impl FeatureMatrix {
                     found: column.len(),
                 });
             }
-            if let Some((sample, &value)) = column.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(ForestError::NonFinite { feature: name.clone(), sample, value });
+            if let Some((sample, &value)) = column.iter().enumerate().find(|(_, v)| !v.is_finite())
+            {
+                return Err(ForestError::NonFinite {
+                    feature: name.clone(),
+                    sample,
+                    value,
+                });
             }
             values.extend_from_slice(column);
         }
-        Ok(Self { names, n_samples, values })
+        Ok(Self {
+            names,
+            n_samples,
+            values,
+        })
     }
 
     pub fn n_samples(&self) -> usize {
@@ -121,10 +149,16 @@ impl FeatureMatrix {
     /// The sub-matrix of the given samples (in the given order) and features (in the given order).
     pub fn select(&self, samples: &[usize], features: &[usize]) -> Result<Self, ForestError> {
         if let Some(&index) = samples.iter().find(|&&s| s >= self.n_samples) {
-            return Err(ForestError::SampleIndex { index, n_samples: self.n_samples });
+            return Err(ForestError::SampleIndex {
+                index,
+                n_samples: self.n_samples,
+            });
         }
         if let Some(&index) = features.iter().find(|&&f| f >= self.n_features()) {
-            return Err(ForestError::FeatureIndex { index, n_features: self.n_features() });
+            return Err(ForestError::FeatureIndex {
+                index,
+                n_features: self.n_features(),
+            });
         }
         let mut values = Vec::with_capacity(samples.len() * features.len());
         for &f in features {
@@ -156,7 +190,12 @@ impl ForestParams {
     /// scikit-learn's `max_features="sqrt"`: ⌊√N⌋, at least 1.
     pub fn for_features(n_features: usize, n_trees: usize, seed: u64, n_threads: usize) -> Self {
         let max_features = ((n_features as f64).sqrt().floor() as usize).max(1);
-        Self { n_trees, max_features, seed, n_threads }
+        Self {
+            n_trees,
+            max_features,
+            seed,
+            n_threads,
+        }
     }
 }
 
@@ -193,7 +232,11 @@ impl Tree {
     fn leaf(&self, value: impl Fn(usize) -> f64) -> &[f64] {
         let mut node = self.nodes[0];
         while node.feature != LEAF {
-            let next = if value(node.feature as usize) <= node.threshold { node.left } else { node.right };
+            let next = if value(node.feature as usize) <= node.threshold {
+                node.left
+            } else {
+                node.right
+            };
             node = self.nodes[next as usize];
         }
         let start = node.left as usize;
@@ -232,7 +275,9 @@ pub struct RandomForest {
 }
 
 /// The error whose increase under permutation measures a feature's importance.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum ImportanceMeasure {
     /// The out-of-bag misclassification rate, as the thesis states (4.3.3, after Breiman 2001).
@@ -262,14 +307,23 @@ impl PermutationImportance {
     /// ranking is deterministic.
     pub fn ranking(&self) -> Vec<usize> {
         let mut order: Vec<usize> = (0..self.error_increase.len()).collect();
-        order.sort_by(|&a, &b| self.error_increase[b].total_cmp(&self.error_increase[a]).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| {
+            self.error_increase[b]
+                .total_cmp(&self.error_increase[a])
+                .then(a.cmp(&b))
+        });
         order
     }
 }
 
 impl RandomForest {
     /// Trains a forest on `x` with class labels `y` in `0..n_classes`.
-    pub fn fit(x: &FeatureMatrix, y: &[usize], n_classes: usize, params: &ForestParams) -> Result<Self, ForestError> {
+    pub fn fit(
+        x: &FeatureMatrix,
+        y: &[usize],
+        n_classes: usize,
+        params: &ForestParams,
+    ) -> Result<Self, ForestError> {
         if x.n_samples() == 0 {
             return Err(ForestError::EmptyTrainingSet);
         }
@@ -277,16 +331,29 @@ impl RandomForest {
             return Err(ForestError::NoFeatures);
         }
         if y.len() != x.n_samples() {
-            return Err(ForestError::LabelCount { labels: y.len(), samples: x.n_samples() });
+            return Err(ForestError::LabelCount {
+                labels: y.len(),
+                samples: x.n_samples(),
+            });
         }
         if n_classes < 2 {
-            return Err(ForestError::InvalidParameter { name: "n_classes", reason: format!("{n_classes} < 2") });
+            return Err(ForestError::InvalidParameter {
+                name: "n_classes",
+                reason: format!("{n_classes} < 2"),
+            });
         }
         if let Some((sample, &label)) = y.iter().enumerate().find(|(_, &l)| l >= n_classes) {
-            return Err(ForestError::LabelOutOfRange { sample, label, n_classes });
+            return Err(ForestError::LabelOutOfRange {
+                sample,
+                label,
+                n_classes,
+            });
         }
         if params.n_trees == 0 {
-            return Err(ForestError::InvalidParameter { name: "n_trees", reason: "must be at least 1".into() });
+            return Err(ForestError::InvalidParameter {
+                name: "n_trees",
+                reason: "must be at least 1".into(),
+            });
         }
         if params.max_features == 0 || params.max_features > x.n_features() {
             return Err(ForestError::InvalidParameter {
@@ -295,7 +362,10 @@ impl RandomForest {
             });
         }
         if x.n_samples() >= u32::MAX as usize {
-            return Err(ForestError::InvalidParameter { name: "samples", reason: "too many samples".into() });
+            return Err(ForestError::InvalidParameter {
+                name: "samples",
+                reason: "too many samples".into(),
+            });
         }
         let mut seeder = ChaCha8Rng::seed_from_u64(params.seed);
         let tree_seeds: Vec<u64> = (0..params.n_trees).map(|_| seeder.next_u64()).collect();
@@ -303,7 +373,12 @@ impl RandomForest {
         let trees = parallel_map(params.n_trees, params.n_threads, |t| {
             grow_tree(x, y, n_classes, params.max_features, tree_seeds[t], &xlogx)
         });
-        Ok(Self { trees, n_features: x.n_features(), n_classes, n_training_samples: x.n_samples() })
+        Ok(Self {
+            trees,
+            n_features: x.n_features(),
+            n_classes,
+            n_training_samples: x.n_samples(),
+        })
     }
 
     pub fn n_features(&self) -> usize {
@@ -315,32 +390,63 @@ impl RandomForest {
     /// every leaf holds a probability vector of the forest's class count. Without this a
     /// corrupted model file could index out of bounds or loop forever.
     pub fn validate(&self) -> Result<(), ForestError> {
-        let malformed = |tree, node, reason: String| Err(ForestError::Malformed { tree, node, reason });
+        let malformed =
+            |tree, node, reason: String| Err(ForestError::Malformed { tree, node, reason });
         if self.trees.is_empty() {
             return malformed(0, 0, "the forest has no trees".into());
         }
         if self.n_classes < 2 || self.n_features == 0 {
-            return malformed(0, 0, format!("{} classes and {} features", self.n_classes, self.n_features));
+            return malformed(
+                0,
+                0,
+                format!(
+                    "{} classes and {} features",
+                    self.n_classes, self.n_features
+                ),
+            );
         }
         for (t, tree) in self.trees.iter().enumerate() {
             if tree.nodes.is_empty() {
                 return malformed(t, 0, "no nodes".into());
             }
             if tree.n_classes != self.n_classes {
-                return malformed(t, 0, format!("{} classes, the forest has {}", tree.n_classes, self.n_classes));
+                return malformed(
+                    t,
+                    0,
+                    format!(
+                        "{} classes, the forest has {}",
+                        tree.n_classes, self.n_classes
+                    ),
+                );
             }
-            if tree.nodes.len() >= LEAF as usize || tree.leaf_probabilities.iter().any(|p| !(0.0..=1.0).contains(p)) {
+            if tree.nodes.len() >= LEAF as usize
+                || tree
+                    .leaf_probabilities
+                    .iter()
+                    .any(|p| !(0.0..=1.0).contains(p))
+            {
                 return malformed(t, 0, "node count or leaf probabilities out of range".into());
             }
             for (i, node) in tree.nodes.iter().enumerate() {
                 if node.feature == LEAF {
                     let start = node.left as usize;
                     if start + self.n_classes > tree.leaf_probabilities.len() {
-                        return malformed(t, i, format!("leaf offset {start} beyond the stored probabilities"));
+                        return malformed(
+                            t,
+                            i,
+                            format!("leaf offset {start} beyond the stored probabilities"),
+                        );
                     }
                 } else if node.feature as usize >= self.n_features || !node.threshold.is_finite() {
-                    return malformed(t, i, format!("split on feature {} at {}", node.feature, node.threshold));
-                } else if node.left as usize <= i || node.right as usize <= i || node.left.max(node.right) as usize >= tree.nodes.len() {
+                    return malformed(
+                        t,
+                        i,
+                        format!("split on feature {} at {}", node.feature, node.threshold),
+                    );
+                } else if node.left as usize <= i
+                    || node.right as usize <= i
+                    || node.left.max(node.right) as usize >= tree.nodes.len()
+                {
                     return malformed(t, i, format!("children {} and {}", node.left, node.right));
                 }
             }
@@ -358,7 +464,10 @@ impl RandomForest {
 
     fn check_features(&self, x: &FeatureMatrix) -> Result<(), ForestError> {
         if x.n_features() != self.n_features {
-            return Err(ForestError::FeatureCountMismatch { expected: self.n_features, found: x.n_features() });
+            return Err(ForestError::FeatureCountMismatch {
+                expected: self.n_features,
+                found: x.n_features(),
+            });
         }
         Ok(())
     }
@@ -371,7 +480,10 @@ impl RandomForest {
         for tree in &self.trees {
             for s in 0..x.n_samples() {
                 let leaf = tree.leaf(|f| x.value(s, f));
-                for (acc, p) in sums[s * self.n_classes..(s + 1) * self.n_classes].iter_mut().zip(leaf) {
+                for (acc, p) in sums[s * self.n_classes..(s + 1) * self.n_classes]
+                    .iter_mut()
+                    .zip(leaf)
+                {
                     *acc += p;
                 }
             }
@@ -403,9 +515,16 @@ impl RandomForest {
     ) -> Result<PermutationImportance, ForestError> {
         self.check_features(x)?;
         if x.n_samples() != self.n_training_samples || y.len() != x.n_samples() {
-            return Err(ForestError::LabelCount { labels: y.len(), samples: self.n_training_samples });
+            return Err(ForestError::LabelCount {
+                labels: y.len(),
+                samples: self.n_training_samples,
+            });
         }
-        if self.trees.iter().any(|t| t.uses_feature.len() != self.n_features) {
+        if self
+            .trees
+            .iter()
+            .any(|t| t.uses_feature.len() != self.n_features)
+        {
             return Err(ForestError::InvalidParameter {
                 name: "forest",
                 reason: "a forest read from a file keeps no out-of-bag samples; importance needs the trained forest".into(),
@@ -441,7 +560,14 @@ impl RandomForest {
                 let increase = &mut increases[feature * n_classes..(feature + 1) * n_classes];
                 for (&s, &shuffled) in oob.iter().zip(&permuted) {
                     let s = s as usize;
-                    if tree.vote(|f| if f == feature { shuffled } else { x.value(s, f) }) != y[s] {
+                    if tree.vote(|f| {
+                        if f == feature {
+                            shuffled
+                        } else {
+                            x.value(s, f)
+                        }
+                    }) != y[s]
+                    {
                         increase[y[s]] += 1;
                     }
                 }
@@ -456,8 +582,14 @@ impl RandomForest {
         let mut increases = vec![0i64; n_features * n_classes];
         for (tree_votes, tree_errors, tree_increases) in &per_tree {
             votes.iter_mut().zip(tree_votes).for_each(|(a, b)| *a += b);
-            base_errors.iter_mut().zip(tree_errors).for_each(|(a, b)| *a += b);
-            increases.iter_mut().zip(tree_increases).for_each(|(a, b)| *a += b);
+            base_errors
+                .iter_mut()
+                .zip(tree_errors)
+                .for_each(|(a, b)| *a += b);
+            increases
+                .iter_mut()
+                .zip(tree_increases)
+                .for_each(|(a, b)| *a += b);
         }
         let total_votes: i64 = votes.iter().sum();
         let weights: Vec<f64> = votes
@@ -471,13 +603,20 @@ impl RandomForest {
                 ImportanceMeasure::BalancedError => 0.0,
             })
             .collect();
-        let weighted = |counts: &[i64]| counts.iter().zip(&weights).map(|(&c, w)| c as f64 * w).sum::<f64>();
+        let weighted = |counts: &[i64]| {
+            counts
+                .iter()
+                .zip(&weights)
+                .map(|(&c, w)| c as f64 * w)
+                .sum::<f64>()
+        };
         Ok(PermutationImportance {
             measure,
             oob_error: weighted(&base_errors),
             error_increase: increases.chunks(n_classes).map(weighted).collect(),
         })
-    }}
+    }
+}
 
 /// `k ln k` for every integer count up to the training-set size: the weighted child entropy
 /// n·H = n ln n − Σ_c n_c ln n_c becomes table look-ups in the split sweep.
@@ -485,7 +624,17 @@ struct XLogX(Vec<f64>);
 
 impl XLogX {
     fn new(max: usize) -> Self {
-        Self((0..=max).map(|k| if k == 0 { 0.0 } else { k as f64 * (k as f64).ln() }).collect())
+        Self(
+            (0..=max)
+                .map(|k| {
+                    if k == 0 {
+                        0.0
+                    } else {
+                        k as f64 * (k as f64).ln()
+                    }
+                })
+                .collect(),
+        )
     }
 
     /// n·H(counts) in nats, with n = Σ counts.
@@ -496,7 +645,11 @@ impl XLogX {
 
 /// Runs `f(0..n)` on up to `n_threads` scoped threads (contiguous chunks) and returns the results
 /// in index order.
-pub(crate) fn parallel_map<T: Send>(n: usize, n_threads: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+pub(crate) fn parallel_map<T: Send>(
+    n: usize,
+    n_threads: usize,
+    f: impl Fn(usize) -> T + Sync,
+) -> Vec<T> {
     let n_threads = n_threads.clamp(1, n.max(1));
     if n_threads == 1 {
         return (0..n).map(f).collect();
@@ -506,7 +659,11 @@ pub(crate) fn parallel_map<T: Send>(n: usize, n_threads: usize, f: impl Fn(usize
         let handles: Vec<_> = (0..n_threads)
             .map(|t| {
                 let f = &f;
-                scope.spawn(move || (t * chunk..((t + 1) * chunk).min(n)).map(f).collect::<Vec<T>>())
+                scope.spawn(move || {
+                    (t * chunk..((t + 1) * chunk).min(n))
+                        .map(f)
+                        .collect::<Vec<T>>()
+                })
             })
             .collect();
         handles
@@ -540,7 +697,14 @@ struct TreeBuilder<'a> {
     right_counts: Vec<usize>,
 }
 
-fn grow_tree(x: &FeatureMatrix, y: &[usize], n_classes: usize, max_features: usize, seed: u64, xlogx: &XLogX) -> Tree {
+fn grow_tree(
+    x: &FeatureMatrix,
+    y: &[usize],
+    n_classes: usize,
+    max_features: usize,
+    seed: u64,
+    xlogx: &XLogX,
+) -> Tree {
     let n = x.n_samples();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut in_bag = vec![false; n];
@@ -573,7 +737,12 @@ fn grow_tree(x: &FeatureMatrix, y: &[usize], n_classes: usize, max_features: usi
     };
     // Depth-first with an explicit stack: (node index, sample range). Children are reserved
     // when their parent splits so node indices are stable.
-    tree.nodes.push(Node { feature: LEAF, threshold: 0.0, left: 0, right: 0 });
+    tree.nodes.push(Node {
+        feature: LEAF,
+        threshold: 0.0,
+        left: 0,
+        right: 0,
+    });
     let mut stack = vec![(0usize, 0usize, n)];
     let mut counts = vec![0usize; n_classes];
     while let Some((node, start, end)) = stack.pop() {
@@ -583,15 +752,35 @@ fn grow_tree(x: &FeatureMatrix, y: &[usize], n_classes: usize, max_features: usi
             counts[y[s as usize]] += 1;
         }
         let impure = counts.iter().filter(|&&c| c > 0).count() > 1;
-        let split = if impure { builder.best_split(node_samples) } else { None };
+        let split = if impure {
+            builder.best_split(node_samples)
+        } else {
+            None
+        };
         match split {
             Some(split) => {
-                let mid = partition(node_samples, |s| x.value(s as usize, split.feature) <= split.threshold);
+                let mid = partition(node_samples, |s| {
+                    x.value(s as usize, split.feature) <= split.threshold
+                });
                 let left = tree.nodes.len();
-                tree.nodes.push(Node { feature: LEAF, threshold: 0.0, left: 0, right: 0 });
-                tree.nodes.push(Node { feature: LEAF, threshold: 0.0, left: 0, right: 0 });
-                tree.nodes[node] =
-                    Node { feature: split.feature as u32, threshold: split.threshold, left: left as u32, right: left as u32 + 1 };
+                tree.nodes.push(Node {
+                    feature: LEAF,
+                    threshold: 0.0,
+                    left: 0,
+                    right: 0,
+                });
+                tree.nodes.push(Node {
+                    feature: LEAF,
+                    threshold: 0.0,
+                    left: 0,
+                    right: 0,
+                });
+                tree.nodes[node] = Node {
+                    feature: split.feature as u32,
+                    threshold: split.threshold,
+                    left: left as u32,
+                    right: left as u32 + 1,
+                };
                 tree.uses_feature[split.feature] = true;
                 stack.push((left + 1, start + mid, end));
                 stack.push((left, start, start + mid));
@@ -599,8 +788,14 @@ fn grow_tree(x: &FeatureMatrix, y: &[usize], n_classes: usize, max_features: usi
             None => {
                 let offset = tree.leaf_probabilities.len();
                 let size = (end - start) as f64;
-                tree.leaf_probabilities.extend(counts.iter().map(|&c| c as f64 / size));
-                tree.nodes[node] = Node { feature: LEAF, threshold: 0.0, left: offset as u32, right: 0 };
+                tree.leaf_probabilities
+                    .extend(counts.iter().map(|&c| c as f64 / size));
+                tree.nodes[node] = Node {
+                    feature: LEAF,
+                    threshold: 0.0,
+                    left: offset as u32,
+                    right: 0,
+                };
             }
         }
     }
@@ -648,8 +843,13 @@ impl TreeBuilder<'_> {
     fn best_cut_on(&mut self, feature: usize, samples: &[u32]) -> Option<Split> {
         let column = self.x.column(feature);
         self.sort_buffer.clear();
-        self.sort_buffer.extend(samples.iter().map(|&s| (column[s as usize], self.y[s as usize] as u32)));
-        self.sort_buffer.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        self.sort_buffer.extend(
+            samples
+                .iter()
+                .map(|&s| (column[s as usize], self.y[s as usize] as u32)),
+        );
+        self.sort_buffer
+            .sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
         let n = self.sort_buffer.len();
         if self.sort_buffer[0].0 == self.sort_buffer[n - 1].0 {
             return None;
@@ -670,10 +870,16 @@ impl TreeBuilder<'_> {
             }
             let cost = if self.n_classes == 2 {
                 let t = self.xlogx;
-                let (l0, l1, r0, r1) = (self.left_counts[0], self.left_counts[1], self.right_counts[0], self.right_counts[1]);
+                let (l0, l1, r0, r1) = (
+                    self.left_counts[0],
+                    self.left_counts[1],
+                    self.right_counts[0],
+                    self.right_counts[1],
+                );
                 t.0[l0 + l1] - t.0[l0] - t.0[l1] + t.0[r0 + r1] - t.0[r0] - t.0[r1]
             } else {
-                self.xlogx.weighted_entropy(&self.left_counts, i + 1) + self.xlogx.weighted_entropy(&self.right_counts, n - i - 1)
+                self.xlogx.weighted_entropy(&self.left_counts, i + 1)
+                    + self.xlogx.weighted_entropy(&self.right_counts, n - i - 1)
             };
             if cost < best_cost {
                 best_cost = cost;
@@ -687,7 +893,11 @@ impl TreeBuilder<'_> {
         if threshold >= high {
             threshold = low;
         }
-        Some(Split { feature, threshold, cost: best_cost })
+        Some(Split {
+            feature,
+            threshold,
+            cost: best_cost,
+        })
     }
 }
 
@@ -713,7 +923,10 @@ mod tests {
     #[test]
     fn split_search_finds_the_information_gain_maximum_at_the_midpoint() {
         // Feature 0 separates the classes perfectly between 3.0 and 5.0; feature 1 is useless.
-        let x = matrix(vec![vec![1.0, 2.0, 3.0, 5.0, 6.0, 7.0], vec![1.0, 2.0, 1.0, 2.0, 1.0, 2.0]]);
+        let x = matrix(vec![
+            vec![1.0, 2.0, 3.0, 5.0, 6.0, 7.0],
+            vec![1.0, 2.0, 1.0, 2.0, 1.0, 2.0],
+        ]);
         let y = [0, 0, 0, 1, 1, 1];
         let mut builder = TreeBuilder {
             x: &x,
@@ -731,7 +944,10 @@ mod tests {
         let split = builder.best_split(&samples).unwrap();
         assert_eq!(split.feature, 0);
         assert_eq!(split.threshold, 4.0);
-        assert!(split.cost.abs() < 1e-12, "a perfect split leaves zero child entropy");
+        assert!(
+            split.cost.abs() < 1e-12,
+            "a perfect split leaves zero child entropy"
+        );
         // On the useless feature the best cut still exists but leaves entropy: cut between 1 and
         // 2 puts (0,1,0) left… every cut mixes both classes.
         let on_useless = builder.best_cut_on(1, &samples).unwrap();
@@ -743,12 +959,25 @@ mod tests {
     fn constant_features_give_no_split_and_an_impure_leaf() {
         let x = matrix(vec![vec![2.0; 4]]);
         let y = [0, 1, 1, 1];
-        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 1, max_features: 1, seed: 3, n_threads: 1 }).unwrap();
+        let forest = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_trees: 1,
+                max_features: 1,
+                seed: 3,
+                n_threads: 1,
+            },
+        )
+        .unwrap();
         let tree = &forest.trees()[0];
         assert_eq!(tree.node_count(), 1);
         let p = forest.predict_positive(&x).unwrap();
         // The single leaf holds the bootstrap sample's class frequency, a multiple of 1/4.
-        assert!(p.iter().all(|&v| (v * 4.0 - (v * 4.0).round()).abs() < 1e-12 && v == p[0]));
+        assert!(p
+            .iter()
+            .all(|&v| (v * 4.0 - (v * 4.0).round()).abs() < 1e-12 && v == p[0]));
     }
 
     #[test]
@@ -757,7 +986,18 @@ mod tests {
         let noise: Vec<f64> = (0..40).map(|i| f64::from((i * 7) % 11)).collect();
         let x = matrix(vec![noise, values]);
         let y: Vec<usize> = (0..40).map(|i| usize::from(i >= 20)).collect();
-        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 25, max_features: 2, seed: 9, n_threads: 1 }).unwrap();
+        let forest = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_trees: 25,
+                max_features: 2,
+                seed: 9,
+                n_threads: 1,
+            },
+        )
+        .unwrap();
         let proba = forest.predict_proba(&x).unwrap();
         for (s, p) in proba.chunks(2).enumerate() {
             assert!((p[0] + p[1] - 1.0).abs() < 1e-12);
@@ -771,14 +1011,35 @@ mod tests {
 
     #[test]
     fn the_forest_does_not_depend_on_the_number_of_threads() {
-        let columns: Vec<Vec<f64>> = (0..5).map(|f| (0..60).map(|i| f64::from((i * (f + 3) * 37) % 101)).collect()).collect();
+        let columns: Vec<Vec<f64>> = (0..5)
+            .map(|f| {
+                (0..60)
+                    .map(|i| f64::from((i * (f + 3) * 37) % 101))
+                    .collect()
+            })
+            .collect();
         let x = matrix(columns);
         let y: Vec<usize> = (0..60).map(|i| usize::from((i * 13) % 7 < 3)).collect();
-        let params = ForestParams { n_trees: 16, max_features: 2, seed: 42, n_threads: 1 };
+        let params = ForestParams {
+            n_trees: 16,
+            max_features: 2,
+            seed: 42,
+            n_threads: 1,
+        };
         let single = RandomForest::fit(&x, &y, 2, &params).unwrap();
-        let double = RandomForest::fit(&x, &y, 2, &ForestParams { n_threads: 2, ..params.clone() }).unwrap();
+        let double = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_threads: 2,
+                ..params.clone()
+            },
+        )
+        .unwrap();
         assert_eq!(single, double);
-        let other_seed = RandomForest::fit(&x, &y, 2, &ForestParams { seed: 43, ..params }).unwrap();
+        let other_seed =
+            RandomForest::fit(&x, &y, 2, &ForestParams { seed: 43, ..params }).unwrap();
         assert_ne!(single, other_seed);
     }
 
@@ -794,13 +1055,28 @@ mod tests {
             (0..n).map(|_| rng.random::<f64>()).collect(),
             informative,
         ]);
-        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 30, max_features: 1, seed: 1, n_threads: 2 }).unwrap();
-        let importance = forest.permutation_importance(&x, &y, ImportanceMeasure::Misclassification, 7, 2).unwrap();
+        let forest = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_trees: 30,
+                max_features: 1,
+                seed: 1,
+                n_threads: 2,
+            },
+        )
+        .unwrap();
+        let importance = forest
+            .permutation_importance(&x, &y, ImportanceMeasure::Misclassification, 7, 2)
+            .unwrap();
         assert_eq!(importance.ranking()[0], 2);
         // Permuting the only informative feature makes a tree's vote a coin flip on its
         // out-of-bag samples: the error rises by roughly 0.5 minus the intact error.
         assert!(importance.error_increase[2] > 0.3, "{:?}", importance);
-        assert!(importance.error_increase[0].abs() < 0.05 && importance.error_increase[1].abs() < 0.05);
+        assert!(
+            importance.error_increase[0].abs() < 0.05 && importance.error_increase[1].abs() < 0.05
+        );
     }
 
     #[test]
@@ -808,38 +1084,85 @@ mod tests {
         // 5% positives, placed by feature 0 alone (x₀ > 0.95); features 1–3 are noise.
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let n = 600;
-        let columns: Vec<Vec<f64>> = (0..4).map(|_| (0..n).map(|_| rng.random::<f64>()).collect()).collect();
+        let columns: Vec<Vec<f64>> = (0..4)
+            .map(|_| (0..n).map(|_| rng.random::<f64>()).collect())
+            .collect();
         let y: Vec<usize> = columns[0].iter().map(|&v| usize::from(v > 0.95)).collect();
         let x = matrix(columns);
-        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 40, max_features: 2, seed: 2, n_threads: 2 }).unwrap();
-        let balanced = forest.permutation_importance(&x, &y, ImportanceMeasure::BalancedError, 3, 2).unwrap();
-        let plain = forest.permutation_importance(&x, &y, ImportanceMeasure::Misclassification, 3, 2).unwrap();
+        let forest = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_trees: 40,
+                max_features: 2,
+                seed: 2,
+                n_threads: 2,
+            },
+        )
+        .unwrap();
+        let balanced = forest
+            .permutation_importance(&x, &y, ImportanceMeasure::BalancedError, 3, 2)
+            .unwrap();
+        let plain = forest
+            .permutation_importance(&x, &y, ImportanceMeasure::Misclassification, 3, 2)
+            .unwrap();
         assert_eq!(balanced.ranking()[0], 0);
         // Permuting feature 0 turns most difficult votes wrong: the positive class' error rate
         // rises by most of 1 − 0.05 (the chance a permuted value still exceeds 0.95), and the
         // balanced error by half of that; the plain rate, diluted by the 95% controls, by less
         // than a tenth as much (permuting also sends some controls above 0.95 → wrong votes).
         assert!(balanced.error_increase[0] > 0.3, "{balanced:?}");
-        assert!(plain.error_increase[0] < balanced.error_increase[0] / 2.0, "{plain:?}");
+        assert!(
+            plain.error_increase[0] < balanced.error_increase[0] / 2.0,
+            "{plain:?}"
+        );
     }
 
     #[test]
     fn stored_forests_round_trip_and_corruption_is_detected() {
-        let x = matrix(vec![(0..30).map(f64::from).collect(), (0..30).map(|i| f64::from(i % 4)).collect()]);
+        let x = matrix(vec![
+            (0..30).map(f64::from).collect(),
+            (0..30).map(|i| f64::from(i % 4)).collect(),
+        ]);
         let y: Vec<usize> = (0..30).map(|i| usize::from(i >= 15)).collect();
-        let forest = RandomForest::fit(&x, &y, 2, &ForestParams { n_trees: 5, max_features: 1, seed: 4, n_threads: 1 }).unwrap();
+        let forest = RandomForest::fit(
+            &x,
+            &y,
+            2,
+            &ForestParams {
+                n_trees: 5,
+                max_features: 1,
+                seed: 4,
+                n_threads: 1,
+            },
+        )
+        .unwrap();
         let json = serde_json::to_string(&forest).unwrap();
         let loaded: RandomForest = serde_json::from_str(&json).unwrap();
         loaded.validate().unwrap();
-        assert_eq!(loaded.predict_proba(&x).unwrap(), forest.predict_proba(&x).unwrap());
+        assert_eq!(
+            loaded.predict_proba(&x).unwrap(),
+            forest.predict_proba(&x).unwrap()
+        );
 
         let mut cyclic = loaded.clone();
-        let internal = cyclic.trees[0].nodes.iter().position(|n| n.feature != LEAF).unwrap();
+        let internal = cyclic.trees[0]
+            .nodes
+            .iter()
+            .position(|n| n.feature != LEAF)
+            .unwrap();
         cyclic.trees[0].nodes[internal].left = internal as u32;
-        assert!(matches!(cyclic.validate(), Err(ForestError::Malformed { tree: 0, .. })));
+        assert!(matches!(
+            cyclic.validate(),
+            Err(ForestError::Malformed { tree: 0, .. })
+        ));
         let mut unknown_feature = loaded.clone();
         unknown_feature.trees[0].nodes[internal].feature = 7;
-        assert!(matches!(unknown_feature.validate(), Err(ForestError::Malformed { .. })));
+        assert!(matches!(
+            unknown_feature.validate(),
+            Err(ForestError::Malformed { .. })
+        ));
         let mut short_leaf = loaded;
         short_leaf.trees[1].leaf_probabilities.truncate(1);
         assert!(short_leaf.validate().is_err());
@@ -847,22 +1170,50 @@ mod tests {
 
     #[test]
     fn non_finite_values_are_rejected_naming_the_feature() {
-        let err = FeatureMatrix::from_columns(vec!["neck_width".into()], vec![vec![1.0, f64::NAN]]).unwrap_err();
-        assert!(matches!(&err, ForestError::NonFinite { feature, sample: 1, .. } if feature == "neck_width"));
+        let err = FeatureMatrix::from_columns(vec!["neck_width".into()], vec![vec![1.0, f64::NAN]])
+            .unwrap_err();
+        assert!(
+            matches!(&err, ForestError::NonFinite { feature, sample: 1, .. } if feature == "neck_width")
+        );
         assert!(err.to_string().contains("neck_width"));
     }
 
     #[test]
     fn invalid_parameters_and_labels_are_errors() {
         let x = matrix(vec![vec![1.0, 2.0]]);
-        let params = ForestParams { n_trees: 2, max_features: 1, seed: 0, n_threads: 1 };
-        assert!(matches!(RandomForest::fit(&x, &[0, 2], 2, &params), Err(ForestError::LabelOutOfRange { sample: 1, .. })));
+        let params = ForestParams {
+            n_trees: 2,
+            max_features: 1,
+            seed: 0,
+            n_threads: 1,
+        };
         assert!(matches!(
-            RandomForest::fit(&x, &[0, 1], 2, &ForestParams { max_features: 2, ..params.clone() }),
-            Err(ForestError::InvalidParameter { name: "max_features", .. })
+            RandomForest::fit(&x, &[0, 2], 2, &params),
+            Err(ForestError::LabelOutOfRange { sample: 1, .. })
+        ));
+        assert!(matches!(
+            RandomForest::fit(
+                &x,
+                &[0, 1],
+                2,
+                &ForestParams {
+                    max_features: 2,
+                    ..params.clone()
+                }
+            ),
+            Err(ForestError::InvalidParameter {
+                name: "max_features",
+                ..
+            })
         ));
         let forest = RandomForest::fit(&x, &[0, 1], 2, &params).unwrap();
         let wider = matrix(vec![vec![1.0], vec![2.0]]);
-        assert!(matches!(forest.predict_proba(&wider), Err(ForestError::FeatureCountMismatch { expected: 1, found: 2 })));
+        assert!(matches!(
+            forest.predict_proba(&wider),
+            Err(ForestError::FeatureCountMismatch {
+                expected: 1,
+                found: 2
+            })
+        ));
     }
 }

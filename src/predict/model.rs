@@ -11,7 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use super::cohort::{Cohort, Scenario, DEMO_BANNER};
 use super::forest::{FeatureMatrix, ForestError, RandomForest};
-use super::protocol::{train_pipeline, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod};
+use super::protocol::{
+    train_pipeline, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod,
+};
 use super::roc::Summary;
 
 /// Version of the model file format written by this build; older versions are rejected by
@@ -24,17 +26,31 @@ pub const MAX_MODEL_BYTES: u64 = 512 * 1024 * 1024;
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     #[error("cannot read or write model file {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("model file {path} is {bytes} bytes, more than the {limit}-byte limit")]
-    TooLarge { path: String, bytes: u64, limit: u64 },
+    TooLarge {
+        path: String,
+        bytes: u64,
+        limit: u64,
+    },
     #[error("model file {path} is not a valid model: {source}")]
-    Json { path: String, source: serde_json::Error },
+    Json {
+        path: String,
+        source: serde_json::Error,
+    },
     #[error("model file {path} has format version {found}; this build reads version {MODEL_FORMAT_VERSION}")]
     Version { path: String, found: u32 },
     #[error("model file {path}: {source}")]
     Forest { path: String, source: ForestError },
     #[error("model file {path} lists {features} features but its forest takes {forest}")]
-    FeatureCount { path: String, features: usize, forest: usize },
+    FeatureCount {
+        path: String,
+        features: usize,
+        forest: usize,
+    },
     #[error("model file {path}: threshold {value} is not a probability")]
     Threshold { path: String, value: f64 },
     #[error("feature '{0}' required by the model is missing from the patient's features")]
@@ -77,7 +93,11 @@ pub struct EvaluationSummary {
 
 impl From<&ScenarioReport> for EvaluationSummary {
     fn from(report: &ScenarioReport) -> Self {
-        Self { partitions: report.partitions.len(), auc: report.auc, methods: report.methods.clone() }
+        Self {
+            partitions: report.partitions.len(),
+            auc: report.auc,
+            methods: report.methods.clone(),
+        }
     }
 }
 
@@ -132,14 +152,21 @@ impl DifficultyModel {
     ) -> Result<Self, ModelError> {
         let problem = cohort.problem(scenario);
         let all_features: Vec<usize> = (0..cohort.features.n_features()).collect();
-        let x = cohort.features.select(&problem.rows, &all_features).map_err(ProtocolError::from)?;
+        let x = cohort
+            .features
+            .select(&problem.rows, &all_features)
+            .map_err(ProtocolError::from)?;
         let pipeline = train_pipeline(&x, &problem.labels, config, config.seed)?;
         Ok(Self {
             format_version: MODEL_FORMAT_VERSION,
             kind: ModelKind::Difficulty,
             scenario,
             scheme: scheme.to_string(),
-            features: pipeline.selected.iter().map(|&f| cohort.features.names()[f].clone()).collect(),
+            features: pipeline
+                .selected
+                .iter()
+                .map(|&f| cohort.features.names()[f].clone())
+                .collect(),
             max_features: pipeline.max_features,
             training: TrainingCohort {
                 source: cohort.source.clone(),
@@ -151,7 +178,10 @@ impl DifficultyModel {
                 last_date: dates.map(|d| d.1),
             },
             evaluation: evaluation.map(EvaluationSummary::from),
-            threshold: DecisionThreshold { method: threshold_method, value: pipeline.thresholds.get(threshold_method) },
+            threshold: DecisionThreshold {
+                method: threshold_method,
+                value: pipeline.thresholds.get(threshold_method),
+            },
             banner: cohort.demo.then(|| DEMO_BANNER.to_string()),
             created: Utc::now(),
             forest: pipeline.forest,
@@ -162,15 +192,30 @@ impl DifficultyModel {
     pub fn predict(&self, features: &HashMap<String, f64>) -> Result<Prediction, ModelError> {
         let mut columns = Vec::with_capacity(self.features.len());
         for name in &self.features {
-            let value = *features.get(name).ok_or_else(|| ModelError::MissingFeature(name.clone()))?;
+            let value = *features
+                .get(name)
+                .ok_or_else(|| ModelError::MissingFeature(name.clone()))?;
             if !value.is_finite() {
-                return Err(ModelError::NonFiniteFeature { name: name.clone(), value });
+                return Err(ModelError::NonFiniteFeature {
+                    name: name.clone(),
+                    value,
+                });
             }
             columns.push(vec![value]);
         }
-        let x = FeatureMatrix::from_columns(self.features.clone(), columns).map_err(|source| ModelError::Forest { path: "<model>".into(), source })?;
+        let x = FeatureMatrix::from_columns(self.features.clone(), columns).map_err(|source| {
+            ModelError::Forest {
+                path: "<model>".into(),
+                source,
+            }
+        })?;
         let probability_difficult =
-            self.forest.predict_positive(&x).map_err(|source| ModelError::Forest { path: "<model>".into(), source })?[0];
+            self.forest
+                .predict_positive(&x)
+                .map_err(|source| ModelError::Forest {
+                    path: "<model>".into(),
+                    source,
+                })?[0];
         Ok(Prediction {
             probability_difficult,
             difficult: probability_difficult >= self.threshold.value,
@@ -182,16 +227,29 @@ impl DifficultyModel {
 
     pub fn save(&self, path: &Path) -> Result<(), ModelError> {
         let display = path.display().to_string();
-        let json = serde_json::to_string(self).map_err(|source| ModelError::Json { path: display.clone(), source })?;
-        std::fs::write(path, json).map_err(|source| ModelError::Io { path: display, source })
+        let json = serde_json::to_string(self).map_err(|source| ModelError::Json {
+            path: display.clone(),
+            source,
+        })?;
+        std::fs::write(path, json).map_err(|source| ModelError::Io {
+            path: display,
+            source,
+        })
     }
 
     pub fn load(path: &Path) -> Result<Self, ModelError> {
         let display = path.display().to_string();
-        let io = |source| ModelError::Io { path: display.clone(), source };
+        let io = |source| ModelError::Io {
+            path: display.clone(),
+            source,
+        };
         let bytes = std::fs::metadata(path).map_err(io)?.len();
         if bytes > MAX_MODEL_BYTES {
-            return Err(ModelError::TooLarge { path: display, bytes, limit: MAX_MODEL_BYTES });
+            return Err(ModelError::TooLarge {
+                path: display,
+                bytes,
+                limit: MAX_MODEL_BYTES,
+            });
         }
         Self::from_json(&std::fs::read_to_string(path).map_err(io)?, &display)
     }
@@ -204,17 +262,39 @@ impl DifficultyModel {
         struct Version {
             format_version: u32,
         }
-        let version: Version = serde_json::from_str(text).map_err(|source| ModelError::Json { path: path.clone(), source })?;
+        let version: Version = serde_json::from_str(text).map_err(|source| ModelError::Json {
+            path: path.clone(),
+            source,
+        })?;
         if version.format_version != MODEL_FORMAT_VERSION {
-            return Err(ModelError::Version { path, found: version.format_version });
+            return Err(ModelError::Version {
+                path,
+                found: version.format_version,
+            });
         }
-        let model: Self = serde_json::from_str(text).map_err(|source| ModelError::Json { path: path.clone(), source })?;
-        model.forest.validate().map_err(|source| ModelError::Forest { path: path.clone(), source })?;
+        let model: Self = serde_json::from_str(text).map_err(|source| ModelError::Json {
+            path: path.clone(),
+            source,
+        })?;
+        model
+            .forest
+            .validate()
+            .map_err(|source| ModelError::Forest {
+                path: path.clone(),
+                source,
+            })?;
         if model.features.len() != model.forest.n_features() {
-            return Err(ModelError::FeatureCount { path, features: model.features.len(), forest: model.forest.n_features() });
+            return Err(ModelError::FeatureCount {
+                path,
+                features: model.features.len(),
+                forest: model.forest.n_features(),
+            });
         }
         if !(0.0..=1.0).contains(&model.threshold.value) {
-            return Err(ModelError::Threshold { path, value: model.threshold.value });
+            return Err(ModelError::Threshold {
+                path,
+                value: model.threshold.value,
+            });
         }
         Ok(model)
     }
@@ -227,10 +307,40 @@ mod tests {
     use crate::predict::protocol::KGrid;
 
     fn demo_model() -> (Cohort, DifficultyModel) {
-        let spec = DemoCohortSpec { patients: 500, informative: 2, noise: 3, effect_size: 2.0, seed: 9, ..Default::default() };
-        let cohort = Cohort::parse(&spec.generate().unwrap().to_csv(), "demo.csv", "id", "label").unwrap();
-        let config = ProtocolConfig { n_trees: 20, k_grid: KGrid { start: 5, stop: 5, step: 1 }, ..Default::default() };
-        let model = DifficultyModel::train(&cohort, Scenario::RealWorld, "demo", &config, ThresholdMethod::ClassImbalance, None, None).unwrap();
+        let spec = DemoCohortSpec {
+            patients: 500,
+            informative: 2,
+            noise: 3,
+            effect_size: 2.0,
+            seed: 9,
+            ..Default::default()
+        };
+        let cohort = Cohort::parse(
+            &spec.generate().unwrap().to_csv(),
+            "demo.csv",
+            "id",
+            "label",
+        )
+        .unwrap();
+        let config = ProtocolConfig {
+            n_trees: 20,
+            k_grid: KGrid {
+                start: 5,
+                stop: 5,
+                step: 1,
+            },
+            ..Default::default()
+        };
+        let model = DifficultyModel::train(
+            &cohort,
+            Scenario::RealWorld,
+            "demo",
+            &config,
+            ThresholdMethod::ClassImbalance,
+            None,
+            None,
+        )
+        .unwrap();
         (cohort, model)
     }
 
@@ -240,14 +350,27 @@ mod tests {
         assert_eq!(model.banner.as_deref(), Some(DEMO_BANNER));
         assert_eq!(model.training.difficult, cohort.label_counts()[2]);
         // Eq. 4.5 on the whole cohort: the difficult share.
-        assert!((model.threshold.value - model.training.difficult as f64 / model.training.patients as f64).abs() < 1e-12);
+        assert!(
+            (model.threshold.value
+                - model.training.difficult as f64 / model.training.patients as f64)
+                .abs()
+                < 1e-12
+        );
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("model.json");
         model.save(&path).unwrap();
         let loaded = DifficultyModel::load(&path).unwrap();
-        let patient: HashMap<String, f64> =
-            cohort.features.names().iter().enumerate().map(|(f, name)| (name.clone(), cohort.features.value(0, f))).collect();
-        assert_eq!(loaded.predict(&patient).unwrap(), model.predict(&patient).unwrap());
+        let patient: HashMap<String, f64> = cohort
+            .features
+            .names()
+            .iter()
+            .enumerate()
+            .map(|(f, name)| (name.clone(), cohort.features.value(0, f)))
+            .collect();
+        assert_eq!(
+            loaded.predict(&patient).unwrap(),
+            model.predict(&patient).unwrap()
+        );
         // A patient beyond the difficult class (both informative features at 4, the difficult
         // mean being 2 and the easy mean 0, unit SD) is called difficult, one at −2 is not.
         let mut extreme = patient.clone();
@@ -266,15 +389,22 @@ mod tests {
         let (_, model) = demo_model();
         let json = serde_json::to_string(&model).unwrap();
         let old = json.replacen("\"format_version\":1", "\"format_version\":0", 1);
-        assert!(matches!(DifficultyModel::from_json(&old, "m.json"), Err(ModelError::Version { found: 0, .. })));
+        assert!(matches!(
+            DifficultyModel::from_json(&old, "m.json"),
+            Err(ModelError::Version { found: 0, .. })
+        ));
         let err = DifficultyModel::from_json("{\"format_version\":1}", "m.json").unwrap_err();
         assert!(matches!(err, ModelError::Json { .. }) && err.to_string().contains("m.json"));
         let mut bad = model.clone();
         bad.threshold.value = 1.5;
-        let err = DifficultyModel::from_json(&serde_json::to_string(&bad).unwrap(), "m.json").unwrap_err();
+        let err = DifficultyModel::from_json(&serde_json::to_string(&bad).unwrap(), "m.json")
+            .unwrap_err();
         assert!(matches!(err, ModelError::Threshold { .. }));
         let mut missing = HashMap::new();
         missing.insert("informative_01".to_string(), 0.0);
-        assert!(matches!(model.predict(&missing), Err(ModelError::MissingFeature(_))));
+        assert!(matches!(
+            model.predict(&missing),
+            Err(ModelError::MissingFeature(_))
+        ));
     }
 }

@@ -29,13 +29,24 @@ use serde::{Deserialize, Serialize};
 
 use super::cohort::{Cohort, Scenario};
 use super::forest::{FeatureMatrix, ForestError, ForestParams, ImportanceMeasure, RandomForest};
-use super::roc::{class_imbalance_threshold, mean_roc, operating_point, OperatingPoint, RocCurve, RocError, Summary};
+use super::roc::{
+    class_imbalance_threshold, mean_roc, operating_point, OperatingPoint, RocCurve, RocError,
+    Summary,
+};
 use super::split::{stratified_folds, stratified_split, stratified_test_counts};
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ProtocolError {
-    #[error("scenario {scenario}: {count} {class} patients, at least {needed} are needed ({reason})")]
-    InsufficientClass { scenario: &'static str, class: &'static str, count: usize, needed: usize, reason: String },
+    #[error(
+        "scenario {scenario}: {count} {class} patients, at least {needed} are needed ({reason})"
+    )]
+    InsufficientClass {
+        scenario: &'static str,
+        class: &'static str,
+        count: usize,
+        needed: usize,
+        reason: String,
+    },
     #[error("invalid protocol setting {field}: {reason}")]
     InvalidConfig { field: &'static str, reason: String },
     #[error(transparent)]
@@ -59,7 +70,8 @@ pub enum ThresholdMethod {
 }
 
 impl ThresholdMethod {
-    pub const ALL: [ThresholdMethod; 3] = [Self::ClassImbalance, Self::ClosestToCorner, Self::Youden];
+    pub const ALL: [ThresholdMethod; 3] =
+        [Self::ClassImbalance, Self::ClosestToCorner, Self::Youden];
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -82,8 +94,10 @@ impl KGrid {
     /// The grid values capped at `n_features` (a cohort with fewer features than `start` is
     /// searched with all of its features only).
     pub fn values(&self, n_features: usize) -> Vec<usize> {
-        let mut values: Vec<usize> =
-            (self.start..=self.stop).step_by(self.step.max(1)).map(|k| k.min(n_features)).collect();
+        let mut values: Vec<usize> = (self.start..=self.stop)
+            .step_by(self.step.max(1))
+            .map(|k| k.min(n_features))
+            .collect();
         values.dedup();
         values
     }
@@ -119,7 +133,11 @@ impl Default for ProtocolConfig {
             partitions: 100,
             test_fraction: 0.2,
             cv_folds: 4,
-            k_grid: KGrid { start: 20, stop: 180, step: 10 },
+            k_grid: KGrid {
+                start: 20,
+                stop: 180,
+                step: 10,
+            },
             max_features_factors: vec![0.5, 1.0, 1.5, 2.0],
             n_trees: 100,
             seed: 0,
@@ -135,15 +153,23 @@ impl ProtocolConfig {
     /// √k, rounded, kept within 1..=k, duplicates removed.
     pub fn max_features_values(&self, k: usize) -> Vec<usize> {
         let root = (k as f64).sqrt();
-        let mut values: Vec<usize> =
-            self.max_features_factors.iter().map(|f| ((f * root).round() as usize).clamp(1, k.max(1))).collect();
+        let mut values: Vec<usize> = self
+            .max_features_factors
+            .iter()
+            .map(|f| ((f * root).round() as usize).clamp(1, k.max(1)))
+            .collect();
         values.sort_unstable();
         values.dedup();
         values
     }
 
     fn validate(&self) -> Result<(), ProtocolError> {
-        let invalid = |field, reason: &str| Err(ProtocolError::InvalidConfig { field, reason: reason.to_string() });
+        let invalid = |field, reason: &str| {
+            Err(ProtocolError::InvalidConfig {
+                field,
+                reason: reason.to_string(),
+            })
+        };
         if self.partitions == 0 {
             return invalid("partitions", "must be at least 1");
         }
@@ -156,7 +182,12 @@ impl ProtocolConfig {
         if self.k_grid.start == 0 || self.k_grid.step == 0 || self.k_grid.stop < self.k_grid.start {
             return invalid("k_grid", "needs 1 <= start <= stop and step >= 1");
         }
-        if self.max_features_factors.is_empty() || self.max_features_factors.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
+        if self.max_features_factors.is_empty()
+            || self
+                .max_features_factors
+                .iter()
+                .any(|f| !(f.is_finite() && *f > 0.0))
+        {
             return invalid("max_features_factors", "needs at least one positive factor");
         }
         if self.n_trees == 0 {
@@ -203,20 +234,40 @@ impl TrainedPipeline {
     /// Probability of *difficult* for samples given with the training matrix' columns.
     pub fn predict(&self, x: &FeatureMatrix) -> Result<Vec<f64>, ProtocolError> {
         let rows: Vec<usize> = (0..x.n_samples()).collect();
-        Ok(self.forest.predict_positive(&x.select(&rows, &self.selected)?)?)
+        Ok(self
+            .forest
+            .predict_positive(&x.select(&rows, &self.selected)?)?)
     }
 }
 
 /// Features ranked by out-of-bag permutation importance of a forest with scikit-learn's default
 /// features per split (⌊√N⌋).
-fn rank_features(x: &FeatureMatrix, y: &[usize], config: &ProtocolConfig, seed: u64) -> Result<Vec<usize>, ProtocolError> {
+fn rank_features(
+    x: &FeatureMatrix,
+    y: &[usize],
+    config: &ProtocolConfig,
+    seed: u64,
+) -> Result<Vec<usize>, ProtocolError> {
     let params = ForestParams::for_features(x.n_features(), config.n_trees, seed, config.n_threads);
     let forest = RandomForest::fit(x, y, 2, &params)?;
-    Ok(forest.permutation_importance(x, y, config.importance, seed ^ 0x9e37_79b9_7f4a_7c15, config.n_threads)?.ranking())
+    Ok(forest
+        .permutation_importance(
+            x,
+            y,
+            config.importance,
+            seed ^ 0x9e37_79b9_7f4a_7c15,
+            config.n_threads,
+        )?
+        .ranking())
 }
 
 /// Runs steps 1–4 of the module documentation on one training set (`y`: 1 = difficult).
-pub fn train_pipeline(x: &FeatureMatrix, y: &[usize], config: &ProtocolConfig, seed: u64) -> Result<TrainedPipeline, ProtocolError> {
+pub fn train_pipeline(
+    x: &FeatureMatrix,
+    y: &[usize],
+    config: &ProtocolConfig,
+    seed: u64,
+) -> Result<TrainedPipeline, ProtocolError> {
     config.validate()?;
     let positives = y.iter().filter(|&&l| l == 1).count();
     let negatives = y.len() - positives;
@@ -236,25 +287,47 @@ pub fn train_pipeline(x: &FeatureMatrix, y: &[usize], config: &ProtocolConfig, s
     let all_rows: Vec<usize> = (0..x.n_samples()).collect();
     let all_features: Vec<usize> = (0..x.n_features()).collect();
     let k_values = config.k_grid.values(x.n_features());
-    let grid: Vec<(usize, usize)> =
-        k_values.iter().flat_map(|&k| config.max_features_values(k).into_iter().map(move |m| (k, m))).collect();
+    let grid: Vec<(usize, usize)> = k_values
+        .iter()
+        .flat_map(|&k| {
+            config
+                .max_features_values(k)
+                .into_iter()
+                .map(move |m| (k, m))
+        })
+        .collect();
     let mut out_of_fold = vec![vec![0.0; y.len()]; grid.len()];
     let mut fold_aucs = vec![0.0; grid.len()];
     let mut in_validation = vec![false; y.len()];
     for validation in &folds {
         in_validation.iter_mut().for_each(|v| *v = false);
         validation.iter().for_each(|&i| in_validation[i] = true);
-        let training: Vec<usize> = all_rows.iter().copied().filter(|&i| !in_validation[i]).collect();
+        let training: Vec<usize> = all_rows
+            .iter()
+            .copied()
+            .filter(|&i| !in_validation[i])
+            .collect();
         let y_training: Vec<usize> = training.iter().map(|&i| y[i]).collect();
         let positive_validation: Vec<bool> = validation.iter().map(|&i| y[i] == 1).collect();
-        let ranking = rank_features(&x.select(&training, &all_features)?, &y_training, config, rng.next_u64())?;
+        let ranking = rank_features(
+            &x.select(&training, &all_features)?,
+            &y_training,
+            config,
+            rng.next_u64(),
+        )?;
         for (config_index, &(k, max_features)) in grid.iter().enumerate() {
             let selected = &ranking[..k];
             let x_training = x.select(&training, selected)?;
-            let params = ForestParams { n_trees: config.n_trees, max_features, seed: rng.next_u64(), n_threads: config.n_threads };
+            let params = ForestParams {
+                n_trees: config.n_trees,
+                max_features,
+                seed: rng.next_u64(),
+                n_threads: config.n_threads,
+            };
             let forest = RandomForest::fit(&x_training, &y_training, 2, &params)?;
             let scores = forest.predict_positive(&x.select(validation, selected)?)?;
-            fold_aucs[config_index] += RocCurve::new(&scores, &positive_validation)?.auc() / folds.len() as f64;
+            fold_aucs[config_index] +=
+                RocCurve::new(&scores, &positive_validation)?.auc() / folds.len() as f64;
             for (&i, &s) in validation.iter().zip(&scores) {
                 out_of_fold[config_index][i] = s;
             }
@@ -277,11 +350,23 @@ pub fn train_pipeline(x: &FeatureMatrix, y: &[usize], config: &ProtocolConfig, s
     };
     let ranking = rank_features(x, y, config, rng.next_u64())?;
     let selected = ranking[..k].to_vec();
-    let params = ForestParams { n_trees: config.n_trees, max_features, seed: rng.next_u64(), n_threads: config.n_threads };
+    let params = ForestParams {
+        n_trees: config.n_trees,
+        max_features,
+        seed: rng.next_u64(),
+        n_threads: config.n_threads,
+    };
     let final_started = Instant::now();
     let forest = RandomForest::fit(&x.select(&all_rows, &selected)?, y, 2, &params)?;
     let final_fit_seconds = final_started.elapsed().as_secs_f64();
-    Ok(TrainedPipeline { selected, max_features, cv_auc: fold_aucs[best], forest, thresholds, final_fit_seconds })
+    Ok(TrainedPipeline {
+        selected,
+        max_features,
+        cv_auc: fold_aucs[best],
+        forest,
+        thresholds,
+        final_fit_seconds,
+    })
 }
 
 /// Results of one partition.
@@ -372,7 +457,12 @@ fn scenario_seed(seed: u64, scenario: Scenario) -> u64 {
 
 /// Checks that every partition's training set can be cross-validated and every test set holds
 /// both classes.
-fn check_class_sizes(scenario: Scenario, negatives: usize, positives: usize, config: &ProtocolConfig) -> Result<[[usize; 2]; 2], ProtocolError> {
+fn check_class_sizes(
+    scenario: Scenario,
+    negatives: usize,
+    positives: usize,
+    config: &ProtocolConfig,
+) -> Result<[[usize; 2]; 2], ProtocolError> {
     let test = stratified_test_counts(&[negatives, positives], config.test_fraction);
     let train = [negatives - test[0], positives - test[1]];
     for (class, index) in [("control", 0), ("difficult", 1)] {
@@ -388,7 +478,10 @@ fn check_class_sizes(scenario: Scenario, negatives: usize, positives: usize, con
                 class,
                 count,
                 needed: needed.unwrap_or(usize::MAX),
-                reason: format!("each test set needs one and each of the {} training folds needs one", config.cv_folds),
+                reason: format!(
+                    "each test set needs one and each of the {} training folds needs one",
+                    config.cv_folds
+                ),
             });
         }
     }
@@ -409,7 +502,8 @@ pub fn evaluate(
     for &scenario in scenarios {
         let started = Instant::now();
         let problem = cohort.problem(scenario);
-        let [train_counts, test_counts] = check_class_sizes(scenario, problem.negatives(), problem.positives(), config)?;
+        let [train_counts, test_counts] =
+            check_class_sizes(scenario, problem.negatives(), problem.positives(), config)?;
         let x = cohort.features.select(&problem.rows, &all_features)?;
         let mut seeds = ChaCha8Rng::seed_from_u64(scenario_seed(config.seed, scenario));
         let mut partitions = Vec::with_capacity(config.partitions);
@@ -420,11 +514,18 @@ pub fn evaluate(
             let pipeline_seed = seeds.next_u64();
             let split = stratified_split(&problem.labels, 2, config.test_fraction, &mut split_rng);
             let y_train: Vec<usize> = split.train.iter().map(|&i| problem.labels[i]).collect();
-            let positive_test: Vec<bool> = split.test.iter().map(|&i| problem.labels[i] == 1).collect();
-            let pipeline = train_pipeline(&x.select(&split.train, &all_features)?, &y_train, config, pipeline_seed)?;
+            let positive_test: Vec<bool> =
+                split.test.iter().map(|&i| problem.labels[i] == 1).collect();
+            let pipeline = train_pipeline(
+                &x.select(&split.train, &all_features)?,
+                &y_train,
+                config,
+                pipeline_seed,
+            )?;
             let scoring_started = Instant::now();
             let scores = pipeline.predict(&x.select(&split.test, &all_features)?)?;
-            let final_stage_seconds = pipeline.final_fit_seconds + scoring_started.elapsed().as_secs_f64();
+            let final_stage_seconds =
+                pipeline.final_fit_seconds + scoring_started.elapsed().as_secs_f64();
             let curve = RocCurve::new(&scores, &positive_test)?;
             let operating_points = ThresholdMethod::ALL
                 .iter()
@@ -434,7 +535,11 @@ pub fn evaluate(
                 index,
                 train_rows: split.train.iter().map(|&i| problem.rows[i]).collect(),
                 test_rows: split.test.iter().map(|&i| problem.rows[i]).collect(),
-                selected_features: pipeline.selected.iter().map(|&f| cohort.features.names()[f].clone()).collect(),
+                selected_features: pipeline
+                    .selected
+                    .iter()
+                    .map(|&f| cohort.features.names()[f].clone())
+                    .collect(),
                 max_features: pipeline.max_features,
                 cv_auc: pipeline.cv_auc,
                 test_auc: curve.auc(),
@@ -444,11 +549,25 @@ pub fn evaluate(
                 seconds: partition_started.elapsed().as_secs_f64(),
             });
             curves.push(curve);
-            if !progress(Progress { scenario, partitions_done: index + 1, partitions_total: config.partitions }) {
+            if !progress(Progress {
+                scenario,
+                partitions_done: index + 1,
+                partitions_total: config.partitions,
+            }) {
                 return Err(ProtocolError::Cancelled);
             }
         }
-        reports.push(summarise(scenario, &problem, train_counts, test_counts, partitions, &curves, config, cohort, started));
+        reports.push(summarise(
+            scenario,
+            &problem,
+            train_counts,
+            test_counts,
+            partitions,
+            &curves,
+            config,
+            cohort,
+            started,
+        ));
     }
     Ok(EvaluationReport {
         banner: cohort.demo.then(|| super::cohort::DEMO_BANNER.to_string()),
@@ -477,7 +596,13 @@ fn summarise(
     // protocol's partitions count is validated ≥ 1, so the slices are never empty.
     let summary = |values: Vec<f64>| {
         Summary::of(&values)
-            .unwrap_or(Summary { mean: f64::NAN, sd: f64::NAN, ci95: [f64::NAN; 2], spread95: [f64::NAN; 2], n: 0 })
+            .unwrap_or(Summary {
+                mean: f64::NAN,
+                sd: f64::NAN,
+                ci95: [f64::NAN; 2],
+                spread95: [f64::NAN; 2],
+                n: 0,
+            })
             .clipped_to(0.0, 1.0)
     };
     let methods = ThresholdMethod::ALL
@@ -485,9 +610,24 @@ fn summarise(
         .enumerate()
         .map(|(i, &method)| MethodSummary {
             method,
-            threshold: summary(partitions.iter().map(|p| p.thresholds.get(method)).collect()),
-            sensitivity: summary(partitions.iter().map(|p| p.operating_points[i].sensitivity).collect()),
-            specificity: summary(partitions.iter().map(|p| p.operating_points[i].specificity).collect()),
+            threshold: summary(
+                partitions
+                    .iter()
+                    .map(|p| p.thresholds.get(method))
+                    .collect(),
+            ),
+            sensitivity: summary(
+                partitions
+                    .iter()
+                    .map(|p| p.operating_points[i].sensitivity)
+                    .collect(),
+            ),
+            specificity: summary(
+                partitions
+                    .iter()
+                    .map(|p| p.operating_points[i].specificity)
+                    .collect(),
+            ),
         })
         .collect();
     let mut selection: Vec<SelectionCount> = cohort
@@ -495,18 +635,26 @@ fn summarise(
         .names()
         .iter()
         .map(|name| {
-            let ranks: Vec<usize> =
-                partitions.iter().filter_map(|p| p.selected_features.iter().position(|f| f == name)).map(|r| r + 1).collect();
+            let ranks: Vec<usize> = partitions
+                .iter()
+                .filter_map(|p| p.selected_features.iter().position(|f| f == name))
+                .map(|r| r + 1)
+                .collect();
             SelectionCount {
                 feature: name.clone(),
                 partitions: ranks.len(),
-                mean_rank: (!ranks.is_empty()).then(|| ranks.iter().sum::<usize>() as f64 / ranks.len() as f64),
+                mean_rank: (!ranks.is_empty())
+                    .then(|| ranks.iter().sum::<usize>() as f64 / ranks.len() as f64),
             }
         })
         .collect();
     // Most often selected first; among equally often selected, the better mean rank first.
     selection.sort_by(|a, b| {
-        b.partitions.cmp(&a.partitions).then(a.mean_rank.unwrap_or(f64::INFINITY).total_cmp(&b.mean_rank.unwrap_or(f64::INFINITY)))
+        b.partitions.cmp(&a.partitions).then(
+            a.mean_rank
+                .unwrap_or(f64::INFINITY)
+                .total_cmp(&b.mean_rank.unwrap_or(f64::INFINITY)),
+        )
     });
     ScenarioReport {
         scenario,
@@ -596,7 +744,10 @@ mod tests {
     #[test]
     fn grids_follow_the_thesis_and_are_capped() {
         let thesis = ProtocolConfig::default();
-        assert_eq!(thesis.k_grid.values(500), (20..=180).step_by(10).collect::<Vec<_>>());
+        assert_eq!(
+            thesis.k_grid.values(500),
+            (20..=180).step_by(10).collect::<Vec<_>>()
+        );
         assert_eq!(thesis.k_grid.values(45), vec![20, 30, 40, 45]);
         assert_eq!(thesis.k_grid.values(12), vec![12]);
         // k = 100: 0.5·10, 1·10, 1.5·10, 2·10.
@@ -610,7 +761,18 @@ mod tests {
         let config = ProtocolConfig::default();
         let err = check_class_sizes(Scenario::RealWorld, 100, 4, &config).unwrap_err();
         // 4 difficult: 1 test, 3 train < 4 folds; 5 would give 1 test + 4 train.
-        assert!(matches!(err, ProtocolError::InsufficientClass { class: "difficult", count: 4, needed: 5, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                ProtocolError::InsufficientClass {
+                    class: "difficult",
+                    count: 4,
+                    needed: 5,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         assert!(check_class_sizes(Scenario::RealWorld, 100, 5, &config).is_ok());
     }
 
@@ -618,13 +780,28 @@ mod tests {
     fn pipeline_keeps_informative_features_and_learns_thresholds() {
         // 2 informative features (d' = 2, alone an AUC of Φ(√2) = 0.92) among 10, 50 difficult
         // patients: with k = 2 both must be kept.
-        let spec = DemoCohortSpec { patients: 800, informative: 2, noise: 8, effect_size: 2.0, seed: 3, ..Default::default() };
+        let spec = DemoCohortSpec {
+            patients: 800,
+            informative: 2,
+            noise: 8,
+            effect_size: 2.0,
+            seed: 3,
+            ..Default::default()
+        };
         let demo = spec.generate().unwrap();
-        let cohort = crate::predict::cohort::Cohort::parse(&demo.to_csv(), "demo", "id", "label").unwrap();
+        let cohort =
+            crate::predict::cohort::Cohort::parse(&demo.to_csv(), "demo", "id", "label").unwrap();
         let problem = cohort.problem(Scenario::RealWorld);
-        let x = cohort.features.select(&problem.rows, &(0..10).collect::<Vec<_>>()).unwrap();
+        let x = cohort
+            .features
+            .select(&problem.rows, &(0..10).collect::<Vec<_>>())
+            .unwrap();
         let config = ProtocolConfig {
-            k_grid: KGrid { start: 2, stop: 2, step: 1 },
+            k_grid: KGrid {
+                start: 2,
+                stop: 2,
+                step: 1,
+            },
             n_trees: 30,
             n_threads: 2,
             ..Default::default()
@@ -634,8 +811,14 @@ mod tests {
         selected.sort_unstable();
         assert_eq!(selected, vec![0, 1]);
         let positives = problem.positives() as f64;
-        assert!((pipeline.thresholds.class_imbalance - positives / problem.labels.len() as f64).abs() < 1e-12);
-        for t in [pipeline.thresholds.closest_to_corner, pipeline.thresholds.youden] {
+        assert!(
+            (pipeline.thresholds.class_imbalance - positives / problem.labels.len() as f64).abs()
+                < 1e-12
+        );
+        for t in [
+            pipeline.thresholds.closest_to_corner,
+            pipeline.thresholds.youden,
+        ] {
             assert!((0.0..=1.0).contains(&t));
         }
     }

@@ -39,7 +39,10 @@ impl RocCurve {
     /// trapezoidal area equal to the Mann–Whitney statistic with ties counted one half.
     pub fn new(scores: &[f64], positive: &[bool]) -> Result<Self, RocError> {
         if scores.len() != positive.len() {
-            return Err(RocError::LengthMismatch { scores: scores.len(), labels: positive.len() });
+            return Err(RocError::LengthMismatch {
+                scores: scores.len(),
+                labels: positive.len(),
+            });
         }
         if let Some((index, &value)) = scores.iter().enumerate().find(|(_, s)| !s.is_finite()) {
             return Err(RocError::NonFiniteScore { index, value });
@@ -47,11 +50,18 @@ impl RocCurve {
         let positives = positive.iter().filter(|&&p| p).count();
         let negatives = positive.len() - positives;
         if positives == 0 || negatives == 0 {
-            return Err(RocError::OneClass { positives, negatives });
+            return Err(RocError::OneClass {
+                positives,
+                negatives,
+            });
         }
         let mut order: Vec<usize> = (0..scores.len()).collect();
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-        let mut points = vec![RocPoint { fpr: 0.0, tpr: 0.0, threshold: f64::INFINITY }];
+        let mut points = vec![RocPoint {
+            fpr: 0.0,
+            tpr: 0.0,
+            threshold: f64::INFINITY,
+        }];
         let (mut tp, mut fp) = (0usize, 0usize);
         let mut i = 0;
         while i < order.len() {
@@ -64,9 +74,17 @@ impl RocCurve {
                 }
                 i += 1;
             }
-            points.push(RocPoint { fpr: fp as f64 / negatives as f64, tpr: tp as f64 / positives as f64, threshold });
+            points.push(RocPoint {
+                fpr: fp as f64 / negatives as f64,
+                tpr: tp as f64 / positives as f64,
+                threshold,
+            });
         }
-        Ok(Self { points, positives, negatives })
+        Ok(Self {
+            points,
+            positives,
+            negatives,
+        })
     }
 
     pub fn points(&self) -> &[RocPoint] {
@@ -83,7 +101,10 @@ impl RocCurve {
 
     /// Trapezoidal area under the curve.
     pub fn auc(&self) -> f64 {
-        self.points.windows(2).map(|w| (w[1].fpr - w[0].fpr) * (w[1].tpr + w[0].tpr) / 2.0).sum()
+        self.points
+            .windows(2)
+            .map(|w| (w[1].fpr - w[0].fpr) * (w[1].tpr + w[0].tpr) / 2.0)
+            .sum()
     }
 
     /// TPR at a given FPR, linear between vertices; at an FPR where the curve rises vertically
@@ -160,10 +181,22 @@ pub struct OperatingPoint {
     pub specificity: f64,
 }
 
-pub fn operating_point(scores: &[f64], positive: &[bool], threshold: f64) -> Result<OperatingPoint, RocError> {
+pub fn operating_point(
+    scores: &[f64],
+    positive: &[bool],
+    threshold: f64,
+) -> Result<OperatingPoint, RocError> {
     let curve = RocCurve::new(scores, positive)?;
-    let true_positives = scores.iter().zip(positive).filter(|&(&s, &p)| p && s >= threshold).count();
-    let true_negatives = scores.iter().zip(positive).filter(|&(&s, &p)| !p && s < threshold).count();
+    let true_positives = scores
+        .iter()
+        .zip(positive)
+        .filter(|&(&s, &p)| p && s >= threshold)
+        .count();
+    let true_negatives = scores
+        .iter()
+        .zip(positive)
+        .filter(|&(&s, &p)| !p && s < threshold)
+        .count();
     Ok(OperatingPoint {
         threshold,
         sensitivity: true_positives as f64 / curve.positives() as f64,
@@ -178,7 +211,8 @@ pub fn mean_roc(curves: &[RocCurve], grid_points: usize) -> Vec<(f64, f64)> {
     (0..=steps)
         .map(|i| {
             let fpr = i as f64 / steps as f64;
-            let mean = curves.iter().map(|c| c.tpr_at(fpr)).sum::<f64>() / curves.len().max(1) as f64;
+            let mean =
+                curves.iter().map(|c| c.tpr_at(fpr)).sum::<f64>() / curves.len().max(1) as f64;
             (fpr, mean)
         })
         .collect()
@@ -279,7 +313,10 @@ mod tests {
         // Scores 0.9(+) 0.8(−) 0.7(+) 0.1(−): vertices (0,0) (0,.5) (.5,.5) (.5,1) (1,1).
         let curve = RocCurve::new(&[0.9, 0.8, 0.7, 0.1], &[true, false, true, false]).unwrap();
         let fpr_tpr: Vec<(f64, f64)> = curve.points().iter().map(|p| (p.fpr, p.tpr)).collect();
-        assert_eq!(fpr_tpr, vec![(0.0, 0.0), (0.0, 0.5), (0.5, 0.5), (0.5, 1.0), (1.0, 1.0)]);
+        assert_eq!(
+            fpr_tpr,
+            vec![(0.0, 0.0), (0.0, 0.5), (0.5, 0.5), (0.5, 1.0), (1.0, 1.0)]
+        );
         assert_eq!(curve.tpr_at(0.0), 0.5);
         assert_eq!(curve.tpr_at(0.25), 0.5);
         assert_eq!(curve.tpr_at(0.5), 1.0);
@@ -337,10 +374,19 @@ mod tests {
     fn one_class_and_bad_scores_are_errors() {
         assert_eq!(
             RocCurve::new(&[0.1, 0.2], &[true, true]).unwrap_err(),
-            RocError::OneClass { positives: 2, negatives: 0 }
+            RocError::OneClass {
+                positives: 2,
+                negatives: 0
+            }
         );
-        assert!(matches!(RocCurve::new(&[0.1, f64::NAN], &[true, false]), Err(RocError::NonFiniteScore { index: 1, .. })));
-        assert!(matches!(RocCurve::new(&[0.1], &[true, false]), Err(RocError::LengthMismatch { .. })));
+        assert!(matches!(
+            RocCurve::new(&[0.1, f64::NAN], &[true, false]),
+            Err(RocError::NonFiniteScore { index: 1, .. })
+        ));
+        assert!(matches!(
+            RocCurve::new(&[0.1], &[true, false]),
+            Err(RocError::LengthMismatch { .. })
+        ));
     }
 
     #[test]

@@ -23,11 +23,18 @@ pub fn stratified_test_counts(class_sizes: &[usize], test_fraction: f64) -> Vec<
     if n == 0 {
         return vec![0; class_sizes.len()];
     }
-    let exact: Vec<f64> = class_sizes.iter().map(|&c| c as f64 * n_test as f64 / n as f64).collect();
+    let exact: Vec<f64> = class_sizes
+        .iter()
+        .map(|&c| c as f64 * n_test as f64 / n as f64)
+        .collect();
     let mut counts: Vec<usize> = exact.iter().map(|e| e.floor() as usize).collect();
     let mut remaining = n_test - counts.iter().sum::<usize>();
     let mut by_remainder: Vec<usize> = (0..class_sizes.len()).collect();
-    by_remainder.sort_by(|&a, &b| (exact[b] - exact[b].floor()).total_cmp(&(exact[a] - exact[a].floor())).then(a.cmp(&b)));
+    by_remainder.sort_by(|&a, &b| {
+        (exact[b] - exact[b].floor())
+            .total_cmp(&(exact[a] - exact[a].floor()))
+            .then(a.cmp(&b))
+    });
     for &class in by_remainder.iter().cycle().take(class_sizes.len() * 2) {
         if remaining == 0 {
             break;
@@ -42,14 +49,22 @@ pub fn stratified_test_counts(class_sizes: &[usize], test_fraction: f64) -> Vec<
 
 /// A random stratified train/test partition of samples with labels `labels` (class indices
 /// below `n_classes`).
-pub fn stratified_split(labels: &[usize], n_classes: usize, test_fraction: f64, rng: &mut impl Rng) -> Partition {
+pub fn stratified_split(
+    labels: &[usize],
+    n_classes: usize,
+    test_fraction: f64,
+    rng: &mut impl Rng,
+) -> Partition {
     let mut by_class: Vec<Vec<usize>> = vec![Vec::new(); n_classes];
     for (i, &label) in labels.iter().enumerate() {
         by_class[label].push(i);
     }
     let sizes: Vec<usize> = by_class.iter().map(Vec::len).collect();
     let test_counts = stratified_test_counts(&sizes, test_fraction);
-    let mut partition = Partition { train: Vec::new(), test: Vec::new() };
+    let mut partition = Partition {
+        train: Vec::new(),
+        test: Vec::new(),
+    };
     for (members, n_test) in by_class.iter_mut().zip(test_counts) {
         members.shuffle(rng);
         partition.test.extend_from_slice(&members[..n_test]);
@@ -63,7 +78,12 @@ pub fn stratified_split(labels: &[usize], n_classes: usize, test_fraction: f64, 
 /// Stratified K-fold assignment: each class is shuffled and dealt round-robin over the folds,
 /// continuing where the previous class stopped so fold sizes differ by at most one. Returns,
 /// per fold, the ascending indices of its validation samples.
-pub fn stratified_folds(labels: &[usize], n_classes: usize, n_folds: usize, rng: &mut impl Rng) -> Vec<Vec<usize>> {
+pub fn stratified_folds(
+    labels: &[usize],
+    n_classes: usize,
+    n_folds: usize,
+    rng: &mut impl Rng,
+) -> Vec<Vec<usize>> {
     let n_folds = n_folds.max(1);
     let mut folds = vec![Vec::new(); n_folds];
     let mut next = 0;
@@ -100,9 +120,20 @@ mod tests {
         let partition = stratified_split(&labels, 2, 0.2, &mut rng);
         assert_eq!(partition.test.len(), 125);
         assert_eq!(partition.train.len(), 496);
-        assert_eq!(partition.test.iter().filter(|&&i| labels[i] == 1).count(), 12);
-        assert_eq!(partition.train.iter().filter(|&&i| labels[i] == 1).count(), 48);
-        let mut all: Vec<usize> = partition.train.iter().chain(&partition.test).copied().collect();
+        assert_eq!(
+            partition.test.iter().filter(|&&i| labels[i] == 1).count(),
+            12
+        );
+        assert_eq!(
+            partition.train.iter().filter(|&&i| labels[i] == 1).count(),
+            48
+        );
+        let mut all: Vec<usize> = partition
+            .train
+            .iter()
+            .chain(&partition.test)
+            .copied()
+            .collect();
         all.sort_unstable();
         assert_eq!(all, (0..621).collect::<Vec<_>>());
         let again = stratified_split(&labels, 2, 0.2, &mut ChaCha8Rng::seed_from_u64(11));
@@ -113,11 +144,17 @@ mod tests {
     fn folds_balance_every_class() {
         let labels: Vec<usize> = (0..103).map(|i| usize::from(i % 10 == 0)).collect(); // 11 positives
         let folds = stratified_folds(&labels, 2, 4, &mut ChaCha8Rng::seed_from_u64(2));
-        let positives: Vec<usize> = folds.iter().map(|f| f.iter().filter(|&&i| labels[i] == 1).count()).collect();
+        let positives: Vec<usize> = folds
+            .iter()
+            .map(|f| f.iter().filter(|&&i| labels[i] == 1).count())
+            .collect();
         let sizes: Vec<usize> = folds.iter().map(Vec::len).collect();
         assert!(positives.iter().all(|&p| p == 2 || p == 3), "{positives:?}");
         assert_eq!(positives.iter().sum::<usize>(), 11);
-        assert!(sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1, "{sizes:?}");
+        assert!(
+            sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1,
+            "{sizes:?}"
+        );
         let mut all: Vec<usize> = folds.concat();
         all.sort_unstable();
         assert_eq!(all, (0..103).collect::<Vec<_>>());

@@ -26,7 +26,11 @@ pub enum SvmError {
     #[error("{samples} training samples exceed the limit of {MAX_TRAINING_SAMPLES}")]
     TooManySamples { samples: usize },
     #[error("sample {sample} has {found} features, expected {expected}")]
-    Dimension { sample: usize, expected: usize, found: usize },
+    Dimension {
+        sample: usize,
+        expected: usize,
+        found: usize,
+    },
     #[error("sample {sample}, feature {feature} is not a finite number")]
     NonFinite { sample: usize, feature: usize },
     #[error("invalid SVM parameter {name} = {value}")]
@@ -37,14 +41,18 @@ pub enum SvmError {
 pub enum Kernel {
     Linear,
     /// exp(−γ‖x − x′‖²).
-    Rbf { gamma: f64 },
+    Rbf {
+        gamma: f64,
+    },
 }
 
 impl Kernel {
     pub fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
         match self {
             Kernel::Linear => a.iter().zip(b).map(|(x, y)| x * y).sum(),
-            Kernel::Rbf { gamma } => (-gamma * a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()).exp(),
+            Kernel::Rbf { gamma } => {
+                (-gamma * a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()).exp()
+            }
         }
     }
 }
@@ -68,7 +76,11 @@ fn check_samples(x: &[Vec<f64>]) -> Result<usize, SvmError> {
     let dimension = x.first().map_or(0, Vec::len);
     for (sample, row) in x.iter().enumerate() {
         if row.len() != dimension {
-            return Err(SvmError::Dimension { sample, expected: dimension, found: row.len() });
+            return Err(SvmError::Dimension {
+                sample,
+                expected: dimension,
+                found: row.len(),
+            });
         }
         if let Some(feature) = row.iter().position(|v| !v.is_finite()) {
             return Err(SvmError::NonFinite { sample, feature });
@@ -79,25 +91,42 @@ fn check_samples(x: &[Vec<f64>]) -> Result<usize, SvmError> {
 
 impl BinarySvm {
     /// Trains on samples `x` with labels `positive` and penalty `c`.
-    pub fn fit(x: &[Vec<f64>], positive: &[bool], kernel: Kernel, c: f64) -> Result<Self, SvmError> {
+    pub fn fit(
+        x: &[Vec<f64>],
+        positive: &[bool],
+        kernel: Kernel,
+        c: f64,
+    ) -> Result<Self, SvmError> {
         let n = x.len();
         if n > MAX_TRAINING_SAMPLES {
             return Err(SvmError::TooManySamples { samples: n });
         }
         check_samples(x)?;
         if !(c.is_finite() && c > 0.0) {
-            return Err(SvmError::Parameter { name: "C", value: c });
+            return Err(SvmError::Parameter {
+                name: "C",
+                value: c,
+            });
         }
         if let Kernel::Rbf { gamma } = kernel {
             if !(gamma.is_finite() && gamma > 0.0) {
-                return Err(SvmError::Parameter { name: "gamma", value: gamma });
+                return Err(SvmError::Parameter {
+                    name: "gamma",
+                    value: gamma,
+                });
             }
         }
         let positives = positive.iter().filter(|&&p| p).count();
         if positives == 0 || positives == n {
-            return Err(SvmError::OneClass { positives, negatives: n - positives });
+            return Err(SvmError::OneClass {
+                positives,
+                negatives: n - positives,
+            });
         }
-        let y: Vec<f64> = positive.iter().map(|&p| if p { 1.0 } else { -1.0 }).collect();
+        let y: Vec<f64> = positive
+            .iter()
+            .map(|&p| if p { 1.0 } else { -1.0 })
+            .collect();
         // Q_ij = yᵢyⱼK(xᵢ, xⱼ), stored in full.
         let mut q = vec![0.0; n * n];
         for i in 0..n {
@@ -122,7 +151,14 @@ impl BinarySvm {
     /// As [`BinarySvm::fit`], then fits Platt's sigmoid on decision values of a `folds`-fold
     /// cross-validation of the same training set (seeded), so the probabilities are not those
     /// of samples the SVM has already seen.
-    pub fn fit_with_probability(x: &[Vec<f64>], positive: &[bool], kernel: Kernel, c: f64, folds: usize, seed: u64) -> Result<Self, SvmError> {
+    pub fn fit_with_probability(
+        x: &[Vec<f64>],
+        positive: &[bool],
+        kernel: Kernel,
+        c: f64,
+        folds: usize,
+        seed: u64,
+    ) -> Result<Self, SvmError> {
         let mut svm = Self::fit(x, positive, kernel, c)?;
         let n = x.len();
         let mut order: Vec<usize> = (0..n).collect();
@@ -131,12 +167,20 @@ impl BinarySvm {
         let mut decision = vec![0.0; n];
         for fold in 0..folds {
             let held: Vec<usize> = order.iter().copied().skip(fold).step_by(folds).collect();
-            let kept: Vec<usize> = order.iter().copied().filter(|i| !held.contains(i)).collect();
+            let kept: Vec<usize> = order
+                .iter()
+                .copied()
+                .filter(|i| !held.contains(i))
+                .collect();
             let x_kept: Vec<Vec<f64>> = kept.iter().map(|&i| x[i].clone()).collect();
             let y_kept: Vec<bool> = kept.iter().map(|&i| positive[i]).collect();
             let positives = y_kept.iter().filter(|&&p| p).count();
             // A fold without one of the classes gives the constant LibSVM uses (±1).
-            let model = if positives == 0 || positives == y_kept.len() { None } else { Some(Self::fit(&x_kept, &y_kept, kernel, c)?) };
+            let model = if positives == 0 || positives == y_kept.len() {
+                None
+            } else {
+                Some(Self::fit(&x_kept, &y_kept, kernel, c)?)
+            };
             for &i in &held {
                 decision[i] = match &model {
                     Some(m) => m.decision(&x[i]),
@@ -150,12 +194,18 @@ impl BinarySvm {
     }
 
     pub fn decision(&self, sample: &[f64]) -> f64 {
-        self.support_vectors.iter().zip(&self.coefficients).map(|(sv, a)| a * self.kernel.eval(sv, sample)).sum::<f64>() - self.rho
+        self.support_vectors
+            .iter()
+            .zip(&self.coefficients)
+            .map(|(sv, a)| a * self.kernel.eval(sv, sample))
+            .sum::<f64>()
+            - self.rho
     }
 
     /// P(positive | sample) from the Platt sigmoid, if fitted.
     pub fn probability(&self, sample: &[f64]) -> Option<f64> {
-        self.platt.map(|(a, b)| sigmoid_probability(self.decision(sample), a, b))
+        self.platt
+            .map(|(a, b)| sigmoid_probability(self.decision(sample), a, b))
     }
 
     /// The weight vector w = Σ αᵢyᵢxᵢ of a linear SVM (thesis eq. 3.3), `None` for other kernels.
@@ -187,7 +237,11 @@ fn solve_dual(q: &[f64], y: &[f64], c: f64) -> (Vec<f64>, f64, bool) {
         let mut g_max = f64::NEG_INFINITY;
         let mut i = usize::MAX;
         for t in 0..n {
-            let candidate = if y[t] > 0.0 { !upper(alpha[t]) } else { !lower(alpha[t]) };
+            let candidate = if y[t] > 0.0 {
+                !upper(alpha[t])
+            } else {
+                !lower(alpha[t])
+            };
             if candidate && -y[t] * gradient[t] >= g_max {
                 g_max = -y[t] * gradient[t];
                 i = t;
@@ -202,7 +256,11 @@ fn solve_dual(q: &[f64], y: &[f64], c: f64) -> (Vec<f64>, f64, bool) {
         let mut j = usize::MAX;
         let mut best_objective = f64::INFINITY;
         for t in 0..n {
-            let candidate = if y[t] > 0.0 { !lower(alpha[t]) } else { !upper(alpha[t]) };
+            let candidate = if y[t] > 0.0 {
+                !lower(alpha[t])
+            } else {
+                !upper(alpha[t])
+            };
             if !candidate {
                 continue;
             }
@@ -211,7 +269,8 @@ fn solve_dual(q: &[f64], y: &[f64], c: f64) -> (Vec<f64>, f64, bool) {
             let grad_diff = g_max - minus_yg;
             if grad_diff > 0.0 {
                 let curvature = qd(i) + qd(t) - 2.0 * y[i] * y[t] * q[i * n + t];
-                let objective = -(grad_diff * grad_diff) / if curvature > 0.0 { curvature } else { TAU };
+                let objective =
+                    -(grad_diff * grad_diff) / if curvature > 0.0 { curvature } else { TAU };
                 if objective <= best_objective {
                     best_objective = objective;
                     j = t;
@@ -284,22 +343,38 @@ fn solve_dual(q: &[f64], y: &[f64], c: f64) -> (Vec<f64>, f64, bool) {
     for t in 0..n {
         let yg = y[t] * gradient[t];
         if upper(alpha[t]) {
-            if y[t] < 0.0 { upper_bound = upper_bound.min(yg) } else { lower_bound = lower_bound.max(yg) }
+            if y[t] < 0.0 {
+                upper_bound = upper_bound.min(yg)
+            } else {
+                lower_bound = lower_bound.max(yg)
+            }
         } else if lower(alpha[t]) {
-            if y[t] > 0.0 { upper_bound = upper_bound.min(yg) } else { lower_bound = lower_bound.max(yg) }
+            if y[t] > 0.0 {
+                upper_bound = upper_bound.min(yg)
+            } else {
+                lower_bound = lower_bound.max(yg)
+            }
         } else {
             free_sum += yg;
             free_count += 1;
         }
     }
-    let rho = if free_count > 0 { free_sum / free_count as f64 } else { (upper_bound + lower_bound) / 2.0 };
+    let rho = if free_count > 0 {
+        free_sum / free_count as f64
+    } else {
+        (upper_bound + lower_bound) / 2.0
+    };
     (alpha, rho, converged)
 }
 
 fn sigmoid_probability(f: f64, a: f64, b: f64) -> f64 {
     let z = f * a + b;
     // Written both ways so exp never overflows.
-    if z >= 0.0 { (-z).exp() / (1.0 + (-z).exp()) } else { 1.0 / (1.0 + z.exp()) }
+    if z >= 0.0 {
+        (-z).exp() / (1.0 + (-z).exp())
+    } else {
+        1.0 / (1.0 + z.exp())
+    }
 }
 
 /// Platt's sigmoid 1/(1 + exp(A·f + B)) by the Newton method with backtracking of Lin, Lin and
@@ -318,7 +393,11 @@ fn fit_sigmoid(decision: &[f64], positive: &[bool]) -> (f64, f64) {
             .zip(&t)
             .map(|(&f, &ti)| {
                 let z = f * a + b;
-                if z >= 0.0 { ti * z + (1.0 + (-z).exp()).ln() } else { (ti - 1.0) * z + (1.0 + z.exp()).ln() }
+                if z >= 0.0 {
+                    ti * z + (1.0 + (-z).exp()).ln()
+                } else {
+                    (ti - 1.0) * z + (1.0 + z.exp()).ln()
+                }
             })
             .sum()
     };
@@ -373,7 +452,14 @@ mod tests {
     fn linear_svm_finds_the_maximum_margin_hyperplane() {
         // Points (±1, y) for any y: the maximum-margin separator is x₀ = 0 with w = (1, 0), ρ = 0
         // (margin 1 on each side, so ‖w‖ = 1 with the hard-margin C large).
-        let x = vec![vec![1.0, 0.0], vec![1.0, 2.0], vec![2.0, 1.0], vec![-1.0, 0.0], vec![-1.0, 2.0], vec![-3.0, 1.0]];
+        let x = vec![
+            vec![1.0, 0.0],
+            vec![1.0, 2.0],
+            vec![2.0, 1.0],
+            vec![-1.0, 0.0],
+            vec![-1.0, 2.0],
+            vec![-3.0, 1.0],
+        ];
         let positive = [true, true, true, false, false, false];
         let svm = BinarySvm::fit(&x, &positive, Kernel::Linear, 1000.0).unwrap();
         assert!(svm.converged);
@@ -390,29 +476,56 @@ mod tests {
         let mut positive = Vec::new();
         for k in 0..40 {
             let angle = k as f64 * 0.157;
-            let (r_in, r_out) = (0.3 + 0.7 * ((k * 7) % 10) as f64 / 10.0, 2.0 + ((k * 3) % 10) as f64 / 10.0);
+            let (r_in, r_out) = (
+                0.3 + 0.7 * ((k * 7) % 10) as f64 / 10.0,
+                2.0 + ((k * 3) % 10) as f64 / 10.0,
+            );
             x.push(vec![r_in * angle.cos(), r_in * angle.sin()]);
             positive.push(true);
             x.push(vec![r_out * angle.cos(), r_out * angle.sin()]);
             positive.push(false);
         }
-        let svm = BinarySvm::fit_with_probability(&x, &positive, Kernel::Rbf { gamma: 1.0 }, 10.0, 5, 1).unwrap();
+        let svm =
+            BinarySvm::fit_with_probability(&x, &positive, Kernel::Rbf { gamma: 1.0 }, 10.0, 5, 1)
+                .unwrap();
         assert!(svm.decision(&[0.0, 0.1]) > 0.0 && svm.decision(&[2.5, 0.0]) < 0.0);
-        let (p_in, p_out) = (svm.probability(&[0.0, 0.1]).unwrap(), svm.probability(&[0.0, -2.6]).unwrap());
+        let (p_in, p_out) = (
+            svm.probability(&[0.0, 0.1]).unwrap(),
+            svm.probability(&[0.0, -2.6]).unwrap(),
+        );
         assert!(p_in > 0.8 && p_out < 0.2, "{p_in} {p_out}");
     }
 
     #[test]
     fn invalid_inputs_are_errors() {
         let x = vec![vec![0.0], vec![1.0]];
-        assert!(matches!(BinarySvm::fit(&x, &[true, true], Kernel::Linear, 1.0), Err(SvmError::OneClass { .. })));
-        assert!(matches!(BinarySvm::fit(&x, &[true, false], Kernel::Linear, 0.0), Err(SvmError::Parameter { name: "C", .. })));
         assert!(matches!(
-            BinarySvm::fit(&[vec![0.0], vec![f64::NAN]], &[true, false], Kernel::Linear, 1.0),
-            Err(SvmError::NonFinite { sample: 1, feature: 0 })
+            BinarySvm::fit(&x, &[true, true], Kernel::Linear, 1.0),
+            Err(SvmError::OneClass { .. })
         ));
         assert!(matches!(
-            BinarySvm::fit(&[vec![0.0], vec![1.0, 2.0]], &[true, false], Kernel::Linear, 1.0),
+            BinarySvm::fit(&x, &[true, false], Kernel::Linear, 0.0),
+            Err(SvmError::Parameter { name: "C", .. })
+        ));
+        assert!(matches!(
+            BinarySvm::fit(
+                &[vec![0.0], vec![f64::NAN]],
+                &[true, false],
+                Kernel::Linear,
+                1.0
+            ),
+            Err(SvmError::NonFinite {
+                sample: 1,
+                feature: 0
+            })
+        ));
+        assert!(matches!(
+            BinarySvm::fit(
+                &[vec![0.0], vec![1.0, 2.0]],
+                &[true, false],
+                Kernel::Linear,
+                1.0
+            ),
             Err(SvmError::Dimension { sample: 1, .. })
         ));
     }
