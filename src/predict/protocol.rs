@@ -103,7 +103,8 @@ impl KGrid {
     }
 }
 
-/// Settings of the protocol; [`ProtocolConfig::default`] is the thesis' protocol.
+/// Settings of the protocol; [`ProtocolConfig::default`] is the thesis' protocol except for the
+/// importance measure (see [`ProtocolConfig::importance`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProtocolConfig {
     /// R, the number of random partitions (thesis: 100).
