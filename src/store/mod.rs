@@ -372,10 +372,8 @@ mod tests {
             .unwrap();
         drop(v1);
         let current = Store::open(&data).unwrap();
-        assert_eq!(
-            current.migration_report().applied,
-            vec!["0002_protocol_step_outcomes.sql"]
-        );
+        let later: Vec<&str> = schema::MIGRATIONS[1..].iter().map(|m| m.name).collect();
+        assert_eq!(current.migration_report().applied, later);
         let capture = current.capture(capture_id).unwrap().unwrap();
         assert_eq!(
             (capture.capture.media, capture.capture.step_outcome_id),
