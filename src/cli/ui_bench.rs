@@ -71,8 +71,11 @@ pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
     while start.elapsed().as_secs_f64() < args.seconds {
         let input = egui::RawInput { screen_rect: Some(screen), ..Default::default() };
         let t0 = Instant::now();
-        let output = ctx.run_ui(input, |ui| app.ui(ui));
+        let mut output = ctx.run_ui(input, |ui| app.ui(ui));
         let _primitives = ctx.tessellate(output.shapes, output.pixels_per_point);
+        // No GPU here: the new textures' pixels were prepared above, their upload is the
+        // renderer's work, which this benchmark leaves out (see the module doc).
+        output.textures_delta.clear();
         let spent = t0.elapsed();
         frame_ms.push(spent.as_secs_f64() * 1e3);
         // A 60 Hz display: the UI thread sleeps for the rest of the vsync interval.
