@@ -11,6 +11,7 @@
 
 mod frames;
 mod metrics;
+pub mod settings;
 
 use std::collections::VecDeque;
 use std::path::PathBuf;

@@ -4,18 +4,28 @@
 mod capture;
 pub mod consultation;
 mod patients;
+mod settings;
 
+use crate::booth::settings::SettingsFile;
 use crate::booth::{BoothRunner, BoothSettings};
 use crate::store::{DataDir, Store};
 use capture::CaptureScreen;
 use consultation::ConsultationScreen;
 use patients::PatientsScreen;
+use settings::SettingsScreen;
 
 /// Starts the GUI on `data_dir`, opening (and migrating) its database first so that a refused
 /// or corrupt database is reported on the terminal before any window opens.
 pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     let store = Store::open(&data_dir)?;
-    let settings = BoothSettings::demo()?;
+    // Settings that no longer work (a model or protocol file moved) are reported on the
+    // Settings screen; the booth falls back to the embedded defaults meanwhile.
+    let file = crate::booth::settings::SettingsFile::load(data_dir.root());
+    let settings = file.as_ref().ok().and_then(|f| f.to_booth().ok());
+    let settings = match settings {
+        Some(settings) => settings,
+        None => BoothSettings::demo()?,
+    };
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("airway-booth")
@@ -46,6 +56,7 @@ pub struct BoothApp {
     consultation: Option<ConsultationScreen>,
     capture: Option<CaptureScreen>,
     settings: BoothSettings,
+    settings_screen: SettingsScreen,
     screen: Screen,
     error: Option<String>,
 }
@@ -56,6 +67,7 @@ enum Screen {
     Patients,
     Consultation,
     Capture,
+    Settings,
 }
 
 impl BoothApp {
@@ -63,6 +75,7 @@ impl BoothApp {
     pub fn new(store: Store, operator: String, settings: BoothSettings) -> BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
+        let data_root = store.data_dir().root().to_path_buf();
         BoothApp {
             store,
             operator,
@@ -70,6 +83,7 @@ impl BoothApp {
             consultation: None,
             capture: None,
             settings,
+            settings_screen: SettingsScreen::new(SettingsFile::load(&data_root).unwrap_or_default()),
             screen: Screen::Patients,
             error: None,
         }
@@ -88,6 +102,7 @@ impl BoothApp {
                 if self.capture.is_some() {
                     ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
                 }
+                ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     ui.label(format!("operator: {}", self.operator));
                     ui.separator();
@@ -100,6 +115,12 @@ impl BoothApp {
                 ui.colored_label(ui.visuals().error_fg_color, error);
             }
             match (self.screen, self.consultation.as_mut(), self.capture.as_mut()) {
+                (Screen::Settings, _, _) => {
+                    let data_dir = self.store.data_dir().clone();
+                    if let Some(settings) = self.settings_screen.ui(ui, &data_dir) {
+                        self.settings = settings;
+                    }
+                }
                 (Screen::Capture, _, Some(capture)) => capture.ui(ui, &mut self.store, &self.operator),
                 (Screen::Consultation, Some(screen), _) => {
                     if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {

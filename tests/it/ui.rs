@@ -230,3 +230,51 @@ fn first_consultation(data_dir: &DataDir) -> airway_booth::store::RowId {
     let patient = store.list_patients().unwrap()[0].id;
     store.consultations_of(patient).unwrap()[0].id
 }
+
+#[test]
+fn settings_are_validated_saved_and_used_by_the_next_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let mut store = Store::open(&data_dir).unwrap();
+    enrol(&mut store, "Ada Lovelace");
+    let mut app = BoothApp::new(store, "nurse".into(), airway_booth::booth::BoothSettings::demo().unwrap());
+    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 900.0)).build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("Settings").click();
+    harness.run();
+    type_into(&mut harness, "Protocol file", "/nonexistent/protocol.json");
+    harness.get_by_label("Save settings").click();
+    harness.run();
+    harness.get_by_label_contains("Not saved: cannot read protocol file /nonexistent/protocol.json");
+    assert!(!dir.path().join("settings.json").exists(), "invalid settings were saved");
+
+    harness.get_by_label("Protocol file").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.key_press(egui::Key::Backspace);
+    harness.get_by_label("Frontal camera").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.get_by_label("Frontal camera").type_text("off");
+    harness.run();
+    harness.get_by_label("Save settings").click();
+    harness.run();
+    harness.get_by_label("Saved. The next capture uses these settings.");
+    let saved = airway_booth::booth::settings::SettingsFile::load(dir.path()).unwrap();
+    assert_eq!(saved.frontal, "off");
+    assert_eq!(saved.protocol_file, None);
+
+    // The protocol's gates read the frontal camera: the booth refuses to start without it.
+    harness.get_by_label("Patients").click();
+    harness.run();
+    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0].study_id.to_string();
+    harness.get_by_label(&study_id).click();
+    harness.run();
+    harness.get_by_label("Open consultations").click();
+    harness.run();
+    harness.get_by_label("Save consultation").click();
+    harness.run();
+    harness.get_by_label("Start booth capture").click();
+    harness.run();
+    harness.get_by_label_contains("Cannot start the booth: the protocol needs a frontal stream");
+}
