@@ -124,6 +124,8 @@ pub struct BoothView {
     pub steps: Vec<StepView>,
     pub current: Option<usize>,
     pub instruction: String,
+    /// The current step's illustration file.
+    pub illustration: Option<PathBuf>,
     pub phase: Option<Phase>,
     pub gates: Vec<protocol::GateReport>,
     pub countdown_remaining: Option<f64>,
@@ -545,6 +547,7 @@ impl BoothCore {
             steps,
             current: (!self.session.is_finished()).then(|| self.session.current_index()),
             instruction: self.session.current_step().map(|s| s.instruction.clone()).unwrap_or_default(),
+            illustration: self.session.current_step().and_then(|s| s.illustration_path()),
             phase: Some(self.session.phase().clone()),
             gates: update.map(|u| u.gates.clone()).unwrap_or_default(),
             countdown_remaining: update.and_then(|u| u.countdown_remaining),

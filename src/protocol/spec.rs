@@ -8,6 +8,10 @@ use std::path::Path;
 /// Format version of protocol files; a file with another version is refused.
 pub const PROTOCOL_FORMAT_VERSION: u32 = 1;
 
+/// Folder the application's assets (protocols, illustrations, schemes, demo) ship in; a
+/// protocol's illustration paths are relative to it.
+pub const UI_ASSETS_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/ui-assets");
+
 /// The default protocol reproducing the thesis booth, shipped with the application.
 pub const DEFAULT_PROTOCOL_JSON: &str = include_str!("../../ui-assets/protocols/booth.json");
 
@@ -205,6 +209,13 @@ impl Protocol {
     }
 }
 
+impl StepSpec {
+    /// Where the step's illustration is: relative paths are under [`UI_ASSETS_DIR`].
+    pub fn illustration_path(&self) -> Option<std::path::PathBuf> {
+        self.illustration.as_ref().map(|relative| Path::new(UI_ASSETS_DIR).join(relative))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,6 +242,15 @@ mod tests {
         let scan = p.step("depth_scan").unwrap();
         assert!(scan.streams.contains(&StreamRole::Depth));
         assert!(matches!(scan.kind, StepKind::Movement { clip_seconds } if clip_seconds >= 15.0));
+    }
+
+    #[test]
+    fn every_default_step_has_a_readable_illustration() {
+        for step in Protocol::default_booth().unwrap().steps {
+            let path = step.illustration_path().unwrap_or_else(|| panic!("{} has no illustration", step.id));
+            let image = image::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(image.width() >= 120 && image.height() >= 120, "{} is too small to read", path.display());
+        }
     }
 
     #[test]

@@ -22,6 +22,8 @@ pub struct CaptureScreen {
     reason: String,
     reason_missing: bool,
     textures: Vec<(crate::capture::StreamRole, StreamTexture)>,
+    /// Step illustrations by file, or why a file could not be shown.
+    illustrations: Vec<(std::path::PathBuf, Result<egui::TextureHandle, String>)>,
     review_message: Option<String>,
 }
 
@@ -33,6 +35,7 @@ impl CaptureScreen {
             reason: String::new(),
             reason_missing: false,
             textures: Vec::new(),
+            illustrations: Vec::new(),
             review_message: None,
         }
     }
@@ -55,7 +58,10 @@ impl CaptureScreen {
             if view.finished {
                 self.review_ui(ui, &view, store, operator);
             } else {
-                instruction_ui(ui, &view);
+                ui.horizontal_top(|ui| {
+                    self.illustration_ui(ui, &view);
+                    ui.vertical(|ui| instruction_ui(ui, &view));
+                });
                 self.streams_ui(ui, &view);
             }
         });
@@ -139,6 +145,29 @@ impl CaptureScreen {
         for [x, y] in &stream.landmarks {
             let p = response.rect.min + egui::vec2(*x as f32 * scale, *y as f32 * scale);
             painter.circle_filled(p, 2.0, egui::Color32::from_rgb(80, 230, 120));
+        }
+    }
+
+    fn illustration_ui(&mut self, ui: &mut egui::Ui, view: &BoothView) {
+        let Some(path) = &view.illustration else { return };
+        if !self.illustrations.iter().any(|(p, _)| p == path) {
+            let loaded = image::open(path)
+                .map(|image| {
+                    let rgb = image.to_rgb8();
+                    let color = egui::ColorImage::from_rgb([rgb.width() as usize, rgb.height() as usize], rgb.as_raw());
+                    ui.ctx().load_texture(path.display().to_string(), color, egui::TextureOptions::LINEAR)
+                })
+                .map_err(|e| format!("illustration {} unreadable: {e}", path.display()));
+            self.illustrations.push((path.clone(), loaded));
+        }
+        match self.illustrations.iter().find(|(p, _)| p == path).map(|(_, t)| t) {
+            Some(Ok(texture)) => {
+                ui.add(egui::Image::new((texture.id(), egui::vec2(140.0, 140.0))));
+            }
+            Some(Err(problem)) => {
+                ui.colored_label(ui.visuals().warn_fg_color, problem);
+            }
+            None => {}
         }
     }
 

@@ -1,4 +1,4 @@
-//! Patients screen: the list with search by study id or name, and the enrolment form. This is
+//! Patients screen: the list with search by study id or name, and the enrolment and edit form. This is
 //! the only screen that shows identifying fields (name, date of birth, record number).
 
 use crate::domain::{Consent, Identity, Patient, Sex, ValidationError, ValidationErrors};
@@ -27,6 +27,26 @@ struct NewPatientForm {
     consent_date: String,
     consent_taken_by: String,
     problems: Vec<ValidationError>,
+    /// The stored patient being edited; `None` while enrolling a new one.
+    editing: Option<(RowId, crate::domain::StudyId)>,
+}
+
+impl NewPatientForm {
+    /// The form filled with a stored patient, for correcting identity, sex or consent.
+    fn editing(id: RowId, patient: &Patient) -> NewPatientForm {
+        let date = |d: Option<NaiveDate>| d.map(|d| d.format("%Y-%m-%d").to_string()).unwrap_or_default();
+        NewPatientForm {
+            full_name: patient.identity.full_name.clone(),
+            date_of_birth: date(patient.identity.date_of_birth),
+            record_number: patient.identity.hospital_record_number.clone().unwrap_or_default(),
+            sex: patient.sex,
+            consent_given: patient.consent.given,
+            consent_date: date(patient.consent.date),
+            consent_taken_by: patient.consent.recorded_by.clone().unwrap_or_default(),
+            problems: Vec::new(),
+            editing: Some((id, patient.study_id.clone())),
+        }
+    }
 }
 
 #[derive(Debug, Default)]
@@ -69,6 +89,13 @@ impl PatientsScreen {
             if let Some(id) = self.selected {
                 if ui.button("Open consultations").clicked() {
                     open = Some(id);
+                }
+                if ui.button("Edit patient").clicked() && self.form.is_none() {
+                    match store.patient(id) {
+                        Ok(Some(record)) => self.form = Some(NewPatientForm::editing(id, &record.patient)),
+                        Ok(None) => self.error = Some("The patient is no longer in the database.".into()),
+                        Err(e) => self.error = Some(format!("Cannot read the patient: {e}")),
+                    }
                 }
             }
         });
@@ -172,7 +199,10 @@ enum FormAction {
 
 fn form_ui(ui: &mut egui::Ui, form: &mut NewPatientForm) -> FormAction {
     let mut action = FormAction::None;
-    ui.strong("New patient");
+    match &form.editing {
+        Some((_, study_id)) => ui.strong(format!("Edit patient {study_id}")),
+        None => ui.strong("New patient"),
+    };
     let problems = form.problems.clone();
     let problem_for = |field: &str| {
         problems
@@ -230,7 +260,8 @@ enum Saved {
     Rejected,
 }
 
-/// Validates the form and enrols the patient with a fresh pseudonymous study id.
+/// Validates the form and enrols the patient with a fresh pseudonymous study id, or updates
+/// the patient being edited (its study id never changes).
 fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<Saved, StoreError> {
     let mut problems = ValidationErrors::default();
     let date_of_birth = parse_optional_date(&form.date_of_birth, "patient.identity.date_of_birth", &mut problems);
@@ -251,10 +282,17 @@ fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<
         recorded_by: optional(&form.consent_taken_by),
     };
     let sex = form.sex;
-    let result = store.write(operator, |writer| {
-        let patient = Patient { study_id: writer.new_study_id()?, identity, sex, consent };
-        patient.validate()?;
-        writer.create_patient(&patient)
+    let editing = form.editing.clone();
+    let result = store.write(operator, |writer| match editing {
+        Some((id, study_id)) => {
+            let patient = Patient { study_id, identity, sex, consent };
+            writer.update_patient(id, &patient).map(|()| id)
+        }
+        None => {
+            let patient = Patient { study_id: writer.new_study_id()?, identity, sex, consent };
+            patient.validate()?;
+            writer.create_patient(&patient)
+        }
     });
     match result {
         Ok(id) => Ok(Saved::Created(id)),

@@ -77,6 +77,33 @@ fn patients_screen_lists_searches_and_enrols() {
         .collect();
     assert!(names.contains(&"Marie Curie".to_string()));
     assert!(patients.iter().all(|p| StudyId::parse(p.study_id.as_str()).is_ok()));
+
+    // Correcting a patient keeps the study id and records the change.
+    let marie = patients
+        .iter()
+        .find(|p| reader.patient(p.id).unwrap().unwrap().patient.identity.full_name == "Marie Curie")
+        .unwrap();
+    harness.get_by_label("Search:").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.key_press(egui::Key::Backspace);
+    harness.run();
+    harness.get_by_label(marie.study_id.as_str()).click();
+    harness.run();
+    harness.get_by_label("Edit patient").click();
+    harness.run();
+    harness.get_by_label(&format!("Edit patient {}", marie.study_id));
+    harness.get_by_label("Full name").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.get_by_label("Full name").type_text("Maria Sklodowska-Curie");
+    harness.run();
+    harness.get_by_label("Save patient").click();
+    harness.run();
+    let corrected = reader.patient(marie.id).unwrap().unwrap();
+    assert_eq!(corrected.patient.identity.full_name, "Maria Sklodowska-Curie");
+    assert_eq!(corrected.patient.study_id, marie.study_id);
+    assert_eq!(reader.list_patients().unwrap().len(), 3);
 }
 
 #[test]
