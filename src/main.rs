@@ -81,9 +81,15 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
     match args.command {
         None => airway_booth::ui::run(data_dir()?)?,
         Some(Command::Scores(scores)) => cli::scores::run(&scores)?,
-        Some(Command::Db(command)) => cli::db::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
-        Some(Command::Patients(command)) => cli::patients::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
-        Some(Command::Export(command)) => cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?,
+        Some(Command::Db(command)) => {
+            cli::db::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
+        }
+        Some(Command::Patients(command)) => {
+            cli::patients::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
+        }
+        Some(Command::Export(command)) => {
+            cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
+        }
         Some(Command::Capture(command)) => cli::capture::run(command)?,
         Some(Command::Bench(BenchCommand::Capture(bench))) => cli::capture::run_bench(&bench)?,
         Some(Command::Detect(detect)) => cli::detect::run(&detect)?,
@@ -92,7 +98,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Predict(command)) => cli::predict::run(command)?,
         Some(Command::Bench(BenchCommand::Ui(bench))) => cli::ui_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
-        Some(Command::Bench(BenchCommand::Store(bench))) => cli::db::run_bench(&bench, &mut std::io::stdout().lock())?,
+        Some(Command::Bench(BenchCommand::Store(bench))) => {
+            cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -18,14 +18,21 @@ pub struct FrameRing {
 
 impl FrameRing {
     pub fn new(span: Duration) -> FrameRing {
-        FrameRing { span_ns: i64::try_from(span.as_nanos()).unwrap_or(i64::MAX), frames: VecDeque::new() }
+        FrameRing {
+            span_ns: i64::try_from(span.as_nanos()).unwrap_or(i64::MAX),
+            frames: VecDeque::new(),
+        }
     }
 
     /// Adds a frame and forgets the ones older than the span.
     pub fn push(&mut self, frame: Frame) {
         let newest = frame.timestamp_ns;
         self.frames.push_back(frame);
-        while self.frames.front().is_some_and(|f| newest - f.timestamp_ns > self.span_ns) {
+        while self
+            .frames
+            .front()
+            .is_some_and(|f| newest - f.timestamp_ns > self.span_ns)
+        {
             self.frames.pop_front();
         }
     }
@@ -36,12 +43,16 @@ impl FrameRing {
 
     /// The frame captured closest to `timestamp_ns`.
     pub fn nearest(&self, timestamp_ns: i64) -> Option<&Frame> {
-        self.frames.iter().min_by_key(|f| (f.timestamp_ns - timestamp_ns).unsigned_abs())
+        self.frames
+            .iter()
+            .min_by_key(|f| (f.timestamp_ns - timestamp_ns).unsigned_abs())
     }
 
     /// Frames captured in `[start_ns, end_ns]`, oldest first.
     pub fn between(&self, start_ns: i64, end_ns: i64) -> impl Iterator<Item = &Frame> {
-        self.frames.iter().filter(move |f| f.timestamp_ns >= start_ns && f.timestamp_ns <= end_ns)
+        self.frames
+            .iter()
+            .filter(move |f| f.timestamp_ns >= start_ns && f.timestamp_ns <= end_ns)
     }
 
     pub fn len(&self) -> usize {
@@ -57,13 +68,20 @@ impl FrameRing {
 /// re-encoding, so the stored pixels are the ones the landmarks were fitted on), raw RGB as
 /// PNG, depth as 16-bit PNG in millimetres (the recording format's choice).
 pub fn encode_for_store(frame: &Frame) -> Result<(Vec<u8>, &'static str), StoreError> {
-    let invalid = |e: image::ImageError| StoreError::Invalid { field: "capture.frame".into(), reason: e.to_string() };
+    let invalid = |e: image::ImageError| StoreError::Invalid {
+        field: "capture.frame".into(),
+        reason: e.to_string(),
+    };
     match &frame.data {
         FrameData::Jpeg(bytes) => Ok((bytes.to_vec(), "image/jpeg")),
-        FrameData::Rgb8(rgb) => Ok((encode_rgb_png(rgb, frame.width, frame.height, RECORDING_PNG).map_err(invalid)?, "image/png")),
-        FrameData::Depth16(depth) => {
-            Ok((encode_depth_png(depth, frame.width, frame.height, RECORDING_PNG).map_err(invalid)?, "image/png"))
-        }
+        FrameData::Rgb8(rgb) => Ok((
+            encode_rgb_png(rgb, frame.width, frame.height, RECORDING_PNG).map_err(invalid)?,
+            "image/png",
+        )),
+        FrameData::Depth16(depth) => Ok((
+            encode_depth_png(depth, frame.width, frame.height, RECORDING_PNG).map_err(invalid)?,
+            "image/png",
+        )),
     }
 }
 
@@ -107,7 +125,13 @@ mod tests {
     use std::sync::Arc;
 
     fn frame(t_ms: i64) -> Frame {
-        Frame { index: t_ms as u64, timestamp_ns: t_ms * 1_000_000, width: 1, height: 1, data: FrameData::Rgb8(Arc::from(vec![0u8; 3])) }
+        Frame {
+            index: t_ms as u64,
+            timestamp_ns: t_ms * 1_000_000,
+            width: 1,
+            height: 1,
+            data: FrameData::Rgb8(Arc::from(vec![0u8; 3])),
+        }
     }
 
     #[test]
@@ -118,8 +142,13 @@ mod tests {
         }
         let newest = ring.newest_timestamp().unwrap();
         assert!(ring.len() <= 32, "{} frames kept", ring.len());
-        assert!(ring.between(0, i64::MAX).all(|f| newest - f.timestamp_ns <= 1_000_000_000));
-        assert_eq!(ring.nearest(2_500_000_000).unwrap().timestamp_ns, 2_508_000_000);
+        assert!(ring
+            .between(0, i64::MAX)
+            .all(|f| newest - f.timestamp_ns <= 1_000_000_000));
+        assert_eq!(
+            ring.nearest(2_500_000_000).unwrap().timestamp_ns,
+            2_508_000_000
+        );
         assert_eq!(ring.between(2_500_000_000, 2_600_000_000).count(), 3);
     }
 

@@ -59,8 +59,16 @@ impl FrontalAnalyser {
 
     /// Offers a frame to the landmarker; it is skipped when the landmarker is still busy with
     /// two frames (only the newest frames matter for the gates).
-    pub fn send(&mut self, to: &Sender<PipelineFrame>, timestamp_ns: i64, image: Arc<image::RgbImage>) {
-        let frame = PipelineFrame { image: (*image).clone(), captured_at: Instant::now() };
+    pub fn send(
+        &mut self,
+        to: &Sender<PipelineFrame>,
+        timestamp_ns: i64,
+        image: Arc<image::RgbImage>,
+    ) {
+        let frame = PipelineFrame {
+            image: (*image).clone(),
+            captured_at: Instant::now(),
+        };
         if to.try_send(frame).is_ok() {
             self.sent.push_back((self.sent_count, timestamp_ns, image));
             self.sent_count += 1;
@@ -72,7 +80,10 @@ impl FrontalAnalyser {
 
     /// The gate metrics of a landmarker result (`None` if the frame is no longer known).
     pub fn analyse(&mut self, result: &FrameResult) -> Option<FrontalObservation> {
-        let position = self.sent.iter().position(|(index, _, _)| *index == result.frame_index)?;
+        let position = self
+            .sent
+            .iter()
+            .position(|(index, _, _)| *index == result.frame_index)?;
         let (_, timestamp_ns, image) = self.sent[position].clone();
         self.latency_ms = Some(result.captured_at.elapsed().as_secs_f64() * 1e3);
         let observation = match &result.face {
@@ -90,7 +101,12 @@ impl FrontalAnalyser {
                 }
             }
             Some(face) => {
-                let shape: Vec<Point2<f64>> = face.shape.points.iter().map(|[x, y]| Point2::new(*x, *y)).collect();
+                let shape: Vec<Point2<f64>> = face
+                    .shape
+                    .points
+                    .iter()
+                    .map(|[x, y]| Point2::new(*x, *y))
+                    .collect();
                 let pose = match (&self.estimator, &self.camera) {
                     (Some(estimator), Some(camera)) => estimator.estimate(&shape, camera).ok(),
                     _ => None,
@@ -100,7 +116,8 @@ impl FrontalAnalyser {
                         window.clear();
                     }
                 }
-                let gates = GateMetrics::compute(&shape, pose.as_ref(), self.stillness.as_ref()).ok();
+                let gates =
+                    GateMetrics::compute(&shape, pose.as_ref(), self.stillness.as_ref()).ok();
                 // vision's yaw is positive when the face turns to the image's left (the
                 // patient's right) and its pitch positive chin-down; the protocol counts yaw
                 // towards the patient's left and pitch in extension, hence the signs.
@@ -130,7 +147,10 @@ impl FrontalAnalyser {
 
     /// The analysed observation of the frame captured at `timestamp_ns`.
     pub fn observation_at(&self, timestamp_ns: i64) -> Option<FrontalObservation> {
-        self.history.iter().find(|o| o.timestamp_ns == timestamp_ns).cloned()
+        self.history
+            .iter()
+            .find(|o| o.timestamp_ns == timestamp_ns)
+            .cloned()
     }
 
     /// Capture time of the latest analysed frame.

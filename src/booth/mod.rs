@@ -23,7 +23,9 @@ use crossbeam_channel::{Receiver, Sender};
 
 use crate::capture::devices::{self, CameraMode, DeviceSpec};
 use crate::capture::{Frame, LiveStream, StreamRole as CaptureRole, WhenFull};
-use crate::protocol::{self, Action, Observations, Phase, Protocol, Session, StepOutcome, StreamRole};
+use crate::protocol::{
+    self, Action, Observations, Phase, Protocol, Session, StepOutcome, StreamRole,
+};
 use crate::store::{DataDir, RowId, Store, StoreError};
 use crate::vision::ert::{ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
 use crate::vision::pipeline::{FaceTracker, LivePipeline, TrackerConfig};
@@ -108,7 +110,10 @@ impl std::fmt::Debug for StreamView {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("StreamView")
             .field("role", &self.role)
-            .field("preview", &self.preview.as_ref().map(|p| (p.width(), p.height())))
+            .field(
+                "preview",
+                &self.preview.as_ref().map(|p| (p.width(), p.height())),
+            )
             .field("landmarks", &self.landmarks.len())
             .field("frames_received", &self.frames_received)
             .field("frames_dropped", &self.frames_dropped)
@@ -144,7 +149,10 @@ pub enum BoothError {
     #[error(transparent)]
     Store(#[from] StoreError),
     #[error("cannot open the {role} stream: {source}")]
-    Stream { role: &'static str, source: crate::capture::CaptureError },
+    Stream {
+        role: &'static str,
+        source: crate::capture::CaptureError,
+    },
     #[error("the protocol needs a frontal stream (its gates read the frontal camera)")]
     NoFrontal,
     #[error("cannot load the landmark model {}: {reason}", path.display())]
@@ -156,7 +164,10 @@ pub enum BoothError {
 }
 
 /// The outcomes already stored for `consultation`, as the protocol session resumes from them.
-pub fn resume_outcomes(store: &Store, consultation: RowId) -> Result<Vec<(String, StepOutcome)>, StoreError> {
+pub fn resume_outcomes(
+    store: &Store,
+    consultation: RowId,
+) -> Result<Vec<(String, StepOutcome)>, StoreError> {
     store.step_outcomes(consultation)
 }
 
@@ -188,7 +199,12 @@ impl BoothRunner {
                 .spawn(move || core.run(&command_rx, &view, &stop))
                 .map_err(BoothError::Thread)?
         };
-        Ok(BoothRunner { commands, view, stop, thread: Some(thread) })
+        Ok(BoothRunner {
+            commands,
+            view,
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// The latest state.
@@ -239,11 +255,19 @@ struct OpenStream {
 }
 
 impl BoothCore {
-    fn open(data_dir: &DataDir, consultation: RowId, operator: &str, settings: BoothSettings) -> Result<Self, BoothError> {
+    fn open(
+        data_dir: &DataDir,
+        consultation: RowId,
+        operator: &str,
+        settings: BoothSettings,
+    ) -> Result<Self, BoothError> {
         let mut store = Store::open(data_dir)?;
         store
             .consultation(consultation)?
-            .ok_or(StoreError::NotFound { entity: "consultation", id: consultation.to_string() })?;
+            .ok_or(StoreError::NotFound {
+                entity: "consultation",
+                id: consultation.to_string(),
+            })?;
         let done = resume_outcomes(&store, consultation)?;
         let ring_seconds = settings
             .protocol
@@ -256,9 +280,13 @@ impl BoothCore {
             .fold(2.0_f64, f64::max)
             + 1.0;
         let mut streams = Vec::new();
-        let demo_needed = [&settings.frontal, &settings.profile, &settings.depth].contains(&&StreamSource::Demo);
+        let demo_needed =
+            [&settings.frontal, &settings.profile, &settings.depth].contains(&&StreamSource::Demo);
         let mut demo = if demo_needed {
-            devices::open_demo(None).map_err(|source| BoothError::Stream { role: "demo", source })?
+            devices::open_demo(None).map_err(|source| BoothError::Stream {
+                role: "demo",
+                source,
+            })?
         } else {
             Vec::new()
         };
@@ -269,19 +297,33 @@ impl BoothCore {
         ] {
             let stream = match source {
                 StreamSource::Off => continue,
-                StreamSource::Demo => match demo.iter().position(|s| crate::capture::FrameSource::info(s).role == role) {
+                StreamSource::Demo => match demo
+                    .iter()
+                    .position(|s| crate::capture::FrameSource::info(s).role == role)
+                {
                     Some(i) => {
                         let replay = demo.swap_remove(i);
-                        LiveStream::start(move || Ok(replay), devices::DEFAULT_QUEUE_FRAMES, WhenFull::DropNewest)
+                        LiveStream::start(
+                            move || Ok(replay),
+                            devices::DEFAULT_QUEUE_FRAMES,
+                            WhenFull::DropNewest,
+                        )
                     }
                     // The demo has no stream for this role (see ui-assets/demo/README.md).
                     None => continue,
                 },
-                StreamSource::Device(text) => {
-                    devices::start_stream(role, &DeviceSpec::parse(text), CameraMode::default(), None, 2017)
-                }
+                StreamSource::Device(text) => devices::start_stream(
+                    role,
+                    &DeviceSpec::parse(text),
+                    CameraMode::default(),
+                    None,
+                    2017,
+                ),
             }
-            .map_err(|source| BoothError::Stream { role: role.name(), source })?;
+            .map_err(|source| BoothError::Stream {
+                role: role.name(),
+                source,
+            })?;
             streams.push(OpenStream {
                 role,
                 stream,
@@ -292,17 +334,28 @@ impl BoothCore {
                 arrivals: VecDeque::new(),
             });
         }
-        let Some(frontal_info) = streams.iter().find(|s| s.role == CaptureRole::Frontal).map(|s| s.stream.info().clone()) else {
+        let Some(frontal_info) = streams
+            .iter()
+            .find(|s| s.role == CaptureRole::Frontal)
+            .map(|s| s.stream.info().clone())
+        else {
             return Err(BoothError::NoFrontal);
         };
-        let predictor = ShapePredictor::load(&settings.landmark_model).map_err(|e| BoothError::Model {
-            path: settings.landmark_model.clone(),
-            reason: e.to_string(),
-        })?;
-        let detector = SeetaDetector::new(SeetaParams::default()).map_err(|e| BoothError::Detector(e.to_string()))?;
-        let tracker = FaceTracker::new(Box::new(detector), Arc::new(predictor), TrackerConfig::default());
+        let predictor =
+            ShapePredictor::load(&settings.landmark_model).map_err(|e| BoothError::Model {
+                path: settings.landmark_model.clone(),
+                reason: e.to_string(),
+            })?;
+        let detector = SeetaDetector::new(SeetaParams::default())
+            .map_err(|e| BoothError::Detector(e.to_string()))?;
+        let tracker = FaceTracker::new(
+            Box::new(detector),
+            Arc::new(predictor),
+            TrackerConfig::default(),
+        );
         let (frame_tx, frame_rx) = crossbeam_channel::bounded(2);
-        let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx).map_err(BoothError::Thread)?;
+        let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx)
+            .map_err(BoothError::Thread)?;
         let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
         Ok(BoothCore {
             session: Session::resume(settings.protocol, &done),
@@ -321,7 +374,12 @@ impl BoothCore {
         })
     }
 
-    fn run(&mut self, commands: &Receiver<BoothCommand>, view: &Mutex<BoothView>, stop: &std::sync::atomic::AtomicBool) {
+    fn run(
+        &mut self,
+        commands: &Receiver<BoothCommand>,
+        view: &Mutex<BoothView>,
+        stop: &std::sync::atomic::AtomicBool,
+    ) {
         let mut last_result = None;
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
             while let Ok(command) = commands.try_recv() {
@@ -372,17 +430,25 @@ impl BoothCore {
                         self.frontal.send(tx, frame.timestamp_ns, Arc::new(rgb));
                     }
                 }
-                Err(e) => self.message = Some(format!("frontal frame {} unreadable: {e}", frame.index)),
+                Err(e) => {
+                    self.message = Some(format!("frontal frame {} unreadable: {e}", frame.index))
+                }
             }
         }
         any
     }
 
     fn observe(&mut self, result: &crate::vision::pipeline::FrameResult) {
-        let Some(observed) = self.frontal.analyse(result) else { return };
+        let Some(observed) = self.frontal.analyse(result) else {
+            return;
+        };
         let origin = self.origin_ns.unwrap_or(observed.timestamp_ns);
         let now = (observed.timestamp_ns - origin) as f64 * 1e-9;
-        if let Some(frontal) = self.streams.iter_mut().find(|s| s.role == CaptureRole::Frontal) {
+        if let Some(frontal) = self
+            .streams
+            .iter_mut()
+            .find(|s| s.role == CaptureRole::Frontal)
+        {
             frontal.preview = Some(Arc::clone(&observed.image));
             frontal.preview_landmarks = observed.landmarks.clone();
         }
@@ -390,10 +456,14 @@ impl BoothCore {
             frontal: Some(observed.metrics.clone()),
             // No profile landmark model exists yet (ui-assets/schemes: booth_profile52 is
             // untrained), so profile gates see a face whenever the stream delivers frames.
-            profile: self.streams.iter().find(|s| s.role == CaptureRole::Profile).map(|s| protocol::StreamMetrics {
-                face_found: s.preview.is_some(),
-                ..Default::default()
-            }),
+            profile: self
+                .streams
+                .iter()
+                .find(|s| s.role == CaptureRole::Profile)
+                .map(|s| protocol::StreamMetrics {
+                    face_found: s.preview.is_some(),
+                    ..Default::default()
+                }),
             depth: None,
         };
         let update = self.session.observe(now, &observations);
@@ -411,23 +481,32 @@ impl BoothCore {
     fn handle(&mut self, command: BoothCommand) {
         let origin = self.origin_ns.unwrap_or(0);
         // A manual capture keeps the latest analysed frontal frame, so it has its landmarks.
-        let latest = self.frontal.latest_timestamp().or_else(|| self.streams.iter().filter_map(|s| s.ring.newest_timestamp()).max());
+        let latest = self.frontal.latest_timestamp().or_else(|| {
+            self.streams
+                .iter()
+                .filter_map(|s| s.ring.newest_timestamp())
+                .max()
+        });
         let now = latest.map_or(0.0, |t| (t - origin) as f64 * 1e-9);
         let result = match command {
-            BoothCommand::ManualCapture { reason } => match self.session.manual_capture(now, &reason) {
-                Ok(action) => {
-                    self.store_capture(&action, origin);
-                    Ok(())
+            BoothCommand::ManualCapture { reason } => {
+                match self.session.manual_capture(now, &reason) {
+                    Ok(action) => {
+                        self.store_capture(&action, origin);
+                        Ok(())
+                    }
+                    Err(e) => Err(e.to_string()),
                 }
-                Err(e) => Err(e.to_string()),
-            },
+            }
             BoothCommand::Skip { reason } => {
                 let step = self.session.current_step().map(|s| s.id.clone());
                 match (step, self.session.skip(&reason)) {
                     (Some(step), Ok(outcome)) => {
                         let consultation = self.consultation;
                         self.store
-                            .write(&self.operator, |w| w.record_step_outcome(consultation, &step, &outcome))
+                            .write(&self.operator, |w| {
+                                w.record_step_outcome(consultation, &step, &outcome)
+                            })
                             .map(|_| ())
                             .map_err(|e| format!("the skip was not saved: {e}"))
                     }
@@ -437,15 +516,25 @@ impl BoothCore {
             }
             // The earlier outcome stays in force until the new capture supersedes it in its own
             // transaction, so a crash during a retake loses nothing.
-            BoothCommand::Retake { step_id } => self.session.retake(&step_id).map_err(|e| e.to_string()),
+            BoothCommand::Retake { step_id } => {
+                self.session.retake(&step_id).map_err(|e| e.to_string())
+            }
         };
         self.message = result.err();
     }
 
     /// Stores the step's frames, landmarks, gate metrics and outcome in one transaction.
     fn store_capture(&mut self, action: &Action, origin_ns: i64) {
-        let Action::Capture { step_id, best_time, best_score, clip, manual_reason } = action;
-        let Some(step) = self.session.protocol().step(step_id).cloned() else { return };
+        let Action::Capture {
+            step_id,
+            best_time,
+            best_score,
+            clip,
+            manual_reason,
+        } = action;
+        let Some(step) = self.session.protocol().step(step_id).cloned() else {
+            return;
+        };
         let to_ns = |t: f64| origin_ns + (t * 1e9).round() as i64;
         let best_ns = to_ns(*best_time);
         let clip_ns = clip.map(|(a, b)| (to_ns(a), to_ns(b)));
@@ -453,7 +542,9 @@ impl BoothCore {
         let mut plan: Vec<(CaptureRole, Frame, bool)> = Vec::new();
         for role in &step.streams {
             let role = capture_role(*role);
-            let Some(open) = self.streams.iter().find(|s| s.role == role) else { continue };
+            let Some(open) = self.streams.iter().find(|s| s.role == role) else {
+                continue;
+            };
             if let Some(frame) = open.ring.nearest(best_ns) {
                 plan.push((role, frame.clone(), true));
             }
@@ -466,7 +557,9 @@ impl BoothCore {
         let consultation = self.consultation;
         let model_id = self.model_id;
         let outcome = match manual_reason {
-            Some(reason) => StepOutcome::CapturedManually { reason: reason.clone() },
+            Some(reason) => StepOutcome::CapturedManually {
+                reason: reason.clone(),
+            },
             None => StepOutcome::Captured,
         };
         let result = self.store.write(&self.operator, |w| {
@@ -485,10 +578,17 @@ impl BoothCore {
                     quality.insert("manual_reason".into(), reason.clone().into());
                 }
                 let observation = (*role == CaptureRole::Frontal)
-                    .then(|| best_observation.as_ref().filter(|o| o.timestamp_ns == frame.timestamp_ns))
+                    .then(|| {
+                        best_observation
+                            .as_ref()
+                            .filter(|o| o.timestamp_ns == frame.timestamp_ns)
+                    })
                     .flatten();
                 if let Some(o) = observation {
-                    quality.insert("gate_metrics".into(), serde_json::to_value(&o.gate_metrics).unwrap_or_default());
+                    quality.insert(
+                        "gate_metrics".into(),
+                        serde_json::to_value(&o.gate_metrics).unwrap_or_default(),
+                    );
                 }
                 let capture = w.add_capture(&crate::store::captures::NewCapture {
                     consultation_id: consultation,
@@ -529,7 +629,10 @@ impl BoothCore {
             }
             Err(e) => {
                 self.session.capture_failed();
-                self.message = Some(format!("The capture of {} was not saved and will be taken again: {e}", step.title));
+                self.message = Some(format!(
+                    "The capture of {} was not saved and will be taken again: {e}",
+                    step.title
+                ));
             }
         }
     }
@@ -540,14 +643,28 @@ impl BoothCore {
             .steps
             .iter()
             .enumerate()
-            .map(|(i, s)| StepView { id: s.id.clone(), title: s.title.clone(), outcome: self.session.outcome(i).cloned() })
+            .map(|(i, s)| StepView {
+                id: s.id.clone(),
+                title: s.title.clone(),
+                outcome: self.session.outcome(i).cloned(),
+            })
             .collect();
-        let update = self.last_update.as_ref().filter(|u| Some(u.step_index) == Some(self.session.current_index()));
+        let update = self
+            .last_update
+            .as_ref()
+            .filter(|u| Some(u.step_index) == Some(self.session.current_index()));
         BoothView {
             steps,
             current: (!self.session.is_finished()).then(|| self.session.current_index()),
-            instruction: self.session.current_step().map(|s| s.instruction.clone()).unwrap_or_default(),
-            illustration: self.session.current_step().and_then(|s| s.illustration_path()),
+            instruction: self
+                .session
+                .current_step()
+                .map(|s| s.instruction.clone())
+                .unwrap_or_default(),
+            illustration: self
+                .session
+                .current_step()
+                .and_then(|s| s.illustration_path()),
             phase: Some(self.session.phase().clone()),
             gates: update.map(|u| u.gates.clone()).unwrap_or_default(),
             countdown_remaining: update.and_then(|u| u.countdown_remaining),
@@ -558,7 +675,8 @@ impl BoothCore {
                     let counters = s.stream.counters();
                     let fps = match (s.arrivals.front(), s.arrivals.back()) {
                         (Some(a), Some(b)) if s.arrivals.len() > 1 => {
-                            (s.arrivals.len() - 1) as f64 / b.duration_since(*a).as_secs_f64().max(1e-6)
+                            (s.arrivals.len() - 1) as f64
+                                / b.duration_since(*a).as_secs_f64().max(1e-6)
                         }
                         _ => 0.0,
                     };
@@ -569,7 +687,9 @@ impl BoothCore {
                         frames_received: s.received,
                         frames_dropped: counters.dropped,
                         fps,
-                        latency_ms: (s.role == CaptureRole::Frontal).then(|| self.frontal.latency_ms()).flatten(),
+                        latency_ms: (s.role == CaptureRole::Frontal)
+                            .then(|| self.frontal.latency_ms())
+                            .flatten(),
                     }
                 })
                 .collect(),
@@ -591,7 +711,11 @@ fn capture_role(role: StreamRole) -> CaptureRole {
 
 /// The landmark model's row in `models`, registered on first use (the file is Debian's or the
 /// site's; it is referenced, not copied, since dlib's model may not be redistributed).
-fn register_landmark_model(store: &mut Store, operator: &str, path: &std::path::Path) -> Result<RowId, StoreError> {
+fn register_landmark_model(
+    store: &mut Store,
+    operator: &str,
+    path: &std::path::Path,
+) -> Result<RowId, StoreError> {
     use crate::store::models::{ModelFile, NewModel};
     let file = ModelFile::External(path.to_path_buf());
     if let Some(existing) = store.latest_model("landmarks_ert")? {
@@ -604,7 +728,12 @@ fn register_landmark_model(store: &mut Store, operator: &str, path: &std::path::
     parameters.insert("format".into(), "dlib shape_predictor".into());
     let (id, _) = store.register_model(
         operator,
-        &NewModel { kind: "landmarks_ert".into(), parameters, metrics: serde_json::Map::new(), file },
+        &NewModel {
+            kind: "landmarks_ert".into(),
+            parameters,
+            metrics: serde_json::Map::new(),
+            file,
+        },
     )?;
     Ok(id)
 }
@@ -616,7 +745,13 @@ mod tests {
 
     #[test]
     fn frame_data_kinds_have_store_encodings() {
-        let depth = Frame { index: 0, timestamp_ns: 0, width: 2, height: 1, data: FrameData::Depth16(Arc::from(vec![700u16, 0])) };
+        let depth = Frame {
+            index: 0,
+            timestamp_ns: 0,
+            width: 2,
+            height: 1,
+            data: FrameData::Depth16(Arc::from(vec![700u16, 0])),
+        };
         let (bytes, mime) = frames::encode_for_store(&depth).unwrap();
         assert_eq!(mime, "image/png");
         let decoded = image::load_from_memory(&bytes).unwrap().into_luma16();

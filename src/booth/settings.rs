@@ -42,20 +42,35 @@ impl Default for SettingsFile {
 #[derive(Debug, thiserror::Error)]
 pub enum SettingsError {
     #[error("cannot read {}: {source}", path.display())]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{} is not valid settings JSON: {source}", path.display())]
-    Json { path: PathBuf, source: serde_json::Error },
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
     #[error("cannot save {}: {source}", path.display())]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{field}: {problem}")]
-    Invalid { field: &'static str, problem: String },
+    Invalid {
+        field: &'static str,
+        problem: String,
+    },
     #[error(transparent)]
     Protocol(#[from] crate::protocol::ProtocolError),
 }
 
 fn source_of(field: &'static str, text: &str) -> Result<StreamSource, SettingsError> {
     match text.trim() {
-        "" => Err(SettingsError::Invalid { field, problem: "type demo, off, or a device or recording".into() }),
+        "" => Err(SettingsError::Invalid {
+            field,
+            problem: "type demo, off, or a device or recording".into(),
+        }),
         "demo" => Ok(StreamSource::Demo),
         "off" => Ok(StreamSource::Off),
         device => Ok(StreamSource::Device(device.to_string())),
@@ -67,7 +82,9 @@ impl SettingsFile {
     pub fn load(data_dir: &Path) -> Result<SettingsFile, SettingsError> {
         let path = data_dir.join(SETTINGS_FILE);
         match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str(&text).map_err(|source| SettingsError::Json { path, source }),
+            Ok(text) => {
+                serde_json::from_str(&text).map_err(|source| SettingsError::Json { path, source })
+            }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(SettingsFile::default()),
             Err(source) => Err(SettingsError::Read { path, source }),
         }
@@ -78,7 +95,10 @@ impl SettingsFile {
         self.to_booth()?;
         let path = data_dir.join(SETTINGS_FILE);
         let temporary = data_dir.join(format!("{SETTINGS_FILE}.tmp"));
-        let json = serde_json::to_vec_pretty(self).map_err(|source| SettingsError::Json { path: path.clone(), source })?;
+        let json = serde_json::to_vec_pretty(self).map_err(|source| SettingsError::Json {
+            path: path.clone(),
+            source,
+        })?;
         std::fs::write(&temporary, json)
             .and_then(|()| std::fs::rename(&temporary, &path))
             .map_err(|source| SettingsError::Write { path, source })
@@ -90,7 +110,10 @@ impl SettingsFile {
         if !self.landmark_model.is_file() {
             return Err(SettingsError::Invalid {
                 field: "landmark_model",
-                problem: format!("{} is not a file (Debian's libdlib-data installs {DEFAULT_DLIB_MODEL_PATH})", self.landmark_model.display()),
+                problem: format!(
+                    "{} is not a file (Debian's libdlib-data installs {DEFAULT_DLIB_MODEL_PATH})",
+                    self.landmark_model.display()
+                ),
             });
         }
         let protocol = match &self.protocol_file {
@@ -114,8 +137,14 @@ mod tests {
     #[test]
     fn settings_round_trip_and_bad_values_name_their_field() {
         let dir = tempfile::tempdir().unwrap();
-        assert_eq!(SettingsFile::load(dir.path()).unwrap(), SettingsFile::default());
-        let mut settings = SettingsFile { profile: "off".into(), ..SettingsFile::default() };
+        assert_eq!(
+            SettingsFile::load(dir.path()).unwrap(),
+            SettingsFile::default()
+        );
+        let mut settings = SettingsFile {
+            profile: "off".into(),
+            ..SettingsFile::default()
+        };
         if settings.landmark_model.is_file() {
             settings.save(dir.path()).unwrap();
             assert_eq!(SettingsFile::load(dir.path()).unwrap(), settings);
@@ -124,7 +153,10 @@ mod tests {
         settings.frontal = " ".into();
         settings.landmark_model = dir.path().join("none.dat");
         let err = settings.to_booth().unwrap_err().to_string();
-        assert!(err.starts_with("landmark_model:") && err.contains("none.dat"), "{err}");
+        assert!(
+            err.starts_with("landmark_model:") && err.contains("none.dat"),
+            "{err}"
+        );
         settings.landmark_model = PathBuf::from(DEFAULT_DLIB_MODEL_PATH);
         settings.protocol_file = Some(dir.path().join("missing.json"));
         if settings.landmark_model.is_file() {

@@ -42,7 +42,11 @@ pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
     let consultation = store.write("bench", |w| {
         let patient = Patient {
             study_id: w.new_study_id()?,
-            identity: Identity { full_name: "Benchmark".into(), date_of_birth: None, hospital_record_number: None },
+            identity: Identity {
+                full_name: "Benchmark".into(),
+                date_of_birth: None,
+                hospital_record_number: None,
+            },
             sex: None,
             consent: Consent::not_given(),
         };
@@ -69,7 +73,10 @@ pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
     let mut frame_ms = Vec::new();
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < args.seconds {
-        let input = egui::RawInput { screen_rect: Some(screen), ..Default::default() };
+        let input = egui::RawInput {
+            screen_rect: Some(screen),
+            ..Default::default()
+        };
         let t0 = Instant::now();
         let mut output = ctx.run_ui(input, |ui| app.ui(ui));
         let _primitives = ctx.tessellate(output.shapes, output.pixels_per_point);
@@ -139,8 +146,12 @@ fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
 /// landmarker tracks), `seconds` long.
 fn write_two_camera_recording(dir: &Path, seconds: f64) -> anyhow::Result<()> {
     let demo = Recording::open(&demo_recording_dir(None))?;
-    let source = demo.stream(StreamRole::Frontal).context("the demo recording has no frontal stream")?;
-    let frames = (0..source.frames.len()).map(|i| demo_frame(&demo, i)).collect::<anyhow::Result<Vec<Frame>>>()?;
+    let source = demo
+        .stream(StreamRole::Frontal)
+        .context("the demo recording has no frontal stream")?;
+    let frames = (0..source.frames.len())
+        .map(|i| demo_frame(&demo, i))
+        .collect::<anyhow::Result<Vec<Frame>>>()?;
     let mut infos = Vec::new();
     for role in [StreamRole::Frontal, StreamRole::Profile] {
         let mut info = source.info.clone();
@@ -166,6 +177,8 @@ fn write_two_camera_recording(dir: &Path, seconds: f64) -> anyhow::Result<()> {
 }
 
 fn demo_frame(demo: &Recording, position: usize) -> anyhow::Result<Frame> {
-    let stream = demo.stream(StreamRole::Frontal).context("no frontal stream")?;
+    let stream = demo
+        .stream(StreamRole::Frontal)
+        .context("no frontal stream")?;
     Ok(stream.read_frame(position)?)
 }

@@ -59,7 +59,11 @@ fn report(label: String, satisfied: bool, score: f64, hint: Option<&str>) -> Gat
     GateReport {
         satisfied,
         score: score.clamp(0.0, 1.0),
-        hint: if satisfied { None } else { hint.map(str::to_string) },
+        hint: if satisfied {
+            None
+        } else {
+            hint.map(str::to_string)
+        },
         label,
     }
 }
@@ -78,8 +82,8 @@ pub fn evaluate_gate(
             Gate::FaceFound { stream } => format!("face on {stream:?} camera"),
             _ => gate_label(gate),
         };
-        let reached = matches!(gate, Gate::YawReached { .. } | Gate::PitchReached { .. })
-            && latch.reached;
+        let reached =
+            matches!(gate, Gate::YawReached { .. } | Gate::PitchReached { .. }) && latch.reached;
         return report(
             label,
             reached,
@@ -91,29 +95,60 @@ pub fn evaluate_gate(
     match *gate {
         Gate::FaceFound { .. } => report(label, true, 1.0, None),
         Gate::Frontal { max_degrees, .. } => {
-            let (yaw, pitch) = (m.yaw_degrees.unwrap_or(f64::NAN), m.pitch_degrees.unwrap_or(f64::NAN));
+            let (yaw, pitch) = (
+                m.yaw_degrees.unwrap_or(f64::NAN),
+                m.pitch_degrees.unwrap_or(f64::NAN),
+            );
             if yaw.is_nan() || pitch.is_nan() {
-                return report(label, false, 0.0, Some("Head pose unknown: look at the camera"));
+                return report(
+                    label,
+                    false,
+                    0.0,
+                    Some("Head pose unknown: look at the camera"),
+                );
             }
             let worst = yaw.abs().max(pitch.abs());
             let hint = if yaw.abs() >= pitch.abs() {
-                if yaw > 0.0 { "Turn your head a little to your right" } else { "Turn your head a little to your left" }
+                if yaw > 0.0 {
+                    "Turn your head a little to your right"
+                } else {
+                    "Turn your head a little to your left"
+                }
             } else if pitch > 0.0 {
                 "Lower your chin a little"
             } else {
                 "Raise your chin a little"
             };
-            report(label, worst <= max_degrees, 1.0 - worst / (2.0 * max_degrees), Some(hint))
+            report(
+                label,
+                worst <= max_degrees,
+                1.0 - worst / (2.0 * max_degrees),
+                Some(hint),
+            )
         }
         Gate::MouthOpenAtLeast { min_ratio, .. } => match m.mouth_opening {
-            Some(r) => report(label, r >= min_ratio, r / min_ratio, Some("Open your mouth wider")),
+            Some(r) => report(
+                label,
+                r >= min_ratio,
+                r / min_ratio,
+                Some("Open your mouth wider"),
+            ),
             None => report(label, false, 0.0, Some("Mouth not found: face the camera")),
         },
         Gate::MouthClosedAtMost { max_ratio, .. } => match m.mouth_opening {
-            Some(r) => report(label, r <= max_ratio, 1.0 - r / (4.0 * max_ratio), Some("Close your mouth")),
+            Some(r) => report(
+                label,
+                r <= max_ratio,
+                1.0 - r / (4.0 * max_ratio),
+                Some("Close your mouth"),
+            ),
             None => report(label, false, 0.0, Some("Mouth not found: face the camera")),
         },
-        Gate::Still { max_motion, seconds, .. } => {
+        Gate::Still {
+            max_motion,
+            seconds,
+            ..
+        } => {
             let motion = m.motion.unwrap_or(f64::INFINITY);
             if motion <= max_motion {
                 let since = *latch.still_since.get_or_insert(now);
@@ -129,12 +164,26 @@ pub fn evaluate_gate(
                 report(label, false, 0.5 * max_motion / motion, Some("Hold still"))
             }
         }
-        Gate::YawReached { degrees, .. } => {
-            reached_gate(label, m.yaw_degrees, degrees, latch, ("Turn your head further to your left", "Turn your head further to your right"))
-        }
-        Gate::PitchReached { degrees, .. } => {
-            reached_gate(label, m.pitch_degrees, degrees, latch, ("Tilt your head further back", "Bring your chin further down"))
-        }
+        Gate::YawReached { degrees, .. } => reached_gate(
+            label,
+            m.yaw_degrees,
+            degrees,
+            latch,
+            (
+                "Turn your head further to your left",
+                "Turn your head further to your right",
+            ),
+        ),
+        Gate::PitchReached { degrees, .. } => reached_gate(
+            label,
+            m.pitch_degrees,
+            degrees,
+            latch,
+            (
+                "Tilt your head further back",
+                "Bring your chin further down",
+            ),
+        ),
     }
 }
 
@@ -167,10 +216,22 @@ fn gate_label(gate: &Gate) -> String {
         Gate::MouthClosedAtMost { .. } => "mouth closed".to_string(),
         Gate::Still { seconds, .. } => format!("still for {seconds:.1} s"),
         Gate::YawReached { degrees, .. } => {
-            format!("turned {} {:.0}°", if *degrees > 0.0 { "left" } else { "right" }, degrees.abs())
+            format!(
+                "turned {} {:.0}°",
+                if *degrees > 0.0 { "left" } else { "right" },
+                degrees.abs()
+            )
         }
         Gate::PitchReached { degrees, .. } => {
-            format!("{} {:.0}°", if *degrees > 0.0 { "extension" } else { "flexion" }, degrees.abs())
+            format!(
+                "{} {:.0}°",
+                if *degrees > 0.0 {
+                    "extension"
+                } else {
+                    "flexion"
+                },
+                degrees.abs()
+            )
         }
     }
 }

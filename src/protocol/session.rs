@@ -220,8 +220,12 @@ impl Session {
             clip,
             manual_reason: Some(reason.to_string()),
         };
-        self.pending =
-            Some((self.current, StepOutcome::CapturedManually { reason: reason.to_string() }));
+        self.pending = Some((
+            self.current,
+            StepOutcome::CapturedManually {
+                reason: reason.to_string(),
+            },
+        ));
         self.phase = Phase::AwaitingStore;
         Ok(action)
     }
@@ -250,7 +254,9 @@ impl Session {
         if self.phase == Phase::Finished {
             return Err(SessionError::Finished);
         }
-        let outcome = StepOutcome::Skipped { reason: reason.to_string() };
+        let outcome = StepOutcome::Skipped {
+            reason: reason.to_string(),
+        };
         self.outcomes[self.current] = Some(outcome.clone());
         self.pending = None;
         self.advance_to_first_open();
@@ -319,13 +325,21 @@ mod tests {
                 mouth_opening: Some(mouth),
                 motion: Some(motion),
             }),
-            profile: Some(StreamMetrics { face_found: true, ..Default::default() }),
+            profile: Some(StreamMetrics {
+                face_found: true,
+                ..Default::default()
+            }),
             depth: None,
         }
     }
 
     /// Runs observations at 30 fps from `t0` for `seconds`; returns the first capture action.
-    fn run(session: &mut Session, t0: f64, seconds: f64, obs: impl Fn(f64) -> Observations) -> (f64, Option<Action>) {
+    fn run(
+        session: &mut Session,
+        t0: f64,
+        seconds: f64,
+        obs: impl Fn(f64) -> Observations,
+    ) -> (f64, Option<Action>) {
         let mut t = t0;
         while t < t0 + seconds {
             let update = session.observe(t, &obs(t));
@@ -341,8 +355,17 @@ mod tests {
     fn still_step_captures_after_stillness_and_countdown_at_the_best_frame() {
         let mut s = Session::new(Protocol::default_booth().unwrap());
         // Gates of frontal_neutral: still ≥ 1.0 s then a 1.5 s countdown.
-        let (t, action) = run(&mut s, 0.0, 10.0, |t| frontal(2.0 * (t * 3.0).sin(), 1.0, 0.02, 0.005));
-        let Some(Action::Capture { step_id, best_time, clip, manual_reason, .. }) = action else {
+        let (t, action) = run(&mut s, 0.0, 10.0, |t| {
+            frontal(2.0 * (t * 3.0).sin(), 1.0, 0.02, 0.005)
+        });
+        let Some(Action::Capture {
+            step_id,
+            best_time,
+            clip,
+            manual_reason,
+            ..
+        }) = action
+        else {
             panic!("no capture");
         };
         assert_eq!(step_id, "frontal_neutral");
@@ -366,7 +389,10 @@ mod tests {
         let hint = update.gates.iter().find_map(|g| g.hint.clone()).unwrap();
         assert_eq!(hint, "Turn your head a little to your right");
         let update = s.observe(2.2, &frontal(0.0, 0.0, 0.6, 0.0));
-        assert!(update.gates.iter().any(|g| g.hint.as_deref() == Some("Close your mouth")));
+        assert!(update
+            .gates
+            .iter()
+            .any(|g| g.hint.as_deref() == Some("Close your mouth")));
         let update = s.observe(2.3, &Observations::default());
         assert!(update.gates.iter().all(|g| !g.satisfied));
     }
@@ -380,9 +406,14 @@ mod tests {
         let (_, action) = run(&mut s, 0.0, 5.0, |_| frontal(0.0, 0.0, 0.30, 0.0));
         assert!(action.is_none());
         let update = s.observe(5.0, &frontal(0.0, 0.0, 0.30, 0.0));
-        assert!(update.gates.iter().any(|g| g.hint.as_deref() == Some("Open your mouth wider")));
+        assert!(update
+            .gates
+            .iter()
+            .any(|g| g.hint.as_deref() == Some("Open your mouth wider")));
         let (_, action) = run(&mut s, 5.1, 5.0, |_| frontal(0.0, 0.0, 0.55, 0.0));
-        assert!(matches!(action, Some(Action::Capture { ref step_id, .. }) if step_id == "frontal_mouth_open"));
+        assert!(
+            matches!(action, Some(Action::Capture { ref step_id, .. }) if step_id == "frontal_mouth_open")
+        );
     }
 
     #[test]
@@ -392,11 +423,20 @@ mod tests {
         s.retake("rotation_left").unwrap();
         // Turn to 60° left and back over 4 s.
         let yaw = |t: f64| 60.0 * (std::f64::consts::PI * (t / 4.0).min(1.0)).sin();
-        let (t, action) = run(&mut s, 10.0, 8.0, |t| frontal(yaw(t - 10.0), 0.0, 0.0, 0.05));
-        let Some(Action::Capture { clip: Some((start, end)), .. }) = action else {
+        let (t, action) = run(&mut s, 10.0, 8.0, |t| {
+            frontal(yaw(t - 10.0), 0.0, 0.0, 0.05)
+        });
+        let Some(Action::Capture {
+            clip: Some((start, end)),
+            ..
+        }) = action
+        else {
             panic!("no clip");
         };
-        assert!(t >= 13.5, "the head must be back to frontal, captured at {t}");
+        assert!(
+            t >= 13.5,
+            "the head must be back to frontal, captured at {t}"
+        );
         assert!((start - 10.0).abs() < 1e-9 && (end - t).abs() < 1e-9);
     }
 
@@ -405,28 +445,51 @@ mod tests {
         let p = Protocol::default_booth().unwrap();
         let n = p.steps.len();
         let mut s = Session::new(p.clone());
-        assert_eq!(s.manual_capture(0.0, "  "), Err(SessionError::ReasonRequired("a manual capture")));
+        assert_eq!(
+            s.manual_capture(0.0, "  "),
+            Err(SessionError::ReasonRequired("a manual capture"))
+        );
         let action = s.manual_capture(0.0, "patient cannot keep still").unwrap();
-        assert!(matches!(action, Action::Capture { manual_reason: Some(_), .. }));
+        assert!(matches!(
+            action,
+            Action::Capture {
+                manual_reason: Some(_),
+                ..
+            }
+        ));
         s.capture_stored().unwrap();
-        assert_eq!(s.skip(""), Err(SessionError::ReasonRequired("skipping a step")));
+        assert_eq!(
+            s.skip(""),
+            Err(SessionError::ReasonRequired("skipping a step"))
+        );
         s.skip("patient refuses").unwrap();
         assert_eq!(s.current_index(), 2);
 
         let done: Vec<(String, StepOutcome)> = (0..n)
             .filter(|&i| i != 3)
-            .map(|i| (p.steps[i].id.clone(), s.outcome(i).cloned().unwrap_or(StepOutcome::Captured)))
+            .map(|i| {
+                (
+                    p.steps[i].id.clone(),
+                    s.outcome(i).cloned().unwrap_or(StepOutcome::Captured),
+                )
+            })
             .collect();
         let resumed = Session::resume(p.clone(), &done);
         assert_eq!(resumed.current_index(), 3);
-        let all: Vec<(String, StepOutcome)> =
-            p.steps.iter().map(|st| (st.id.clone(), StepOutcome::Captured)).collect();
+        let all: Vec<(String, StepOutcome)> = p
+            .steps
+            .iter()
+            .map(|st| (st.id.clone(), StepOutcome::Captured))
+            .collect();
         let mut finished = Session::resume(p, &all);
         assert!(finished.is_finished());
         assert_eq!(finished.skip("x"), Err(SessionError::Finished));
         finished.retake("frontal_tongue_out").unwrap();
         assert_eq!(finished.current_step().unwrap().id, "frontal_tongue_out");
-        assert_eq!(finished.capture_stored(), Err(SessionError::NothingAwaiting));
+        assert_eq!(
+            finished.capture_stored(),
+            Err(SessionError::NothingAwaiting)
+        );
     }
 
     #[test]

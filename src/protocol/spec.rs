@@ -47,14 +47,21 @@ pub enum Gate {
     /// A face is found on the stream.
     FaceFound { stream: StreamRole },
     /// The head faces the camera: |yaw| and |pitch| at most `max_degrees`.
-    Frontal { stream: StreamRole, max_degrees: f64 },
+    Frontal {
+        stream: StreamRole,
+        max_degrees: f64,
+    },
     /// Inner-lip height over inter-ocular distance at least `min_ratio`.
     MouthOpenAtLeast { stream: StreamRole, min_ratio: f64 },
     /// Inner-lip height over inter-ocular distance at most `max_ratio` (mouth closed).
     MouthClosedAtMost { stream: StreamRole, max_ratio: f64 },
     /// Landmark motion (RMS, in inter-ocular distances per frame) at most `max_motion`,
     /// continuously for `seconds`.
-    Still { stream: StreamRole, max_motion: f64, seconds: f64 },
+    Still {
+        stream: StreamRole,
+        max_motion: f64,
+        seconds: f64,
+    },
     /// Yaw reached `degrees` (sign gives the side) at least once during the step.
     YawReached { stream: StreamRole, degrees: f64 },
     /// Pitch reached `degrees` (sign gives extension or flexion) at least once.
@@ -112,13 +119,23 @@ pub struct Protocol {
 #[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
     #[error("cannot read protocol file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("protocol {origin} is not valid JSON: {source}")]
-    Json { origin: String, source: serde_json::Error },
+    Json {
+        origin: String,
+        source: serde_json::Error,
+    },
     #[error("protocol {origin}: format version {found} is not supported (this build reads version {PROTOCOL_FORMAT_VERSION})")]
     Version { origin: String, found: u32 },
     #[error("protocol {origin}: {field}: {problem}")]
-    Invalid { origin: String, field: String, problem: String },
+    Invalid {
+        origin: String,
+        field: String,
+        problem: String,
+    },
 }
 
 impl Protocol {
@@ -130,15 +147,20 @@ impl Protocol {
     /// Reads and validates a protocol file.
     pub fn load(path: &Path) -> Result<Protocol, ProtocolError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ProtocolError::Read { path: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ProtocolError::Read {
+            path: origin.clone(),
+            source,
+        })?;
         Protocol::from_json(&text, &origin)
     }
 
     /// Parses and validates protocol JSON; `origin` names the source in errors.
     pub fn from_json(text: &str, origin: &str) -> Result<Protocol, ProtocolError> {
-        let protocol: Protocol = serde_json::from_str(text)
-            .map_err(|source| ProtocolError::Json { origin: origin.to_string(), source })?;
+        let protocol: Protocol =
+            serde_json::from_str(text).map_err(|source| ProtocolError::Json {
+                origin: origin.to_string(),
+                source,
+            })?;
         if protocol.format_version != PROTOCOL_FORMAT_VERSION {
             return Err(ProtocolError::Version {
                 origin: origin.to_string(),
@@ -156,7 +178,10 @@ impl Protocol {
             problem: problem.to_string(),
         };
         if self.steps.is_empty() {
-            return Err(invalid("steps".into(), "a protocol needs at least one step"));
+            return Err(invalid(
+                "steps".into(),
+                "a protocol needs at least one step",
+            ));
         }
         let mut seen = std::collections::HashSet::new();
         for (index, step) in self.steps.iter().enumerate() {
@@ -168,10 +193,16 @@ impl Protocol {
                 return Err(invalid(field("id"), "duplicate step id"));
             }
             if step.streams.is_empty() {
-                return Err(invalid(field("streams"), "a step records at least one stream"));
+                return Err(invalid(
+                    field("streams"),
+                    "a step records at least one stream",
+                ));
             }
             if !(0.0..=60.0).contains(&step.countdown_seconds) {
-                return Err(invalid(field("countdown_seconds"), "must be between 0 and 60"));
+                return Err(invalid(
+                    field("countdown_seconds"),
+                    "must be between 0 and 60",
+                ));
             }
             if let StepKind::Movement { clip_seconds } = step.kind {
                 if !(clip_seconds > 0.0 && clip_seconds <= 60.0) {
@@ -181,15 +212,26 @@ impl Protocol {
             for (gate_index, gate) in step.gates.iter().enumerate() {
                 let gate_field = field(&format!("gates[{gate_index}]"));
                 if !step.streams.contains(&gate.stream()) {
-                    return Err(invalid(gate_field, "gate reads a stream the step does not record"));
+                    return Err(invalid(
+                        gate_field,
+                        "gate reads a stream the step does not record",
+                    ));
                 }
                 let bad = match gate {
-                    Gate::Frontal { max_degrees, .. } => !(*max_degrees > 0.0 && *max_degrees <= 90.0),
-                    Gate::MouthOpenAtLeast { min_ratio, .. } => !(*min_ratio > 0.0 && *min_ratio < 5.0),
-                    Gate::MouthClosedAtMost { max_ratio, .. } => !(*max_ratio > 0.0 && *max_ratio < 5.0),
-                    Gate::Still { max_motion, seconds, .. } => {
-                        !(*max_motion > 0.0 && *seconds > 0.0 && *seconds <= 30.0)
+                    Gate::Frontal { max_degrees, .. } => {
+                        !(*max_degrees > 0.0 && *max_degrees <= 90.0)
                     }
+                    Gate::MouthOpenAtLeast { min_ratio, .. } => {
+                        !(*min_ratio > 0.0 && *min_ratio < 5.0)
+                    }
+                    Gate::MouthClosedAtMost { max_ratio, .. } => {
+                        !(*max_ratio > 0.0 && *max_ratio < 5.0)
+                    }
+                    Gate::Still {
+                        max_motion,
+                        seconds,
+                        ..
+                    } => !(*max_motion > 0.0 && *seconds > 0.0 && *seconds <= 30.0),
                     Gate::YawReached { degrees, .. } | Gate::PitchReached { degrees, .. } => {
                         !(degrees.abs() > 0.0 && degrees.abs() <= 90.0)
                     }
@@ -212,7 +254,9 @@ impl Protocol {
 impl StepSpec {
     /// Where the step's illustration is: relative paths are under [`UI_ASSETS_DIR`].
     pub fn illustration_path(&self) -> Option<std::path::PathBuf> {
-        self.illustration.as_ref().map(|relative| Path::new(UI_ASSETS_DIR).join(relative))
+        self.illustration
+            .as_ref()
+            .map(|relative| Path::new(UI_ASSETS_DIR).join(relative))
     }
 }
 
@@ -238,7 +282,10 @@ mod tests {
             assert!(ids.contains(&expected), "missing step {expected}");
         }
         let tongue = p.step("frontal_tongue_out").unwrap();
-        assert!(tongue.gates.iter().any(|g| matches!(g, Gate::MouthOpenAtLeast { .. })));
+        assert!(tongue
+            .gates
+            .iter()
+            .any(|g| matches!(g, Gate::MouthOpenAtLeast { .. })));
         let scan = p.step("depth_scan").unwrap();
         assert!(scan.streams.contains(&StreamRole::Depth));
         assert!(matches!(scan.kind, StepKind::Movement { clip_seconds } if clip_seconds >= 15.0));
@@ -247,9 +294,15 @@ mod tests {
     #[test]
     fn every_default_step_has_a_readable_illustration() {
         for step in Protocol::default_booth().unwrap().steps {
-            let path = step.illustration_path().unwrap_or_else(|| panic!("{} has no illustration", step.id));
+            let path = step
+                .illustration_path()
+                .unwrap_or_else(|| panic!("{} has no illustration", step.id));
             let image = image::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            assert!(image.width() >= 120 && image.height() >= 120, "{} is too small to read", path.display());
+            assert!(
+                image.width() >= 120 && image.height() >= 120,
+                "{} is too small to read",
+                path.display()
+            );
         }
     }
 
@@ -257,21 +310,35 @@ mod tests {
     fn unknown_fields_versions_and_bad_thresholds_are_refused_with_the_field_named() {
         let mut p = Protocol::default_booth().unwrap();
         let typo = DEFAULT_PROTOCOL_JSON.replacen("\"countdown_seconds\"", "\"countdown_secs\"", 1);
-        let err = Protocol::from_json(&typo, "typo.json").unwrap_err().to_string();
-        assert!(err.contains("typo.json") && err.contains("countdown_secs"), "{err}");
+        let err = Protocol::from_json(&typo, "typo.json")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("typo.json") && err.contains("countdown_secs"),
+            "{err}"
+        );
 
         p.format_version = 7;
         let err = Protocol::from_json(&serde_json::to_string(&p).unwrap(), "v7.json").unwrap_err();
         assert!(matches!(err, ProtocolError::Version { found: 7, .. }));
 
         let mut p = Protocol::default_booth().unwrap();
-        p.steps[0].gates.push(Gate::Frontal { stream: StreamRole::Frontal, max_degrees: 400.0 });
+        p.steps[0].gates.push(Gate::Frontal {
+            stream: StreamRole::Frontal,
+            max_degrees: 400.0,
+        });
         let err = Protocol::from_json(&serde_json::to_string(&p).unwrap(), "x").unwrap_err();
-        assert!(err.to_string().contains("steps[0] (frontal_neutral).gates["), "{err}");
+        assert!(
+            err.to_string()
+                .contains("steps[0] (frontal_neutral).gates["),
+            "{err}"
+        );
 
         let mut p = Protocol::default_booth().unwrap();
         // frontal_mouth_open records the two colour cameras only.
-        p.steps[1].gates.push(Gate::FaceFound { stream: StreamRole::Depth });
+        p.steps[1].gates.push(Gate::FaceFound {
+            stream: StreamRole::Depth,
+        });
         let err = Protocol::from_json(&serde_json::to_string(&p).unwrap(), "x").unwrap_err();
         assert!(err.to_string().contains("does not record"), "{err}");
     }

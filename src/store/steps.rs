@@ -280,7 +280,10 @@ impl Store {
     }
 
     /// The latest verdict on each current step outcome of the consultation, by step.
-    pub fn step_verdicts(&self, consultation_id: RowId) -> Result<Vec<(String, StepVerdict)>, StoreError> {
+    pub fn step_verdicts(
+        &self,
+        consultation_id: RowId,
+    ) -> Result<Vec<(String, StepVerdict)>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "read step reviews", source);
         let mut verdicts = Vec::new();
         for outcome in self.current_step_outcomes(consultation_id)? {
@@ -296,7 +299,9 @@ impl Store {
                 Some(other) => {
                     return Err(StoreError::Invalid {
                         field: format!("protocol_step_reviews.verdict of outcome {}", outcome.id),
-                        reason: format!("unknown verdict {other:?} (written by a newer airway-booth?)"),
+                        reason: format!(
+                            "unknown verdict {other:?} (written by a newer airway-booth?)"
+                        ),
                     })
                 }
                 None => continue,

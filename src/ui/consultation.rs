@@ -54,7 +54,10 @@ impl ConsultationForm {
         ConsultationForm {
             visit_date: c.visit_date.format("%Y-%m-%d").to_string(),
             operator: c.operator.clone(),
-            stated_age: c.stated_age_years.map(|y| y.to_string()).unwrap_or_default(),
+            stated_age: c
+                .stated_age_years
+                .map(|y| y.to_string())
+                .unwrap_or_default(),
             height_cm: text(a.height_cm.map(|v| v.0)),
             weight_kg: text(a.weight_kg.map(|v| v.0)),
             dentures: c.dentures,
@@ -101,7 +104,13 @@ impl ConsultationForm {
         let visit_date = match NaiveDate::parse_from_str(self.visit_date.trim(), "%Y-%m-%d") {
             Ok(d) => Some(d),
             Err(_) => {
-                problems.push("consultation.visit_date", format!("expected a date as YYYY-MM-DD, got {:?}", self.visit_date.trim()));
+                problems.push(
+                    "consultation.visit_date",
+                    format!(
+                        "expected a date as YYYY-MM-DD, got {:?}",
+                        self.visit_date.trim()
+                    ),
+                );
                 None
             }
         };
@@ -110,13 +119,18 @@ impl ConsultationForm {
             t => match t.parse::<u32>() {
                 Ok(age) => Some(age),
                 Err(_) => {
-                    problems.push("consultation.stated_age_years", format!("expected whole years, got {t:?}"));
+                    problems.push(
+                        "consultation.stated_age_years",
+                        format!("expected whole years, got {t:?}"),
+                    );
                     None
                 }
             },
         };
         problems.clone().into_result()?;
-        let Some(visit_date) = visit_date else { return Err(problems) };
+        let Some(visit_date) = visit_date else {
+            return Err(problems);
+        };
         Ok(Consultation {
             visit_date,
             operator: self.operator.trim().to_string(),
@@ -162,10 +176,16 @@ pub struct ConsultationScreen {
 
 impl ConsultationScreen {
     /// Opens the patient's consultations; a new visit dated `today` is ready to fill in.
-    pub fn open(store: &Store, patient_id: RowId, today: NaiveDate, operator: &str) -> Result<Self, StoreError> {
-        let record = store
-            .patient(patient_id)?
-            .ok_or(StoreError::NotFound { entity: "patient", id: patient_id.to_string() })?;
+    pub fn open(
+        store: &Store,
+        patient_id: RowId,
+        today: NaiveDate,
+        operator: &str,
+    ) -> Result<Self, StoreError> {
+        let record = store.patient(patient_id)?.ok_or(StoreError::NotFound {
+            entity: "patient",
+            id: patient_id.to_string(),
+        })?;
         let records = store.consultations_of(patient_id)?;
         Ok(ConsultationScreen {
             patient_id,
@@ -187,7 +207,10 @@ impl ConsultationScreen {
             ui.add_space(16.0);
             for record in &self.records {
                 let label = format!("visit {}", record.consultation.visit_date);
-                if ui.selectable_label(self.editing == Some(record.id), label).clicked() {
+                if ui
+                    .selectable_label(self.editing == Some(record.id), label)
+                    .clicked()
+                {
                     self.editing = Some(record.id);
                     self.form = ConsultationForm::from_consultation(&record.consultation);
                     self.problems.clear();
@@ -205,16 +228,21 @@ impl ConsultationScreen {
         });
         ui.separator();
         ui.horizontal(|ui| {
-            if ui.add(egui::Button::new("Save consultation").min_size(egui::vec2(180.0, 36.0))).clicked() {
+            if ui
+                .add(egui::Button::new("Save consultation").min_size(egui::vec2(180.0, 36.0)))
+                .clicked()
+            {
                 self.save(store, operator);
             }
-            let capture = egui::Button::new("Start booth capture").min_size(egui::vec2(180.0, 36.0));
+            let capture =
+                egui::Button::new("Start booth capture").min_size(egui::vec2(180.0, 36.0));
             if let Some(id) = self.editing {
                 if ui.add(capture).clicked() {
                     start_capture = Some(id);
                 }
             } else {
-                ui.add_enabled(false, capture).on_disabled_hover_text("Save the consultation first");
+                ui.add_enabled(false, capture)
+                    .on_disabled_hover_text("Save the consultation first");
             }
         });
         start_capture
@@ -235,7 +263,9 @@ impl ConsultationScreen {
             return;
         }
         let result = match self.editing {
-            Some(id) => store.update_consultation(operator, id, &consultation).map(|()| id),
+            Some(id) => store
+                .update_consultation(operator, id, &consultation)
+                .map(|()| id),
             None => store.add_consultation(operator, self.patient_id, &consultation),
         };
         match result.and_then(|id| Ok((id, store.consultations_of(self.patient_id)?))) {
@@ -254,7 +284,9 @@ impl ConsultationScreen {
 fn problem_text(problems: &[ValidationError], name: &str) -> Option<String> {
     let text: Vec<&str> = problems
         .iter()
-        .filter(|p| p.field == name || p.field.ends_with(&format!(".{name}")) || name.ends_with(&p.field))
+        .filter(|p| {
+            p.field == name || p.field.ends_with(&format!(".{name}")) || name.ends_with(&p.field)
+        })
         .map(|p| p.problem.as_str())
         .collect();
     (!text.is_empty()).then(|| text.join("; "))
@@ -268,10 +300,18 @@ fn row_problem(ui: &mut egui::Ui, problems: &[ValidationError], name: &str) {
     ui.end_row();
 }
 
-fn text_row(ui: &mut egui::Ui, label: &str, unit: &str, value: &mut String, problems: &[ValidationError], name: &str) {
+fn text_row(
+    ui: &mut egui::Ui,
+    label: &str,
+    unit: &str,
+    value: &mut String,
+    problems: &[ValidationError],
+    name: &str,
+) {
     let label = ui.label(label);
     ui.horizontal(|ui| {
-        ui.add(egui::TextEdit::singleline(value).desired_width(90.0)).labelled_by(label.id);
+        ui.add(egui::TextEdit::singleline(value).desired_width(90.0))
+            .labelled_by(label.id);
         ui.label(unit);
     });
     row_problem(ui, problems, name);
@@ -297,80 +337,187 @@ fn choice_row<T: Copy + PartialEq>(
 
 fn form_ui(ui: &mut egui::Ui, f: &mut ConsultationForm, problems: &[ValidationError]) {
     let yes_no = [(true, "yes"), (false, "no")];
-    let severity = [(Severity::Normal, "normal"), (Severity::Moderate, "moderate"), (Severity::Severe, "severe")];
-    egui::ScrollArea::vertical().id_salt("consultation_form").show(ui, |ui| {
-        egui::Grid::new("consultation_grid").num_columns(3).spacing([10.0, 6.0]).show(ui, |ui| {
-            text_row(ui, "Visit date", "YYYY-MM-DD", &mut f.visit_date, problems, "visit_date");
-            text_row(ui, "Operator", "", &mut f.operator, problems, "operator");
-            text_row(ui, "Age (if no birth date)", "years", &mut f.stated_age, problems, "stated_age_years");
-            text_row(ui, "Height", "cm", &mut f.height_cm, problems, field::HEIGHT);
-            text_row(ui, "Weight", "kg", &mut f.weight_kg, problems, field::WEIGHT);
-            choice_row(ui, "Dentures", &mut f.dentures, &yes_no, problems, "dentures");
-            choice_row(ui, "Beard", &mut f.beard, &yes_no, problems, "beard");
-            ui.strong("History");
-            ui.end_row();
-            choice_row(
-                ui,
-                "Previous difficult intubation",
-                &mut f.previous_difficult_intubation,
-                &[
-                    (PreviousDifficultIntubation::None, "none"),
-                    (PreviousDifficultIntubation::Questionable, "questionable"),
-                    (PreviousDifficultIntubation::Definite, "definite"),
-                ],
-                problems,
-                field::PREVIOUS_DIFFICULT_INTUBATION,
-            );
-            choice_row(ui, "Diseases associated with DI", &mut f.diseases, &yes_no, problems, field::DISEASES);
-            choice_row(ui, "Symptoms of airway pathology", &mut f.airway_symptoms, &yes_no, problems, field::AIRWAY_SYMPTOMS);
-            ui.strong("Bedside measurements");
-            ui.end_row();
-            choice_row(
-                ui,
-                "Modified Mallampati",
-                &mut f.mallampati,
-                &[
-                    (MallampatiClass::Class1, "1"),
-                    (MallampatiClass::Class2, "2"),
-                    (MallampatiClass::Class3, "3"),
-                    (MallampatiClass::Class4, "4"),
-                ],
-                problems,
-                field::MALLAMPATI,
-            );
-            text_row(ui, "Thyromental distance", "cm", &mut f.thyromental_cm, problems, field::THYROMENTAL);
-            text_row(ui, "Interincisor gap", "cm", &mut f.interincisor_cm, problems, field::INTERINCISOR);
-            choice_row(
-                ui,
-                "Mandibular subluxation",
-                &mut f.subluxation,
-                &[
-                    (MandibularSubluxation::BeyondUpperIncisors, "> 0"),
-                    (MandibularSubluxation::EdgeToEdge, "= 0"),
-                    (MandibularSubluxation::BehindUpperIncisors, "< 0"),
-                ],
-                problems,
-                field::SUBLUXATION,
-            );
-            text_row(ui, "Head and neck movement", "degrees", &mut f.head_neck_deg, problems, field::HEAD_NECK);
-            choice_row(
-                ui,
-                "Upper lip bite test",
-                &mut f.upper_lip_bite,
-                &[
-                    (UpperLipBiteClass::ClassI, "I"),
-                    (UpperLipBiteClass::ClassII, "II"),
-                    (UpperLipBiteClass::ClassIII, "III"),
-                ],
-                problems,
-                field::UPPER_LIP_BITE,
-            );
-            text_row(ui, "Neck circumference", "cm", &mut f.neck_circumference_cm, problems, field::NECK_CIRCUMFERENCE);
-            text_row(ui, "Thyrosternal distance", "cm", &mut f.thyrosternal_cm, problems, field::THYROSTERNAL);
-            choice_row(ui, "Receding mandible", &mut f.receding_mandible, &severity, problems, field::RECEDING_MANDIBLE);
-            choice_row(ui, "Buck teeth", &mut f.buck_teeth, &severity, problems, field::BUCK_TEETH);
+    let severity = [
+        (Severity::Normal, "normal"),
+        (Severity::Moderate, "moderate"),
+        (Severity::Severe, "severe"),
+    ];
+    egui::ScrollArea::vertical()
+        .id_salt("consultation_form")
+        .show(ui, |ui| {
+            egui::Grid::new("consultation_grid")
+                .num_columns(3)
+                .spacing([10.0, 6.0])
+                .show(ui, |ui| {
+                    text_row(
+                        ui,
+                        "Visit date",
+                        "YYYY-MM-DD",
+                        &mut f.visit_date,
+                        problems,
+                        "visit_date",
+                    );
+                    text_row(ui, "Operator", "", &mut f.operator, problems, "operator");
+                    text_row(
+                        ui,
+                        "Age (if no birth date)",
+                        "years",
+                        &mut f.stated_age,
+                        problems,
+                        "stated_age_years",
+                    );
+                    text_row(
+                        ui,
+                        "Height",
+                        "cm",
+                        &mut f.height_cm,
+                        problems,
+                        field::HEIGHT,
+                    );
+                    text_row(
+                        ui,
+                        "Weight",
+                        "kg",
+                        &mut f.weight_kg,
+                        problems,
+                        field::WEIGHT,
+                    );
+                    choice_row(
+                        ui,
+                        "Dentures",
+                        &mut f.dentures,
+                        &yes_no,
+                        problems,
+                        "dentures",
+                    );
+                    choice_row(ui, "Beard", &mut f.beard, &yes_no, problems, "beard");
+                    ui.strong("History");
+                    ui.end_row();
+                    choice_row(
+                        ui,
+                        "Previous difficult intubation",
+                        &mut f.previous_difficult_intubation,
+                        &[
+                            (PreviousDifficultIntubation::None, "none"),
+                            (PreviousDifficultIntubation::Questionable, "questionable"),
+                            (PreviousDifficultIntubation::Definite, "definite"),
+                        ],
+                        problems,
+                        field::PREVIOUS_DIFFICULT_INTUBATION,
+                    );
+                    choice_row(
+                        ui,
+                        "Diseases associated with DI",
+                        &mut f.diseases,
+                        &yes_no,
+                        problems,
+                        field::DISEASES,
+                    );
+                    choice_row(
+                        ui,
+                        "Symptoms of airway pathology",
+                        &mut f.airway_symptoms,
+                        &yes_no,
+                        problems,
+                        field::AIRWAY_SYMPTOMS,
+                    );
+                    ui.strong("Bedside measurements");
+                    ui.end_row();
+                    choice_row(
+                        ui,
+                        "Modified Mallampati",
+                        &mut f.mallampati,
+                        &[
+                            (MallampatiClass::Class1, "1"),
+                            (MallampatiClass::Class2, "2"),
+                            (MallampatiClass::Class3, "3"),
+                            (MallampatiClass::Class4, "4"),
+                        ],
+                        problems,
+                        field::MALLAMPATI,
+                    );
+                    text_row(
+                        ui,
+                        "Thyromental distance",
+                        "cm",
+                        &mut f.thyromental_cm,
+                        problems,
+                        field::THYROMENTAL,
+                    );
+                    text_row(
+                        ui,
+                        "Interincisor gap",
+                        "cm",
+                        &mut f.interincisor_cm,
+                        problems,
+                        field::INTERINCISOR,
+                    );
+                    choice_row(
+                        ui,
+                        "Mandibular subluxation",
+                        &mut f.subluxation,
+                        &[
+                            (MandibularSubluxation::BeyondUpperIncisors, "> 0"),
+                            (MandibularSubluxation::EdgeToEdge, "= 0"),
+                            (MandibularSubluxation::BehindUpperIncisors, "< 0"),
+                        ],
+                        problems,
+                        field::SUBLUXATION,
+                    );
+                    text_row(
+                        ui,
+                        "Head and neck movement",
+                        "degrees",
+                        &mut f.head_neck_deg,
+                        problems,
+                        field::HEAD_NECK,
+                    );
+                    choice_row(
+                        ui,
+                        "Upper lip bite test",
+                        &mut f.upper_lip_bite,
+                        &[
+                            (UpperLipBiteClass::ClassI, "I"),
+                            (UpperLipBiteClass::ClassII, "II"),
+                            (UpperLipBiteClass::ClassIII, "III"),
+                        ],
+                        problems,
+                        field::UPPER_LIP_BITE,
+                    );
+                    text_row(
+                        ui,
+                        "Neck circumference",
+                        "cm",
+                        &mut f.neck_circumference_cm,
+                        problems,
+                        field::NECK_CIRCUMFERENCE,
+                    );
+                    text_row(
+                        ui,
+                        "Thyrosternal distance",
+                        "cm",
+                        &mut f.thyrosternal_cm,
+                        problems,
+                        field::THYROSTERNAL,
+                    );
+                    choice_row(
+                        ui,
+                        "Receding mandible",
+                        &mut f.receding_mandible,
+                        &severity,
+                        problems,
+                        field::RECEDING_MANDIBLE,
+                    );
+                    choice_row(
+                        ui,
+                        "Buck teeth",
+                        &mut f.buck_teeth,
+                        &severity,
+                        problems,
+                        field::BUCK_TEETH,
+                    );
+                });
         });
-    });
 }
 
 /// The five scores of what the form holds now; fields that do not parse yet count as missing.
@@ -381,19 +528,28 @@ fn scores_ui(ui: &mut egui::Ui, form: &ConsultationForm) {
         ui.label(format!("BMI {bmi:.1} kg/m²"));
     }
     let scores = BedsideScores::compute(&assessment);
-    egui::Grid::new("scores_grid").num_columns(2).spacing([16.0, 8.0]).show(ui, |ui| {
-        for score in scores.all() {
-            ui.strong(score.name.title());
-            let full = score.to_string();
-            let text = full.strip_prefix(&format!("{}: ", score.name.title())).unwrap_or(&full).to_string();
-            match score.predicts_difficult() {
-                Some(true) => ui.colored_label(egui::Color32::from_rgb(230, 120, 60), format!("{text} — predicts difficult")),
-                Some(false) => ui.label(format!("{text} — does not predict difficult")),
-                None => ui.weak(text),
-            };
-            ui.end_row();
-        }
-    });
+    egui::Grid::new("scores_grid")
+        .num_columns(2)
+        .spacing([16.0, 8.0])
+        .show(ui, |ui| {
+            for score in scores.all() {
+                ui.strong(score.name.title());
+                let full = score.to_string();
+                let text = full
+                    .strip_prefix(&format!("{}: ", score.name.title()))
+                    .unwrap_or(&full)
+                    .to_string();
+                match score.predicts_difficult() {
+                    Some(true) => ui.colored_label(
+                        egui::Color32::from_rgb(230, 120, 60),
+                        format!("{text} — predicts difficult"),
+                    ),
+                    Some(false) => ui.label(format!("{text} — does not predict difficult")),
+                    None => ui.weak(text),
+                };
+                ui.end_row();
+            }
+        });
 }
 
 #[cfg(test)]
@@ -402,7 +558,8 @@ mod tests {
 
     #[test]
     fn form_round_trips_a_consultation_and_names_unparsable_fields() {
-        let mut form = ConsultationForm::new(NaiveDate::from_ymd_opt(2026, 12, 1).unwrap(), "Dr. A");
+        let mut form =
+            ConsultationForm::new(NaiveDate::from_ymd_opt(2026, 12, 1).unwrap(), "Dr. A");
         form.height_cm = "172".into();
         form.weight_kg = "81,5".into();
         form.mallampati = Some(MallampatiClass::Class2);

@@ -36,7 +36,13 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     eframe::run_native(
         "airway-booth",
         options,
-        Box::new(move |_cc| Ok(Box::new(BoothApp::new(store, operator_from_environment(), settings)))),
+        Box::new(move |_cc| {
+            Ok(Box::new(BoothApp::new(
+                store,
+                operator_from_environment(),
+                settings,
+            )))
+        }),
     )
     .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
 }
@@ -83,7 +89,9 @@ impl BoothApp {
             consultation: None,
             capture: None,
             settings,
-            settings_screen: SettingsScreen::new(SettingsFile::load(&data_root).unwrap_or_default()),
+            settings_screen: SettingsScreen::new(
+                SettingsFile::load(&data_root).unwrap_or_default(),
+            ),
             screen: Screen::Patients,
             error: None,
         }
@@ -114,14 +122,20 @@ impl BoothApp {
             if let Some(error) = &self.error {
                 ui.colored_label(ui.visuals().error_fg_color, error);
             }
-            match (self.screen, self.consultation.as_mut(), self.capture.as_mut()) {
+            match (
+                self.screen,
+                self.consultation.as_mut(),
+                self.capture.as_mut(),
+            ) {
                 (Screen::Settings, _, _) => {
                     let data_dir = self.store.data_dir().clone();
                     if let Some(settings) = self.settings_screen.ui(ui, &data_dir) {
                         self.settings = settings;
                     }
                 }
-                (Screen::Capture, _, Some(capture)) => capture.ui(ui, &mut self.store, &self.operator),
+                (Screen::Capture, _, Some(capture)) => {
+                    capture.ui(ui, &mut self.store, &self.operator)
+                }
                 (Screen::Consultation, Some(screen), _) => {
                     if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {
                         self.start_capture(consultation);
@@ -130,13 +144,16 @@ impl BoothApp {
                 _ => {
                     if let Some(patient) = self.patients.ui(ui, &mut self.store, &self.operator) {
                         let today = chrono::Local::now().date_naive();
-                        match ConsultationScreen::open(&self.store, patient, today, &self.operator) {
+                        match ConsultationScreen::open(&self.store, patient, today, &self.operator)
+                        {
                             Ok(screen) => {
                                 self.consultation = Some(screen);
                                 self.screen = Screen::Consultation;
                                 self.error = None;
                             }
-                            Err(e) => self.error = Some(format!("Cannot open the consultations: {e}")),
+                            Err(e) => {
+                                self.error = Some(format!("Cannot open the consultations: {e}"))
+                            }
                         }
                     }
                 }
@@ -150,7 +167,12 @@ impl BoothApp {
     pub fn start_capture(&mut self, consultation: crate::store::RowId) {
         self.capture = None;
         let data_dir = self.store.data_dir().clone();
-        match BoothRunner::start(&data_dir, consultation, &self.operator, self.settings.clone()) {
+        match BoothRunner::start(
+            &data_dir,
+            consultation,
+            &self.operator,
+            self.settings.clone(),
+        ) {
             Ok(runner) => {
                 self.capture = Some(CaptureScreen::new(runner, consultation));
                 self.screen = Screen::Capture;

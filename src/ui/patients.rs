@@ -34,11 +34,18 @@ struct NewPatientForm {
 impl NewPatientForm {
     /// The form filled with a stored patient, for correcting identity, sex or consent.
     fn editing(id: RowId, patient: &Patient) -> NewPatientForm {
-        let date = |d: Option<NaiveDate>| d.map(|d| d.format("%Y-%m-%d").to_string()).unwrap_or_default();
+        let date = |d: Option<NaiveDate>| {
+            d.map(|d| d.format("%Y-%m-%d").to_string())
+                .unwrap_or_default()
+        };
         NewPatientForm {
             full_name: patient.identity.full_name.clone(),
             date_of_birth: date(patient.identity.date_of_birth),
-            record_number: patient.identity.hospital_record_number.clone().unwrap_or_default(),
+            record_number: patient
+                .identity
+                .hospital_record_number
+                .clone()
+                .unwrap_or_default(),
             sex: patient.sex,
             consent_given: patient.consent.given,
             consent_date: date(patient.consent.date),
@@ -92,8 +99,12 @@ impl PatientsScreen {
                 }
                 if ui.button("Edit patient").clicked() && self.form.is_none() {
                     match store.patient(id) {
-                        Ok(Some(record)) => self.form = Some(NewPatientForm::editing(id, &record.patient)),
-                        Ok(None) => self.error = Some("The patient is no longer in the database.".into()),
+                        Ok(Some(record)) => {
+                            self.form = Some(NewPatientForm::editing(id, &record.patient))
+                        }
+                        Ok(None) => {
+                            self.error = Some("The patient is no longer in the database.".into())
+                        }
                         Err(e) => self.error = Some(format!("Cannot read the patient: {e}")),
                     }
                 }
@@ -140,9 +151,11 @@ impl PatientsScreen {
         }
         ui.label(format!("{} of {} patients", visible.len(), self.rows.len()));
         egui::ScrollArea::vertical().show(ui, |ui| {
-            egui::Grid::new("patients_table").striped(true).num_columns(5).spacing([24.0, 6.0]).show(
-                ui,
-                |ui| {
+            egui::Grid::new("patients_table")
+                .striped(true)
+                .num_columns(5)
+                .spacing([24.0, 6.0])
+                .show(ui, |ui| {
                     for title in ["Study id", "Name", "Sex", "Consent", "Consultations"] {
                         ui.strong(title);
                     }
@@ -154,12 +167,15 @@ impl PatientsScreen {
                         }
                         ui.label(&row.name);
                         ui.label(row.sex.map_or("–", sex_label));
-                        ui.label(if row.consent_given { "given" } else { "not given" });
+                        ui.label(if row.consent_given {
+                            "given"
+                        } else {
+                            "not given"
+                        });
                         ui.label(row.consultations.to_string());
                         ui.end_row();
                     }
-                },
-            );
+                });
         });
     }
 }
@@ -212,38 +228,76 @@ fn form_ui(ui: &mut egui::Ui, form: &mut NewPatientForm) -> FormAction {
             .collect::<Vec<_>>()
             .join("; ")
     };
-    egui::Grid::new("new_patient_form").num_columns(3).spacing([12.0, 6.0]).show(ui, |ui| {
-        let text_row = |ui: &mut egui::Ui, label: &str, value: &mut String, hint: &str, field: &str| {
-            let label = ui.label(label);
-            ui.add(egui::TextEdit::singleline(value).hint_text(hint).desired_width(260.0))
-                .labelled_by(label.id);
-            let problem = problem_for(field);
-            if problem.is_empty() {
-                ui.label("");
-            } else {
-                ui.colored_label(ui.visuals().error_fg_color, problem);
-            }
+    egui::Grid::new("new_patient_form")
+        .num_columns(3)
+        .spacing([12.0, 6.0])
+        .show(ui, |ui| {
+            let text_row =
+                |ui: &mut egui::Ui, label: &str, value: &mut String, hint: &str, field: &str| {
+                    let label = ui.label(label);
+                    ui.add(
+                        egui::TextEdit::singleline(value)
+                            .hint_text(hint)
+                            .desired_width(260.0),
+                    )
+                    .labelled_by(label.id);
+                    let problem = problem_for(field);
+                    if problem.is_empty() {
+                        ui.label("");
+                    } else {
+                        ui.colored_label(ui.visuals().error_fg_color, problem);
+                    }
+                    ui.end_row();
+                };
+            text_row(
+                ui,
+                "Full name",
+                &mut form.full_name,
+                "as on the hospital record",
+                "full_name",
+            );
+            text_row(
+                ui,
+                "Date of birth",
+                &mut form.date_of_birth,
+                "YYYY-MM-DD",
+                "date_of_birth",
+            );
+            text_row(
+                ui,
+                "Hospital record number",
+                &mut form.record_number,
+                "optional",
+                "hospital_record_number",
+            );
+            ui.label("Sex");
+            ui.horizontal(|ui| {
+                for sex in [Sex::Female, Sex::Male, Sex::Other] {
+                    ui.radio_value(&mut form.sex, Some(sex), sex_label(sex));
+                }
+            });
+            ui.label("");
             ui.end_row();
-        };
-        text_row(ui, "Full name", &mut form.full_name, "as on the hospital record", "full_name");
-        text_row(ui, "Date of birth", &mut form.date_of_birth, "YYYY-MM-DD", "date_of_birth");
-        text_row(ui, "Hospital record number", &mut form.record_number, "optional", "hospital_record_number");
-        ui.label("Sex");
-        ui.horizontal(|ui| {
-            for sex in [Sex::Female, Sex::Male, Sex::Other] {
-                ui.radio_value(&mut form.sex, Some(sex), sex_label(sex));
-            }
+            ui.label("Consent given");
+            ui.checkbox(&mut form.consent_given, "written consent signed");
+            let problem = problem_for("given");
+            ui.colored_label(ui.visuals().error_fg_color, problem);
+            ui.end_row();
+            text_row(
+                ui,
+                "Consent date",
+                &mut form.consent_date,
+                "YYYY-MM-DD",
+                "consent.date",
+            );
+            text_row(
+                ui,
+                "Consent taken by",
+                &mut form.consent_taken_by,
+                "staff member",
+                "recorded_by",
+            );
         });
-        ui.label("");
-        ui.end_row();
-        ui.label("Consent given");
-        ui.checkbox(&mut form.consent_given, "written consent signed");
-        let problem = problem_for("given");
-        ui.colored_label(ui.visuals().error_fg_color, problem);
-        ui.end_row();
-        text_row(ui, "Consent date", &mut form.consent_date, "YYYY-MM-DD", "consent.date");
-        text_row(ui, "Consent taken by", &mut form.consent_taken_by, "staff member", "recorded_by");
-    });
     ui.horizontal(|ui| {
         if ui.button("Save patient").clicked() {
             action = FormAction::Save;
@@ -264,8 +318,13 @@ enum Saved {
 /// the patient being edited (its study id never changes).
 fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<Saved, StoreError> {
     let mut problems = ValidationErrors::default();
-    let date_of_birth = parse_optional_date(&form.date_of_birth, "patient.identity.date_of_birth", &mut problems);
-    let consent_date = parse_optional_date(&form.consent_date, "patient.consent.date", &mut problems);
+    let date_of_birth = parse_optional_date(
+        &form.date_of_birth,
+        "patient.identity.date_of_birth",
+        &mut problems,
+    );
+    let consent_date =
+        parse_optional_date(&form.consent_date, "patient.consent.date", &mut problems);
     if !problems.problems.is_empty() {
         form.problems = problems.problems;
         return Ok(Saved::Rejected);
@@ -285,11 +344,21 @@ fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<
     let editing = form.editing.clone();
     let result = store.write(operator, |writer| match editing {
         Some((id, study_id)) => {
-            let patient = Patient { study_id, identity, sex, consent };
+            let patient = Patient {
+                study_id,
+                identity,
+                sex,
+                consent,
+            };
             writer.update_patient(id, &patient).map(|()| id)
         }
         None => {
-            let patient = Patient { study_id: writer.new_study_id()?, identity, sex, consent };
+            let patient = Patient {
+                study_id: writer.new_study_id()?,
+                identity,
+                sex,
+                consent,
+            };
             patient.validate()?;
             writer.create_patient(&patient)
         }
@@ -304,7 +373,11 @@ fn save(store: &mut Store, operator: &str, form: &mut NewPatientForm) -> Result<
     }
 }
 
-fn parse_optional_date(text: &str, field: &str, problems: &mut ValidationErrors) -> Option<NaiveDate> {
+fn parse_optional_date(
+    text: &str,
+    field: &str,
+    problems: &mut ValidationErrors,
+) -> Option<NaiveDate> {
     let text = text.trim();
     if text.is_empty() {
         return None;
@@ -312,7 +385,10 @@ fn parse_optional_date(text: &str, field: &str, problems: &mut ValidationErrors)
     match NaiveDate::parse_from_str(text, "%Y-%m-%d") {
         Ok(date) => Some(date),
         Err(_) => {
-            problems.push(field, format!("expected a date as YYYY-MM-DD, got {text:?}"));
+            problems.push(
+                field,
+                format!("expected a date as YYYY-MM-DD, got {text:?}"),
+            );
             None
         }
     }

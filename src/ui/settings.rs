@@ -18,12 +18,17 @@ pub struct SettingsScreen {
 impl SettingsScreen {
     pub fn new(current: SettingsFile) -> SettingsScreen {
         SettingsScreen {
-            protocol_text: current.protocol_file.as_ref().map(|p| p.display().to_string()).unwrap_or_default(),
+            protocol_text: current
+                .protocol_file
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
             model_text: current.landmark_model.display().to_string(),
-            message: current
-                .to_booth()
-                .err()
-                .map(|e| Err(format!("The saved settings cannot be used, the demo defaults are in use: {e}"))),
+            message: current.to_booth().err().map(|e| {
+                Err(format!(
+                    "The saved settings cannot be used, the demo defaults are in use: {e}"
+                ))
+            }),
             edited: current,
         }
     }
@@ -37,33 +42,50 @@ impl SettingsScreen {
             data_dir.root().display()
         ));
         ui.separator();
-        egui::Grid::new("settings_grid").num_columns(2).spacing([12.0, 8.0]).show(ui, |ui| {
-            let hint = "demo, off, /dev/video0, a recording folder, openni2 or synthetic";
-            for (label, value) in [
-                ("Frontal camera", &mut self.edited.frontal),
-                ("Profile camera", &mut self.edited.profile),
-                ("Depth sensor", &mut self.edited.depth),
-            ] {
-                let label = ui.label(label);
-                ui.add(egui::TextEdit::singleline(value).hint_text(hint).desired_width(420.0)).labelled_by(label.id);
+        egui::Grid::new("settings_grid")
+            .num_columns(2)
+            .spacing([12.0, 8.0])
+            .show(ui, |ui| {
+                let hint = "demo, off, /dev/video0, a recording folder, openni2 or synthetic";
+                for (label, value) in [
+                    ("Frontal camera", &mut self.edited.frontal),
+                    ("Profile camera", &mut self.edited.profile),
+                    ("Depth sensor", &mut self.edited.depth),
+                ] {
+                    let label = ui.label(label);
+                    ui.add(
+                        egui::TextEdit::singleline(value)
+                            .hint_text(hint)
+                            .desired_width(420.0),
+                    )
+                    .labelled_by(label.id);
+                    ui.end_row();
+                }
+                let label = ui.label("Landmark model");
+                ui.add(egui::TextEdit::singleline(&mut self.model_text).desired_width(420.0))
+                    .labelled_by(label.id);
                 ui.end_row();
-            }
-            let label = ui.label("Landmark model");
-            ui.add(egui::TextEdit::singleline(&mut self.model_text).desired_width(420.0)).labelled_by(label.id);
-            ui.end_row();
-            let label = ui.label("Protocol file");
-            ui.add(
-                egui::TextEdit::singleline(&mut self.protocol_text)
-                    .hint_text("empty: the thesis protocol shipped with the application")
-                    .desired_width(420.0),
-            )
-            .labelled_by(label.id);
-            ui.end_row();
-        });
-        if ui.add(egui::Button::new("Save settings").min_size(egui::vec2(160.0, 34.0))).clicked() {
+                let label = ui.label("Protocol file");
+                ui.add(
+                    egui::TextEdit::singleline(&mut self.protocol_text)
+                        .hint_text("empty: the thesis protocol shipped with the application")
+                        .desired_width(420.0),
+                )
+                .labelled_by(label.id);
+                ui.end_row();
+            });
+        if ui
+            .add(egui::Button::new("Save settings").min_size(egui::vec2(160.0, 34.0)))
+            .clicked()
+        {
             self.edited.landmark_model = PathBuf::from(self.model_text.trim());
-            self.edited.protocol_file = Some(self.protocol_text.trim()).filter(|t| !t.is_empty()).map(PathBuf::from);
-            let result = self.edited.to_booth().and_then(|booth| self.edited.save(data_dir.root()).map(|()| booth));
+            self.edited.protocol_file = Some(self.protocol_text.trim())
+                .filter(|t| !t.is_empty())
+                .map(PathBuf::from);
+            let result = self
+                .edited
+                .to_booth()
+                .and_then(|booth| self.edited.save(data_dir.root()).map(|()| booth));
             self.message = Some(match result {
                 Ok(booth) => {
                     saved = Some(booth);

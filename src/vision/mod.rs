@@ -4,11 +4,11 @@
 //! Pure computation only: images and landmark sets come in, boxes, shapes, poses and metrics go
 //! out. Camera access lives in `capture`, persistence in `store`, screens in `ui`.
 pub mod detect;
-pub mod haar;
-pub mod seeta;
-pub mod gates;
-pub mod pose;
-pub mod scheme;
 pub mod dlib_format;
 pub mod ert;
+pub mod gates;
+pub mod haar;
 pub mod pipeline;
+pub mod pose;
+pub mod scheme;
+pub mod seeta;

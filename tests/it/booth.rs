@@ -14,7 +14,11 @@ pub fn consultation_fixture(data_dir: &DataDir) -> RowId {
         .write("nurse", |w| {
             let patient = Patient {
                 study_id: w.new_study_id()?,
-                identity: Identity { full_name: "Demo Patient".into(), date_of_birth: None, hospital_record_number: None },
+                identity: Identity {
+                    full_name: "Demo Patient".into(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
                 sex: None,
                 consent: Consent::not_given(),
             };
@@ -36,21 +40,32 @@ pub fn dlib_model_available() -> bool {
     std::path::Path::new(airway_booth::vision::ert::DEFAULT_DLIB_MODEL_PATH).is_file()
 }
 
-fn wait_until(runner: &BoothRunner, what: &str, seconds: f64, done: impl Fn(&airway_booth::booth::BoothView) -> bool) {
+fn wait_until(
+    runner: &BoothRunner,
+    what: &str,
+    seconds: f64,
+    done: impl Fn(&airway_booth::booth::BoothView) -> bool,
+) {
     let start = Instant::now();
     loop {
         let view = runner.view();
         if done(&view) {
             return;
         }
-        assert!(start.elapsed().as_secs_f64() < seconds, "{what} did not happen within {seconds} s: {view:?}");
+        assert!(
+            start.elapsed().as_secs_f64() < seconds,
+            "{what} did not happen within {seconds} s: {view:?}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
 
 #[test]
 fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
-    assert!(dlib_model_available(), "install libdlib-data (make test does)");
+    assert!(
+        dlib_model_available(),
+        "install libdlib-data (make test does)"
+    );
     let dir = tempfile::tempdir().unwrap();
     let data_dir = DataDir::at(dir.path());
     let consultation = consultation_fixture(&data_dir);
@@ -59,7 +74,9 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     let runner = BoothRunner::start(&data_dir, consultation, "nurse", settings).unwrap();
     // The demo portrait faces the camera, mouth closed, nearly still: frontal_neutral's gates
     // hold and it is captured by itself (1 s of stillness + 1.5 s countdown on a 3 s loop).
-    wait_until(&runner, "automatic capture of frontal_neutral", 30.0, |v| v.steps[0].outcome.is_some());
+    wait_until(&runner, "automatic capture of frontal_neutral", 30.0, |v| {
+        v.steps[0].outcome.is_some()
+    });
     let view = runner.view();
     assert_eq!(view.steps[0].outcome, Some(StepOutcome::Captured));
     assert!(view.streams.iter().any(|s| s.landmarks.len() == 68));
@@ -68,9 +85,13 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     for index in 1..steps {
         wait_until(&runner, "the next step", 10.0, |v| v.current == Some(index));
         if index == steps - 1 {
-            runner.send(BoothCommand::Skip { reason: "no depth scan on the demo recording".into() });
+            runner.send(BoothCommand::Skip {
+                reason: "no depth scan on the demo recording".into(),
+            });
         } else {
-            runner.send(BoothCommand::ManualCapture { reason: "pose not in the demo recording".into() });
+            runner.send(BoothCommand::ManualCapture {
+                reason: "pose not in the demo recording".into(),
+            });
         }
     }
     wait_until(&runner, "the end of the protocol", 10.0, |v| v.finished);
@@ -78,14 +99,23 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
 
     let store = Store::open(&data_dir).unwrap();
     let captures = store.current_captures(consultation).unwrap();
-    let neutral: Vec<_> = captures.iter().filter(|c| c.capture.protocol_step == "frontal_neutral").collect();
+    let neutral: Vec<_> = captures
+        .iter()
+        .filter(|c| c.capture.protocol_step == "frontal_neutral")
+        .collect();
     let best_frontal = neutral
         .iter()
         .find(|c| c.capture.stream_role == "frontal" && c.capture.quality["best_frame"] == true)
         .expect("best frontal frame of frontal_neutral");
     let metrics = &best_frontal.capture.quality["gate_metrics"];
-    assert!(metrics["mouth_opening"].as_f64().unwrap() < 0.2, "{metrics}");
-    assert!(neutral.iter().any(|c| c.capture.stream_role == "depth"), "the depth frame of the step");
+    assert!(
+        metrics["mouth_opening"].as_f64().unwrap() < 0.2,
+        "{metrics}"
+    );
+    assert!(
+        neutral.iter().any(|c| c.capture.stream_role == "depth"),
+        "the depth frame of the step"
+    );
     let landmarks = store.landmark_sets_of(best_frontal.id).unwrap();
     assert_eq!(landmarks.len(), 1);
     assert_eq!(landmarks[0].set.points.len(), 68);
@@ -93,9 +123,14 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     let bytes = store.read_media(&best_frontal.capture.media).unwrap();
     assert_eq!(image::load_from_memory(&bytes).unwrap().width(), 512);
     // Movement steps keep their clip; manual captures carry their reason.
-    let rotation: Vec<_> = captures.iter().filter(|c| c.capture.protocol_step == "rotation_left").collect();
+    let rotation: Vec<_> = captures
+        .iter()
+        .filter(|c| c.capture.protocol_step == "rotation_left")
+        .collect();
     assert!(rotation.len() > 1, "clip of rotation_left");
-    assert!(rotation.iter().all(|c| c.capture.quality["manual_reason"] == "pose not in the demo recording"));
+    assert!(rotation
+        .iter()
+        .all(|c| c.capture.quality["manual_reason"] == "pose not in the demo recording"));
     let outcomes = store.current_step_outcomes(consultation).unwrap();
     assert_eq!(outcomes.len(), steps);
     let report = airway_booth::store::check::check(&store).unwrap();

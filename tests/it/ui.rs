@@ -24,6 +24,15 @@ fn enrol(store: &mut Store, name: &str) {
         .unwrap();
 }
 
+/// Replaces the whole content of the text field labelled `label` by `text`.
+fn replace_text(harness: &mut Harness<'_>, label: &str, text: &str) {
+    harness.get_by_label(label).focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness.get_by_label(label).type_text(text);
+    harness.run();
+}
+
 /// Focuses the text field labelled `label` and types `text` into it.
 fn type_into(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.get_by_label(label).focus();
@@ -39,8 +48,14 @@ fn patients_screen_lists_searches_and_enrols() {
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
     enrol(&mut store, "Grace Hopper");
-    let mut app = BoothApp::new(store, "test-operator".into(), airway_booth::booth::BoothSettings::demo().unwrap());
-    let mut harness = Harness::builder().with_size(egui::vec2(1200.0, 800.0)).build_ui(move |ui| app.ui(ui));
+    let mut app = BoothApp::new(
+        store,
+        "test-operator".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    );
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1200.0, 800.0))
+        .build_ui(move |ui| app.ui(ui));
     harness.run();
     harness.get_by_label("Ada Lovelace");
     harness.get_by_label("2 of 2 patients");
@@ -62,10 +77,7 @@ fn patients_screen_lists_searches_and_enrols() {
     let reader = Store::open(&data_dir).unwrap();
     assert_eq!(reader.list_patients().unwrap().len(), 2);
 
-    harness.get_by_label("Date of birth").focus();
-    harness.run();
-    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
-    harness.get_by_label("Date of birth").type_text("1867-11-07");
+    replace_text(&mut harness, "Date of birth", "1867-11-07");
     harness.run();
     harness.get_by_label("Save patient").click();
     harness.run();
@@ -73,15 +85,34 @@ fn patients_screen_lists_searches_and_enrols() {
     assert_eq!(patients.len(), 3);
     let names: Vec<String> = patients
         .iter()
-        .map(|p| reader.patient(p.id).unwrap().unwrap().patient.identity.full_name)
+        .map(|p| {
+            reader
+                .patient(p.id)
+                .unwrap()
+                .unwrap()
+                .patient
+                .identity
+                .full_name
+        })
         .collect();
     assert!(names.contains(&"Marie Curie".to_string()));
-    assert!(patients.iter().all(|p| StudyId::parse(p.study_id.as_str()).is_ok()));
+    assert!(patients
+        .iter()
+        .all(|p| StudyId::parse(p.study_id.as_str()).is_ok()));
 
     // Correcting a patient keeps the study id and records the change.
     let marie = patients
         .iter()
-        .find(|p| reader.patient(p.id).unwrap().unwrap().patient.identity.full_name == "Marie Curie")
+        .find(|p| {
+            reader
+                .patient(p.id)
+                .unwrap()
+                .unwrap()
+                .patient
+                .identity
+                .full_name
+                == "Marie Curie"
+        })
         .unwrap();
     harness.get_by_label("Search:").focus();
     harness.run();
@@ -93,15 +124,15 @@ fn patients_screen_lists_searches_and_enrols() {
     harness.get_by_label("Edit patient").click();
     harness.run();
     harness.get_by_label(&format!("Edit patient {}", marie.study_id));
-    harness.get_by_label("Full name").focus();
-    harness.run();
-    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
-    harness.get_by_label("Full name").type_text("Maria Sklodowska-Curie");
+    replace_text(&mut harness, "Full name", "Maria Sklodowska-Curie");
     harness.run();
     harness.get_by_label("Save patient").click();
     harness.run();
     let corrected = reader.patient(marie.id).unwrap().unwrap();
-    assert_eq!(corrected.patient.identity.full_name, "Maria Sklodowska-Curie");
+    assert_eq!(
+        corrected.patient.identity.full_name,
+        "Maria Sklodowska-Curie"
+    );
     assert_eq!(corrected.patient.study_id, marie.study_id);
     assert_eq!(reader.list_patients().unwrap().len(), 3);
 }
@@ -112,10 +143,18 @@ fn consultation_form_validates_inline_and_scores_live() {
     let data_dir = DataDir::at(dir.path());
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
-    let mut app = BoothApp::new(store, "test-operator".into(), airway_booth::booth::BoothSettings::demo().unwrap());
-    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 1000.0)).build_ui(move |ui| app.ui(ui));
+    let mut app = BoothApp::new(
+        store,
+        "test-operator".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    );
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 1000.0))
+        .build_ui(move |ui| app.ui(ui));
     harness.run();
-    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0].study_id.to_string();
+    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0]
+        .study_id
+        .to_string();
     harness.get_by_label(&study_id).click();
     harness.run();
     harness.get_by_label("Open consultations").click();
@@ -123,7 +162,12 @@ fn consultation_form_validates_inline_and_scores_live() {
     harness.get_by_label(&format!("Consultation — patient {study_id}"));
 
     // Wilson needs weight, head-neck movement, jaw, receding mandible and buck teeth.
-    assert_eq!(harness.get_all_by_label_contains("incomplete: needs").count(), 5);
+    assert_eq!(
+        harness
+            .get_all_by_label_contains("incomplete: needs")
+            .count(),
+        5
+    );
     type_into(&mut harness, "Weight", "0");
     harness.get_by_label("Save consultation").click();
     harness.run();
@@ -131,12 +175,12 @@ fn consultation_form_validates_inline_and_scores_live() {
     harness.get_by_label("Not saved: correct the fields marked in red.");
     let reader = Store::open(&data_dir).unwrap();
     let patient = reader.list_patients().unwrap()[0].id;
-    assert!(reader.consultations_of(patient).unwrap().is_empty(), "an invalid visit was saved");
+    assert!(
+        reader.consultations_of(patient).unwrap().is_empty(),
+        "an invalid visit was saved"
+    );
 
-    harness.get_by_label("Weight").focus();
-    harness.run();
-    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
-    harness.get_by_label("Weight").type_text("120");
+    replace_text(&mut harness, "Weight", "120");
     type_into(&mut harness, "Height", "170");
     type_into(&mut harness, "Interincisor gap", "4.5");
     type_into(&mut harness, "Head and neck movement", "95");
@@ -146,15 +190,26 @@ fn consultation_form_validates_inline_and_scores_live() {
     harness.run();
     let visits = reader.consultations_of(patient).unwrap();
     assert_eq!(visits.len(), 1);
-    assert_eq!(visits[0].consultation.assessment.weight_kg.map(|w| w.0), Some(120.0));
+    assert_eq!(
+        visits[0].consultation.assessment.weight_kg.map(|w| w.0),
+        Some(120.0)
+    );
 }
 
 /// Steps the UI for `seconds` of real time (the booth runs on its own thread in real time)
 /// until `done` holds.
-fn step_until(harness: &mut Harness<'_>, seconds: f64, what: &str, done: impl Fn(&Harness<'_>) -> bool) {
+fn step_until(
+    harness: &mut Harness<'_>,
+    seconds: f64,
+    what: &str,
+    done: impl Fn(&Harness<'_>) -> bool,
+) {
     let start = std::time::Instant::now();
     while !done(harness) {
-        assert!(start.elapsed().as_secs_f64() < seconds, "{what} did not happen within {seconds} s");
+        assert!(
+            start.elapsed().as_secs_f64() < seconds,
+            "{what} did not happen within {seconds} s"
+        );
         std::thread::sleep(std::time::Duration::from_millis(30));
         harness.step();
     }
@@ -171,7 +226,9 @@ fn whole_booth_protocol_through_the_window() {
     let settings = airway_booth::booth::BoothSettings::demo().unwrap();
     let steps = settings.protocol.steps.len();
     let mut app = BoothApp::new(store, "nurse".into(), settings);
-    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 900.0)).build_ui(move |ui| app.ui(ui));
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui(move |ui| app.ui(ui));
     harness.run();
     harness.get_by_label("New patient").click();
     harness.run();
@@ -194,9 +251,12 @@ fn whole_booth_protocol_through_the_window() {
     harness.step();
 
     // frontal_neutral captures itself on the demo portrait.
-    step_until(&mut harness, 40.0, "automatic capture of the neutral pose", |h| {
-        h.query_by_label("NOW: Mouth wide open").is_some()
-    });
+    step_until(
+        &mut harness,
+        40.0,
+        "automatic capture of the neutral pose",
+        |h| h.query_by_label("NOW: Mouth wide open").is_some(),
+    );
     harness
         .try_snapshot_options(
             "capture",
@@ -208,12 +268,21 @@ fn whole_booth_protocol_through_the_window() {
         .unwrap();
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     for index in 1..steps {
-        type_into(&mut harness, "Reason (needed to capture by hand or skip):", "pose not in the demo recording");
+        type_into(
+            &mut harness,
+            "Reason (needed to capture by hand or skip):",
+            "pose not in the demo recording",
+        );
         harness.get_by_label("Capture now (Space)").click();
         harness.step();
         step_until(&mut harness, 10.0, "the next step", |h| {
             if index + 1 < steps {
-                Store::open(&data_dir).unwrap().step_outcomes(first_consultation(&data_dir)).unwrap().len() > index
+                Store::open(&data_dir)
+                    .unwrap()
+                    .step_outcomes(first_consultation(&data_dir))
+                    .unwrap()
+                    .len()
+                    > index
                     && h.query_by_label_contains("NOW: ").is_some()
             } else {
                 h.query_by_label("Review").is_some()
@@ -231,17 +300,36 @@ fn whole_booth_protocol_through_the_window() {
     let outcomes = reader.step_outcomes(consultation).unwrap();
     assert_eq!(outcomes.len(), steps);
     assert_eq!(outcomes[0].1, airway_booth::protocol::StepOutcome::Captured);
-    assert!(outcomes[1..].iter().all(|(_, o)| matches!(o, airway_booth::protocol::StepOutcome::CapturedManually { .. })));
+    assert!(outcomes[1..].iter().all(|(_, o)| matches!(
+        o,
+        airway_booth::protocol::StepOutcome::CapturedManually { .. }
+    )));
     let captures = reader.current_captures(consultation).unwrap();
     let best = captures
         .iter()
-        .find(|c| c.capture.protocol_step == "frontal_neutral" && c.capture.stream_role == "frontal")
+        .find(|c| {
+            c.capture.protocol_step == "frontal_neutral" && c.capture.stream_role == "frontal"
+        })
         .unwrap();
-    assert!(best.capture.quality["gate_metrics"]["inter_ocular_px"].as_f64().unwrap() > 20.0);
-    assert_eq!(reader.landmark_sets_of(best.id).unwrap()[0].set.points.len(), 68);
+    assert!(
+        best.capture.quality["gate_metrics"]["inter_ocular_px"]
+            .as_f64()
+            .unwrap()
+            > 20.0
+    );
+    assert_eq!(
+        reader.landmark_sets_of(best.id).unwrap()[0]
+            .set
+            .points
+            .len(),
+        68
+    );
     assert_eq!(
         reader.step_verdicts(consultation).unwrap(),
-        vec![("frontal_neutral".to_string(), airway_booth::store::steps::StepVerdict::Accepted)]
+        vec![(
+            "frontal_neutral".to_string(),
+            airway_booth::store::steps::StepVerdict::Accepted
+        )]
     );
 }
 
@@ -264,25 +352,32 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
     let data_dir = DataDir::at(dir.path());
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
-    let mut app = BoothApp::new(store, "nurse".into(), airway_booth::booth::BoothSettings::demo().unwrap());
-    let mut harness = Harness::builder().with_size(egui::vec2(1400.0, 900.0)).build_ui(move |ui| app.ui(ui));
+    let mut app = BoothApp::new(
+        store,
+        "nurse".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    );
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui(move |ui| app.ui(ui));
     harness.run();
     harness.get_by_label("Settings").click();
     harness.run();
     type_into(&mut harness, "Protocol file", "/nonexistent/protocol.json");
     harness.get_by_label("Save settings").click();
     harness.run();
-    harness.get_by_label_contains("Not saved: cannot read protocol file /nonexistent/protocol.json");
-    assert!(!dir.path().join("settings.json").exists(), "invalid settings were saved");
+    harness
+        .get_by_label_contains("Not saved: cannot read protocol file /nonexistent/protocol.json");
+    assert!(
+        !dir.path().join("settings.json").exists(),
+        "invalid settings were saved"
+    );
 
     harness.get_by_label("Protocol file").focus();
     harness.run();
     harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
     harness.key_press(egui::Key::Backspace);
-    harness.get_by_label("Frontal camera").focus();
-    harness.run();
-    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
-    harness.get_by_label("Frontal camera").type_text("off");
+    replace_text(&mut harness, "Frontal camera", "off");
     harness.run();
     harness.get_by_label("Save settings").click();
     harness.run();
@@ -294,7 +389,9 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
     // The protocol's gates read the frontal camera: the booth refuses to start without it.
     harness.get_by_label("Patients").click();
     harness.run();
-    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0].study_id.to_string();
+    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0]
+        .study_id
+        .to_string();
     harness.get_by_label(&study_id).click();
     harness.run();
     harness.get_by_label("Open consultations").click();

@@ -460,7 +460,9 @@ fn landmarks_command_prints_dlib_parts_pose_and_gates() {
     assert_eq!(parts, case.parts);
     assert_eq!(report["rect"]["left"], r.left);
     // The astronaut looks almost straight at the camera: within 15° of frontal.
-    let frontalness = report["gates"]["frontalness_deg"].as_f64().expect("frontalness");
+    let frontalness = report["gates"]["frontalness_deg"]
+        .as_f64()
+        .expect("frontalness");
     assert!(frontalness < 15.0, "{frontalness}");
     assert!(report["pose"]["yaw_deg"].is_f64());
 
