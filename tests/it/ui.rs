@@ -24,6 +24,18 @@ fn enrol(store: &mut Store, name: &str) {
         .unwrap();
 }
 
+/// The application window on `store` with the demo settings, driven by kittest.
+fn window(store: Store, operator: &str, width: f32, height: f32) -> Harness<'static> {
+    let mut app = BoothApp::new(
+        store,
+        operator.into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    );
+    Harness::builder()
+        .with_size(egui::vec2(width, height))
+        .build_ui(move |ui| app.ui(ui))
+}
+
 /// Replaces the whole content of the text field labelled `label` by `text`.
 fn replace_text(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.get_by_label(label).focus();
@@ -48,14 +60,7 @@ fn patients_screen_lists_searches_and_enrols() {
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
     enrol(&mut store, "Grace Hopper");
-    let mut app = BoothApp::new(
-        store,
-        "test-operator".into(),
-        airway_booth::booth::BoothSettings::demo().unwrap(),
-    );
-    let mut harness = Harness::builder()
-        .with_size(egui::vec2(1200.0, 800.0))
-        .build_ui(move |ui| app.ui(ui));
+    let mut harness = window(store, "test-operator", 1200.0, 800.0);
     harness.run();
     harness.get_by_label("Ada Lovelace");
     harness.get_by_label("2 of 2 patients");
@@ -143,14 +148,7 @@ fn consultation_form_validates_inline_and_scores_live() {
     let data_dir = DataDir::at(dir.path());
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
-    let mut app = BoothApp::new(
-        store,
-        "test-operator".into(),
-        airway_booth::booth::BoothSettings::demo().unwrap(),
-    );
-    let mut harness = Harness::builder()
-        .with_size(egui::vec2(1400.0, 1000.0))
-        .build_ui(move |ui| app.ui(ui));
+    let mut harness = window(store, "test-operator", 1400.0, 1000.0);
     harness.run();
     let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0]
         .study_id
@@ -352,14 +350,7 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
     let data_dir = DataDir::at(dir.path());
     let mut store = Store::open(&data_dir).unwrap();
     enrol(&mut store, "Ada Lovelace");
-    let mut app = BoothApp::new(
-        store,
-        "nurse".into(),
-        airway_booth::booth::BoothSettings::demo().unwrap(),
-    );
-    let mut harness = Harness::builder()
-        .with_size(egui::vec2(1400.0, 900.0))
-        .build_ui(move |ui| app.ui(ui));
+    let mut harness = window(store, "nurse", 1400.0, 900.0);
     harness.run();
     harness.get_by_label("Settings").click();
     harness.run();
