@@ -9,6 +9,7 @@ pub mod booth;
 pub mod capture;
 pub mod cli;
 pub mod domain;
+pub mod morphometry;
 pub mod predict;
 pub mod protocol;
 pub mod store;
