@@ -315,8 +315,10 @@ fn resolve<'a>(
     })
 }
 
-/// The millimetre length of measurement `id` at `step`, from the landmarks back-projected
-/// with the step's depth map.
+/// The millimetre length of measurement `id` at `step`: the 3D Euclidean distance between its
+/// two landmarks back-projected with the step's depth map, whatever the measurement's 2D kind.
+/// A "vertical" or "horizontal" image distance (thesis 4.3.2) projects onto the camera's axes
+/// to be robust to the patient leaning; in 3D the segment itself is the anatomical length.
 fn measurement_mm(
     set: FeatureSetId,
     shapes: &ConsultationShapes,
