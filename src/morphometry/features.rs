@@ -504,6 +504,25 @@ pub struct FeatureExtractor {
     /// Models of the set that could not be fitted on the cohort, and why (their features are
     /// not produced).
     unfitted: Vec<MissingFeature>,
+    /// Captures left out of the fits, and why.
+    #[serde(default)]
+    left_out: Vec<MissingFeature>,
+}
+
+/// Records that consultation `index` was left out of the fit of `features`, unless it simply
+/// lacks the step (consultations need not have every step).
+fn note_left_out(
+    left_out: &mut Vec<MissingFeature>,
+    features: &str,
+    index: usize,
+    error: MorphometryError,
+) {
+    if !matches!(error, MorphometryError::StepMissing { .. }) {
+        left_out.push(MissingFeature {
+            name: features.to_owned(),
+            reason: format!("consultation {index} of the cohort: {error}"),
+        });
+    }
 }
 
 /// Step and scheme of the oral-cavity texture.
@@ -570,13 +589,17 @@ impl FeatureExtractor {
         }
         let mut shape_models = Vec::new();
         let mut unfitted = Vec::new();
+        let mut left_out = Vec::new();
         for (step, scheme) in shape_model_specs(set) {
             let what = format!("shape model of `{step}` ({})", scheme_key(scheme));
-            let shapes: Vec<Vec<Point2<f64>>> = cohort
-                .iter()
-                .filter_map(|shapes| resolve(set, shapes, step).ok())
-                .map(|(_, _, shape)| shape.into_owned())
-                .collect();
+            let features = format!("{step}.shape_pc*");
+            let mut shapes: Vec<Vec<Point2<f64>>> = Vec::new();
+            for (index, consultation) in cohort.iter().enumerate() {
+                match resolve(set, consultation, step) {
+                    Ok((_, _, shape)) => shapes.push(shape.into_owned()),
+                    Err(error) => note_left_out(&mut left_out, &features, index, error),
+                }
+            }
             let fitted = if shapes.len() < config.min_samples {
                 Err(MorphometryError::TooFewSamples {
                     what: what.clone(),
@@ -594,7 +617,7 @@ impl FeatureExtractor {
                 }),
             }
         }
-        let texture_model = match Self::fit_texture(cohort, set, config) {
+        let texture_model = match Self::fit_texture(cohort, set, config, &mut left_out) {
             Ok(model) => Some(model),
             Err(error) => {
                 unfitted.push(MissingFeature {
@@ -610,6 +633,7 @@ impl FeatureExtractor {
             shape_models,
             texture_model,
             unfitted,
+            left_out,
         })
     }
 
@@ -617,18 +641,31 @@ impl FeatureExtractor {
         cohort: &[ConsultationShapes],
         set: FeatureSetId,
         config: &ExtractorConfig,
+        left_out: &mut Vec<MissingFeature>,
     ) -> Result<TextureModel, MorphometryError> {
+        let features = format!("{TEXTURE_STEP}.texture_pc*");
         let scheme = builtin_scheme(feature_scheme(set, TEXTURE_STEP))?;
-        let resolved: Vec<(&GrayImage, Cow<'_, [Point2<f64>]>)> = cohort
-            .iter()
-            .filter_map(|shapes| resolve(set, shapes, TEXTURE_STEP).ok())
-            .filter_map(|(image, _, shape)| image.image.as_ref().map(|photo| (photo, shape)))
-            .collect();
+        let mut resolved: Vec<(usize, &GrayImage, Cow<'_, [Point2<f64>]>)> = Vec::new();
+        for (index, consultation) in cohort.iter().enumerate() {
+            let usable = resolve(set, consultation, TEXTURE_STEP).and_then(|(image, _, shape)| {
+                let photo = image
+                    .image
+                    .as_ref()
+                    .ok_or_else(|| MorphometryError::NoImage {
+                        step: TEXTURE_STEP.to_owned(),
+                    })?;
+                Ok((photo, shape))
+            });
+            match usable {
+                Ok((photo, shape)) => resolved.push((index, photo, shape)),
+                Err(error) => note_left_out(left_out, &features, index, error),
+            }
+        }
         let samples: Vec<(&GrayImage, &[Point2<f64>])> = resolved
             .iter()
-            .map(|(photo, shape)| (*photo, shape.as_ref()))
+            .map(|(_, photo, shape)| (*photo, shape.as_ref()))
             .collect();
-        let (model, _skipped) = TextureModel::fit(
+        let (model, skipped) = TextureModel::fit(
             TEXTURE_STEP,
             scheme,
             TEXTURE_REGION,
@@ -637,6 +674,9 @@ impl FeatureExtractor {
             config.texture_variance,
             config.min_samples,
         )?;
+        for (sample, error) in skipped {
+            note_left_out(left_out, &features, resolved[sample].0, error);
+        }
         Ok(model)
     }
 
@@ -659,6 +699,13 @@ impl FeatureExtractor {
     /// Models of the feature set that were not fitted, with the reason (shown on the model card).
     pub fn unfitted(&self) -> &[MissingFeature] {
         &self.unfitted
+    }
+
+    /// Captures of the cohort that had the step but were left out of a model's fit (malformed
+    /// landmarks, wrong scheme, no photo, oral cavity leaving the image…): `name` is the model's
+    /// features, `reason` starts with the consultation's index in the cohort.
+    pub fn left_out(&self) -> &[MissingFeature] {
+        &self.left_out
     }
 
     /// Every feature name this extractor can produce, in a stable order: normalised distances,
@@ -1188,6 +1235,11 @@ mod tests {
             "{:?}",
             extractor.unfitted()
         );
+        assert!(
+            extractor.left_out().is_empty(),
+            "{:?}",
+            extractor.left_out()
+        );
         assert_eq!(extractor.shape_models().len(), 4);
         let names = extractor.feature_names();
         assert!(names.contains(&"profile_neutral.shape_pc01".to_owned()));
@@ -1229,9 +1281,16 @@ mod tests {
         let mut cohort: Vec<ConsultationShapes> = (0..4)
             .map(|_| consultation(BuiltinScheme::Ibug68, &mut rng, 10.0))
             .collect();
-        for shapes in &mut cohort[1..] {
+        for shapes in &mut cohort[1..3] {
             shapes.steps.remove(steps::FRONTAL_TONGUE_OUT);
         }
+        // The last one has the step, but its landmarks are malformed: left out, and said so.
+        cohort[3]
+            .steps
+            .get_mut(steps::FRONTAL_TONGUE_OUT)
+            .unwrap()
+            .points
+            .truncate(60);
         let config = ExtractorConfig {
             min_samples: 3,
             ..ExtractorConfig::default()
@@ -1250,6 +1309,15 @@ mod tests {
             ]
         );
         assert!(extractor.unfitted()[0].reason.contains("1 usable samples"));
+        let left_out: Vec<&str> = extractor
+            .left_out()
+            .iter()
+            .map(|m| m.reason.as_str())
+            .collect();
+        assert_eq!(left_out.len(), 2, "{left_out:?}");
+        assert!(left_out
+            .iter()
+            .all(|r| r.starts_with("consultation 3 of the cohort")));
         assert!(!extractor
             .feature_names()
             .iter()

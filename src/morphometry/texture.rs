@@ -64,8 +64,9 @@ pub struct TextureModel {
 const MAX_FRAME_SIDE: u32 = 1024;
 
 impl TextureModel {
-    /// The region's points of a full shape of `scheme`.
+    /// The region's points of a full shape of `scheme` captured at `step`.
     fn region_points(
+        step: &str,
         scheme: &Scheme,
         region: &str,
         shape: &[Point2<f64>],
@@ -81,7 +82,7 @@ impl TextureModel {
             .iter()
             .map(|&i| {
                 shape.get(i).copied().ok_or(MorphometryError::PointCount {
-                    step: String::new(),
+                    step: step.to_owned(),
                     scheme: scheme.id.clone(),
                     expected: scheme.len(),
                     actual: shape.len(),
@@ -107,7 +108,7 @@ impl TextureModel {
         let what = format!("texture model of `{step}` ({}, {region})", scheme.id);
         let regions: Vec<Vec<Point2<f64>>> = samples
             .iter()
-            .map(|(_, shape)| Self::region_points(scheme, region, shape))
+            .map(|(_, shape)| Self::region_points(step, scheme, region, shape))
             .collect::<Result<_, _>>()?;
         if regions.len() < min_samples.max(2) {
             return Err(MorphometryError::TooFewSamples {
@@ -231,7 +232,7 @@ impl TextureModel {
         image: &GrayImage,
         shape: &[Point2<f64>],
     ) -> Result<Vec<f64>, MorphometryError> {
-        let points = Self::region_points(scheme, &self.region, shape)?;
+        let points = Self::region_points(&self.step, scheme, &self.region, shape)?;
         if points.len() != self.mean_shape.len() {
             return Err(MorphometryError::InconsistentModel {
                 model: format!("texture model of `{}` ({})", self.step, self.scheme),
