@@ -44,6 +44,13 @@ enum Command {
     Vision(cli::vision::VisionCommand),
     #[command(flatten)]
     Predict(cli::predict::PredictCommand),
+    /// Train models on the stored cohort.
+    #[command(subcommand)]
+    Train(cli::train::TrainCommand),
+    /// The latest difficulty model's prediction for one consultation, with the features it
+    /// rests on and the bedside scores beside it.
+    #[command(name = "predict")]
+    PredictConsultation(cli::train::PredictArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -96,6 +103,12 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Vision(command)) => cli::vision::run(&command)?,
         Some(Command::Bench(BenchCommand::Vision(bench))) => cli::vision::run_bench(&bench)?,
         Some(Command::Predict(command)) => cli::predict::run(command)?,
+        Some(Command::Train(command)) => {
+            cli::train::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
+        }
+        Some(Command::PredictConsultation(args)) => {
+            cli::train::run_predict(&args, &data_dir()?, &mut std::io::stdout().lock())?
+        }
         Some(Command::Bench(BenchCommand::Ui(bench))) => cli::ui_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {

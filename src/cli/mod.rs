@@ -8,5 +8,6 @@ pub mod export;
 pub mod patients;
 pub mod predict;
 pub mod scores;
+pub mod train;
 pub mod ui_bench;
 pub mod vision;

@@ -228,7 +228,7 @@ impl DemoCohortSpec {
 }
 
 /// Box–Muller transform of two uniform draws.
-fn standard_normal(rng: &mut impl Rng) -> f64 {
+pub(crate) fn standard_normal(rng: &mut impl Rng) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>(); // in (0, 1], so the logarithm is finite
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()

@@ -12,17 +12,23 @@
 //! - [`model`]: the stored, versioned difficulty model with its model-card facts;
 //! - [`svm`] and [`mallampati`]: the Mallampati classifier of chapter 3 (linear-SVM RFE, RBF
 //!   SVMs one-against-one, majority vote, leave-one-subject-out);
+//! - [`demo_shapes`]: synthetic demo patients as landmark shapes, for the whole chain;
+//! - [`service`]: training on and predicting for the stored cohort (the store, the
+//!   morphometry features and the classifier meet there and nowhere else);
 //! - [`bench`]: timing figures for `airway-booth bench predict`.
 //!
-//! Pure computation apart from reading cohorts and reading/writing models; the CLI lives in `crate::cli::predict`.
+//! Pure computation apart from reading cohorts and reading/writing models, and [`service`],
+//! which reads the store; the CLI lives in `crate::cli::predict` and `crate::cli::train`.
 
 pub mod bench;
 pub mod cohort;
 pub mod demo;
+pub mod demo_shapes;
 pub mod forest;
 pub mod mallampati;
 pub mod model;
 pub mod protocol;
 pub mod roc;
+pub mod service;
 pub mod split;
 pub mod svm;

@@ -15,6 +15,19 @@ use super::protocol::{
     train_pipeline, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod,
 };
 use super::roc::Summary;
+use crate::morphometry::FeatureExtractor;
+
+/// Median of a non-empty column (the mean of the two middle values for an even count).
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => sorted[n / 2],
+        _ => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
+}
 
 /// Version of the model file format written by this build; older versions are rejected by
 /// name until a migration exists.
@@ -50,6 +63,12 @@ pub enum ModelError {
         path: String,
         features: usize,
         forest: usize,
+    },
+    #[error("model file {path} lists {features} features but {references} reference values")]
+    ReferenceCount {
+        path: String,
+        features: usize,
+        references: usize,
     },
     #[error("model file {path}: threshold {value} is not a probability")]
     Threshold { path: String, value: f64 },
@@ -125,6 +144,25 @@ pub struct DifficultyModel {
     pub banner: Option<String>,
     pub created: DateTime<Utc>,
     pub forest: RandomForest,
+    /// The fitted feature pipeline (shape and texture PCA bases) that turns a consultation's
+    /// landmarks into the features above; absent for models trained on a features CSV, which
+    /// can only be applied to features computed elsewhere.
+    #[serde(default)]
+    pub extractor: Option<FeatureExtractor>,
+    /// Training-cohort median of each feature in `features`, the reference against which a
+    /// patient's features are explained ([`DifficultyModel::contributions`]).
+    #[serde(default)]
+    pub reference_values: Vec<f64>,
+}
+
+/// How much one feature moved one patient's prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureContribution {
+    pub feature: String,
+    pub value: f64,
+    /// P(difficult) for the patient minus P(difficult) with this feature set to the training
+    /// median: positive pushes towards *difficult*.
+    pub effect: f64,
 }
 
 /// One patient's prediction.
@@ -157,6 +195,11 @@ impl DifficultyModel {
             .select(&problem.rows, &all_features)
             .map_err(ProtocolError::from)?;
         let pipeline = train_pipeline(&x, &problem.labels, config, config.seed)?;
+        let reference_values = pipeline
+            .selected
+            .iter()
+            .map(|&f| median(x.column(f)))
+            .collect();
         Ok(Self {
             format_version: MODEL_FORMAT_VERSION,
             kind: ModelKind::Difficulty,
@@ -185,37 +228,81 @@ impl DifficultyModel {
             banner: cohort.demo.then(|| DEMO_BANNER.to_string()),
             created: Utc::now(),
             forest: pipeline.forest,
+            extractor: None,
+            reference_values,
         })
+    }
+
+    /// The model's inputs for one patient, in the forest's column order.
+    fn columns(&self, features: &HashMap<String, f64>) -> Result<Vec<f64>, ModelError> {
+        self.features
+            .iter()
+            .map(|name| {
+                let value = *features
+                    .get(name)
+                    .ok_or_else(|| ModelError::MissingFeature(name.clone()))?;
+                if value.is_finite() {
+                    Ok(value)
+                } else {
+                    Err(ModelError::NonFiniteFeature {
+                        name: name.clone(),
+                        value,
+                    })
+                }
+            })
+            .collect()
+    }
+
+    /// P(difficult) for each row of `rows` (each in the forest's column order).
+    fn probabilities(&self, rows: &[Vec<f64>]) -> Result<Vec<f64>, ModelError> {
+        let columns = (0..self.features.len())
+            .map(|f| rows.iter().map(|row| row[f]).collect())
+            .collect();
+        let forest_error = |source| ModelError::Forest {
+            path: "<model>".into(),
+            source,
+        };
+        let x =
+            FeatureMatrix::from_columns(self.features.clone(), columns).map_err(forest_error)?;
+        self.forest.predict_positive(&x).map_err(forest_error)
+    }
+
+    /// Which features pushed this patient's prediction, largest effect first: each feature in
+    /// turn is replaced by its training-cohort median and the change of P(difficult) recorded.
+    /// A one-at-a-time explanation (it ignores interactions), chosen because it is exact for
+    /// the forest as stored and reads in probability units a clinician can weigh.
+    pub fn contributions(
+        &self,
+        features: &HashMap<String, f64>,
+    ) -> Result<Vec<FeatureContribution>, ModelError> {
+        let patient = self.columns(features)?;
+        if self.reference_values.len() != self.features.len() {
+            return Ok(Vec::new());
+        }
+        let mut rows = vec![patient.clone()];
+        for (f, reference) in self.reference_values.iter().enumerate() {
+            let mut row = patient.clone();
+            row[f] = *reference;
+            rows.push(row);
+        }
+        let p = self.probabilities(&rows)?;
+        let mut contributions: Vec<FeatureContribution> = self
+            .features
+            .iter()
+            .enumerate()
+            .map(|(f, name)| FeatureContribution {
+                feature: name.clone(),
+                value: patient[f],
+                effect: p[0] - p[f + 1],
+            })
+            .collect();
+        contributions.sort_by(|a, b| b.effect.abs().total_cmp(&a.effect.abs()));
+        Ok(contributions)
     }
 
     /// Probability of difficult intubation for one patient's named features.
     pub fn predict(&self, features: &HashMap<String, f64>) -> Result<Prediction, ModelError> {
-        let mut columns = Vec::with_capacity(self.features.len());
-        for name in &self.features {
-            let value = *features
-                .get(name)
-                .ok_or_else(|| ModelError::MissingFeature(name.clone()))?;
-            if !value.is_finite() {
-                return Err(ModelError::NonFiniteFeature {
-                    name: name.clone(),
-                    value,
-                });
-            }
-            columns.push(vec![value]);
-        }
-        let x = FeatureMatrix::from_columns(self.features.clone(), columns).map_err(|source| {
-            ModelError::Forest {
-                path: "<model>".into(),
-                source,
-            }
-        })?;
-        let probability_difficult =
-            self.forest
-                .predict_positive(&x)
-                .map_err(|source| ModelError::Forest {
-                    path: "<model>".into(),
-                    source,
-                })?[0];
+        let probability_difficult = self.probabilities(&[self.columns(features)?])?[0];
         Ok(Prediction {
             probability_difficult,
             difficult: probability_difficult >= self.threshold.value,
@@ -288,6 +375,15 @@ impl DifficultyModel {
                 path,
                 features: model.features.len(),
                 forest: model.forest.n_features(),
+            });
+        }
+        if !model.reference_values.is_empty()
+            && model.reference_values.len() != model.features.len()
+        {
+            return Err(ModelError::ReferenceCount {
+                path,
+                features: model.features.len(),
+                references: model.reference_values.len(),
             });
         }
         if !(0.0..=1.0).contains(&model.threshold.value) {

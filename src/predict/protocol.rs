@@ -58,7 +58,7 @@ pub enum ProtocolError {
 }
 
 /// The three ways of choosing the decision threshold compared in thesis 4.3.3.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum ThresholdMethod {
     /// Eq. 4.5: the proportion of difficult patients in the training set.

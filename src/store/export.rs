@@ -22,6 +22,9 @@ use super::{Store, StoreError};
 #[derive(Debug, Clone, PartialEq)]
 pub struct CohortExport {
     pub rows: Vec<CohortRow>,
+    /// The consultation each row comes from (same order as `rows`), for training on the store;
+    /// never written to an export file.
+    pub consultation_ids: Vec<super::RowId>,
     /// Patients left out because their consent is not given.
     pub patients_without_consent: usize,
 }
@@ -58,22 +61,27 @@ impl Store {
                     without_consent.insert(patient.id);
                     continue;
                 }
-                rows.push(CohortRow::new(
-                    &patient.patient,
-                    number,
-                    &record.consultation,
-                    intubation.as_ref().map(|version| &version.record),
+                rows.push((
+                    record.id,
+                    CohortRow::new(
+                        &patient.patient,
+                        number,
+                        &record.consultation,
+                        intubation.as_ref().map(|version| &version.record),
+                    ),
                 ));
             }
         }
         let patients_without_consent = without_consent.len()
             + count_patients_without_consultations_or_consent(&snapshot).map_err(read)?;
         snapshot.finish().map_err(read)?;
-        rows.sort_by(|a, b| {
+        rows.sort_by(|(_, a), (_, b)| {
             (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number))
         });
+        let (consultation_ids, rows) = rows.into_iter().unzip();
         Ok(CohortExport {
             rows,
+            consultation_ids,
             patients_without_consent,
         })
     }

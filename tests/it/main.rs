@@ -6,5 +6,6 @@ mod capture;
 mod predict;
 mod scores;
 mod store;
+mod train;
 mod ui;
 mod vision;

@@ -1,0 +1,340 @@
+//! Training on and predicting from the stored cohort (`predict::service`): consultations with
+//! ground truth and landmarked captures in a real SQLite store, the feature pipeline, the
+//! thesis protocol, the registered model, and one consultation's prediction.
+
+use chrono::NaiveDate;
+
+use airway_booth::domain::{
+    BedsideAssessment, Consent, Consultation, CormackLehane, Identity, IntubationRecord,
+    LaryngealPressure, LiftingForce, Patient, VocalCords,
+};
+use airway_booth::morphometry::ConsultationShapes;
+use airway_booth::predict::cohort::{DifficultyLabel, Scenario, DEMO_BANNER};
+use airway_booth::predict::demo_shapes::DemoShapeSpec;
+use airway_booth::predict::forest::ImportanceMeasure;
+use airway_booth::predict::protocol::{KGrid, ProtocolConfig, ThresholdMethod};
+use airway_booth::predict::service::{
+    self, PredictionAvailability, ServiceError, TrainRequest, TrainStage, TrainingData,
+};
+use airway_booth::protocol::StepOutcome;
+use airway_booth::store::captures::NewCapture;
+use airway_booth::store::landmarks::{LandmarkPoint, LandmarkSource, NewLandmarkSet, Visibility};
+use airway_booth::store::{DataDir, RowId, Store};
+
+const ACTOR: &str = "dr.martin";
+
+fn temp_store() -> (tempfile::TempDir, Store) {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&DataDir::at(dir.path())).unwrap();
+    (dir, store)
+}
+
+/// A small but real protocol: 40 trees, every k of the (short) feature list, 2 threads.
+fn small_config(partitions: usize) -> ProtocolConfig {
+    ProtocolConfig {
+        partitions,
+        n_trees: 40,
+        k_grid: KGrid {
+            start: 20,
+            stop: 20,
+            step: 10,
+        },
+        max_features_factors: vec![1.0],
+        importance: ImportanceMeasure::BalancedError,
+        seed: 3,
+        ..ProtocolConfig::default()
+    }
+}
+
+/// An intubation record whose thesis 4.3.3 label is `label`: IDS 0 with grade I (easy), IDS 1
+/// from grade IIa (intermediate), grade III (difficult).
+fn intubation_for(label: DifficultyLabel) -> IntubationRecord {
+    let grade = match label {
+        DifficultyLabel::Easy => CormackLehane::Grade1,
+        DifficultyLabel::Intermediate => CormackLehane::Grade2a,
+        DifficultyLabel::Difficult => CormackLehane::Grade3,
+    };
+    IntubationRecord {
+        attempts: Some(1),
+        operators: Some(1),
+        alternative_techniques: Some(vec![]),
+        cormack_lehane_grade: Some(grade),
+        lifting_force: Some(LiftingForce::Normal),
+        laryngeal_pressure: Some(LaryngealPressure::NotApplied),
+        vocal_cords: Some(VocalCords::Abducted),
+        ..IntubationRecord::default()
+    }
+}
+
+fn tiny_png() -> Vec<u8> {
+    let image = image::RgbImage::from_pixel(4, 4, image::Rgb([90, 60, 50]));
+    let mut bytes = Vec::new();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    bytes
+}
+
+/// Enrols one consenting patient with a consultation whose captures carry `shapes` as manual
+/// 68-point landmark sets, and (when given) the intubation that labels it.
+fn enrol(store: &mut Store, shapes: &ConsultationShapes, label: Option<DifficultyLabel>) -> RowId {
+    let png = tiny_png();
+    store
+        .write(ACTOR, |w| {
+            let patient = Patient {
+                study_id: w.new_study_id()?,
+                identity: Identity {
+                    full_name: "Cohort Patient".into(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
+                sex: None,
+                consent: Consent {
+                    given: true,
+                    date: NaiveDate::from_ymd_opt(2026, 1, 5),
+                    recorded_by: Some("Dr Martin".into()),
+                },
+            };
+            let patient = w.create_patient(&patient)?;
+            let consultation = w.add_consultation(
+                patient,
+                &Consultation {
+                    visit_date: NaiveDate::from_ymd_opt(2026, 1, 5).unwrap(),
+                    operator: "Dr Martin".into(),
+                    stated_age_years: Some(50),
+                    dentures: None,
+                    beard: None,
+                    assessment: BedsideAssessment::default(),
+                },
+            )?;
+            let media = w.put_media(&png, "image/png", Some((4, 4)))?;
+            for (step, image) in &shapes.steps {
+                let outcome = w.record_step_outcome(consultation, step, &StepOutcome::Captured)?;
+                let mut quality = serde_json::Map::new();
+                quality.insert("best_frame".into(), true.into());
+                let capture = w.add_capture(&NewCapture {
+                    consultation_id: consultation,
+                    protocol_step: step.clone(),
+                    stream_role: "frontal".into(),
+                    media,
+                    frame_time_us: 0,
+                    quality,
+                    step_outcome_id: Some(outcome),
+                })?;
+                w.add_landmark_set(&NewLandmarkSet {
+                    capture_id: capture,
+                    scheme: "ibug68".into(),
+                    source: LandmarkSource::Manual {
+                        annotator: "annotator".into(),
+                    },
+                    supersedes: None,
+                    points: image
+                        .points
+                        .iter()
+                        .map(|p| LandmarkPoint {
+                            x: p.x,
+                            y: p.y,
+                            visibility: Visibility::Visible,
+                        })
+                        .collect(),
+                })?;
+            }
+            if let Some(label) = label {
+                w.record_intubation(consultation, &intubation_for(label))?;
+            }
+            Ok(consultation)
+        })
+        .unwrap()
+}
+
+#[test]
+fn an_empty_store_has_no_model_and_cannot_train() {
+    let (_dir, mut store) = temp_store();
+    let status = service::cohort_status(&store).unwrap();
+    assert_eq!(status.consultations, 0);
+    assert_eq!(status.usable, [0, 0, 0]);
+    let shapes = DemoShapeSpec::default().generate().shapes.remove(0);
+    let consultation = enrol(&mut store, &shapes, None);
+    assert_eq!(
+        service::predict_consultation(&store, consultation).unwrap(),
+        PredictionAvailability::NoModel
+    );
+    let status = service::cohort_status(&store).unwrap();
+    assert_eq!((status.consultations, status.labelled), (1, [0, 0, 0]));
+    assert_eq!(status.excluded.len(), 1, "{:?}", status.excluded);
+    let error = service::train_with_config(
+        &mut store,
+        ACTOR,
+        &TrainRequest::default(),
+        &small_config(2),
+        &mut |_| true,
+    )
+    .unwrap_err();
+    assert!(matches!(error, ServiceError::NotEnoughData(_)), "{error}");
+    assert!(store.list_models().unwrap().is_empty());
+}
+
+#[test]
+fn a_demo_model_learns_the_synthetic_signal_and_says_demo_everywhere() {
+    let (_dir, mut store) = temp_store();
+    let request = TrainRequest {
+        data: TrainingData::Demo { seed: 4 },
+        scenario: Scenario::EasyVsDifficult,
+        partitions: 6,
+        ..TrainRequest::default()
+    };
+    // Cancelling after the first partition stores nothing.
+    let cancelled = service::train_with_config(
+        &mut store,
+        ACTOR,
+        &request,
+        &small_config(6),
+        &mut |p| !matches!(p.stage, TrainStage::Evaluating { done, .. } if done >= 1),
+    )
+    .unwrap_err();
+    assert!(matches!(cancelled, ServiceError::Cancelled), "{cancelled}");
+    assert!(store.list_models().unwrap().is_empty());
+
+    let mut stages = Vec::new();
+    let trained =
+        service::train_with_config(&mut store, ACTOR, &request, &small_config(6), &mut |p| {
+            stages.push(p.fraction);
+            true
+        })
+        .unwrap();
+    assert_eq!(trained.model.banner.as_deref(), Some(DEMO_BANNER));
+    assert_eq!(trained.model.scheme, "ibug68-v1");
+    // Two independent signals of d′ = 1 give a Bayes AUC of Φ(1) = 0.84 before landmark
+    // noise; six partitions with 12 difficult test patients each estimate the mean AUC to
+    // about ±0.04 (SE of one partition ≈ 0.06). The forest must be well above chance and
+    // cannot beat the Bayes bound by more than that sampling error.
+    let auc = trained.report.auc.mean;
+    assert!(auc > 0.68 && auc < 0.84 + 0.08, "AUC {auc}");
+    assert!(stages.windows(2).all(|w| w[0] <= w[1]), "{stages:?}");
+    assert_eq!(stages.last().copied(), Some(1.0));
+    let models = service::difficulty_models(&store).unwrap();
+    assert_eq!(models.len(), 1);
+    assert_eq!(models[0].record.version, trained.version);
+    assert_eq!(models[0].model.features, trained.model.features);
+
+    // A consultation whose mouth opening is small and mandible short (a difficult demo patient
+    // drawn with a large effect) gets a DEMO prediction with its explanation.
+    let difficult = DemoShapeSpec {
+        patients: 966,
+        effect_size: 3.0,
+        seed: 77,
+    }
+    .generate();
+    let index = difficult
+        .labels
+        .iter()
+        .position(|l| *l == DifficultyLabel::Difficult)
+        .unwrap();
+    let consultation = enrol(&mut store, &difficult.shapes[index], None);
+    let PredictionAvailability::Ready(prediction) =
+        service::predict_consultation(&store, consultation).unwrap()
+    else {
+        panic!("expected a prediction");
+    };
+    assert_eq!(prediction.banner.as_deref(), Some(DEMO_BANNER));
+    assert_eq!(prediction.contributions.len(), trained.model.features.len());
+    assert!(prediction
+        .contributions
+        .windows(2)
+        .all(|w| w[0].effect.abs() >= w[1].effect.abs()));
+    assert_eq!(prediction.input_captures.len(), 2);
+    let id = service::record_prediction(&mut store, ACTOR, &prediction).unwrap();
+    let stored = store.predictions_of(consultation).unwrap();
+    assert_eq!(stored.len(), 1);
+    assert_eq!(stored[0].id, id);
+    assert_eq!(
+        stored[0].prediction.predicted_label, None,
+        "demo output names no label"
+    );
+    assert_eq!(
+        stored[0].prediction.outputs["feature_set"],
+        serde_json::json!("ibug68-v1")
+    );
+}
+
+#[test]
+fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() {
+    let (_dir, mut store) = temp_store();
+    let cohort = DemoShapeSpec {
+        patients: 240,
+        effect_size: 1.5,
+        seed: 11,
+    }
+    .generate();
+    for (shapes, label) in cohort.shapes.iter().zip(&cohort.labels) {
+        enrol(&mut store, shapes, Some(*label));
+    }
+    // One patient without ground truth and one with only the neutral capture are counted out.
+    enrol(&mut store, &cohort.shapes[0], None);
+    let mut neutral_only = cohort.shapes[1].clone();
+    neutral_only.steps.remove("frontal_mouth_open");
+    enrol(&mut store, &neutral_only, Some(DifficultyLabel::Easy));
+
+    let status = service::cohort_status(&store).unwrap();
+    let counts = |wanted| cohort.labels.iter().filter(|l| **l == wanted).count();
+    let expected = [
+        counts(DifficultyLabel::Easy),
+        counts(DifficultyLabel::Intermediate),
+        counts(DifficultyLabel::Difficult),
+    ];
+    assert_eq!(status.consultations, 242);
+    assert_eq!(status.labelled, [expected[0] + 1, expected[1], expected[2]]);
+    assert_eq!(status.usable, [expected[0] + 1, expected[1], expected[2]]);
+
+    let request = TrainRequest {
+        partitions: 4,
+        threshold: ThresholdMethod::Youden,
+        ..TrainRequest::default()
+    };
+    let trained =
+        service::train_with_config(&mut store, ACTOR, &request, &small_config(4), &mut |_| true)
+            .unwrap();
+    assert_eq!(trained.model.banner, None);
+    // The neutral-only consultation lacks the mouth features everyone else has.
+    assert_eq!(trained.model.training.patients, 240);
+    assert_eq!(trained.model.threshold.method, ThresholdMethod::Youden);
+    assert!(
+        trained.report.auc.mean > 0.65,
+        "AUC {}",
+        trained.report.auc.mean
+    );
+    let dates = (
+        trained.model.training.first_date,
+        trained.model.training.last_date,
+    );
+    assert_eq!(dates.0, NaiveDate::from_ymd_opt(2026, 1, 5));
+
+    // A new patient with only the neutral step cannot be predicted yet, and is told why.
+    let consultation = enrol(&mut store, &neutral_only, None);
+    match service::predict_consultation(&store, consultation).unwrap() {
+        PredictionAvailability::MissingInputs { missing, .. } => {
+            assert!(!missing.is_empty());
+            assert!(
+                missing
+                    .iter()
+                    .all(|m| m.name.starts_with("frontal_mouth_open.")),
+                "{missing:?}"
+            );
+        }
+        other => panic!("expected missing inputs, got {other:?}"),
+    }
+    let complete = enrol(&mut store, &cohort.shapes[2], None);
+    let PredictionAvailability::Ready(prediction) =
+        service::predict_consultation(&store, complete).unwrap()
+    else {
+        panic!("expected a prediction");
+    };
+    assert_eq!(prediction.banner, None);
+    assert!((0.0..=1.0).contains(&prediction.prediction.probability_difficult));
+    for name in &trained.model.features {
+        assert!(prediction.features.values[name].is_finite(), "{name}");
+    }
+}
