@@ -2,11 +2,16 @@
 //! ground truth and landmarked captures in a real SQLite store, the feature pipeline, the
 //! thesis protocol, the registered model, and one consultation's prediction.
 
+use std::collections::BTreeMap;
+
 use chrono::NaiveDate;
+use nalgebra::Point2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use airway_booth::domain::{
-    BedsideAssessment, Consent, Consultation, CormackLehane, Identity, IntubationRecord,
-    LaryngealPressure, LiftingForce, Patient, VocalCords,
+    BedsideAssessment, BedsideMeasurements, Consent, Consultation, CormackLehane, Identity,
+    IntubationRecord, LaryngealPressure, LiftingForce, MallampatiClass, Patient, VocalCords,
 };
 use airway_booth::morphometry::ConsultationShapes;
 use airway_booth::predict::cohort::{DifficultyLabel, Scenario, DEMO_BANNER};
@@ -81,6 +86,18 @@ fn tiny_png() -> Vec<u8> {
 /// Enrols one consenting patient with a consultation whose captures carry `shapes` as manual
 /// 68-point landmark sets, and (when given) the intubation that labels it.
 fn enrol(store: &mut Store, shapes: &ConsultationShapes, label: Option<DifficultyLabel>) -> RowId {
+    enrol_with(store, shapes, label, None, &BTreeMap::new())
+}
+
+/// [`enrol`] with a Mallampati class at the bedside and, per step, the photo stored for it
+/// (a 4×4 placeholder for the others: only the tongue-out photo is read).
+fn enrol_with(
+    store: &mut Store,
+    shapes: &ConsultationShapes,
+    label: Option<DifficultyLabel>,
+    mallampati: Option<MallampatiClass>,
+    photos: &BTreeMap<String, Vec<u8>>,
+) -> RowId {
     let png = tiny_png();
     store
         .write(ACTOR, |w| {
@@ -107,11 +124,21 @@ fn enrol(store: &mut Store, shapes: &ConsultationShapes, label: Option<Difficult
                     stated_age_years: Some(50),
                     dentures: None,
                     beard: None,
-                    assessment: BedsideAssessment::default(),
+                    assessment: BedsideAssessment {
+                        measurements: BedsideMeasurements {
+                            mallampati_class: mallampati,
+                            ..BedsideMeasurements::default()
+                        },
+                        ..BedsideAssessment::default()
+                    },
                 },
             )?;
-            let media = w.put_media(&png, "image/png", Some((4, 4)))?;
+            let placeholder = w.put_media(&png, "image/png", Some((4, 4)))?;
             for (step, image) in &shapes.steps {
+                let media = match photos.get(step) {
+                    Some(bytes) => w.put_media(bytes, "image/png", None)?,
+                    None => placeholder,
+                };
                 let outcome = w.record_step_outcome(consultation, step, &StepOutcome::Captured)?;
                 let mut quality = serde_json::Map::new();
                 quality.insert("best_frame".into(), true.into());
@@ -337,4 +364,102 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
     for name in &trained.model.features {
         assert!(prediction.features.values[name].is_finite(), "{name}");
     }
+}
+
+/// A 640×480 tongue-out photo whose oral cavity (inside the inner-lip contour, points 60–67)
+/// shows the pharynx (dark) above the tongue (bright): the visible share of the cavity shrinks
+/// with the Mallampati class as in thesis figure 3.1 (80 %, 60 %, 40 %, 20 % for classes 1–4),
+/// with Gaussian noise of 10 grey levels.
+fn tongue_out_photo(points: &[Point2<f64>], class: u8, rng: &mut ChaCha8Rng) -> Vec<u8> {
+    let mouth: Vec<Point2<f64>> = points[60..68].to_vec();
+    let top = mouth.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+    let bottom = mouth.iter().map(|p| p.y).fold(f64::NEG_INFINITY, f64::max);
+    let visible = 1.0 - 0.2 * f64::from(class);
+    let inside = |x: f64, y: f64| {
+        let mut crossings = false;
+        for i in 0..mouth.len() {
+            let (a, b) = (mouth[i], mouth[(i + 1) % mouth.len()]);
+            if (a.y > y) != (b.y > y) && x < a.x + (y - a.y) / (b.y - a.y) * (b.x - a.x) {
+                crossings = !crossings;
+            }
+        }
+        crossings
+    };
+    let image = image::GrayImage::from_fn(640, 480, |x, y| {
+        let (x, y) = (f64::from(x), f64::from(y));
+        let base = if inside(x, y) {
+            if (y - top) / (bottom - top) < visible {
+                40.0
+            } else {
+                180.0
+            }
+        } else {
+            120.0
+        };
+        let noise: f64 = (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0;
+        image::Luma([(base + 10.0 * noise).clamp(0.0, 255.0) as u8])
+    });
+    let mut bytes = Vec::new();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    bytes
+}
+
+#[test]
+fn the_mallampati_classifier_trains_on_stored_tongue_out_photos() {
+    let (_dir, mut store) = temp_store();
+    // No tongue-out capture yet: nothing to train on, and the error says so.
+    let error = service::train_mallampati(&mut store, ACTOR, 33, 0).unwrap_err();
+    assert!(matches!(error, ServiceError::NotEnoughData(_)), "{error}");
+
+    let shapes = DemoShapeSpec {
+        patients: 966,
+        seed: 5,
+        ..DemoShapeSpec::default()
+    }
+    .generate()
+    .shapes;
+    let classes = [
+        MallampatiClass::Class1,
+        MallampatiClass::Class2,
+        MallampatiClass::Class3,
+        MallampatiClass::Class4,
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    for (i, patient) in shapes.iter().take(24).enumerate() {
+        let class = classes[i % 4];
+        let open = patient.steps["frontal_mouth_open"].clone();
+        let mut photo_shapes = patient.clone();
+        photo_shapes
+            .steps
+            .insert("frontal_tongue_out".into(), open.clone());
+        let photos = BTreeMap::from([(
+            "frontal_tongue_out".to_string(),
+            tongue_out_photo(&open.points, class.number(), &mut rng),
+        )]);
+        enrol_with(&mut store, &photo_shapes, None, Some(class), &photos);
+    }
+    let trained = service::train_mallampati(&mut store, ACTOR, 33, 0).unwrap();
+    let summary = &trained.summary;
+    assert_eq!((summary.samples, summary.subjects), (24, 24));
+    assert_eq!(summary.class_counts, [6, 6, 6, 6]);
+    assert!(!summary.features.is_empty());
+    // Neighbouring classes differ in a fifth of the cavity's pixels by 140 grey levels against
+    // noise of 10: the texture separates them, so leave-one-subject-out must get at least 20 of
+    // 24 right (a confusion of neighbouring classes on a few warped-boundary cases at most).
+    assert!(
+        summary.loso.accuracy >= 20.0 / 24.0,
+        "LOSO accuracy {} {:?}",
+        summary.loso.accuracy,
+        summary.loso.confusion
+    );
+    let registered = store
+        .latest_model(service::MALLAMPATI_MODEL_KIND)
+        .unwrap()
+        .unwrap();
+    assert_eq!(registered.id, trained.model_id);
 }
