@@ -61,6 +61,8 @@ enum BenchCommand {
     Predict(cli::predict::BenchPredictArgs),
     /// Capture-screen frame time with two 30 fps colour streams and live landmarks.
     Ui(cli::ui_bench::BenchUiArgs),
+    /// Feature extraction: fit, live-panel features, full extraction.
+    Morphometry(cli::morphometry::BenchMorphometryArgs),
 }
 
 fn main() -> ExitCode {
@@ -98,6 +100,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Predict(command)) => cli::predict::run(command)?,
         Some(Command::Bench(BenchCommand::Ui(bench))) => cli::ui_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
+        Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
+            cli::morphometry::run_bench(&bench)?
+        }
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
         }

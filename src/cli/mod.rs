@@ -5,6 +5,7 @@ pub mod capture;
 pub mod db;
 pub mod detect;
 pub mod export;
+pub mod morphometry;
 pub mod patients;
 pub mod predict;
 pub mod scores;

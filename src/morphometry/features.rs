@@ -279,8 +279,10 @@ fn feature_scheme(set: FeatureSetId, step: &str) -> BuiltinScheme {
     }
 }
 
+/// A step's points in the scheme its features are computed on (borrowed from the capture).
+type ResolvedPoints<'a> = Cow<'a, [Point2<f64>]>;
 /// A step's capture, the scheme its features are computed on, and its points in that scheme.
-type ResolvedStep<'a> = (&'a LandmarkedImage, &'static Scheme, Cow<'a, [Point2<f64>]>);
+type ResolvedStep<'a> = (&'a LandmarkedImage, &'static Scheme, ResolvedPoints<'a>);
 
 /// The landmarked image of `step` as a checked shape of the scheme `set` computes the step's
 /// features on. Under [`FeatureSetId::Ibug68V1`] a `booth_frontal99` set is reduced to its first
@@ -645,7 +647,8 @@ impl FeatureExtractor {
     ) -> Result<TextureModel, MorphometryError> {
         let features = format!("{TEXTURE_STEP}.texture_pc*");
         let scheme = builtin_scheme(feature_scheme(set, TEXTURE_STEP))?;
-        let mut resolved: Vec<(usize, &GrayImage, Cow<'_, [Point2<f64>]>)> = Vec::new();
+        // (consultation index, photo, region shape) of every usable capture.
+        let mut resolved: Vec<(usize, &GrayImage, ResolvedPoints<'_>)> = Vec::new();
         for (index, consultation) in cohort.iter().enumerate() {
             let usable = resolve(set, consultation, TEXTURE_STEP).and_then(|(image, _, shape)| {
                 let photo = image
@@ -846,149 +849,10 @@ mod tests {
     use super::*;
     use crate::morphometry::shape::Similarity;
     use nalgebra::Vector2;
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    const DEPTH_MM: f64 = 600.0;
-    const WIDTH: u32 = 640;
-    const HEIGHT: u32 = 480;
-
-    fn intrinsics() -> Intrinsics {
-        Intrinsics {
-            fx: 500.0,
-            fy: 500.0,
-            cx: 319.5,
-            cy: 239.5,
-        }
-    }
-
-    /// The scheme's template (millimetres) with the mouth opened by `open_mm` at the midline
-    /// (the template's mouth is closed) and `jitter` mm of random per-point variation.
-    fn face_mm(
-        scheme: BuiltinScheme,
-        open_mm: f64,
-        jitter: f64,
-        rng: &mut ChaCha8Rng,
-    ) -> Vec<Point2<f64>> {
-        let scheme = builtin_scheme(scheme).unwrap();
-        scheme
-            .points()
-            .iter()
-            .map(|p| {
-                let mut q = p.template;
-                let lower_inner_contour = (p.id.starts_with("inner_lip")
-                    || p.id.starts_with("inner_mouth"))
-                    && q.y > 71.0;
-                if lower_inner_contour {
-                    q.y += open_mm * (1.0 - (q.x / 22.0).powi(2));
-                }
-                q + Vector2::new(
-                    rng.random_range(-jitter..=jitter),
-                    rng.random_range(-jitter..=jitter),
-                )
-            })
-            .collect()
-    }
-
-    /// A face lying in the fronto-parallel plane z = 600 mm, rotated in that plane by
-    /// `rotation` and centred at `centre_mm` (camera frame), seen by [`intrinsics`]: its
-    /// pixel landmarks and the depth map of the plane.
-    fn photograph(
-        scheme: BuiltinScheme,
-        face: &[Point2<f64>],
-        rotation: f64,
-        centre_mm: Vector2<f64>,
-    ) -> LandmarkedImage {
-        let k = intrinsics();
-        let placed = Similarity {
-            scale: 1.0,
-            rotation,
-            translation: centre_mm,
-        }
-        .apply_all(face);
-        let points = placed
-            .iter()
-            .map(|p| {
-                let (u, v) = k.project(&nalgebra::Point3::new(p.x, p.y, DEPTH_MM));
-                Point2::new(u, v)
-            })
-            .collect();
-        LandmarkedImage {
-            scheme,
-            points,
-            image: None,
-            depth: Some(DepthView {
-                width: WIDTH,
-                height: HEIGHT,
-                depth_mm: vec![DEPTH_MM as u16; (WIDTH * HEIGHT) as usize],
-                intrinsics: k,
-            }),
-        }
-    }
-
-    /// A grey photo whose oral cavity shows a pattern fixed to the face: `a` weights a
-    /// left–right gradient, `b` a ring around the mouth centre.
-    fn tongue_photo(image: &LandmarkedImage, a: f64, b: f64) -> GrayImage {
-        let scheme = builtin_scheme(image.scheme).unwrap();
-        let mouth = scheme.region("mouth_opening").unwrap();
-        let points: Vec<Point2<f64>> = mouth.points.iter().map(|&i| image.points[i]).collect();
-        let centre = crate::morphometry::shape::centroid(&points);
-        GrayImage::from_fn(WIDTH, HEIGHT, |x, y| {
-            let d = Point2::new(f64::from(x), f64::from(y)) - centre;
-            let value = 120.0 + a * d.x + b * 40.0 * (d.norm() / 6.0).cos();
-            image::Luma([value.round().clamp(0.0, 255.0) as u8])
-        })
-    }
-
-    /// A consultation photographed with `frontal` for the frontal steps and the profile
-    /// template for the profile steps (`head_extension` tilted back by `extension_deg`).
-    fn consultation(
-        frontal: BuiltinScheme,
-        rng: &mut ChaCha8Rng,
-        extension_deg: f64,
-    ) -> ConsultationShapes {
-        let mut steps = BTreeMap::new();
-        let centre = Vector2::new(
-            rng.random_range(-20.0..20.0),
-            rng.random_range(-110.0..-90.0),
-        );
-        let rotation = rng.random_range(-0.1..0.1);
-        let neutral = face_mm(frontal, 0.0, 1.0, rng);
-        steps.insert(
-            steps::FRONTAL_NEUTRAL.to_owned(),
-            photograph(frontal, &neutral, rotation, centre),
-        );
-        let open = rng.random_range(35.0..50.0);
-        let mouth_open = face_mm(frontal, open, 1.0, rng);
-        steps.insert(
-            steps::FRONTAL_MOUTH_OPEN.to_owned(),
-            photograph(frontal, &mouth_open, rotation, centre),
-        );
-        let tongue = face_mm(frontal, open, 1.0, rng);
-        let mut tongue_out = photograph(frontal, &tongue, rotation, centre);
-        tongue_out.image = Some(tongue_photo(
-            &tongue_out,
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        ));
-        steps.insert(steps::FRONTAL_TONGUE_OUT.to_owned(), tongue_out);
-        let profile = face_mm(BuiltinScheme::BoothProfile52, 0.0, 1.0, rng);
-        let profile_centre = Vector2::new(-60.0, -40.0);
-        steps.insert(
-            steps::PROFILE_NEUTRAL.to_owned(),
-            photograph(BuiltinScheme::BoothProfile52, &profile, 0.0, profile_centre),
-        );
-        steps.insert(
-            steps::HEAD_EXTENSION.to_owned(),
-            photograph(
-                BuiltinScheme::BoothProfile52,
-                &profile,
-                extension_deg.to_radians(),
-                profile_centre,
-            ),
-        );
-        ConsultationShapes { steps }
-    }
+    use crate::morphometry::synthetic::{consultation, face_mm, intrinsics, photograph, DEPTH_MM};
 
     fn template_distance_mm(scheme: BuiltinScheme, face: &[Point2<f64>], id: &str) -> f64 {
         let m = builtin_scheme(scheme).unwrap().measurement(id).unwrap();
@@ -1013,7 +877,7 @@ mod tests {
     #[test]
     fn distance_features_of_a_hand_placed_face_are_known() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let face = face_mm(BuiltinScheme::Ibug68, 0.0, 0.0, &mut rng);
+        let face = face_mm(BuiltinScheme::Ibug68, 0.0, 0.0, &mut rng).unwrap();
         let image = photograph(BuiltinScheme::Ibug68, &face, 0.0, Vector2::new(5.0, -20.0));
         let shapes = ConsultationShapes {
             steps: BTreeMap::from([(steps::FRONTAL_NEUTRAL.to_owned(), image)]),
@@ -1041,7 +905,7 @@ mod tests {
         // Scale (distance to the camera) and translation leave every normalised feature
         // unchanged; the millimetre ones too.
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let face = face_mm(BuiltinScheme::BoothFrontal99, 0.0, 1.0, &mut rng);
+        let face = face_mm(BuiltinScheme::BoothFrontal99, 0.0, 1.0, &mut rng).unwrap();
         let near = photograph(
             BuiltinScheme::BoothFrontal99,
             &face,
@@ -1072,7 +936,7 @@ mod tests {
     #[test]
     fn bedside_estimates_from_depth_and_profiles() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let shapes = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 30.0);
+        let shapes = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 30.0).unwrap();
         let estimates = bedside_estimates(&shapes);
         let profile = &shapes.steps[steps::PROFILE_NEUTRAL];
         // Rebuild the profile in millimetres from its pixels (plane at 600 mm, f = 500 px).
@@ -1124,7 +988,7 @@ mod tests {
     #[test]
     fn malformed_landmarks_and_depth_give_missing_entries() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let good = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 20.0);
+        let good = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 20.0).unwrap();
         let names = model_free_names(FeatureSetId::BoothTemplatesV1);
 
         let mut short = good.clone();
@@ -1191,8 +1055,8 @@ mod tests {
     #[test]
     fn feature_set_follows_the_cohort_schemes() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let booth = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 20.0);
-        let ibug = consultation(BuiltinScheme::Ibug68, &mut rng, 20.0);
+        let booth = consultation(BuiltinScheme::BoothFrontal99, &mut rng, 20.0).unwrap();
+        let ibug = consultation(BuiltinScheme::Ibug68, &mut rng, 20.0).unwrap();
         assert_eq!(
             FeatureExtractor::choose_feature_set(&[booth.clone(), booth.clone()]),
             FeatureSetId::BoothTemplatesV1
@@ -1222,7 +1086,7 @@ mod tests {
     fn fitted_extractor_produces_every_feature_and_round_trips() {
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let cohort: Vec<ConsultationShapes> = (0..12)
-            .map(|_| consultation(BuiltinScheme::BoothFrontal99, &mut rng, 25.0))
+            .map(|_| consultation(BuiltinScheme::BoothFrontal99, &mut rng, 25.0).unwrap())
             .collect();
         let set = FeatureExtractor::choose_feature_set(&cohort);
         let config = ExtractorConfig {
@@ -1279,7 +1143,7 @@ mod tests {
     fn models_without_enough_captures_are_reported_not_invented() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let mut cohort: Vec<ConsultationShapes> = (0..4)
-            .map(|_| consultation(BuiltinScheme::Ibug68, &mut rng, 10.0))
+            .map(|_| consultation(BuiltinScheme::Ibug68, &mut rng, 10.0).unwrap())
             .collect();
         for shapes in &mut cohort[1..3] {
             shapes.steps.remove(steps::FRONTAL_TONGUE_OUT);
@@ -1337,7 +1201,7 @@ mod tests {
     fn a_corrupt_stored_extractor_is_rejected_by_validate_and_extract_does_not_panic() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let cohort: Vec<ConsultationShapes> = (0..5)
-            .map(|_| consultation(BuiltinScheme::Ibug68, &mut rng, 10.0))
+            .map(|_| consultation(BuiltinScheme::Ibug68, &mut rng, 10.0).unwrap())
             .collect();
         let config = ExtractorConfig {
             min_samples: 5,

@@ -13,12 +13,14 @@
 //! caller; nothing reads files or touches the store. The feature list is documented in
 //! `docs/morphometry.md`.
 
+pub mod bench;
 pub mod depth;
 pub mod distances;
 pub mod extension;
 pub mod features;
 pub mod pca;
 pub mod shape;
+pub mod synthetic;
 pub mod texture;
 pub mod warp;
 
@@ -134,7 +136,7 @@ pub enum MorphometryError {
     NotFitted { what: String, reason: String },
     #[error("{model} is inconsistent: {reason}")]
     InconsistentModel { model: String, reason: String },
-    #[error("extractor configuration, field `{field}`: {reason}")]
+    #[error("configuration, field `{field}`: {reason}")]
     InvalidConfig { field: String, reason: String },
 }
 

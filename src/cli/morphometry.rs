@@ -1,0 +1,30 @@
+//! `airway-booth bench morphometry`: feature-extraction timings on a seeded synthetic cohort
+//! (`morphometry::bench`).
+
+use anyhow::Context;
+
+use crate::morphometry::bench;
+
+#[derive(Debug, clap::Args)]
+pub struct BenchMorphometryArgs {
+    /// Synthetic consultations to fit on and extract from (10–2000).
+    #[arg(long, default_value_t = 100)]
+    pub consultations: usize,
+    /// Seed of the synthetic cohort.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_bench(args: &BenchMorphometryArgs) -> anyhow::Result<()> {
+    let report =
+        bench::run(args.consultations, args.seed).context("morphometry benchmark failed")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{report}");
+    }
+    Ok(())
+}
