@@ -21,6 +21,27 @@ use nalgebra::{Point2, Vector2};
 use super::{point_index, MorphometryError};
 use crate::vision::scheme::Scheme;
 
+/// Whether a profile shape faces the image's left (nose tip left of the tragion), as the
+/// `booth_profile52` template does.
+pub fn looks_left(scheme: &Scheme, shape: &[Point2<f64>]) -> Result<bool, MorphometryError> {
+    let at = |id: &str| point_index(scheme, id).map(|i| shape[i]);
+    Ok(at("nose_tip")?.x < at("tragion")?.x)
+}
+
+/// A profile shape facing the image's left: shapes of a profile facing right (the patient's
+/// other side, or a shape fitted on a mirrored image and reflected back) are reflected about
+/// the vertical axis. Shape alignment allows no reflection, so the shape model needs one facing.
+pub fn facing_left(
+    scheme: &Scheme,
+    shape: &[Point2<f64>],
+) -> Result<Vec<Point2<f64>>, MorphometryError> {
+    Ok(if looks_left(scheme, shape)? {
+        shape.to_vec()
+    } else {
+        shape.iter().map(|p| Point2::new(-p.x, p.y)).collect()
+    })
+}
+
 /// The head-fixed line on a profile shape, oriented glabella → subnasale, mirrored if needed so
 /// that the face looks towards the image's left (the template's orientation,
 /// `booth_profile52.json`): a profile fitted on a mirrored image of the patient's right side
@@ -28,8 +49,7 @@ use crate::vision::scheme::Scheme;
 pub fn face_line(scheme: &Scheme, shape: &[Point2<f64>]) -> Result<Vector2<f64>, MorphometryError> {
     let at = |id: &str| point_index(scheme, id).map(|i| shape[i]);
     let line = at("subnasale")? - at("glabella")?;
-    let looks_left = at("nose_tip")?.x < at("tragion")?.x;
-    let line = if looks_left {
+    let line = if looks_left(scheme, shape)? {
         line
     } else {
         Vector2::new(-line.x, line.y)

@@ -511,6 +511,19 @@ pub struct FeatureExtractor {
     left_out: Vec<MissingFeature>,
 }
 
+/// The shape as the shape model sees it: profile shapes facing the template's way
+/// ([`super::extension::facing_left`]), frontal shapes as they are.
+fn model_frame(
+    scheme: &Scheme,
+    shape: ResolvedPoints<'_>,
+) -> Result<Vec<Point2<f64>>, MorphometryError> {
+    if scheme.view == crate::vision::scheme::View::Profile {
+        super::extension::facing_left(scheme, &shape)
+    } else {
+        Ok(shape.into_owned())
+    }
+}
+
 /// Records that consultation `index` was left out of the fit of `features`, unless it simply
 /// lacks the step (consultations need not have every step).
 fn note_left_out(
@@ -597,8 +610,10 @@ impl FeatureExtractor {
             let features = format!("{step}.shape_pc*");
             let mut shapes: Vec<Vec<Point2<f64>>> = Vec::new();
             for (index, consultation) in cohort.iter().enumerate() {
-                match resolve(set, consultation, step) {
-                    Ok((_, _, shape)) => shapes.push(shape.into_owned()),
+                match resolve(set, consultation, step)
+                    .and_then(|(_, scheme, shape)| model_frame(scheme, shape))
+                {
+                    Ok(shape) => shapes.push(shape),
                     Err(error) => note_left_out(&mut left_out, &features, index, error),
                 }
             }
@@ -785,7 +800,7 @@ impl FeatureExtractor {
         let mut results = model_free_features(shapes, set, &self.config.depth_window);
         for model in &self.shape_models {
             let coefficients = resolve(set, shapes, &model.step)
-                .and_then(|(_, _, shape)| model.coefficients(&shape));
+                .and_then(|(_, scheme, shape)| model.coefficients(&model_frame(scheme, shape)?));
             push_coefficients(
                 &mut results,
                 &model.step,
@@ -1119,6 +1134,21 @@ mod tests {
         let again = back.extract(&cohort[0]);
         for (name, value) in &vector.values {
             assert!((again.values[name] - value).abs() < 1e-9, "{name}");
+        }
+
+        // The same profile seen facing right (the patient's other side) has the same shape.
+        let mut mirrored = cohort[0].clone();
+        let profile = mirrored.steps.get_mut(steps::PROFILE_NEUTRAL).unwrap();
+        profile.points = crate::vision::scheme::reflect_points(&profile.points, 319.5);
+        let mirrored = extractor.extract(&mirrored);
+        for name in names
+            .iter()
+            .filter(|n| n.starts_with("profile_neutral.shape_pc"))
+        {
+            assert!(
+                (mirrored.values[name] - vector.values[name]).abs() < 1e-9,
+                "{name}"
+            );
         }
 
         // A consultation without the tongue-out photo keeps its other features.

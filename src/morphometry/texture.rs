@@ -8,6 +8,10 @@
 //! normalisation removes the illumination's gain and offset, so the modes describe what is
 //! visible in the mouth (the Mallampati structures, thesis 2.2.2), not how bright the booth was.
 //!
+//! Chapter 3's Mallampati AAM took the texture "inside their convex hull"; chapter 4 takes it
+//! "inside those landmarks", the contour of the oral cavity. We follow chapter 4: on a concave
+//! contour the hull would add lip and tooth pixels whose amount depends on the mouth's shape.
+//!
 //! The mean shape of the region is the generalised Procrustes mean of the cohort's region
 //! landmarks, scaled to a reference frame `texture_width_px` wide with the mouth-corner axis
 //! horizontal, triangulated once ([`super::warp::polygon_triangulation`]).
