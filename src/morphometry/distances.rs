@@ -20,7 +20,7 @@
 
 use nalgebra::Point2;
 
-use super::{point_index, MorphometryError};
+use super::{point_at, MorphometryError};
 use crate::vision::scheme::Scheme;
 
 /// Shortest normalising length accepted, in pixels. An inter-ocular or nasion–subnasale length
@@ -81,8 +81,8 @@ impl Normaliser {
                 (id.to_owned(), value)
             }
             Normaliser::NasionSubnasale => {
-                let nasion = shape[point_index(scheme, "nasion")?];
-                let subnasale = shape[point_index(scheme, "subnasale")?];
+                let nasion = point_at(scheme, shape, "nasion")?;
+                let subnasale = point_at(scheme, shape, "subnasale")?;
                 (
                     "nasion_to_subnasale".to_owned(),
                     (subnasale - nasion).norm(),

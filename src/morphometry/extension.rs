@@ -18,13 +18,13 @@
 
 use nalgebra::{Point2, Vector2};
 
-use super::{point_index, MorphometryError};
+use super::{point_at, MorphometryError};
 use crate::vision::scheme::Scheme;
 
 /// Whether a profile shape faces the image's left (nose tip left of the tragion), as the
 /// `booth_profile52` template does.
 pub fn looks_left(scheme: &Scheme, shape: &[Point2<f64>]) -> Result<bool, MorphometryError> {
-    let at = |id: &str| point_index(scheme, id).map(|i| shape[i]);
+    let at = |id: &str| point_at(scheme, shape, id);
     Ok(at("nose_tip")?.x < at("tragion")?.x)
 }
 
@@ -47,7 +47,7 @@ pub fn facing_left(
 /// `booth_profile52.json`): a profile fitted on a mirrored image of the patient's right side
 /// ([`crate::vision::scheme::reflect_points`]) then gives the same sign.
 pub fn face_line(scheme: &Scheme, shape: &[Point2<f64>]) -> Result<Vector2<f64>, MorphometryError> {
-    let at = |id: &str| point_index(scheme, id).map(|i| shape[i]);
+    let at = |id: &str| point_at(scheme, shape, id);
     let line = at("subnasale")? - at("glabella")?;
     let line = if looks_left(scheme, shape)? {
         line

@@ -512,11 +512,20 @@ pub struct FeatureExtractor {
 }
 
 /// The shape as the shape model sees it: profile shapes facing the template's way
-/// ([`super::extension::facing_left`]), frontal shapes as they are.
+/// ([`super::extension::facing_left`]), frontal shapes as they are. A shape collapsed to less
+/// than a pixel (a failed tracker) is refused here, so that it is left out of a fit instead of
+/// breaking the alignment of the whole cohort.
 fn model_frame(
     scheme: &Scheme,
     shape: ResolvedPoints<'_>,
 ) -> Result<Vec<Point2<f64>>, MorphometryError> {
+    let size = super::shape::centroid_size(&shape);
+    if !size.is_finite() || size < super::distances::MIN_NORMALISER_PX {
+        return Err(MorphometryError::DegenerateShape {
+            what: format!("`{}` shape", scheme.id),
+            reason: format!("its points lie within {size:.3} px of their centroid"),
+        });
+    }
     if scheme.view == crate::vision::scheme::View::Profile {
         super::extension::facing_left(scheme, &shape)
     } else {
@@ -1108,6 +1117,21 @@ mod tests {
             min_samples: 8,
             ..ExtractorConfig::default()
         };
+        // A tracker failure collapsing one shape to a point leaves that capture out only.
+        let mut with_collapsed = cohort.clone();
+        let collapsed = with_collapsed[5]
+            .steps
+            .get_mut(steps::FRONTAL_NEUTRAL)
+            .unwrap();
+        let first = collapsed.points[0];
+        collapsed.points.iter_mut().for_each(|p| *p = first);
+        let tolerant = FeatureExtractor::fit(&with_collapsed, set, &config).unwrap();
+        assert_eq!(tolerant.shape_models().len(), 4);
+        assert_eq!(tolerant.left_out().len(), 1, "{:?}", tolerant.left_out());
+        assert!(tolerant.left_out()[0]
+            .reason
+            .starts_with("consultation 5 of the cohort"));
+
         let extractor = FeatureExtractor::fit(&cohort, set, &config).unwrap();
         assert!(
             extractor.unfitted().is_empty(),

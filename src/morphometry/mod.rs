@@ -184,6 +184,25 @@ pub(crate) fn point_index(scheme: &Scheme, id: &str) -> Result<usize, Morphometr
         })
 }
 
+/// The point `id` of `scheme` on `shape`, as an error naming both when the scheme lacks it or
+/// the shape is too short for it.
+pub(crate) fn point_at(
+    scheme: &Scheme,
+    shape: &[Point2<f64>],
+    id: &str,
+) -> Result<Point2<f64>, MorphometryError> {
+    let index = point_index(scheme, id)?;
+    shape
+        .get(index)
+        .copied()
+        .ok_or_else(|| MorphometryError::PointCount {
+            step: "(unchecked shape)".to_owned(),
+            scheme: scheme.id.clone(),
+            expected: scheme.len(),
+            actual: shape.len(),
+        })
+}
+
 /// Checks that `points` is a usable shape of `scheme` captured at `step`: one point per scheme
 /// point, all coordinates finite. Landmarks come from trackers, annotation files and the store,
 /// so a wrong count or a NaN is external bad input, reported with the landmark's id.

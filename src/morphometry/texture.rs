@@ -284,7 +284,10 @@ fn reference_frame(
     mean: &[Point2<f64>],
     width_px: u32,
 ) -> Result<(Vec<Point2<f64>>, u32, u32), String> {
-    let axis = mean[mean.len() / 2] - mean[0];
+    let (Some(first), Some(middle)) = (mean.first(), mean.get(mean.len() / 2)) else {
+        return Err("the mean shape has no points".to_owned());
+    };
+    let axis = middle - first;
     let length = axis.norm();
     if !length.is_finite() || length <= 0.0 {
         return Err("the mouth corners of the mean shape coincide".to_owned());

@@ -41,6 +41,8 @@ pub enum WarpError {
         width: u32,
         height: u32,
     },
+    #[error("the sampling grid refers to triangle {triangle}, the triangulation has {count}")]
+    TriangleIndex { triangle: usize, count: usize },
     #[error("the reference and target shapes have {reference} and {target} points")]
     ShapeMismatch { reference: usize, target: usize },
 }
@@ -267,20 +269,22 @@ impl<'a> PiecewiseAffineWarp<'a> {
             })
     }
 
-    /// The target position of a point given by its triangle and barycentric coordinates.
-    pub fn map_barycentric(&self, triangle: usize, weights: &[f64; 3]) -> Point2<f64> {
-        let [a, b, c] = self.triangles[triangle];
+    /// The target position α·a′ + β·b′ + γ·c′ of a point given by its triangle and barycentric
+    /// coordinates, `None` for a triangle index out of range.
+    pub fn map_barycentric(&self, triangle: usize, weights: &[f64; 3]) -> Option<Point2<f64>> {
+        // `new` checked that every triangle's vertices index both shapes.
+        let [a, b, c] = *self.triangles.get(triangle)?;
         let (a, b, c) = (&self.target[a], &self.target[b], &self.target[c]);
-        Point2::new(
+        Some(Point2::new(
             weights[0] * a.x + weights[1] * b.x + weights[2] * c.x,
             weights[0] * a.y + weights[1] * b.y + weights[2] * c.y,
-        )
+        ))
     }
 
     /// The target position of reference point `q`, `None` outside the triangulated region.
     pub fn map(&self, q: &Point2<f64>) -> Option<Point2<f64>> {
         self.locate(q)
-            .map(|(triangle, weights)| self.map_barycentric(triangle, &weights))
+            .and_then(|(triangle, weights)| self.map_barycentric(triangle, &weights))
     }
 }
 
@@ -333,14 +337,12 @@ impl SamplingGrid {
         self.pixels
             .iter()
             .map(|&(_, _, triangle, weights)| {
-                if triangle >= triangles.len() {
-                    return Err(WarpError::VertexIndex {
-                        triangle,
-                        vertex: 0,
-                        count: reference.len(),
-                    });
-                }
-                let p = warp.map_barycentric(triangle, &weights);
+                let p =
+                    warp.map_barycentric(triangle, &weights)
+                        .ok_or(WarpError::TriangleIndex {
+                            triangle,
+                            count: triangles.len(),
+                        })?;
                 bilinear_sample(image, p.x, p.y).ok_or(WarpError::OutsideImage {
                     x: p.x,
                     y: p.y,
@@ -462,11 +464,11 @@ mod tests {
             for (slot, vertex) in [a, b, c].into_iter().enumerate() {
                 let mut weights = [0.0; 3];
                 weights[slot] = 1.0;
-                let mapped = warp.map_barycentric(t, &weights);
+                let mapped = warp.map_barycentric(t, &weights).unwrap();
                 assert!((mapped - target[vertex]).norm() < 1e-9);
                 // Through point location as well, as the sampling does.
                 let (located, bary) = warp.locate(&reference[vertex]).unwrap();
-                let mapped = warp.map_barycentric(located, &bary);
+                let mapped = warp.map_barycentric(located, &bary).unwrap();
                 assert!((mapped - target[vertex]).norm() < 1e-9, "vertex {vertex}");
             }
         }
