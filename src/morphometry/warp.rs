@@ -401,7 +401,7 @@ mod tests {
     }
 
     #[test]
-    fn flips_replace_a_sliver_of_ear_clipping() {
+    fn flat_ellipse_triangulation_is_delaunay_after_the_flips() {
         // A convex polygon where ear clipping from vertex 1 produces a fan; the Delaunay
         // triangulation of points on an ellipse-like curve is different and has larger angles.
         let polygon: Vec<Point2<f64>> = (0..10)
