@@ -629,7 +629,12 @@ fn load_model(store: &Store, record: &ModelRecord) -> Result<DifficultyModel, Se
     };
     let bytes = store.read_media(hash)?;
     let text = std::str::from_utf8(&bytes).map_err(|e| failure(e.to_string()))?;
-    DifficultyModel::from_json(text, &format!("media {hash}")).map_err(|e| failure(e.to_string()))
+    let model = DifficultyModel::from_json(text, &format!("media {hash}"))
+        .map_err(|e| failure(e.to_string()))?;
+    if let Some(extractor) = &model.extractor {
+        extractor.validate().map_err(|e| failure(e.to_string()))?;
+    }
+    Ok(model)
 }
 
 /// Every registered difficulty model with its artefact, newest first.
