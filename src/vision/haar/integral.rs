@@ -14,11 +14,21 @@
 //! with its apex at pixel `(X−1, Y−1)` opening upwards, the definition OpenCV documents for
 //! `integral(..., tilted)`.
 
+/// Entries after each table's last row, read (and ignored) by the batched scan of
+/// [`super::lanes`] when its last batch of a row reaches past the level's width.
+pub(crate) const TAIL_PADDING: usize = 16;
+
+/// Length of one table (sums, squares or tilted sums) of `rows` rows of `stride` entries.
+pub(crate) fn plane_len(stride: usize, rows: usize) -> usize {
+    stride * rows + TAIL_PADDING
+}
+
 /// Sum and squared-sum tables of one image, with a caller-chosen row stride so that every
 /// pyramid level of a detection pass shares one feature-offset table.
 pub(crate) struct IntegralTables {
-    /// Plain sums (row-major, `stride` entries per row, `height + 1` rows), followed — when
-    /// tilted features are needed — by the tilted table at offset `tilted_offset`.
+    /// Plain sums (row-major, `stride` entries per row, `rows` rows, [`TAIL_PADDING`] spare
+    /// entries), followed — when tilted features are needed — by the tilted table at offset
+    /// `tilted_offset`.
     pub sums: Vec<i32>,
     /// Squared sums modulo 2³², same layout as the plain sums.
     pub squares: Vec<u32>,
@@ -49,7 +59,7 @@ impl IntegralTables {
         with_tilted: bool,
     ) {
         debug_assert!(stride > width && rows > height && pixels.len() == width * height);
-        let plane = stride * rows;
+        let plane = plane_len(stride, rows);
         self.stride = stride;
         self.tilted_offset = plane;
         let sums_len = if with_tilted { 2 * plane } else { plane };

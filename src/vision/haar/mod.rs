@@ -26,6 +26,7 @@
 pub mod cascade;
 mod group;
 mod integral;
+mod lanes;
 pub(crate) mod resize;
 
 use std::path::Path;
@@ -38,6 +39,7 @@ pub use cascade::{CascadeError, HaarCascade};
 use super::detect::{check_image, sort_best_first, DetectError, FaceBox, FaceDetector};
 use group::group_rectangles;
 use integral::IntegralTables;
+use lanes::{Batched, LevelScan};
 
 /// Debian `opencv-data`'s tree-based frontal face cascade (Lienhart), the booth's frontal
 /// Viola-Jones detector.
@@ -343,7 +345,7 @@ impl HaarDetector {
         let rows = (height as f32 / first_scale).round_ties_even() as usize + 1;
         if scratch.offsets_stride != stride || scratch.offsets.len() != self.cascade.features.len()
         {
-            scratch.offsets = self.feature_offsets(stride, stride * rows);
+            scratch.offsets = self.feature_offsets(stride, integral::plane_len(stride, rows));
             scratch.offsets_stride = stride;
         }
         let Scratch {
@@ -355,6 +357,7 @@ impl HaarDetector {
             ..
         } = scratch;
         hits.clear();
+        let batched = Batched::new(&self.weak);
         for &scale in &scales {
             let level_w = (width as f32 / scale).round_ties_even() as usize;
             let level_h = (height as f32 / scale).round_ties_even() as usize;
@@ -376,6 +379,25 @@ impl HaarDetector {
             let work_h = (level_h + 1).saturating_sub(win_h);
             let box_w = (win_w as f32 * scale).round_ties_even() as i32;
             let box_h = (win_h as f32 * scale).round_ties_even() as i32;
+            if let Some(batched) = &batched {
+                batched.run(
+                    &LevelScan {
+                        sums: &tables.sums,
+                        squares: &tables.squares,
+                        stride,
+                        offsets,
+                        stages: &self.stages,
+                        window: (win_w, win_h),
+                        work: (work_w, work_h),
+                        step,
+                        scale,
+                        box_size: (box_w, box_h),
+                    },
+                    hits,
+                );
+                continue;
+            }
+            // General trees (or no AVX2): one window at a time.
             for y in (0..work_h).step_by(step) {
                 let mut x = 0;
                 while x < work_w {
