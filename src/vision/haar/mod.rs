@@ -189,7 +189,9 @@ struct Scratch {
     row_buffers: [Vec<u32>; 2],
     tables: IntegralTables,
     offsets: Vec<FeatureOffsets>,
-    offsets_stride: usize,
+    /// Table stride and rows the offsets were computed for (the tilted table's position
+    /// depends on both).
+    offsets_shape: (usize, usize),
     mirrored: Vec<u8>,
     hits: Vec<PixelRect>,
 }
@@ -295,7 +297,7 @@ impl HaarDetector {
                 row_buffers: [Vec::new(), Vec::new()],
                 tables: IntegralTables::new(),
                 offsets: Vec::new(),
-                offsets_stride: 0,
+                offsets_shape: (0, 0),
                 mirrored: Vec::new(),
                 hits: Vec::new(),
             }),
@@ -331,22 +333,40 @@ impl HaarDetector {
         height: usize,
         scratch: &mut Scratch,
     ) -> Vec<(PixelRect, u32)> {
+        self.scan_pyramid(pixels, width, height, scratch, Batching::WhenSupported);
+        group_rectangles(&scratch.hits, self.params.min_neighbors, GROUP_EPS)
+            .into_iter()
+            .filter_map(|(r, n)| clip(r, width as i32, height as i32).map(|r| (r, n)))
+            .collect()
+    }
+
+    /// The raw hits of every pyramid level into `scratch.hits`, in OpenCV's scan order.
+    fn scan_pyramid(
+        &self,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        scratch: &mut Scratch,
+        batching: Batching,
+    ) {
+        scratch.hits.clear();
         let (win_w, win_h) = (self.cascade.window_width, self.cascade.window_height);
         if width < win_w || height < win_h {
-            return Vec::new();
+            return;
         }
         let scales = pyramid_scales(&self.params, width, height, win_w, win_h);
         let Some(&first_scale) = scales.first() else {
-            return Vec::new();
+            return;
         };
         // Every level is stored with the first (largest) level's stride and row count, so one
         // set of feature offsets serves the whole pyramid.
         let stride = (width as f32 / first_scale).round_ties_even() as usize + 1;
         let rows = (height as f32 / first_scale).round_ties_even() as usize + 1;
-        if scratch.offsets_stride != stride || scratch.offsets.len() != self.cascade.features.len()
+        if scratch.offsets_shape != (stride, rows)
+            || scratch.offsets.len() != self.cascade.features.len()
         {
             scratch.offsets = self.feature_offsets(stride, integral::plane_len(stride, rows));
-            scratch.offsets_stride = stride;
+            scratch.offsets_shape = (stride, rows);
         }
         let Scratch {
             level,
@@ -356,8 +376,11 @@ impl HaarDetector {
             hits,
             ..
         } = scratch;
-        hits.clear();
-        let batched = Batched::new(&self.weak);
+        let batched = match batching {
+            Batching::WhenSupported => Batched::new(&self.weak),
+            #[cfg(test)]
+            Batching::Never => None,
+        };
         for &scale in &scales {
             let level_w = (width as f32 / scale).round_ties_even() as usize;
             let level_h = (height as f32 / scale).round_ties_even() as usize;
@@ -417,10 +440,6 @@ impl HaarDetector {
                 }
             }
         }
-        group_rectangles(hits, self.params.min_neighbors, GROUP_EPS)
-            .into_iter()
-            .filter_map(|(r, n)| clip(r, width as i32, height as i32).map(|r| (r, n)))
-            .collect()
     }
 
     /// Offsets of every feature's rectangle corners for tables of the given stride;
@@ -707,6 +726,15 @@ fn iou(a: &PixelRect, b: &PixelRect) -> f64 {
             - inter)
 }
 
+/// Whether the scan may evaluate windows in AVX2 batches ([`lanes`]).
+#[derive(Clone, Copy)]
+enum Batching {
+    WhenSupported,
+    /// One window at a time, the reference the batched scan is tested against.
+    #[cfg(test)]
+    Never,
+}
+
 enum WindowOutcome {
     /// Too little contrast to normalise (OpenCV's `setWindow` refuses it).
     Flat,
@@ -910,6 +938,87 @@ mod tests {
                 100
             ),
             None
+        );
+    }
+
+    /// The stock cascade `file` cut after its first `stages` stages: shallow cascades accept
+    /// thousands of windows, so comparing their hits compares the window decisions of every
+    /// stage mask and of the first-stage skip rule, not only the few final faces.
+    fn truncated_stock_cascade(file: &str, stages: usize) -> HaarCascade {
+        let path = Path::new("/usr/share/opencv4/haarcascades").join(file);
+        let mut cascade = HaarCascade::load(&path)
+            .unwrap_or_else(|e| panic!("{e} (install Debian's opencv-data)"));
+        cascade.stages.truncate(stages);
+        cascade
+    }
+
+    /// The committed astronaut portrait (512×512) and the 640×480 benchmark frame, plus a frame
+    /// whose width is no multiple of the batch width at any level.
+    fn scan_test_images() -> Vec<GrayImage> {
+        let portrait = image::open(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/data/vision/opencv_astronaut_gray.png"),
+        )
+        .expect("committed test image")
+        .to_luma8();
+        let odd = image::imageops::crop_imm(&portrait, 3, 5, 301, 257).to_image();
+        let frame = crate::cli::detect::bench_frame().expect("benchmark frame");
+        vec![portrait, frame, odd]
+    }
+
+    #[test]
+    fn batched_scan_matches_the_one_window_scan() {
+        if Batched::new(&Weak::Stumps(Vec::new())).is_none() {
+            eprintln!("no AVX2 on this CPU: the batched scan is not used, nothing to compare");
+            return;
+        }
+        let images = scan_test_images();
+        // Two-split trees (alt2), stumps (profile), tilted stumps (cat face, extended set).
+        let cases = [
+            ("haarcascade_frontalface_alt2.xml", [1, 3, 20]),
+            ("haarcascade_profileface.xml", [1, 4, 26]),
+            ("haarcascade_frontalcatface_extended.xml", [1, 3, 20]),
+        ];
+        let mut compared_hits = 0;
+        for (file, depths) in cases {
+            for stages in depths {
+                let cascade = truncated_stock_cascade(file, stages);
+                let detector = HaarDetector::new(
+                    cascade,
+                    HaarParams {
+                        min_neighbors: 0,
+                        ..HaarParams::default()
+                    },
+                    Mirroring::AsTrained,
+                )
+                .expect("valid parameters");
+                assert!(!matches!(detector.weak, Weak::Trees { .. }), "{file}");
+                let mut scratch = detector.scratch.lock().expect("fresh lock");
+                for image in &images {
+                    let (w, h) = (image.width() as usize, image.height() as usize);
+                    detector.scan_pyramid(image.as_raw(), w, h, &mut scratch, Batching::Never);
+                    let one_window = scratch.hits.clone();
+                    detector.scan_pyramid(
+                        image.as_raw(),
+                        w,
+                        h,
+                        &mut scratch,
+                        Batching::WhenSupported,
+                    );
+                    assert!(
+                        scratch.hits == one_window,
+                        "{file}, {stages} stages, {w}×{h}: {} batched hits vs {} one-window",
+                        scratch.hits.len(),
+                        one_window.len()
+                    );
+                    compared_hits += one_window.len();
+                }
+            }
+        }
+        // One-stage cascades accept a large share of all windows.
+        assert!(
+            compared_hits > 100_000,
+            "only {compared_hits} hits compared"
         );
     }
 
