@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::Context;
 use image::GrayImage;
 
-use crate::vision::detect::{FaceBox, FaceDetector};
+use crate::vision::detect::{FaceBox, FaceDetector, BOOTH_MIN_FACE};
 use crate::vision::haar::{
     opencv_gray, HaarDetector, HaarParams, Mirroring, FRONTAL_CASCADE_PATH, PROFILE_CASCADE_PATH,
 };
@@ -139,10 +139,6 @@ pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Smallest face side the booth needs at 640×480: a face at the booth's working distance spans
-/// well over a quarter of the frame height, so 80 pixels leaves a wide margin.
-const BOOTH_MIN_FACE: u32 = 80;
-
 /// One detector configuration timed on the benchmark frame.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DetectorTiming {
@@ -150,6 +146,9 @@ pub struct DetectorTiming {
     /// Scan settings in words (OpenCV parameter names).
     pub settings: String,
     pub frame: String,
+    /// How the Haar scan evaluates windows ("AVX2, 8 windows per batch" or "one window at a
+    /// time"); `None` for SeetaFace.
+    pub scan: Option<&'static str>,
     pub repetitions: usize,
     /// Wall time per frame.
     pub median_ms: f64,
@@ -324,6 +323,7 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
                 p.score_threshold, p.pyramid_scale_factor, p.window_step, p.min_face_size
             ),
             frame: frame_name.clone(),
+            scan: None,
             repetitions,
             median_ms: measured.median_ms,
             min_ms: measured.min_ms,
@@ -365,6 +365,14 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
             booth,
             Mirroring::BothSides,
         ),
+        // The booth's profile camera sits on the patient's left (thesis 4.2.1), so the face
+        // looks towards the image's left: the cascade's trained side, one pass.
+        (
+            DetectorKind::HaarProfile,
+            PROFILE_CASCADE_PATH,
+            booth,
+            Mirroring::AsTrained,
+        ),
     ];
     for (kind, cascade_path, params, mirroring) in configurations {
         let cascade = crate::vision::haar::HaarCascade::load(Path::new(cascade_path))
@@ -391,6 +399,11 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
                 }
             ),
             frame: frame_name.clone(),
+            scan: Some(if detector.uses_batched_scan() {
+                "AVX2, 8 windows per batch"
+            } else {
+                "one window at a time"
+            }),
             repetitions,
             median_ms: measured.median_ms,
             min_ms: measured.min_ms,
@@ -429,12 +442,14 @@ pub fn print_detector_timings(timings: &[DetectorTiming]) {
             _ => "OpenCV n/a".to_string(),
         };
         println!(
-            "  {:<12} {:.1} / {} ms, {} face(s); {opencv}  [{}]",
+            "  {:<12} {:.1} / {} ms, {} face(s); {opencv}  [{}{}]",
             format!("{:?}", t.detector),
             t.median_ms,
             cpu(t.median_cpu_ms),
             t.faces,
-            t.settings
+            t.settings,
+            t.scan
+                .map_or(String::new(), |scan| format!("; scan: {scan}"))
         );
     }
 }

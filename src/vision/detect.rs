@@ -8,6 +8,20 @@
 
 use image::GrayImage;
 
+/// Smallest face box, in pixels, the booth's detectors need to search for in a 640×480 frame.
+///
+/// The thesis booth films the patient with webcams "at approximately 40 cm" (thesis 4.2.1). A
+/// frontal Viola-Jones box (`haarcascade_frontalface_alt2`) is about 2.2 times the eye-centre
+/// distance (2.16 and 2.25 on the committed astronaut images), and most adults' interpupillary
+/// distances lie between 50 and 75 mm (Dodgson 2004, "Variation and extrema of human
+/// interpupillary distance", mean ≈ 63 mm), so a small adult face box is ≈ 110 mm wide. A
+/// 640×480 webcam with a 60° horizontal field of view (the `--fov-deg` default of
+/// `airway-booth landmarks`; webcams have 55–70°) has a focal length of 320 / tan 30° ≈ 554 px
+/// and images that box at 554 · 0.11 m / Z: 152 px at the thesis' 0.4 m, 80 px at 0.76 m.
+/// 80 px therefore keeps every such face up to almost twice the thesis distance; a patient
+/// seated 1 m away with a small face (≈ 61 px) would need a smaller minimum.
+pub const BOOTH_MIN_FACE: u32 = 80;
+
 /// An axis-aligned face box in image pixels, with the detector's confidence.
 ///
 /// Coordinates are continuous: `x`, `y` are the top-left corner and the box covers

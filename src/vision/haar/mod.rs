@@ -324,6 +324,12 @@ impl HaarDetector {
         &self.params
     }
 
+    /// Whether windows are evaluated in AVX2 batches of eight ([`lanes`]): stump and two-split
+    /// cascades on a CPU with AVX2. Otherwise one window at a time (the same boxes, slower).
+    pub fn uses_batched_scan(&self) -> bool {
+        Batched::new(&self.weak).is_some()
+    }
+
     /// OpenCV's `detectMultiScale2` on a row-major image: grouped boxes with neighbour counts,
     /// clipped to the image, in grouping order.
     fn detect_multiscale(
