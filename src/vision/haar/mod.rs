@@ -20,6 +20,11 @@
 //! * hits are grouped by [`group`] (OpenCV's `groupRectangles`, eps 0.2, `min_neighbors`) and
 //!   clipped to the image.
 //!
+//! With AVX2, stump and two-split cascades (all the stock face cascades) evaluate eight
+//! neighbouring windows per vector instruction ([`lanes`]), with the same decisions as the
+//! one-window evaluation below: at 640×480 with `min_size` 80 the frontal scan takes about 10 ms
+//! of one core instead of 26 ms (`airway-booth bench vision`).
+//!
 //! The one-sided profile cascade is also run on the mirrored image for the other side of the face
 //! ([`Mirroring`]).
 
