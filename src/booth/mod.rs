@@ -27,7 +27,9 @@ use crate::protocol::{
     self, Action, Observations, Phase, Protocol, Session, StepOutcome, StreamRole,
 };
 use crate::store::{DataDir, RowId, Store, StoreError};
+use crate::vision::detect::{FaceDetector, BOOTH_MIN_FACE};
 use crate::vision::ert::{ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
+use crate::vision::haar::{HaarDetector, HaarParams};
 use crate::vision::pipeline::{FaceTracker, LivePipeline, TrackerConfig};
 use crate::vision::seeta::{SeetaDetector, SeetaParams};
 
@@ -346,10 +348,8 @@ impl BoothCore {
                 path: settings.landmark_model.clone(),
                 reason: e.to_string(),
             })?;
-        let detector = SeetaDetector::new(SeetaParams::default())
-            .map_err(|e| BoothError::Detector(e.to_string()))?;
         let tracker = FaceTracker::new(
-            Box::new(detector),
+            booth_face_detector()?,
             Arc::new(predictor),
             TrackerConfig::default(),
         );
@@ -706,6 +706,29 @@ fn capture_role(role: StreamRole) -> CaptureRole {
         StreamRole::Frontal => CaptureRole::Frontal,
         StreamRole::Profile => CaptureRole::Profile,
         StreamRole::Depth => CaptureRole::Depth,
+    }
+}
+
+/// The detector the booth re-detects with: Viola-Jones on Debian's frontal cascade for faces of
+/// at least [`BOOTH_MIN_FACE`] pixels (10.5 ms per 640×480 frame on one core, boxes identical to
+/// OpenCV's; `bench vision`), or SeetaFace at the same minimum size (24 ms) when the cascade
+/// file is not installed, so a missing `opencv-data` package slows the booth but never stops it.
+fn booth_face_detector() -> Result<Box<dyn FaceDetector>, BoothError> {
+    let min = BOOTH_MIN_FACE;
+    match HaarDetector::frontal(HaarParams {
+        min_size: (min, min),
+        ..HaarParams::default()
+    }) {
+        Ok(haar) => Ok(Box::new(haar)),
+        Err(error) => {
+            log::warn!("frontal Haar cascade unavailable ({error}); detecting with SeetaFace");
+            let seeta = SeetaDetector::new(SeetaParams {
+                min_face_size: min,
+                ..SeetaParams::default()
+            })
+            .map_err(|e| BoothError::Detector(e.to_string()))?;
+            Ok(Box::new(seeta))
+        }
     }
 }
 
