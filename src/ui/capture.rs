@@ -5,6 +5,7 @@
 
 use std::sync::Arc;
 
+use super::prediction_panel::{PredictionPanel, RefreshKey};
 use crate::booth::{BoothCommand, BoothRunner, BoothView, StreamView};
 use crate::protocol::{Phase, StepOutcome};
 use crate::store::steps::StepVerdict;
@@ -25,6 +26,7 @@ pub struct CaptureScreen {
     /// Step illustrations by file, or why a file could not be shown.
     illustrations: Vec<(std::path::PathBuf, Result<egui::TextureHandle, String>)>,
     review_message: Option<String>,
+    prediction: PredictionPanel,
 }
 
 impl CaptureScreen {
@@ -37,6 +39,7 @@ impl CaptureScreen {
             textures: Vec::new(),
             illustrations: Vec::new(),
             review_message: None,
+            prediction: PredictionPanel::new(consultation),
         }
     }
 
@@ -45,7 +48,15 @@ impl CaptureScreen {
         self.runner.view()
     }
 
-    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+    /// Draws the screen; `models_generation` changes when a model is trained, so that the
+    /// prediction panel reads the prediction again.
+    pub fn ui(
+        &mut self,
+        ui: &mut egui::Ui,
+        store: &mut Store,
+        operator: &str,
+        models_generation: u64,
+    ) {
         let view = self.runner.view();
         // Keep the live view moving while the booth runs.
         ui.ctx()
@@ -61,6 +72,16 @@ impl CaptureScreen {
             .default_size(230.0)
             .show(ui, |ui| steps_ui(ui, &view));
         egui::Panel::bottom("controls").show(ui, |ui| self.controls_ui(ui, &view));
+        let refresh = RefreshKey {
+            captures_stored: view.captures_stored,
+            models_generation,
+        };
+        egui::Panel::right("prediction")
+            .resizable(false)
+            .default_size(300.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| self.prediction.ui(ui, store, refresh))
+            });
         egui::CentralPanel::default().show(ui, |ui| {
             if view.finished {
                 self.review_ui(ui, &view, store, operator);

@@ -3,7 +3,9 @@
 
 mod capture;
 pub mod consultation;
+mod models;
 mod patients;
+pub mod prediction_panel;
 mod settings;
 
 use crate::booth::settings::SettingsFile;
@@ -11,6 +13,7 @@ use crate::booth::{BoothRunner, BoothSettings};
 use crate::store::{DataDir, Store};
 use capture::CaptureScreen;
 use consultation::ConsultationScreen;
+use models::ModelsScreen;
 use patients::PatientsScreen;
 use settings::SettingsScreen;
 
@@ -63,6 +66,7 @@ pub struct BoothApp {
     capture: Option<CaptureScreen>,
     settings: BoothSettings,
     settings_screen: SettingsScreen,
+    models: ModelsScreen,
     screen: Screen,
     error: Option<String>,
 }
@@ -73,6 +77,7 @@ enum Screen {
     Patients,
     Consultation,
     Capture,
+    Models,
     Settings,
 }
 
@@ -92,6 +97,7 @@ impl BoothApp {
             settings_screen: SettingsScreen::new(
                 SettingsFile::load(&data_root).unwrap_or_default(),
             ),
+            models: ModelsScreen::default(),
             screen: Screen::Patients,
             error: None,
         }
@@ -99,6 +105,7 @@ impl BoothApp {
 
     /// Draws one frame; separate from `eframe::App` so UI tests can drive it with kittest.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.models.poll(ui.ctx(), &self.store);
         egui::Panel::top("top_bar").show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.heading("airway-booth");
@@ -110,6 +117,7 @@ impl BoothApp {
                 if self.capture.is_some() {
                     ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
                 }
+                ui.selectable_value(&mut self.screen, Screen::Models, "Models");
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     ui.label(format!("operator: {}", self.operator));
@@ -133,9 +141,13 @@ impl BoothApp {
                         self.settings = settings;
                     }
                 }
-                (Screen::Capture, _, Some(capture)) => {
-                    capture.ui(ui, &mut self.store, &self.operator)
-                }
+                (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
+                (Screen::Capture, _, Some(capture)) => capture.ui(
+                    ui,
+                    &mut self.store,
+                    &self.operator,
+                    self.models.generation(),
+                ),
                 (Screen::Consultation, Some(screen), _) => {
                     if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {
                         self.start_capture(consultation);
@@ -184,6 +196,16 @@ impl BoothApp {
 }
 
 impl BoothApp {
+    /// Trains difficulty models with `protocol` instead of the thesis protocol: smaller forests
+    /// for tests through the window; the partitions and seed chosen on the Models screen apply.
+    pub fn with_training_protocol(
+        mut self,
+        protocol: crate::predict::protocol::ProtocolConfig,
+    ) -> Self {
+        self.models.set_protocol(protocol);
+        self
+    }
+
     /// The running booth's state, when the capture screen is open.
     pub fn booth_view(&self) -> Option<crate::booth::BoothView> {
         self.capture.as_ref().map(|c| c.booth_view())

@@ -1,7 +1,11 @@
 //! The patients screen driven like a user would, with egui_kittest.
 
 use airway_booth::domain::{Consent, Identity, Patient, Sex, StudyId};
+use airway_booth::predict::cohort::DEMO_BANNER;
+use airway_booth::predict::protocol::{KGrid, ProtocolConfig};
+use airway_booth::predict::service;
 use airway_booth::store::{DataDir, Store};
+use airway_booth::ui::prediction_panel::NO_MODEL_TEXT;
 use airway_booth::ui::BoothApp;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
@@ -392,4 +396,269 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
     harness.get_by_label("Start booth capture").click();
     harness.run();
     harness.get_by_label_contains("Cannot start the booth: the protocol needs a frontal stream");
+}
+
+/// Clicks the top-bar tab `name`.
+fn open_tab(harness: &mut Harness<'_>, name: &str) {
+    harness.get_by_label(name).click();
+    harness.run();
+}
+
+/// Sets the Models screen's partition count (R of the protocol) through its drag value.
+fn set_partitions(harness: &mut Harness<'_>, partitions: usize) {
+    harness
+        .get_by_label("Partitions")
+        .set_value_accesskit(partitions as f64);
+    harness.run();
+}
+
+/// The demo cohort has 966 patients (thesis Table 4.1c); R = 5 partitions of the quick
+/// protocol keep a training run through the window short on a debug build.
+const DEMO_TEST_PARTITIONS: usize = 5;
+
+/// Wall-clock allowance for one quick demo training run on a shared 2-core machine.
+const DEMO_TRAINING_SECONDS: f64 = 300.0;
+
+/// The thesis protocol with smaller forests and a single k (the thesis grid of 17 k × 4
+/// split sizes takes minutes per partition in a debug build); the UI shows the same stages.
+fn quick_protocol() -> ProtocolConfig {
+    ProtocolConfig {
+        n_trees: 40,
+        k_grid: KGrid {
+            start: 20,
+            stop: 20,
+            step: 10,
+        },
+        max_features_factors: vec![1.0],
+        ..ProtocolConfig::default()
+    }
+}
+
+/// The application window training with [`quick_protocol`].
+fn models_window(store: Store, width: f32, height: f32) -> Harness<'static> {
+    let mut app = BoothApp::new(
+        store,
+        "nurse".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    )
+    .with_training_protocol(quick_protocol());
+    Harness::builder()
+        .with_size(egui::vec2(width, height))
+        .build_ui(move |ui| app.ui(ui))
+}
+
+#[test]
+fn models_screen_on_an_empty_store_says_what_is_missing_and_offers_the_demo() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&DataDir::at(dir.path())).unwrap();
+    let mut harness = window(store, "nurse", 1400.0, 900.0);
+    harness.run();
+    open_tab(&mut harness, "Models");
+    harness.get_by_label(
+        "0 consultation(s) in the store; feature set not yet determined (no usable landmarks).",
+    );
+    // 80/20 partitions with 4-fold cross-validation need 5 patients per class (thesis 4.3.3).
+    harness.get_by_label_contains(
+        "at least 5 difficult and 5 control patients with ground truth and landmarks are \
+         needed, the store has 0 difficult and 0 control",
+    );
+    harness.get_by_label_contains("train the demo model on synthetic data");
+    harness.get_by_label("Train demo model (synthetic)");
+    harness.get_by_label("Train on stored cohort");
+    harness.get_by_label("No difficulty model is stored yet.");
+
+    // Training on the empty store fails with the reason, and stores nothing.
+    harness.get_by_label("Train on stored cohort").click();
+    harness.step();
+    step_until(&mut harness, 60.0, "the refusal", |h| {
+        h.query_by_label_contains("Training failed:").is_some()
+    });
+    harness.get_by_label_contains("no labelled consultation has landmarks");
+    let reader = Store::open(&DataDir::at(dir.path())).unwrap();
+    assert!(reader.list_models().unwrap().is_empty());
+}
+
+#[test]
+fn a_demo_model_trains_through_the_models_screen_and_gets_a_card() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let store = Store::open(&data_dir).unwrap();
+    let mut harness = models_window(store, 1400.0, 1500.0);
+    harness.run();
+    open_tab(&mut harness, "Models");
+    set_partitions(&mut harness, DEMO_TEST_PARTITIONS);
+    harness.get_by_label("Train demo model (synthetic)").click();
+    harness.step();
+    harness.get_by_label_contains("Training on the synthetic demo cohort:");
+    step_until(
+        &mut harness,
+        DEMO_TRAINING_SECONDS,
+        "training of the demo model",
+        |h| {
+            h.query_by_label_contains("Stored difficulty model version 1")
+                .is_some()
+        },
+    );
+    harness.run();
+    // The banner frames the evaluation just shown and the stored model's card.
+    assert_eq!(harness.get_all_by_label(DEMO_BANNER).count(), 2);
+    harness.get_by_label("Difficulty model version 1 — difficult tracheal intubation");
+    harness.get_by_label_contains(&format!(
+        "Evaluation over {DEMO_TEST_PARTITIONS} stratified 80/20 partitions"
+    ));
+    harness.get_by_label_contains("by nurse");
+    harness.get_by_label("Feature histograms per class:");
+    assert!(harness
+        .query_by_label("No difficulty model is stored yet.")
+        .is_none());
+
+    let reader = Store::open(&data_dir).unwrap();
+    let models = service::difficulty_models(&reader).unwrap();
+    assert_eq!(models.len(), 1);
+    let model = &models[0].model;
+    assert_eq!(model.banner.as_deref(), Some(DEMO_BANNER));
+    assert_eq!(
+        model.evaluation.as_ref().map(|e| e.partitions),
+        Some(DEMO_TEST_PARTITIONS)
+    );
+    // The card shows the stored threshold with its method, as stored.
+    harness.get_by_label(&format!(
+        "{:.3}, class imbalance (eq. 4.5)",
+        model.threshold.value
+    ));
+    harness
+        .try_snapshot_options(
+            "models_after_training",
+            // The temporary data folder in the top bar and the creation time on the card
+            // differ between runs (two labels of at most 600 × 18 px).
+            &egui_kittest::SnapshotOptions::new().max_failed_pixels(2 * 600 * 18),
+        )
+        .unwrap();
+}
+
+#[test]
+fn cancelling_a_training_run_stores_no_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let store = Store::open(&data_dir).unwrap();
+    let mut harness = models_window(store, 1400.0, 900.0);
+    harness.run();
+    open_tab(&mut harness, "Models");
+    // 100 partitions: far longer than the cancel takes.
+    harness.get_by_label("Train demo model (synthetic)").click();
+    harness.step();
+    harness.get_by_label("Cancel training").click();
+    harness.step();
+    step_until(&mut harness, 120.0, "the cancellation", |h| {
+        h.query_by_label("Training cancelled; no model was stored.")
+            .is_some()
+    });
+    harness.run();
+    harness.get_by_label("No difficulty model is stored yet.");
+    assert!(harness.query_by_label("Cancel training").is_none());
+    let reader = Store::open(&data_dir).unwrap();
+    assert!(reader.list_models().unwrap().is_empty());
+}
+
+/// The live panel through a booth session on the demo recording: no model at first (and no
+/// made-up prediction), then, once a demo model is trained from the Models tab, the demo
+/// prediction framed by its banner with the bedside scores and the features behind it.
+#[test]
+fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let mut store = Store::open(&data_dir).unwrap();
+    enrol(&mut store, "Eileen Demo");
+    let settings = airway_booth::booth::BoothSettings::demo().unwrap();
+    let steps = settings.protocol.steps.len();
+    let mut app =
+        BoothApp::new(store, "nurse".into(), settings).with_training_protocol(quick_protocol());
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui(move |ui| app.ui(ui));
+    harness.run();
+    let study_id = Store::open(&data_dir).unwrap().list_patients().unwrap()[0]
+        .study_id
+        .to_string();
+    harness.get_by_label(&study_id).click();
+    harness.run();
+    harness.get_by_label("Open consultations").click();
+    harness.run();
+    type_into(&mut harness, "Weight", "68");
+    type_into(&mut harness, "Height", "166");
+    harness.get_by_label("Save consultation").click();
+    harness.run();
+    harness.get_by_label("Start booth capture").click();
+    harness.step();
+    harness.get_by_label(NO_MODEL_TEXT);
+    assert!(harness.query_by_label_contains("P(difficult)").is_none());
+
+    open_tab(&mut harness, "Models");
+    set_partitions(&mut harness, DEMO_TEST_PARTITIONS);
+    harness.get_by_label("Train demo model (synthetic)").click();
+    harness.step();
+    step_until(
+        &mut harness,
+        DEMO_TRAINING_SECONDS,
+        "training of the demo model",
+        |h| {
+            h.query_by_label_contains("Stored difficulty model version 1")
+                .is_some()
+        },
+    );
+    open_tab(&mut harness, "Capture");
+    harness.step();
+    assert!(harness.query_by_label(NO_MODEL_TEXT).is_none());
+
+    // Capture what the demo recording cannot pose by hand, as in the protocol test.
+    step_until(
+        &mut harness,
+        40.0,
+        "automatic capture of the neutral pose",
+        |h| h.query_by_label("NOW: Mouth wide open").is_some(),
+    );
+    for index in 1..steps {
+        type_into(
+            &mut harness,
+            "Reason (needed to capture by hand or skip):",
+            "pose not in the demo recording",
+        );
+        harness.get_by_label("Capture now (Space)").click();
+        harness.step();
+        step_until(&mut harness, 10.0, "the next step", |h| {
+            if index + 1 < steps {
+                Store::open(&data_dir)
+                    .unwrap()
+                    .step_outcomes(first_consultation(&data_dir))
+                    .unwrap()
+                    .len()
+                    > index
+                    && h.query_by_label_contains("NOW: ").is_some()
+            } else {
+                h.query_by_label("Review").is_some()
+            }
+        });
+    }
+    harness.run_steps(3);
+    // The review screen: the demo prediction, framed above and below by the banner.
+    harness.get_by_label_contains("P(difficult) = ");
+    assert_eq!(harness.get_all_by_label(DEMO_BANNER).count(), 2);
+    harness.get_by_label_contains("Predicted ");
+    harness.get_by_label("What pushed this prediction");
+    harness.get_by_label("Bedside scores");
+    harness.get_by_label("Wilson risk sum");
+    let reader = Store::open(&data_dir).unwrap();
+    match service::predict_consultation(&reader, first_consultation(&data_dir)).unwrap() {
+        service::PredictionAvailability::Ready(prediction) => {
+            harness.get_by_label(&format!(
+                "P(difficult) = {:.2}",
+                prediction.prediction.probability_difficult
+            ));
+            let top = &prediction.contributions[0];
+            harness.get_by_label(&top.feature);
+            harness.get_by_label(&format!("{:+.3}", top.effect));
+        }
+        other => panic!("expected a demo prediction, got {other:?}"),
+    }
+    harness.snapshot_options("prediction_review", &varying_ids_and_dates());
 }
