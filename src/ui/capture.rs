@@ -67,10 +67,14 @@ impl CaptureScreen {
                 format!("The booth stopped: {fatal}"),
             );
         }
-        egui::Panel::left("steps")
-            .resizable(false)
-            .default_size(230.0)
-            .show(ui, |ui| steps_ui(ui, &view));
+        // The review grid lists every step with its outcome, so the review leaves out the step
+        // list and gives its width to the grid beside the prediction panel.
+        if !view.finished {
+            egui::Panel::left("steps")
+                .resizable(false)
+                .default_size(230.0)
+                .show(ui, |ui| steps_ui(ui, &view));
+        }
         egui::Panel::bottom("controls").show(ui, |ui| self.controls_ui(ui, &view));
         let refresh = RefreshKey {
             captures_stored: view.captures_stored,

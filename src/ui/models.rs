@@ -425,6 +425,9 @@ fn roc_plot_ui(ui: &mut egui::Ui, report: &ScenarioReport) {
         .height(360.0)
         .default_x_bounds(0.0, 1.0)
         .default_y_bounds(0.0, 1.0)
+        // Rates: grid every 0.1, labelled every 0.2, on both axes alike.
+        .x_grid_spacer(egui_plot::uniform_grid_spacer(|_| [0.1, 0.2, 1.0]))
+        .y_grid_spacer(egui_plot::uniform_grid_spacer(|_| [0.1, 0.2, 1.0]))
         .x_axis_label("1 − specificity (false positive rate)")
         .y_axis_label("sensitivity (mean ROC over the partitions)")
         .allow_drag(false)
@@ -443,17 +446,27 @@ fn roc_plot_ui(ui: &mut egui::Ui, report: &ScenarioReport) {
                     .width(2.0),
             );
             let markers = [
-                egui_plot::MarkerShape::Circle,
-                egui_plot::MarkerShape::Square,
-                egui_plot::MarkerShape::Diamond,
+                (
+                    egui_plot::MarkerShape::Circle,
+                    egui::Color32::from_rgb(235, 110, 60),
+                ),
+                (
+                    egui_plot::MarkerShape::Square,
+                    egui::Color32::from_rgb(200, 90, 210),
+                ),
+                (
+                    egui_plot::MarkerShape::Diamond,
+                    egui::Color32::from_rgb(120, 210, 80),
+                ),
             ];
-            for (method, marker) in report.methods.iter().zip(markers) {
+            for (method, (marker, colour)) in report.methods.iter().zip(markers) {
                 plot.points(
                     egui_plot::Points::new(
                         threshold_text(method.method),
                         vec![[1.0 - method.specificity.mean, method.sensitivity.mean]],
                     )
                     .shape(marker)
+                    .color(colour)
                     .radius(6.0)
                     .filled(true),
                 );

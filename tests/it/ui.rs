@@ -590,7 +590,9 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
     harness.run();
     harness.get_by_label("Start booth capture").click();
     harness.step();
-    harness.get_by_label(NO_MODEL_TEXT);
+    step_until(&mut harness, 10.0, "the capture screen's panel", |h| {
+        h.query_by_label(NO_MODEL_TEXT).is_some()
+    });
     assert!(harness.query_by_label_contains("P(difficult)").is_none());
 
     open_tab(&mut harness, "Models");
@@ -656,9 +658,24 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
             ));
             let top = &prediction.contributions[0];
             harness.get_by_label(&top.feature);
-            harness.get_by_label(&format!("{:+.3}", top.effect));
+            // Forest probabilities are multiples of 1/trees: several effects may be equal.
+            assert!(
+                harness
+                    .get_all_by_label(&format!("{:+.3}", top.effect))
+                    .count()
+                    >= 1
+            );
         }
         other => panic!("expected a demo prediction, got {other:?}"),
     }
-    harness.snapshot_options("prediction_review", &varying_ids_and_dates());
+    harness.snapshot_options(
+        "prediction_review",
+        // The demo recording runs in real time, so the frames captured (and with them the
+        // landmarks, the probability and the ranking of the five contributions) differ between
+        // runs: the probability (about 110 × 30 px), the five feature rows (5 × 380 × 18 px)
+        // and the frame counts of the nine steps (9 × 20 × 16 px) may change, beside the data
+        // folder. The frame, the banners and the layout may not.
+        &egui_kittest::SnapshotOptions::new()
+            .max_failed_pixels(110 * 30 + 5 * 380 * 18 + 9 * 20 * 16 + 3 * 130 * 18),
+    );
 }
