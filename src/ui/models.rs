@@ -19,7 +19,7 @@ use crate::predict::service::{
     self, CohortStatus, ServiceError, StoredModel, TrainProgress, TrainRequest, TrainStage,
     TrainedModel, TrainingData,
 };
-use crate::store::{DataDir, Store};
+use crate::store::{DataDir, RowId, Store};
 
 /// Colours of the three ground-truth classes, used alike in every plot and table.
 const CLASS_COLOURS: [egui::Color32; 3] = [
@@ -47,12 +47,24 @@ struct TrainingJob {
     thread: JoinHandle<TrainingOutcome>,
 }
 
-/// The last model trained in this session with what its evaluation produced.
-struct LatestTraining {
-    trained: TrainedModel,
+/// The per-class histograms of one stored model's selected features (thesis figure 4.6).
+struct FeatureHistograms {
+    model_id: RowId,
+    /// The model's selected features, most important first.
+    features: Vec<String>,
     cohort: Cohort,
-    /// Index into `trained.model.features` of the feature whose histograms are shown.
+    /// What the cohort is, in words (it may differ from the one the model was trained on).
+    provenance: String,
+    /// Index into `features` of the feature shown.
     feature: usize,
+}
+
+/// The cohort of a stored model's histograms being computed on a background thread.
+struct HistogramJob {
+    model_id: RowId,
+    features: Vec<String>,
+    provenance: String,
+    thread: JoinHandle<Result<Cohort, ServiceError>>,
 }
 
 pub struct ModelsScreen {
@@ -65,7 +77,11 @@ pub struct ModelsScreen {
     threshold: ThresholdMethod,
     job: Option<TrainingJob>,
     message: Option<Result<String, String>>,
-    latest: Option<LatestTraining>,
+    /// The last model trained in this session, with its full evaluation report.
+    latest: Option<TrainedModel>,
+    histograms: Option<FeatureHistograms>,
+    histogram_job: Option<HistogramJob>,
+    histogram_error: Option<String>,
     /// Counts the models stored by this screen, so that other screens know when to refresh.
     generation: u64,
     /// The protocol to train with instead of the thesis protocol (smaller forests); the
@@ -87,6 +103,9 @@ impl Default for ModelsScreen {
             job: None,
             message: None,
             latest: None,
+            histograms: None,
+            histogram_job: None,
+            histogram_error: None,
             generation: 0,
             protocol: None,
         }
@@ -137,12 +156,12 @@ impl ModelsScreen {
                     Err(text) => ui.colored_label(ui.visuals().error_fg_color, text),
                 };
             }
-            if let Some(latest) = &mut self.latest {
+            if let Some(latest) = &self.latest {
                 ui.separator();
                 latest_training_ui(ui, latest);
             }
             ui.separator();
-            self.stored_models_ui(ui);
+            self.stored_models_ui(ui, store.data_dir());
         });
     }
 
@@ -327,6 +346,7 @@ impl ModelsScreen {
     /// every frame whichever screen is shown, so that a model trained while the user captures
     /// reaches the prediction panel.
     pub fn poll(&mut self, ctx: &egui::Context, store: &Store) {
+        self.poll_histograms(ctx);
         let Some(job) = &self.job else {
             return;
         };
@@ -344,11 +364,14 @@ impl ModelsScreen {
                     trained.version,
                     scenario_text(trained.model.scenario)
                 )));
-                self.latest = Some(LatestTraining {
-                    trained,
+                self.histograms = Some(FeatureHistograms {
+                    model_id: trained.model_id,
+                    features: trained.model.features.clone(),
                     cohort,
+                    provenance: format!("the cohort version {} was trained on", trained.version),
                     feature: 0,
                 });
+                self.latest = Some(trained);
                 self.generation += 1;
             }
             Ok(Err(ServiceError::Cancelled)) => {
@@ -366,8 +389,84 @@ impl ModelsScreen {
         self.reload(store);
     }
 
-    fn stored_models_ui(&self, ui: &mut egui::Ui) {
+    /// Collects the cohort of a stored model's histograms once computed.
+    fn poll_histograms(&mut self, ctx: &egui::Context) {
+        let Some(job) = &self.histogram_job else {
+            return;
+        };
+        if !job.thread.is_finished() {
+            ctx.request_repaint_after(std::time::Duration::from_millis(100));
+            return;
+        }
+        let Some(job) = self.histogram_job.take() else {
+            return;
+        };
+        match job.thread.join() {
+            Ok(Ok(cohort)) => {
+                self.histogram_error = None;
+                self.histograms = Some(FeatureHistograms {
+                    model_id: job.model_id,
+                    features: job.features,
+                    cohort,
+                    provenance: job.provenance,
+                    feature: 0,
+                });
+            }
+            Ok(Err(e)) => self.histogram_error = Some(format!("No histograms: {e}")),
+            Err(_) => {
+                self.histogram_error =
+                    Some("No histograms: the thread computing the features panicked.".into())
+            }
+        }
+    }
+
+    /// Computes, on its own thread, the cohort whose features a stored model's histograms show:
+    /// the demo cohort it was trained on (same seed), or the stored cohort as it is now.
+    fn start_histograms(&mut self, data_dir: &DataDir, stored: &StoredModel) {
+        let data: Option<TrainingData> = stored
+            .record
+            .model
+            .parameters
+            .get("training_data")
+            .and_then(|value| serde_json::from_value(value.clone()).ok());
+        let Some(data) = data else {
+            self.histogram_error = Some(format!(
+                "No histograms: version {} does not record the data it was trained on.",
+                stored.record.version
+            ));
+            return;
+        };
+        let provenance = match data {
+            TrainingData::Demo { seed } => {
+                format!(
+                    "the synthetic demo cohort (seed {seed}) version {} was trained on",
+                    stored.record.version
+                )
+            }
+            TrainingData::StoredCohort => format!(
+                "the stored cohort as it is now (it may have changed since version {} was trained)",
+                stored.record.version
+            ),
+        };
+        let data_dir = data_dir.clone();
+        self.histogram_error = None;
+        self.histogram_job = Some(HistogramJob {
+            model_id: stored.record.id,
+            features: stored.model.features.clone(),
+            provenance,
+            thread: std::thread::spawn(move || {
+                let store = Store::open(&data_dir)?;
+                service::training_cohort(&store, data)
+            }),
+        });
+    }
+
+    fn stored_models_ui(&mut self, ui: &mut egui::Ui, data_dir: &DataDir) {
         ui.strong("Stored models");
+        if let Some(problem) = &self.histogram_error {
+            ui.colored_label(ui.visuals().error_fg_color, problem);
+        }
+        let mut requested = None;
         match &self.models {
             Err(e) => {
                 ui.colored_label(
@@ -379,22 +478,33 @@ impl ModelsScreen {
                 ui.label("No difficulty model is stored yet.");
             }
             Ok(models) => {
+                let computing = self.histogram_job.as_ref().map(|job| job.model_id);
                 for stored in models {
-                    model_card_ui(ui, stored);
+                    let histograms = self
+                        .histograms
+                        .as_mut()
+                        .filter(|h| h.model_id == stored.record.id);
+                    let card = model_card_ui(ui, stored, histograms, computing);
+                    if card.histograms_requested {
+                        requested = Some(stored.clone());
+                    }
                     ui.add_space(8.0);
                 }
             }
         }
+        if let Some(stored) = requested {
+            self.start_histograms(data_dir, &stored);
+        }
     }
 }
 
-/// The ROC curve, the results table and the feature histograms of the model just trained.
-fn latest_training_ui(ui: &mut egui::Ui, latest: &mut LatestTraining) {
-    let model = &latest.trained.model;
-    let report = &latest.trained.report;
+/// The ROC curve and the results table of the model just trained.
+fn latest_training_ui(ui: &mut egui::Ui, latest: &TrainedModel) {
+    let model = &latest.model;
+    let report = &latest.report;
     ui.strong(format!(
         "Evaluation of version {}: {} partitions, {}",
-        latest.trained.version,
+        latest.version,
         report.partitions.len(),
         scenario_text(report.scenario)
     ));
@@ -412,8 +522,6 @@ fn latest_training_ui(ui: &mut egui::Ui, latest: &mut LatestTraining) {
             ));
         });
     });
-    ui.add_space(6.0);
-    histograms_ui(ui, latest);
 }
 
 /// Mean ROC curve over the partitions (thesis figures 4.10, 4.11) with the chance diagonal and
@@ -503,31 +611,37 @@ fn evaluation_table_ui(ui: &mut egui::Ui, id: &str, auc: &Summary, methods: &[Me
 }
 
 /// Per-class normalised histograms of one selected feature (thesis figure 4.6).
-fn histograms_ui(ui: &mut egui::Ui, latest: &mut LatestTraining) {
-    let features = &latest.trained.model.features;
+fn histograms_ui(ui: &mut egui::Ui, histograms: &mut FeatureHistograms) {
+    let features = &histograms.features;
     if features.is_empty() {
         return;
     }
-    latest.feature = latest.feature.min(features.len() - 1);
+    let selected = &mut histograms.feature;
+    *selected = (*selected).min(features.len() - 1);
     ui.horizontal(|ui| {
         let label = ui.label("Feature histograms per class:");
         egui::ComboBox::from_id_salt("histogram_feature")
-            .selected_text(&features[latest.feature])
+            .selected_text(&features[*selected])
             .width(260.0)
             .show_ui(ui, |ui| {
                 for (index, name) in features.iter().enumerate() {
-                    ui.selectable_value(&mut latest.feature, index, name);
+                    ui.selectable_value(selected, index, name);
                 }
             })
             .response
             .labelled_by(label.id);
     });
-    let name = &features[latest.feature];
-    let cohort = &latest.cohort;
+    let name = &features[*selected];
+    let cohort = &histograms.cohort;
+    ui.weak(format!(
+        "Over {}: {} patients.",
+        histograms.provenance,
+        cohort.labels.len()
+    ));
     let Some(column) = cohort.features.names().iter().position(|n| n == name) else {
         ui.colored_label(
             ui.visuals().warn_fg_color,
-            format!("The training cohort has no column {name}."),
+            format!("That cohort has no feature {name}."),
         );
         return;
     };
@@ -543,7 +657,7 @@ fn histograms_ui(ui: &mut egui::Ui, latest: &mut LatestTraining) {
         .width(560.0)
         .height(220.0)
         .x_axis_label(name.as_str())
-        .y_axis_label("share of the class per unit")
+        .y_axis_label("density per class")
         .allow_drag(false)
         .allow_zoom(false)
         .allow_scroll(false)
@@ -659,10 +773,24 @@ fn class_index(label: DifficultyLabel) -> usize {
     }
 }
 
-/// One stored model's card: everything needed to judge whether its predictions can be trusted.
-fn model_card_ui(ui: &mut egui::Ui, stored: &StoredModel) {
+/// What the user asked of a model card.
+struct CardResponse {
+    histograms_requested: bool,
+}
+
+/// One stored model's card: everything needed to judge whether its predictions can be trusted,
+/// with the feature histograms when computed (`computing`: the model whose are being computed).
+fn model_card_ui(
+    ui: &mut egui::Ui,
+    stored: &StoredModel,
+    histograms: Option<&mut FeatureHistograms>,
+    computing: Option<RowId>,
+) -> CardResponse {
     let model: &DifficultyModel = &stored.model;
     let record = &stored.record;
+    let mut response = CardResponse {
+        histograms_requested: false,
+    };
     egui::Frame::group(ui.style()).show(ui, |ui| {
         ui.set_width(ui.available_width());
         if let Some(banner) = &model.banner {
@@ -729,10 +857,26 @@ fn model_card_ui(ui: &mut egui::Ui, stored: &StoredModel) {
                 ui.label("Not evaluated: trained without the partition protocol.");
             }
         }
+        ui.add_space(4.0);
+        match histograms {
+            Some(histograms) => histograms_ui(ui, histograms),
+            None if computing == Some(record.id) => {
+                ui.label("Computing the features of the cohort…");
+            }
+            None => {
+                response.histograms_requested = ui
+                    .add_enabled(
+                        computing.is_none(),
+                        egui::Button::new("Show feature histograms per class"),
+                    )
+                    .clicked();
+            }
+        }
     });
+    response
 }
 
-fn evaluation_card_ui(ui: &mut egui::Ui, id: crate::store::RowId, evaluation: &EvaluationSummary) {
+fn evaluation_card_ui(ui: &mut egui::Ui, id: RowId, evaluation: &EvaluationSummary) {
     ui.label(format!(
         "Evaluation over {} stratified 80/20 partitions:",
         evaluation.partitions

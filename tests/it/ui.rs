@@ -483,7 +483,8 @@ fn a_demo_model_trains_through_the_models_screen_and_gets_a_card() {
     let dir = tempfile::tempdir().unwrap();
     let data_dir = DataDir::at(dir.path());
     let store = Store::open(&data_dir).unwrap();
-    let mut harness = models_window(store, 1400.0, 1500.0);
+    // Tall enough for the whole screen, the model card's histograms included.
+    let mut harness = models_window(store, 1400.0, 1800.0);
     harness.run();
     open_tab(&mut harness, "Models");
     set_partitions(&mut harness, DEMO_TEST_PARTITIONS);
@@ -534,6 +535,25 @@ fn a_demo_model_trains_through_the_models_screen_and_gets_a_card() {
             &egui_kittest::SnapshotOptions::new().max_failed_pixels(2 * 600 * 18),
         )
         .unwrap();
+
+    // Next session: the card offers the histograms, recomputed from the data it records.
+    drop(harness);
+    let mut harness = models_window(Store::open(&data_dir).unwrap(), 1400.0, 1500.0);
+    harness.run();
+    open_tab(&mut harness, "Models");
+    assert!(harness
+        .query_by_label("Feature histograms per class:")
+        .is_none());
+    harness
+        .get_by_label("Show feature histograms per class")
+        .click();
+    harness.step();
+    step_until(&mut harness, 120.0, "the stored model's histograms", |h| {
+        h.query_by_label("Feature histograms per class:").is_some()
+    });
+    harness.get_by_label(
+        "Over the synthetic demo cohort (seed 7) version 1 was trained on: 966 patients.",
+    );
 }
 
 #[test]
