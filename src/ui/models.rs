@@ -147,7 +147,9 @@ impl ModelsScreen {
                  confidence intervals.",
             );
             ui.add_space(6.0);
-            self.cohort_ui(ui);
+            if self.cohort_ui(ui) {
+                self.reload(store);
+            }
             ui.separator();
             self.training_ui(ui, store.data_dir(), operator);
             if let Some(message) = &self.message {
@@ -165,8 +167,15 @@ impl ModelsScreen {
         });
     }
 
-    fn cohort_ui(&self, ui: &mut egui::Ui) {
-        ui.strong("Stored cohort");
+    /// Shows the cohort status; returns whether the user asked to read it again (ground truth
+    /// is entered on other screens and by other workstations).
+    fn cohort_ui(&self, ui: &mut egui::Ui) -> bool {
+        let refresh = ui
+            .horizontal(|ui| {
+                ui.strong("Stored cohort");
+                ui.button("Refresh").clicked()
+            })
+            .inner;
         let status = match &self.status {
             Some(Ok(status)) => status,
             Some(Err(e)) => {
@@ -174,9 +183,9 @@ impl ModelsScreen {
                     ui.visuals().error_fg_color,
                     format!("Cannot read the cohort: {e}"),
                 );
-                return;
+                return refresh;
             }
-            None => return,
+            None => return refresh,
         };
         ui.label(format!(
             "{} consultation(s) in the store; feature set {}.",
@@ -215,6 +224,7 @@ impl ModelsScreen {
                 ),
             );
         }
+        refresh
     }
 
     fn training_ui(&mut self, ui: &mut egui::Ui, data_dir: &DataDir, operator: &str) {
