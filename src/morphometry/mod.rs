@@ -13,12 +13,14 @@
 //! caller; nothing reads files or touches the store. The feature list is documented in
 //! `docs/morphometry.md`.
 
+pub mod bench;
 pub mod depth;
 pub mod distances;
 pub mod extension;
 pub mod features;
 pub mod pca;
 pub mod shape;
+pub mod synthetic;
 pub mod texture;
 pub mod warp;
 
@@ -134,7 +136,7 @@ pub enum MorphometryError {
     NotFitted { what: String, reason: String },
     #[error("{model} is inconsistent: {reason}")]
     InconsistentModel { model: String, reason: String },
-    #[error("extractor configuration, field `{field}`: {reason}")]
+    #[error("configuration, field `{field}`: {reason}")]
     InvalidConfig { field: String, reason: String },
 }
 
@@ -179,6 +181,25 @@ pub(crate) fn point_index(scheme: &Scheme, id: &str) -> Result<usize, Morphometr
         .ok_or_else(|| MorphometryError::SchemePoint {
             scheme: scheme.id.clone(),
             point: id.to_owned(),
+        })
+}
+
+/// The point `id` of `scheme` on `shape`, as an error naming both when the scheme lacks it or
+/// the shape is too short for it.
+pub(crate) fn point_at(
+    scheme: &Scheme,
+    shape: &[Point2<f64>],
+    id: &str,
+) -> Result<Point2<f64>, MorphometryError> {
+    let index = point_index(scheme, id)?;
+    shape
+        .get(index)
+        .copied()
+        .ok_or_else(|| MorphometryError::PointCount {
+            step: "(unchecked shape)".to_owned(),
+            scheme: scheme.id.clone(),
+            expected: scheme.len(),
+            actual: shape.len(),
         })
 }
 
