@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 use super::cohort::{Cohort, Scenario, DEMO_BANNER};
 use super::forest::{FeatureMatrix, ForestError, RandomForest};
 use super::protocol::{
-    train_pipeline, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod,
+    train_pipeline_until, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport,
+    ThresholdMethod,
 };
 use super::roc::Summary;
 use crate::morphometry::FeatureExtractor;
@@ -188,13 +189,38 @@ impl DifficultyModel {
         evaluation: Option<&ScenarioReport>,
         dates: Option<(NaiveDate, NaiveDate)>,
     ) -> Result<Self, ModelError> {
+        Self::train_until(
+            cohort,
+            scenario,
+            scheme,
+            config,
+            threshold_method,
+            evaluation,
+            dates,
+            &mut || true,
+        )
+    }
+
+    /// [`DifficultyModel::train`], cancellable between forests (see
+    /// [`super::protocol::train_pipeline_until`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn train_until(
+        cohort: &Cohort,
+        scenario: Scenario,
+        scheme: &str,
+        config: &ProtocolConfig,
+        threshold_method: ThresholdMethod,
+        evaluation: Option<&ScenarioReport>,
+        dates: Option<(NaiveDate, NaiveDate)>,
+        keep_going: &mut dyn FnMut() -> bool,
+    ) -> Result<Self, ModelError> {
         let problem = cohort.problem(scenario);
         let all_features: Vec<usize> = (0..cohort.features.n_features()).collect();
         let x = cohort
             .features
             .select(&problem.rows, &all_features)
             .map_err(ProtocolError::from)?;
-        let pipeline = train_pipeline(&x, &problem.labels, config, config.seed)?;
+        let pipeline = train_pipeline_until(&x, &problem.labels, config, config.seed, keep_going)?;
         let reference_values = pipeline
             .selected
             .iter()

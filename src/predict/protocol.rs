@@ -164,6 +164,17 @@ impl ProtocolConfig {
         values
     }
 
+    /// The smallest class size the protocol accepts (thesis 4.3.3): every test set needs one
+    /// patient of the class and every training set one per cross-validation fold.
+    pub fn minimum_class_size(&self) -> usize {
+        (1..)
+            .find(|&n| {
+                let test = (self.test_fraction * n as f64).ceil() as usize;
+                test >= 1 && n >= test + self.cv_folds
+            })
+            .unwrap_or(usize::MAX)
+    }
+
     fn validate(&self) -> Result<(), ProtocolError> {
         let invalid = |field, reason: &str| {
             Err(ProtocolError::InvalidConfig {
@@ -269,6 +280,19 @@ pub fn train_pipeline(
     config: &ProtocolConfig,
     seed: u64,
 ) -> Result<TrainedPipeline, ProtocolError> {
+    train_pipeline_until(x, y, config, seed, &mut || true)
+}
+
+/// [`train_pipeline`] that asks `keep_going` before every forest it grows and stops with
+/// [`ProtocolError::Cancelled`] when it answers `false`: one pipeline grows (folds × grid + 1)
+/// forests, minutes of work with the thesis grid, so a user's Cancel must not wait for it.
+pub fn train_pipeline_until(
+    x: &FeatureMatrix,
+    y: &[usize],
+    config: &ProtocolConfig,
+    seed: u64,
+    keep_going: &mut dyn FnMut() -> bool,
+) -> Result<TrainedPipeline, ProtocolError> {
     config.validate()?;
     let positives = y.iter().filter(|&&l| l == 1).count();
     let negatives = y.len() - positives;
@@ -317,6 +341,9 @@ pub fn train_pipeline(
             rng.next_u64(),
         )?;
         for (config_index, &(k, max_features)) in grid.iter().enumerate() {
+            if !keep_going() {
+                return Err(ProtocolError::Cancelled);
+            }
             let selected = &ranking[..k];
             let x_training = x.select(&training, selected)?;
             let params = ForestParams {
@@ -349,6 +376,9 @@ pub fn train_pipeline(
         closest_to_corner: cv_curve.closest_to_corner_threshold(),
         youden: cv_curve.youden_threshold(),
     };
+    if !keep_going() {
+        return Err(ProtocolError::Cancelled);
+    }
     let ranking = rank_features(x, y, config, rng.next_u64())?;
     let selected = ranking[..k].to_vec();
     let params = ForestParams {
@@ -469,16 +499,11 @@ fn check_class_sizes(
     for (class, index) in [("control", 0), ("difficult", 1)] {
         let count = [negatives, positives][index];
         if test[index] == 0 || train[index] < config.cv_folds {
-            // Smallest class size whose test share is ≥ 1 and training share ≥ the fold count.
-            let needed = (1..).find(|&n| {
-                let t = (config.test_fraction * n as f64).ceil() as usize;
-                t >= 1 && n - t.min(n) >= config.cv_folds
-            });
             return Err(ProtocolError::InsufficientClass {
                 scenario: scenario.as_str(),
                 class,
                 count,
-                needed: needed.unwrap_or(usize::MAX),
+                needed: config.minimum_class_size(),
                 reason: format!(
                     "each test set needs one and each of the {} training folds needs one",
                     config.cv_folds
@@ -490,7 +515,8 @@ fn check_class_sizes(
 }
 
 /// Runs the protocol on `cohort` for the given scenarios. `progress` is called after every
-/// partition; returning `false` cancels the evaluation.
+/// partition and, with the count unchanged, before every forest grown within one; returning
+/// `false` cancels the evaluation.
 pub fn evaluate(
     cohort: &Cohort,
     config: &ProtocolConfig,
@@ -517,11 +543,19 @@ pub fn evaluate(
             let y_train: Vec<usize> = split.train.iter().map(|&i| problem.labels[i]).collect();
             let positive_test: Vec<bool> =
                 split.test.iter().map(|&i| problem.labels[i] == 1).collect();
-            let pipeline = train_pipeline(
+            // Between forests, re-report the partitions done so far: the caller can cancel.
+            let pipeline = train_pipeline_until(
                 &x.select(&split.train, &all_features)?,
                 &y_train,
                 config,
                 pipeline_seed,
+                &mut || {
+                    progress(Progress {
+                        scenario,
+                        partitions_done: index,
+                        partitions_total: config.partitions,
+                    })
+                },
             )?;
             let scoring_started = Instant::now();
             let scores = pipeline.predict(&x.select(&split.test, &all_features)?)?;
@@ -822,5 +856,22 @@ mod tests {
         ] {
             assert!((0.0..=1.0).contains(&t));
         }
+        // The pipeline asks before each forest: folds × grid points, then the final fit. A stop
+        // at the 5th question (inside the third fold of this 2-point grid) cancels it there.
+        let mut asked = 0;
+        let stopped = train_pipeline_until(&x, &problem.labels, &config, 5, &mut || {
+            asked += 1;
+            asked < 5
+        });
+        assert!(matches!(stopped, Err(ProtocolError::Cancelled)));
+        assert_eq!(asked, 5);
+        let mut asked = 0;
+        train_pipeline_until(&x, &problem.labels, &config, 5, &mut || {
+            asked += 1;
+            true
+        })
+        .unwrap();
+        let grid = config.max_features_values(2).len();
+        assert_eq!(asked, config.cv_folds * grid + 1);
     }
 }

@@ -542,7 +542,7 @@ pub fn train_with_config(
             ServiceError::NotEnoughData("the evaluation produced no report".into())
         })?;
     report_progress(progress, TrainStage::FinalFit, 0.9)?;
-    let mut model = DifficultyModel::train(
+    let final_fit = DifficultyModel::train_until(
         &cohort,
         request.scenario,
         extractor.feature_set().as_str(),
@@ -550,7 +550,17 @@ pub fn train_with_config(
         request.threshold,
         Some(&scenario_report),
         dates,
-    )?;
+        &mut || {
+            progress(TrainProgress {
+                stage: TrainStage::FinalFit,
+                fraction: 0.9,
+            })
+        },
+    );
+    let mut model = match final_fit {
+        Err(ModelError::Training(ProtocolError::Cancelled)) => return Err(ServiceError::Cancelled),
+        other => other?,
+    };
     model.extractor = Some(extractor);
     report_progress(progress, TrainStage::Saving, 0.97)?;
     let json = serde_json::to_vec(&model).map_err(|source| ModelError::Json {

@@ -746,19 +746,6 @@ impl ClassHistograms {
     }
 }
 
-/// The smallest class size the protocol accepts (thesis 4.3.3): every 80/20 test set needs
-/// one patient of the class and every training set one per cross-validation fold. Mirrors the
-/// check the protocol makes before it starts, so that the screen can say how many are missing
-/// instead of letting a training run fail.
-fn minimum_class_size(config: &ProtocolConfig) -> usize {
-    (1..)
-        .find(|&n| {
-            let test = (config.test_fraction * n as f64).ceil() as usize;
-            test >= 1 && n >= test + config.cv_folds
-        })
-        .unwrap_or(usize::MAX)
-}
-
 /// What the stored cohort lacks to train for `scenario`, in words; `None` when it suffices.
 fn shortfall(status: &CohortStatus, scenario: Scenario, config: &ProtocolConfig) -> Option<String> {
     let [easy, intermediate, difficult] = status.usable;
@@ -766,7 +753,7 @@ fn shortfall(status: &CohortStatus, scenario: Scenario, config: &ProtocolConfig)
         Scenario::EasyVsDifficult => easy,
         Scenario::RealWorld => easy + intermediate,
     };
-    let needed = minimum_class_size(config);
+    let needed = config.minimum_class_size();
     (controls < needed || difficult < needed).then(|| {
         format!(
             "at least {needed} difficult and {needed} control patients with ground truth and \
@@ -996,7 +983,7 @@ mod tests {
     fn the_shortfall_names_the_protocol_minimum_per_class() {
         let config = ProtocolConfig::default();
         // 80/20 with 4 folds: 5 patients give 1 test and 4 training patients (thesis 4.3.3).
-        assert_eq!(minimum_class_size(&config), 5);
+        assert_eq!(config.minimum_class_size(), 5);
         let mut status = CohortStatus {
             consultations: 20,
             labelled: [8, 3, 5],

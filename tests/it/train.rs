@@ -290,9 +290,12 @@ fn a_demo_model_learns_the_synthetic_signal_and_says_demo_everywhere() {
 #[test]
 fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() {
     let (_dir, mut store) = temp_store();
+    // A strong signal (d′ = 3 on each of two measurements: a Bayes AUC of Φ(3) ≈ 0.999 easy vs
+    // difficult, ≈ 0.99 against the intermediates, which sit a quarter of the way) so that four
+    // partitions with 5 difficult test patients each must find it despite their sampling noise.
     let cohort = DemoShapeSpec {
-        patients: 240,
-        effect_size: 1.5,
+        patients: 400,
+        effect_size: 3.0,
         seed: 11,
     }
     .generate();
@@ -312,7 +315,7 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
         counts(DifficultyLabel::Intermediate),
         counts(DifficultyLabel::Difficult),
     ];
-    assert_eq!(status.consultations, 242);
+    assert_eq!(status.consultations, 402);
     assert_eq!(status.labelled, [expected[0] + 1, expected[1], expected[2]]);
     assert_eq!(status.usable, [expected[0] + 1, expected[1], expected[2]]);
 
@@ -326,10 +329,10 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
             .unwrap();
     assert_eq!(trained.model.banner, None);
     // The neutral-only consultation lacks the mouth features everyone else has.
-    assert_eq!(trained.model.training.patients, 240);
+    assert_eq!(trained.model.training.patients, 400);
     assert_eq!(trained.model.threshold.method, ThresholdMethod::Youden);
     assert!(
-        trained.report.auc.mean > 0.65,
+        trained.report.auc.mean > 0.85,
         "AUC {}",
         trained.report.auc.mean
     );
