@@ -187,13 +187,7 @@ impl DemoCohortSpec {
     pub fn generate(&self) -> Result<DemoCohort, DemoError> {
         self.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
-        let counts = thesis_class_counts(self.patients);
-        let mut labels: Vec<DifficultyLabel> = DifficultyLabel::ALL
-            .iter()
-            .zip(counts)
-            .flat_map(|(&l, n)| std::iter::repeat_n(l, n))
-            .collect();
-        labels.shuffle(&mut rng);
+        let labels = thesis_labels(self.patients, &mut rng);
         let n_features = self.informative + self.noise;
         let mut values = Vec::with_capacity(self.patients * n_features);
         for label in &labels {
@@ -225,6 +219,17 @@ impl DemoCohortSpec {
             values,
         })
     }
+}
+
+/// `patients` labels in the thesis' class proportions (Table 4.1c), in random order.
+pub(crate) fn thesis_labels(patients: usize, rng: &mut impl Rng) -> Vec<DifficultyLabel> {
+    let mut labels: Vec<DifficultyLabel> = DifficultyLabel::ALL
+        .iter()
+        .zip(thesis_class_counts(patients))
+        .flat_map(|(&l, n)| std::iter::repeat_n(l, n))
+        .collect();
+    labels.shuffle(rng);
+    labels
 }
 
 /// Box–Muller transform of two uniform draws.

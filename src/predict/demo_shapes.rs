@@ -17,12 +17,11 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{Point2, Rotation2, Vector2};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::cohort::DifficultyLabel;
-use super::demo::{standard_normal, thesis_class_counts};
+use super::demo::{standard_normal, thesis_labels};
 use crate::morphometry::{ConsultationShapes, LandmarkedImage};
 use crate::vision::scheme::BuiltinScheme;
 
@@ -72,13 +71,7 @@ const MOUTH_OPENING_MM: (f64, f64) = (40.0, 8.0);
 impl DemoShapeSpec {
     pub fn generate(&self) -> DemoShapeCohort {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
-        let counts = thesis_class_counts(self.patients);
-        let mut labels: Vec<DifficultyLabel> = DifficultyLabel::ALL
-            .iter()
-            .zip(counts)
-            .flat_map(|(&l, n)| std::iter::repeat_n(l, n))
-            .collect();
-        labels.shuffle(&mut rng);
+        let labels = thesis_labels(self.patients, &mut rng);
         // The embedded scheme is validated by the vision tests; an empty template would only
         // give an empty cohort, which training reports as not enough data.
         let template = BuiltinScheme::Ibug68

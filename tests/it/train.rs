@@ -71,16 +71,20 @@ fn intubation_for(label: DifficultyLabel) -> IntubationRecord {
     }
 }
 
-fn tiny_png() -> Vec<u8> {
-    let image = image::RgbImage::from_pixel(4, 4, image::Rgb([90, 60, 50]));
+fn png_bytes(image: impl Into<image::DynamicImage>) -> Vec<u8> {
     let mut bytes = Vec::new();
     image
+        .into()
         .write_to(
             &mut std::io::Cursor::new(&mut bytes),
             image::ImageFormat::Png,
         )
         .unwrap();
     bytes
+}
+
+fn tiny_png() -> Vec<u8> {
+    png_bytes(image::RgbImage::from_pixel(4, 4, image::Rgb([90, 60, 50])))
 }
 
 /// Enrols one consenting patient with a consultation whose captures carry `shapes` as manual
@@ -402,14 +406,7 @@ fn tongue_out_photo(points: &[Point2<f64>], class: u8, rng: &mut ChaCha8Rng) -> 
         let noise: f64 = (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0;
         image::Luma([(base + 10.0 * noise).clamp(0.0, 255.0) as u8])
     });
-    let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .unwrap();
-    bytes
+    png_bytes(image)
 }
 
 #[test]

@@ -269,28 +269,7 @@ fn whole_booth_protocol_through_the_window() {
         )
         .unwrap();
     // The other poses are not in the demo recording: capture them by hand, with the reason.
-    for index in 1..steps {
-        type_into(
-            &mut harness,
-            "Reason (needed to capture by hand or skip):",
-            "pose not in the demo recording",
-        );
-        harness.get_by_label("Capture now (Space)").click();
-        harness.step();
-        step_until(&mut harness, 10.0, "the next step", |h| {
-            if index + 1 < steps {
-                Store::open(&data_dir)
-                    .unwrap()
-                    .step_outcomes(first_consultation(&data_dir))
-                    .unwrap()
-                    .len()
-                    > index
-                    && h.query_by_label_contains("NOW: ").is_some()
-            } else {
-                h.query_by_label("Review").is_some()
-            }
-        });
-    }
+    capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
     harness.run_steps(3);
     harness.snapshot_options("review", &varying_ids_and_dates());
     harness.get_all_by_label("Accept").next().unwrap().click();
@@ -340,6 +319,33 @@ fn whole_booth_protocol_through_the_window() {
 /// runs, nothing else may.
 fn varying_ids_and_dates() -> egui_kittest::SnapshotOptions {
     egui_kittest::SnapshotOptions::new().max_failed_pixels(3 * 130 * 18)
+}
+
+/// Captures steps 1.. of the protocol by hand (the demo recording has only the neutral pose),
+/// each with its reason, until the review screen shows.
+fn capture_the_other_steps_by_hand(harness: &mut Harness<'_>, data_dir: &DataDir, steps: usize) {
+    for index in 1..steps {
+        type_into(
+            harness,
+            "Reason (needed to capture by hand or skip):",
+            "pose not in the demo recording",
+        );
+        harness.get_by_label("Capture now (Space)").click();
+        harness.step();
+        step_until(harness, 10.0, "the next step", |h| {
+            if index + 1 < steps {
+                Store::open(data_dir)
+                    .unwrap()
+                    .step_outcomes(first_consultation(data_dir))
+                    .unwrap()
+                    .len()
+                    > index
+                    && h.query_by_label_contains("NOW: ").is_some()
+            } else {
+                h.query_by_label("Review").is_some()
+            }
+        });
+    }
 }
 
 fn first_consultation(data_dir: &DataDir) -> airway_booth::store::RowId {
@@ -639,28 +645,7 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
         "automatic capture of the neutral pose",
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
-    for index in 1..steps {
-        type_into(
-            &mut harness,
-            "Reason (needed to capture by hand or skip):",
-            "pose not in the demo recording",
-        );
-        harness.get_by_label("Capture now (Space)").click();
-        harness.step();
-        step_until(&mut harness, 10.0, "the next step", |h| {
-            if index + 1 < steps {
-                Store::open(&data_dir)
-                    .unwrap()
-                    .step_outcomes(first_consultation(&data_dir))
-                    .unwrap()
-                    .len()
-                    > index
-                    && h.query_by_label_contains("NOW: ").is_some()
-            } else {
-                h.query_by_label("Review").is_some()
-            }
-        });
-    }
+    capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
     harness.run_steps(3);
     // The review screen: the demo prediction, framed above and below by the banner.
     harness.get_by_label_contains("P(difficult) = ");
