@@ -151,7 +151,14 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
         None => Scenario::BOTH.to_vec(),
     };
     let mut stderr = std::io::stderr();
+    // The protocol also calls back between forests (so it can be cancelled); print each
+    // partition count once.
+    let mut shown = None;
     let report = evaluate(&cohort, &config, &scenarios, &mut |p| {
+        if shown == Some((p.scenario, p.partitions_done)) {
+            return true;
+        }
+        shown = Some((p.scenario, p.partitions_done));
         let _ = write!(
             stderr,
             "\r{}: partition {}/{}",
