@@ -106,6 +106,15 @@ pub enum DifficultyLabel {
 impl DifficultyLabel {
     pub const ALL: [DifficultyLabel; 3] = [Self::Easy, Self::Intermediate, Self::Difficult];
 
+    /// Position in [`DifficultyLabel::ALL`], for per-class counts.
+    pub fn index(self) -> usize {
+        match self {
+            Self::Easy => 0,
+            Self::Intermediate => 1,
+            Self::Difficult => 2,
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Easy => "easy",

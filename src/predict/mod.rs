@@ -9,6 +9,7 @@
 //! - [`cohort`]: the features CSV with easy/intermediate/difficult labels and the scenarios;
 //! - [`protocol`]: the training pipeline and the R-partition evaluation;
 //! - [`demo`]: the synthetic demo cohort with a known signal;
+//! - [`histogram`]: per-class feature histograms (figure 4.6) for the Models screen;
 //! - [`model`]: the stored, versioned difficulty model with its model-card facts;
 //! - [`svm`] and [`mallampati`]: the Mallampati classifier of chapter 3 (linear-SVM RFE, RBF
 //!   SVMs one-against-one, majority vote, leave-one-subject-out);
@@ -25,6 +26,7 @@ pub mod cohort;
 pub mod demo;
 pub mod demo_shapes;
 pub mod forest;
+pub mod histogram;
 pub mod mallampati;
 pub mod model;
 pub mod protocol;

@@ -310,14 +310,6 @@ fn difficulty_label(label: GroundTruthLabel) -> Option<DifficultyLabel> {
     }
 }
 
-fn label_index(label: DifficultyLabel) -> usize {
-    match label {
-        DifficultyLabel::Easy => 0,
-        DifficultyLabel::Intermediate => 1,
-        DifficultyLabel::Difficult => 2,
-    }
-}
-
 const NO_LABEL: &str = "no ground-truth label yet (IDS and Cormack–Lehane grade incomplete)";
 const NO_FRONTAL: &str = "no landmarks on the frontal neutral capture";
 
@@ -339,7 +331,7 @@ fn stored_shapes(store: &Store) -> Result<LabelledShapes, ServiceError> {
             *out.excluded.entry(NO_LABEL.into()).or_default() += 1;
             continue;
         };
-        out.labelled[label_index(label)] += 1;
+        out.labelled[label.index()] += 1;
         let shapes = consultation_shapes(store, consultation)?.shapes;
         if !shapes.steps.contains_key(steps::FRONTAL_NEUTRAL) {
             *out.excluded.entry(NO_FRONTAL.into()).or_default() += 1;
@@ -365,7 +357,7 @@ fn demo_shapes(seed: u64) -> Result<LabelledShapes, ServiceError> {
     let cohort = spec.generate();
     let mut labelled = [0; 3];
     for &label in &cohort.labels {
-        labelled[label_index(label)] += 1;
+        labelled[label.index()] += 1;
     }
     Ok(LabelledShapes {
         source: format!("{DEMO_SHAPES_SOURCE} (seed {seed})"),
@@ -455,7 +447,7 @@ pub fn cohort_status(store: &Store) -> Result<CohortStatus, ServiceError> {
     let data = stored_shapes(store)?;
     let mut usable = [0; 3];
     for &label in &data.labels {
-        usable[label_index(label)] += 1;
+        usable[label.index()] += 1;
     }
     Ok(CohortStatus {
         consultations: data.consultations,
