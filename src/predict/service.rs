@@ -235,6 +235,22 @@ pub fn consultation_shapes(
     store: &Store,
     consultation: RowId,
 ) -> Result<StoredShapes, ServiceError> {
+    read_shapes(store, consultation, Photos::Decode)
+}
+
+/// Whether [`read_shapes`] decodes the photos the texture features need, or only reads the
+/// landmarks (counting a cohort needs no pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Photos {
+    Decode,
+    Skip,
+}
+
+fn read_shapes(
+    store: &Store,
+    consultation: RowId,
+    photos: Photos,
+) -> Result<StoredShapes, ServiceError> {
     let mut steps = BTreeMap::new();
     let mut captures = Vec::new();
     for capture in store.current_captures(consultation)? {
@@ -254,7 +270,7 @@ pub fn consultation_shapes(
                 Visibility::Visible | Visibility::Occluded => nalgebra::Point2::new(p.x, p.y),
             })
             .collect();
-        let image = if STEPS_NEEDING_IMAGE.contains(&step.as_str()) {
+        let image = if photos == Photos::Decode && STEPS_NEEDING_IMAGE.contains(&step.as_str()) {
             let bytes = store.read_media(&capture.capture.media)?;
             let decoded = image::load_from_memory(&bytes).map_err(|e| ServiceError::Image {
                 capture: capture.id,
@@ -313,7 +329,7 @@ fn difficulty_label(label: GroundTruthLabel) -> Option<DifficultyLabel> {
 const NO_LABEL: &str = "no ground-truth label yet (IDS and Cormack–Lehane grade incomplete)";
 const NO_FRONTAL: &str = "no landmarks on the frontal neutral capture";
 
-fn stored_shapes(store: &Store) -> Result<LabelledShapes, ServiceError> {
+fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, ServiceError> {
     let export = store.cohort_export()?;
     let mut out = LabelledShapes {
         source: format!("store {}", store.database_path().display()),
@@ -332,7 +348,7 @@ fn stored_shapes(store: &Store) -> Result<LabelledShapes, ServiceError> {
             continue;
         };
         out.labelled[label.index()] += 1;
-        let shapes = consultation_shapes(store, consultation)?.shapes;
+        let shapes = read_shapes(store, consultation, photos)?.shapes;
         if !shapes.steps.contains_key(steps::FRONTAL_NEUTRAL) {
             *out.excluded.entry(NO_FRONTAL.into()).or_default() += 1;
             continue;
@@ -374,7 +390,7 @@ fn demo_shapes(seed: u64) -> Result<LabelledShapes, ServiceError> {
 
 fn labelled_shapes(store: &Store, data: TrainingData) -> Result<LabelledShapes, ServiceError> {
     match data {
-        TrainingData::StoredCohort => stored_shapes(store),
+        TrainingData::StoredCohort => stored_shapes(store, Photos::Decode),
         TrainingData::Demo { seed } => demo_shapes(seed),
     }
 }
@@ -444,7 +460,7 @@ fn featurise(data: &mut LabelledShapes) -> Result<(Cohort, FeatureExtractor), Se
 /// What the stored cohort can train on now (cheap enough for a screen refresh on a few
 /// thousand consultations: no images are decoded and no PCA is fitted).
 pub fn cohort_status(store: &Store) -> Result<CohortStatus, ServiceError> {
-    let data = stored_shapes(store)?;
+    let data = stored_shapes(store, Photos::Skip)?;
     let mut usable = [0; 3];
     for &label in &data.labels {
         usable[label.index()] += 1;
@@ -730,7 +746,7 @@ pub fn measured_bedside(
     consultation: RowId,
 ) -> Result<BedsideEstimates, ServiceError> {
     Ok(bedside_estimates(
-        &consultation_shapes(store, consultation)?.shapes,
+        &read_shapes(store, consultation, Photos::Skip)?.shapes,
     ))
 }
 
