@@ -5,7 +5,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 # from /usr/share/dlib. opencv-data: the Viola-Jones cascades under /usr/share/opencv4.
 # libopenni2-dev: the optional OpenNI2 depth backend. xvfb, mesa, imagemagick: headless GUI
 # tests and screenshots (software Vulkan/GL).
-APT_PACKAGES := build-essential pkg-config libclang-dev libdlib-data opencv-data libopenni2-dev \
+APT_PACKAGES := build-essential pkg-config libclang-dev libssl-dev libdlib-data opencv-data libopenni2-dev \
 	xvfb xauth mesa-vulkan-drivers libgl1-mesa-dri libegl1 libxkbcommon-x11-0 imagemagick
 
 .PHONY: run test system-packages

@@ -12,6 +12,7 @@ pub mod domain;
 pub mod morphometry;
 pub mod predict;
 pub mod protocol;
+pub mod recon;
 pub mod store;
 pub mod ui;
 pub mod vision;
