@@ -33,6 +33,15 @@ enum Command {
     /// Enrolled patients (pseudonymous).
     #[command(subcommand)]
     Patients(cli::patients::PatientsCommand),
+    /// Record a preoperative visit.
+    #[command(subcommand)]
+    Consultations(cli::consultations::ConsultationsCommand),
+    /// Intubation ground truth: record, import a CSV, show with IDS and label.
+    #[command(subcommand)]
+    Intubation(cli::intubation::IntubationCommand),
+    /// What is still to be entered.
+    #[command(subcommand)]
+    Worklist(cli::intubation::WorklistCommand),
     /// Research exports without identifying fields.
     #[command(subcommand)]
     Export(cli::export::ExportCommand),
@@ -70,6 +79,8 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
+    /// Ground-truth worklist count and Ground truth screen opening time on a large store.
+    GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
 }
 
 fn main() -> ExitCode {
@@ -93,9 +104,20 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Db(command)) => {
             cli::db::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
         }
-        Some(Command::Patients(command)) => {
-            cli::patients::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
-        }
+        Some(Command::Patients(command)) => cli::output::ignore_broken_pipe(cli::patients::run(
+            &command,
+            &data_dir()?,
+            &mut std::io::stdout().lock(),
+        ))?,
+        Some(Command::Consultations(command)) => cli::output::ignore_broken_pipe(
+            cli::consultations::run(&command, &data_dir()?, &mut std::io::stdout().lock()),
+        )?,
+        Some(Command::Intubation(command)) => cli::output::ignore_broken_pipe(
+            cli::intubation::run(&command, &data_dir()?, &mut std::io::stdout().lock()),
+        )?,
+        Some(Command::Worklist(command)) => cli::output::ignore_broken_pipe(
+            cli::intubation::run_worklist(&command, &data_dir()?, &mut std::io::stdout().lock()),
+        )?,
         Some(Command::Export(command)) => {
             cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
         }
@@ -115,6 +137,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
+        }
+        Some(Command::Bench(BenchCommand::GroundTruth(bench))) => {
+            cli::ground_truth_bench::run(&bench, &mut std::io::stdout().lock())?
         }
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

@@ -2,10 +2,14 @@
 //! dispatches. Each concept keeps its subcommands in its own file here.
 
 pub mod capture;
+pub mod consultations;
 pub mod db;
 pub mod detect;
 pub mod export;
+pub mod ground_truth_bench;
+pub mod intubation;
 pub mod morphometry;
+pub mod output;
 pub mod patients;
 pub mod predict;
 pub mod scores;

@@ -1,7 +1,11 @@
-//! `airway-booth patients list [--json]`: the enrolled patients, pseudonymously.
+//! `airway-booth patients list [--json]`: the enrolled patients, pseudonymously;
+//! `airway-booth patients add …`: enrol one and print its new study id.
 
 use std::io::Write;
 
+use chrono::NaiveDate;
+
+use crate::domain::{Consent, Identity, Patient, Sex};
 use crate::store::{DataDir, Store};
 
 #[derive(Debug, clap::Subcommand)]
@@ -12,6 +16,44 @@ pub enum PatientsCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Enrol a patient with written consent; prints the new pseudonymous study id.
+    Add {
+        #[arg(long)]
+        name: String,
+        /// YYYY-MM-DD.
+        #[arg(long, value_name = "DATE")]
+        birth_date: Option<NaiveDate>,
+        #[arg(long, value_enum)]
+        sex: Option<SexArg>,
+        #[arg(long, value_name = "NUMBER")]
+        hospital_record: Option<String>,
+        /// Date the written consent was signed (YYYY-MM-DD).
+        #[arg(long, value_name = "DATE")]
+        consent_date: NaiveDate,
+        /// Staff member who took the consent.
+        #[arg(long, value_name = "NAME")]
+        consent_by: String,
+        /// Print {"patient_id", "study_id"} as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum SexArg {
+    Female,
+    Male,
+    Other,
+}
+
+impl From<SexArg> for Sex {
+    fn from(sex: SexArg) -> Sex {
+        match sex {
+            SexArg::Female => Sex::Female,
+            SexArg::Male => Sex::Male,
+            SexArg::Other => Sex::Other,
+        }
+    }
 }
 
 pub fn run(
@@ -20,6 +62,40 @@ pub fn run(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     match command {
+        PatientsCommand::Add {
+            name,
+            birth_date,
+            sex,
+            hospital_record,
+            consent_date,
+            consent_by,
+            json,
+        } => {
+            let mut store = Store::open_existing(data_dir)?;
+            let (id, study_id) = store.write(&super::intubation::actor(), |writer| {
+                let patient = Patient {
+                    study_id: writer.new_study_id()?,
+                    identity: Identity {
+                        full_name: name.trim().to_string(),
+                        date_of_birth: *birth_date,
+                        hospital_record_number: hospital_record.clone(),
+                    },
+                    sex: sex.map(Sex::from),
+                    consent: Consent {
+                        given: true,
+                        date: Some(*consent_date),
+                        recorded_by: Some(consent_by.clone()),
+                    },
+                };
+                Ok((writer.create_patient(&patient)?, patient.study_id))
+            })?;
+            if *json {
+                let value = serde_json::json!({ "patient_id": id, "study_id": study_id });
+                writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
+            } else {
+                writeln!(out, "{study_id}")?;
+            }
+        }
         PatientsCommand::List { json } => {
             let store = Store::open_existing(data_dir)?;
             let patients = store.list_patients()?;

@@ -16,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::intubation::{CormackLehane, Ids, IntubationRecord};
+use super::intubation::{field, CormackLehane, DifficultyDegree, Ids, IntubationRecord};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -44,6 +44,92 @@ impl IntubationRecord {
     /// The thesis 4.3.3 label of this record.
     pub fn ground_truth_label(&self) -> GroundTruthLabel {
         ground_truth_label(self.ids().ok(), self.cormack_lehane_grade)
+    }
+
+    /// The IDS, its degree, the label and the rule that gave it, and what is missing: what
+    /// the ground-truth form and `intubation show` display.
+    pub fn ground_truth(&self) -> GroundTruth {
+        let ids = self.ids();
+        let grade = self.cormack_lehane_grade;
+        let label = ground_truth_label(ids.as_ref().ok().copied(), grade);
+        let ids_missing = ids.as_ref().err().cloned().unwrap_or_default();
+        let difficult_view = grade.is_some_and(CormackLehane::is_difficult_laryngoscopy);
+        let (rule, label_missing) = match ids {
+            _ if difficult_view && ids.is_err() => (
+                "Cormack\u{2013}Lehane grade III or IV is a difficult laryngoscopy: difficult even without an IDS",
+                Vec::new(),
+            ),
+            _ if difficult_view => (
+                "Cormack\u{2013}Lehane grade III or IV is a difficult laryngoscopy: difficult whatever the IDS",
+                Vec::new(),
+            ),
+            Ok(Ids::Impossible) => ("Impossible intubation (IDS = \u{221e}) is difficult", Vec::new()),
+            Ok(ids) if ids.exceeds_five() => ("IDS > 5 is difficult", Vec::new()),
+            Ok(Ids::Points(0)) => ("IDS = 0 is easy", Vec::new()),
+            Ok(_) if grade.is_some() => (
+                "0 < IDS \u{2264} 5 with a grade below III is intermediate",
+                Vec::new(),
+            ),
+            Ok(_) => (
+                "0 < IDS \u{2264} 5 but no Cormack\u{2013}Lehane grade: grade III or IV would make it difficult",
+                vec![field::CORMACK_LEHANE],
+            ),
+            Err(_) if grade.is_some() => (
+                "no IDS and a grade below III: the IDS decides the class",
+                ids_missing.clone(),
+            ),
+            Err(_) => (
+                "neither an IDS nor a Cormack\u{2013}Lehane grade III or IV",
+                ids_missing.clone(),
+            ),
+        };
+        let ids = ids.ok();
+        GroundTruth {
+            ids,
+            degree: ids.map(Ids::difficulty),
+            label,
+            rule,
+            ids_missing,
+            label_missing,
+        }
+    }
+}
+
+/// Everything derived from one intubation record (Tables 2.1, 2.2 and section 4.3.3).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct GroundTruth {
+    pub ids: Option<Ids>,
+    /// Table 2.2, when the IDS is computable.
+    pub degree: Option<DifficultyDegree>,
+    pub label: GroundTruthLabel,
+    /// The branch of the 4.3.3 definition that gave the label, in words.
+    pub rule: &'static str,
+    /// Fields the IDS needs that are not recorded (JSON names; see [`field::label`]).
+    pub ids_missing: Vec<&'static str>,
+    /// Fields whose entry could label an unlabeled record (empty once labeled).
+    pub label_missing: Vec<&'static str>,
+}
+
+impl DifficultyDegree {
+    /// Table 2.2's wording.
+    pub fn title(self) -> &'static str {
+        match self {
+            DifficultyDegree::Easy => "Easy intubation",
+            DifficultyDegree::SlightDifficulty => "Slight difficulty",
+            DifficultyDegree::ModerateToMajorDifficulty => "Moderate to major difficulty",
+            DifficultyDegree::Impossible => "Impossible intubation",
+        }
+    }
+}
+
+impl GroundTruthLabel {
+    pub fn title(self) -> &'static str {
+        match self {
+            GroundTruthLabel::Easy => "easy",
+            GroundTruthLabel::Intermediate => "intermediate",
+            GroundTruthLabel::Difficult => "difficult",
+            GroundTruthLabel::Unlabeled => "unlabeled",
+        }
     }
 }
 
@@ -172,5 +258,58 @@ mod tests {
             ..record
         };
         assert_eq!(impossible.ground_truth_label(), Difficult);
+    }
+
+    #[test]
+    fn the_summary_names_the_rule_and_what_would_label_the_record() {
+        use crate::domain::intubation::field;
+        // Grade III with no IDS item: the Cormack-only rule of 4.3.3.
+        let grade_only = IntubationRecord {
+            cormack_lehane_grade: Some(Grade3),
+            ..IntubationRecord::default()
+        };
+        let truth = grade_only.ground_truth();
+        assert_eq!(
+            (truth.ids, truth.degree, truth.label),
+            (None, None, Difficult)
+        );
+        assert!(truth.rule.contains("even without an IDS"), "{}", truth.rule);
+        assert!(truth.label_missing.is_empty());
+        assert_eq!(truth.ids_missing.len(), 6, "{:?}", truth.ids_missing);
+
+        // Grade IIa with nothing else: no label until the IDS items are entered.
+        let grade_2a = IntubationRecord {
+            cormack_lehane_grade: Some(Grade2a),
+            attempts: Some(1),
+            ..IntubationRecord::default()
+        };
+        let truth = grade_2a.ground_truth();
+        assert_eq!(truth.label, Unlabeled);
+        assert_eq!(
+            field::needs(&truth.label_missing),
+            "needs Number of operators, Alternative techniques, Lifting force, Laryngeal pressure, Vocal cords"
+        );
+
+        // Blind success after two attempts without a grade: IDS 1, the grade would decide.
+        let blind = IntubationRecord {
+            attempts: Some(2),
+            operators: Some(1),
+            alternative_techniques: Some(vec![]),
+            blind_intubation_success: true,
+            lifting_force: Some(LiftingForce::Normal),
+            laryngeal_pressure: Some(LaryngealPressure::NotApplied),
+            vocal_cords: Some(VocalCords::NotVisible),
+            ..IntubationRecord::default()
+        };
+        let truth = blind.ground_truth();
+        assert_eq!((truth.ids, truth.label), (Some(Ids::Points(1)), Unlabeled));
+        assert_eq!(
+            truth.degree,
+            Some(crate::domain::DifficultyDegree::SlightDifficulty)
+        );
+        assert_eq!(
+            field::needs(&truth.label_missing),
+            "needs Cormack\u{2013}Lehane grade"
+        );
     }
 }

@@ -6,7 +6,7 @@
 //! and 51.4 % a laryngoscopic grade. [`IntubationRecord::ids`] names what is missing instead of
 //! assuming the ideal value.
 
-use chrono::NaiveDate;
+use chrono::{NaiveDate, NaiveTime, Timelike};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::collections::HashSet;
 use std::fmt;
@@ -26,7 +26,97 @@ pub mod field {
     pub const BLADE_SIZE: &str = "blade.size";
     pub const TRAINING_YEARS: &str = "intubator_training_years";
     pub const AIRWAY_INJURIES: &str = "airway_injuries";
+    pub const INTUBATION_DATE: &str = "intubation_date";
+    pub const INTUBATION_TIME: &str = "intubation_time";
+    pub const INTUBATOR: &str = "intubator";
+    pub const BLIND_SUCCESS: &str = "blind_intubation_success";
+    pub const IMPOSSIBLE: &str = "impossible_intubation";
+    pub const MASK_VENTILATION: &str = "mask_ventilation";
+    pub const BLADE: &str = "blade";
+    pub const NOTES: &str = "notes";
+
+    /// The ground-truth form's label for a field, so that what a clinician reads ("needs
+    /// Number of operators") uses the words on the form, never the JSON path. Accepts the
+    /// bare name or the `intubation.` path; an unknown name is returned unchanged.
+    pub fn label(name: &str) -> &str {
+        match name.strip_prefix("intubation.").unwrap_or(name) {
+            ATTEMPTS => "Number of attempts",
+            OPERATORS => "Number of operators",
+            ALTERNATIVE_TECHNIQUES => "Alternative techniques",
+            CORMACK_LEHANE => "Cormack\u{2013}Lehane grade",
+            LIFTING_FORCE => "Lifting force",
+            LARYNGEAL_PRESSURE => "Laryngeal pressure",
+            VOCAL_CORDS => "Vocal cords",
+            ACCESSORIES => "Accessories",
+            BLADE | "blade.kind" => "Blade",
+            BLADE_SIZE => "Blade size",
+            TRAINING_YEARS => "Intubator's years of training",
+            AIRWAY_INJURIES => "Injuries",
+            INTUBATION_DATE => "Intubation date",
+            INTUBATION_TIME => "Intubation time",
+            INTUBATOR => "Intubator",
+            BLIND_SUCCESS => "Blind intubation success",
+            IMPOSSIBLE => "Impossible intubation",
+            MASK_VENTILATION => "Mask ventilation",
+            NOTES => "Notes",
+            _ => name,
+        }
+    }
+
+    /// "needs Number of operators, Lifting force": the missing fields in the form's words.
+    pub fn needs(names: &[&str]) -> String {
+        let labels: Vec<&str> = names.iter().map(|name| label(name)).collect();
+        format!("needs {}", labels.join(", "))
+    }
 }
+
+/// One item of Adnet's scale as Table 2.1 states it: the symbol, the record field it reads
+/// and the rule printed beside the field on the form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AdnetItem {
+    pub symbol: &'static str,
+    pub field: &'static str,
+    pub rule: &'static str,
+}
+
+/// The seven items N1…N7 of Table 2.1, in the table's order.
+pub const ADNET_ITEMS: [AdnetItem; 7] = [
+    AdnetItem {
+        symbol: "N1",
+        field: field::ATTEMPTS,
+        rule: "Every additional attempt adds 1 pt",
+    },
+    AdnetItem {
+        symbol: "N2",
+        field: field::OPERATORS,
+        rule: "Every additional operator adds 1 pt",
+    },
+    AdnetItem {
+        symbol: "N3",
+        field: field::ALTERNATIVE_TECHNIQUES,
+        rule: "Each alternative technique adds 1 pt",
+    },
+    AdnetItem {
+        symbol: "N4",
+        field: field::CORMACK_LEHANE,
+        rule: "Cormack grade \u{2212} 1 for the first oral attempt; successful blind intubation: N4 = 0",
+    },
+    AdnetItem {
+        symbol: "N5",
+        field: field::LIFTING_FORCE,
+        rule: "Normal: 0, increased: 1",
+    },
+    AdnetItem {
+        symbol: "N6",
+        field: field::LARYNGEAL_PRESSURE,
+        rule: "Not applied: 0, applied: 1; Sellick's manoeuvre adds no points",
+    },
+    AdnetItem {
+        symbol: "N7",
+        field: field::VOCAL_CORDS,
+        rule: "Abduction: 0, adduction: 1",
+    },
+];
 
 /// Cormack–Lehane grade of the laryngoscopic view at the first oral attempt, with Yentis and
 /// Lee's split of grade 2 (thesis section 2.1.1). JSON: "1", "2a", "2b", "3" or "4".
@@ -206,6 +296,12 @@ pub struct Blade {
 #[serde(deny_unknown_fields)]
 pub struct IntubationRecord {
     pub intubation_date: Option<NaiveDate>,
+    /// Local time of the intubation, "HH:MM" in JSON.
+    #[serde(default, with = "hh_mm")]
+    pub intubation_time: Option<NaiveTime>,
+    /// Who intubated (the operator of the first attempt); `intubator_training_years` is theirs.
+    #[serde(default)]
+    pub intubator: Option<String>,
     /// Number of laryngoscopies / tube insertion attempts (≥ 1).
     pub attempts: Option<u32>,
     /// Number of operators directly attempting the intubation (≥ 1, ≤ attempts).
@@ -336,67 +432,44 @@ impl IntubationRecord {
         if self.impossible_intubation {
             return Ok(Ids::Impossible);
         }
-        let mut missing = Vec::new();
-        if self.attempts.is_none() {
-            missing.push(field::ATTEMPTS);
+        let points = self.adnet_points();
+        let missing: Vec<&'static str> = ADNET_ITEMS
+            .iter()
+            .zip(points)
+            .filter(|(_, points)| points.is_none())
+            .map(|(item, _)| item.field)
+            .collect();
+        if !missing.is_empty() {
+            return Err(missing);
         }
-        if self.operators.is_none() {
-            missing.push(field::OPERATORS);
-        }
-        if self.alternative_techniques.is_none() {
-            missing.push(field::ALTERNATIVE_TECHNIQUES);
-        }
+        Ok(Ids::Points(
+            points.into_iter().flatten().fold(0u32, u32::saturating_add),
+        ))
+    }
+
+    /// The points of N1…N7 (Table 2.1, in [`ADNET_ITEMS`] order), `None` where the field an
+    /// item needs is not recorded. The form shows them beside each field.
+    pub fn adnet_points(&self) -> [Option<u32>; 7] {
         let n4 = if self.blind_intubation_success {
             Some(0)
         } else {
-            match self.cormack_lehane_grade {
-                Some(grade) => Some(u32::from(grade.grade()) - 1),
-                None => {
-                    missing.push(field::CORMACK_LEHANE);
-                    None
-                }
-            }
+            self.cormack_lehane_grade
+                .map(|grade| u32::from(grade.grade()) - 1)
         };
-        if self.lifting_force.is_none() {
-            missing.push(field::LIFTING_FORCE);
-        }
-        if self.laryngeal_pressure.is_none() {
-            missing.push(field::LARYNGEAL_PRESSURE);
-        }
-        if self.vocal_cords.is_none() {
-            missing.push(field::VOCAL_CORDS);
-        }
-        match (
-            self.attempts,
-            self.operators,
-            &self.alternative_techniques,
+        [
+            self.attempts.map(|attempts| attempts.saturating_sub(1)),
+            self.operators.map(|operators| operators.saturating_sub(1)),
+            self.alternative_techniques
+                .as_ref()
+                .map(|techniques| u32::try_from(techniques.len()).unwrap_or(u32::MAX)),
             n4,
-            self.lifting_force,
-            self.laryngeal_pressure,
-            self.vocal_cords,
-        ) {
-            (
-                Some(attempts),
-                Some(operators),
-                Some(techniques),
-                Some(n4),
-                Some(lifting),
-                Some(pressure),
-                Some(cords),
-            ) => {
-                let n1 = attempts.saturating_sub(1);
-                let n2 = operators.saturating_sub(1);
-                let n3 = u32::try_from(techniques.len()).unwrap_or(u32::MAX);
-                let n5 = u32::from(lifting == LiftingForce::Increased);
-                let n6 = u32::from(pressure == LaryngealPressure::Applied);
-                let n7 = u32::from(cords == VocalCords::Adducted);
-                let total = [n1, n2, n3, n4, n5, n6, n7]
-                    .into_iter()
-                    .fold(0u32, u32::saturating_add);
-                Ok(Ids::Points(total))
-            }
-            _ => Err(missing),
-        }
+            self.lifting_force
+                .map(|force| u32::from(force == LiftingForce::Increased)),
+            self.laryngeal_pressure
+                .map(|pressure| u32::from(pressure == LaryngealPressure::Applied)),
+            self.vocal_cords
+                .map(|cords| u32::from(cords == VocalCords::Adducted)),
+        ]
     }
 
     /// Checks counts, bounds and consistency; all problems at once, paths under `intubation.`.
@@ -457,6 +530,17 @@ impl IntubationRecord {
         if let Some(years) = self.intubator_training_years {
             errors.check_count(&at(field::TRAINING_YEARS), years, 0, MAX_TRAINING_YEARS);
         }
+        if let Some(name) = &self.intubator {
+            errors.check_not_blank(&at(field::INTUBATOR), name);
+        }
+        if let Some(time) = self.intubation_time {
+            if time.second() != 0 || time.nanosecond() != 0 {
+                errors.push(
+                    at(field::INTUBATION_TIME),
+                    format!("is recorded to the minute (HH:MM), got {time}"),
+                );
+            }
+        }
         if self
             .accessories
             .contains(&Accessory::ExternalLaryngealManipulation)
@@ -472,11 +556,46 @@ impl IntubationRecord {
         }
         if self.blind_intubation_success && self.impossible_intubation {
             errors.push(
-                at("blind_intubation_success"),
-                "contradicts impossible_intubation: a successful blind intubation is an intubation",
+                at(field::BLIND_SUCCESS),
+                "contradicts Impossible intubation: a successful blind intubation is an intubation",
             );
         }
     }
+}
+
+/// `Option<NaiveTime>` as "HH:MM" (a form records the minute; seconds would be false precision).
+mod hh_mm {
+    use chrono::NaiveTime;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(time: &Option<NaiveTime>, s: S) -> Result<S::Ok, S::Error> {
+        match time {
+            Some(time) => s.serialize_str(&time.format("%H:%M").to_string()),
+            None => s.serialize_none(),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<NaiveTime>, D::Error> {
+        match Option::<String>::deserialize(d)? {
+            None => Ok(None),
+            Some(text) => super::parse_time(&text)
+                .map(Some)
+                .map_err(|error| serde::de::Error::custom(error.to_string())),
+        }
+    }
+}
+
+/// Parses an intubation time typed as "HH:MM" (24-hour clock).
+pub fn parse_time(text: &str) -> Result<NaiveTime, ValidationError> {
+    NaiveTime::parse_from_str(text.trim(), "%H:%M").map_err(|_| {
+        ValidationError::new(
+            join("intubation", field::INTUBATION_TIME),
+            format!(
+                "expected a time as HH:MM (24-hour clock), got {:?}",
+                text.trim()
+            ),
+        )
+    })
 }
 
 fn check_distinct<T: Eq + std::hash::Hash + fmt::Debug>(

@@ -10,6 +10,7 @@ pub mod cohort;
 pub mod consultation;
 pub mod ground_truth;
 pub mod intubation;
+pub mod intubation_csv;
 pub mod patient;
 pub mod scores;
 pub mod units;
@@ -21,11 +22,11 @@ pub use consultation::{
     MandibularSubluxation, NotAMallampatiClass, PreviousDifficultIntubation, Severity,
     UpperLipBiteClass,
 };
-pub use ground_truth::{ground_truth_label, GroundTruthLabel};
+pub use ground_truth::{ground_truth_label, GroundTruth, GroundTruthLabel};
 pub use intubation::{
-    Accessory, AirwayInjury, AlternativeTechnique, Blade, BladeKind, CormackLehane,
+    Accessory, AdnetItem, AirwayInjury, AlternativeTechnique, Blade, BladeKind, CormackLehane,
     DifficultyDegree, Ids, IntubationRecord, LaryngealPressure, LiftingForce, MaskVentilationGrade,
-    VocalCords,
+    VocalCords, ADNET_ITEMS,
 };
 pub use patient::{Consent, Identity, Patient, Sex, StudyId};
 pub use scores::{BedsideScores, ScoreName, ScoreOutcome, ScoreResult, Threshold, ThresholdRule};

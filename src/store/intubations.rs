@@ -1,7 +1,8 @@
 //! Intubation records (thesis section 4.2.2, IDS of Table 2.1), versioned and never
 //! overwritten: entering a correction adds version n+1, which supersedes version n. The
 //! ground truth of a consultation is always its latest version; older ones stay for audit
-//! and for measuring how often forms are corrected.
+//! and for measuring how often forms are corrected. A correction must say why it was made
+//! (`correction_reason`, migration 0004), so the history reads as a clinical record.
 
 use rusqlite::{params, Connection};
 use serde::{Deserialize, Serialize};
@@ -22,6 +23,9 @@ pub struct IntubationVersion {
     pub supersedes: Option<RowId>,
     pub recorded_at: String,
     pub recorded_by: String,
+    /// Why this version replaced the previous one; `None` for version 1 (and for versions
+    /// written before corrections had to give a reason).
+    pub correction_reason: Option<String>,
     pub record: IntubationRecord,
 }
 
@@ -30,17 +34,46 @@ struct IntubationAudit<'a> {
     consultation_id: RowId,
     version: u32,
     supersedes: Option<RowId>,
+    correction_reason: Option<&'a str>,
     record: &'a IntubationRecord,
 }
 
 impl Writer<'_> {
-    /// Adds the next version of the consultation's intubation record and returns its id
-    /// and version number. The previous version, if any, is superseded but kept. The record
-    /// is validated against the consultation's visit date (an intubation cannot precede it).
+    /// Enters the first intubation record of a consultation and returns its id and version
+    /// (1). A consultation that already has one is refused: change it with
+    /// [`Writer::correct_intubation`], which keeps the earlier version.
     pub fn record_intubation(
         &mut self,
         consultation_id: RowId,
         record: &IntubationRecord,
+    ) -> Result<(RowId, u32), StoreError> {
+        self.append_intubation(consultation_id, record, None)
+    }
+
+    /// Adds version n+1 of the consultation's intubation record, superseding (not replacing)
+    /// version n; `reason` says why and must not be blank.
+    pub fn correct_intubation(
+        &mut self,
+        consultation_id: RowId,
+        record: &IntubationRecord,
+        reason: &str,
+    ) -> Result<(RowId, u32), StoreError> {
+        if reason.trim().is_empty() {
+            return Err(StoreError::Invalid {
+                field: "Reason for the correction".into(),
+                reason: "must say why the record is corrected".into(),
+            });
+        }
+        self.append_intubation(consultation_id, record, Some(reason.trim()))
+    }
+
+    /// The next version of the record, validated against the consultation's visit date (an
+    /// intubation cannot precede it); a first version takes no reason, a later one needs it.
+    fn append_intubation(
+        &mut self,
+        consultation_id: RowId,
+        record: &IntubationRecord,
+        reason: Option<&str>,
     ) -> Result<(RowId, u32), StoreError> {
         let consultation = get_consultation(&self.tx, consultation_id)
             .map_err(self.sqlite_error("read consultation"))?
@@ -51,9 +84,26 @@ impl Writer<'_> {
         record.validate_after_visit(consultation.consultation.visit_date)?;
         let previous = latest_version(&self.tx, consultation_id)
             .map_err(self.sqlite_error("read intubation record"))?;
-        let (version, supersedes) = match &previous {
-            Some(previous) => (previous.version + 1, Some(previous.id)),
-            None => (1, None),
+        let (version, supersedes) = match (&previous, reason) {
+            (Some(previous), Some(_)) => (previous.version + 1, Some(previous.id)),
+            (None, None) => (1, None),
+            (Some(previous), None) => {
+                return Err(StoreError::Invalid {
+                    field: "Reason for the correction".into(),
+                    reason: format!(
+                        "consultation {consultation_id} already has intubation record version {}: a new version is a correction and needs a reason",
+                        previous.version
+                    ),
+                })
+            }
+            (None, Some(_)) => {
+                return Err(StoreError::Invalid {
+                    field: "Reason for the correction".into(),
+                    reason: format!(
+                        "consultation {consultation_id} has no intubation record to correct yet"
+                    ),
+                })
+            }
         };
         let id = RowId::new();
         let alternative_techniques = record
@@ -66,8 +116,10 @@ impl Writer<'_> {
                 "INSERT INTO intubation_records (id, consultation_id, version, supersedes, recorded_at, recorded_by,
                     intubation_date, attempts, operators, alternative_techniques, cormack_lehane_grade,
                     blind_intubation_success, lifting_force, laryngeal_pressure, vocal_cords, impossible_intubation,
-                    mask_ventilation, blade_kind, blade_size, intubator_training_years, accessories, airway_injuries, notes)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, ?21, ?22, ?23)",
+                    mask_ventilation, blade_kind, blade_size, intubator_training_years, accessories, airway_injuries, notes,
+                    intubation_time, intubator, correction_reason)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, ?21, ?22, ?23,
+                    ?24, ?25, ?26)",
                 params![
                     id,
                     consultation_id,
@@ -91,7 +143,10 @@ impl Writer<'_> {
                     record.intubator_training_years,
                     sql::to_json("intubation.accessories", &record.accessories)?,
                     sql::to_json("intubation.airway_injuries", &record.airway_injuries)?,
-                    record.notes
+                    record.notes,
+                    record.intubation_time.map(|t| t.format("%H:%M").to_string()),
+                    record.intubator,
+                    reason
                 ],
             )
             .map_err(self.sqlite_error("insert intubation record"))?;
@@ -102,6 +157,7 @@ impl Writer<'_> {
                 consultation_id,
                 version,
                 supersedes,
+                correction_reason: reason,
                 record,
             },
         )?;
@@ -118,6 +174,18 @@ impl Store {
     ) -> Result<(RowId, u32), StoreError> {
         self.write(actor, |writer| {
             writer.record_intubation(consultation_id, record)
+        })
+    }
+
+    pub fn correct_intubation(
+        &mut self,
+        actor: &str,
+        consultation_id: RowId,
+        record: &IntubationRecord,
+        reason: &str,
+    ) -> Result<(RowId, u32), StoreError> {
+        self.write(actor, |writer| {
+            writer.correct_intubation(consultation_id, record, reason)
         })
     }
 
@@ -152,7 +220,8 @@ impl Store {
 const SELECT_INTUBATION: &str = "SELECT id, consultation_id, version, supersedes, recorded_at, recorded_by,
         intubation_date, attempts, operators, alternative_techniques, cormack_lehane_grade,
         blind_intubation_success, lifting_force, laryngeal_pressure, vocal_cords, impossible_intubation,
-        mask_ventilation, blade_kind, blade_size, intubator_training_years, accessories, airway_injuries, notes
+        mask_ventilation, blade_kind, blade_size, intubator_training_years, accessories, airway_injuries, notes,
+        intubation_time, intubator, correction_reason
     FROM intubation_records";
 
 pub(crate) fn latest_version(
@@ -188,8 +257,22 @@ fn read_version(row: &rusqlite::Row<'_>) -> rusqlite::Result<IntubationVersion> 
         supersedes: row.get(3)?,
         recorded_at: row.get(4)?,
         recorded_by: row.get(5)?,
+        correction_reason: row.get(25)?,
         record: IntubationRecord {
             intubation_date: sql::opt_date_column(row, 6, "intubation_records.intubation_date")?,
+            intubation_time: row
+                .get::<_, Option<String>>(23)?
+                .map(|text| {
+                    crate::domain::intubation::parse_time(&text).map_err(|error| {
+                        rusqlite::Error::FromSqlConversionFailure(
+                            23,
+                            rusqlite::types::Type::Text,
+                            Box::new(error),
+                        )
+                    })
+                })
+                .transpose()?,
+            intubator: row.get(24)?,
             attempts: sql::opt_u32_column(row, 7, "intubation_records.attempts")?,
             operators: sql::opt_u32_column(row, 8, "intubation_records.operators")?,
             alternative_techniques: sql::opt_json_column(

@@ -15,7 +15,7 @@
 //! - Media files are written and fsynced *before* the row that names them is committed
 //!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
 //!
-//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql, 0003_step_reviews.sql)
+//! # Tables (migrations/0001_initial.sql … 0004_intubation_ground_truth.sql)
 //! `sites`, `patients` + `patient_identities` (identifying fields apart, so exports and
 //! exchange drop one table) + `consents` ([`patients`]); `consultations` +
 //! `bedside_measurements` ([`consultations`]); `intubation_records`, versioned
@@ -34,6 +34,7 @@ pub mod data_dir;
 pub mod error;
 pub mod export;
 pub mod ids;
+pub mod intubation_import;
 pub mod intubations;
 pub mod landmarks;
 pub mod media;
@@ -42,6 +43,7 @@ pub mod patients;
 pub mod schema;
 mod sql;
 pub mod steps;
+pub mod worklist;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -40,6 +40,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0003_step_reviews.sql",
         sql: include_str!("../../migrations/0003_step_reviews.sql"),
     },
+    Migration {
+        version: 4,
+        name: "0004_intubation_ground_truth.sql",
+        sql: include_str!("../../migrations/0004_intubation_ground_truth.sql"),
+    },
 ];
 
 /// The schema version this build writes.

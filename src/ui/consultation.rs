@@ -172,6 +172,8 @@ pub struct ConsultationScreen {
     form: ConsultationForm,
     problems: Vec<ValidationError>,
     status: Option<String>,
+    /// The consultation whose intubation record the user asked to enter.
+    ground_truth_request: Option<RowId>,
 }
 
 impl ConsultationScreen {
@@ -196,7 +198,13 @@ impl ConsultationScreen {
             form: ConsultationForm::new(today, operator),
             problems: Vec::new(),
             status: None,
+            ground_truth_request: None,
         })
+    }
+
+    /// The consultation whose intubation record the user asked to enter, once.
+    pub fn take_ground_truth_request(&mut self) -> Option<RowId> {
+        self.ground_truth_request.take()
     }
 
     /// Draws the screen; returns the stored consultation whose booth capture the user started.
@@ -243,6 +251,18 @@ impl ConsultationScreen {
             } else {
                 ui.add_enabled(false, capture)
                     .on_disabled_hover_text("Save the consultation first");
+            }
+            let record = egui::Button::new("Intubation record").min_size(egui::vec2(180.0, 36.0));
+            match self.editing {
+                Some(id) => {
+                    if ui.add(record).clicked() {
+                        self.ground_truth_request = Some(id);
+                    }
+                }
+                None => {
+                    ui.add_enabled(false, record)
+                        .on_disabled_hover_text("Save the consultation first");
+                }
             }
         });
         start_capture

@@ -3,6 +3,7 @@
 
 mod capture;
 pub mod consultation;
+mod ground_truth;
 mod models;
 mod patients;
 pub mod prediction_panel;
@@ -13,6 +14,7 @@ use crate::booth::{BoothRunner, BoothSettings};
 use crate::store::{DataDir, Store};
 use capture::CaptureScreen;
 use consultation::ConsultationScreen;
+use ground_truth::GroundTruthScreen;
 use models::ModelsScreen;
 use patients::PatientsScreen;
 use settings::SettingsScreen;
@@ -67,6 +69,7 @@ pub struct BoothApp {
     settings: BoothSettings,
     settings_screen: SettingsScreen,
     models: ModelsScreen,
+    ground_truth: GroundTruthScreen,
     screen: Screen,
     error: Option<String>,
 }
@@ -78,6 +81,7 @@ enum Screen {
     Consultation,
     Capture,
     Models,
+    GroundTruth,
     Settings,
 }
 
@@ -86,6 +90,8 @@ impl BoothApp {
     pub fn new(store: Store, operator: String, settings: BoothSettings) -> BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
+        let mut ground_truth = GroundTruthScreen::default();
+        ground_truth.refresh_count(&store);
         let data_root = store.data_dir().root().to_path_buf();
         BoothApp {
             store,
@@ -98,6 +104,7 @@ impl BoothApp {
                 SettingsFile::load(&data_root).unwrap_or_default(),
             ),
             models: ModelsScreen::default(),
+            ground_truth,
             screen: Screen::Patients,
             error: None,
         }
@@ -106,6 +113,7 @@ impl BoothApp {
     /// Draws one frame; separate from `eframe::App` so UI tests can drive it with kittest.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.models.poll(ui.ctx(), &self.store);
+        let shown = self.screen;
         egui::Panel::top("top_bar").show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.heading("airway-booth");
@@ -117,6 +125,15 @@ impl BoothApp {
                 if self.capture.is_some() {
                     ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
                 }
+                let awaiting = self
+                    .ground_truth
+                    .count()
+                    .map_or(String::new(), |n| format!(" ({n})"));
+                ui.selectable_value(
+                    &mut self.screen,
+                    Screen::GroundTruth,
+                    format!("Ground truth{awaiting}"),
+                );
                 ui.selectable_value(&mut self.screen, Screen::Models, "Models");
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
@@ -126,6 +143,13 @@ impl BoothApp {
                 });
             });
         });
+        if self.screen != shown {
+            // Captures may have been stored since the count was read.
+            match self.screen {
+                Screen::GroundTruth => self.ground_truth.refresh(&self.store),
+                _ => self.ground_truth.refresh_count(&self.store),
+            }
+        }
         egui::CentralPanel::default().show(ui, |ui| {
             if let Some(error) = &self.error {
                 ui.colored_label(ui.visuals().error_fg_color, error);
@@ -142,6 +166,9 @@ impl BoothApp {
                     }
                 }
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
+                (Screen::GroundTruth, _, _) => {
+                    self.ground_truth.ui(ui, &mut self.store, &self.operator)
+                }
                 (Screen::Capture, _, Some(capture)) => capture.ui(
                     ui,
                     &mut self.store,
@@ -149,12 +176,23 @@ impl BoothApp {
                     self.models.generation(),
                 ),
                 (Screen::Consultation, Some(screen), _) => {
-                    if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {
+                    let capture = screen.ui(ui, &mut self.store, &self.operator);
+                    if let Some(consultation) = screen.take_ground_truth_request() {
+                        self.ground_truth
+                            .open_consultation(&self.store, consultation);
+                        self.screen = Screen::GroundTruth;
+                    }
+                    if let Some(consultation) = capture {
                         self.start_capture(consultation);
                     }
                 }
                 _ => {
-                    if let Some(patient) = self.patients.ui(ui, &mut self.store, &self.operator) {
+                    let opened = self.patients.ui(ui, &mut self.store, &self.operator);
+                    if let Some(study_id) = self.patients.take_ground_truth_request() {
+                        self.ground_truth.show_patient(&self.store, &study_id);
+                        self.screen = Screen::GroundTruth;
+                    }
+                    if let Some(patient) = opened {
                         let today = chrono::Local::now().date_naive();
                         match ConsultationScreen::open(&self.store, patient, today, &self.operator)
                         {
@@ -204,6 +242,12 @@ impl BoothApp {
     ) -> Self {
         self.models.set_protocol(protocol);
         self
+    }
+
+    /// Shows the Ground truth screen, re-reading its worklist (what its tab does).
+    pub fn open_ground_truth(&mut self) {
+        self.ground_truth.refresh(&self.store);
+        self.screen = Screen::GroundTruth;
     }
 
     /// The running booth's state, when the capture screen is open.

@@ -63,6 +63,8 @@ pub struct PatientsScreen {
     form: Option<NewPatientForm>,
     error: Option<String>,
     selected: Option<RowId>,
+    /// Study id of the patient whose intubation records the user asked for.
+    ground_truth_request: Option<String>,
 }
 
 impl PatientsScreen {
@@ -96,6 +98,13 @@ impl PatientsScreen {
             if let Some(id) = self.selected {
                 if ui.button("Open consultations").clicked() {
                     open = Some(id);
+                }
+                if ui.button("Ground truth").clicked() {
+                    self.ground_truth_request = self
+                        .rows
+                        .iter()
+                        .find(|row| row.id == id)
+                        .map(|row| row.study_id.clone());
                 }
                 if ui.button("Edit patient").clicked() && self.form.is_none() {
                     match store.patient(id) {
@@ -132,6 +141,11 @@ impl PatientsScreen {
         }
         self.table_ui(ui);
         open
+    }
+
+    /// The study id whose consultations the user asked to see on the Ground truth screen.
+    pub fn take_ground_truth_request(&mut self) -> Option<String> {
+        self.ground_truth_request.take()
     }
 
     fn table_ui(&mut self, ui: &mut egui::Ui) {

@@ -3,6 +3,8 @@
 mod booth;
 mod booth_restart;
 mod capture;
+mod ground_truth;
+mod ground_truth_ui;
 mod predict;
 mod scores;
 mod store;

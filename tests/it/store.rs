@@ -100,6 +100,8 @@ fn consultation() -> Consultation {
 fn intubation() -> IntubationRecord {
     IntubationRecord {
         intubation_date: Some(date(2016, 4, 20)),
+        intubation_time: airway_booth::domain::intubation::parse_time("07:40").ok(),
+        intubator: Some("Dr Resident".into()),
         attempts: Some(2),
         operators: Some(1),
         alternative_techniques: Some(vec![AlternativeTechnique::BougieAdded]),
@@ -219,8 +221,18 @@ fn every_entity_round_trips() {
     second.cormack_lehane_grade = Some(CormackLehane::Grade3);
     second.blade = None;
     second.alternative_techniques = None;
-    let (second_id, second_version) = store
+    // A second record without a reason is refused: a correction says why.
+    let refused = store
         .record_intubation("dr.b", consultation_id, &second)
+        .unwrap_err();
+    assert!(refused.to_string().contains("needs a reason"), "{refused}");
+    let (second_id, second_version) = store
+        .correct_intubation(
+            "dr.b",
+            consultation_id,
+            &second,
+            "grade re-read from the video",
+        )
         .unwrap();
     assert_eq!((first_version, second_version), (1, 2));
     let current = store.current_intubation(consultation_id).unwrap().unwrap();
@@ -232,6 +244,13 @@ fn every_entity_round_trips() {
     assert_eq!(
         history.iter().map(|v| &v.record).collect::<Vec<_>>(),
         vec![&intubation(), &second]
+    );
+    assert_eq!(
+        history
+            .iter()
+            .map(|v| v.correction_reason.as_deref())
+            .collect::<Vec<_>>(),
+        [None, Some("grade re-read from the video")]
     );
 
     let frame = png(64, 48, 1);
