@@ -11,6 +11,7 @@
 
 mod frames;
 mod metrics;
+mod provenance;
 pub mod settings;
 
 use std::collections::VecDeque;
@@ -82,6 +83,8 @@ pub enum BoothCommand {
     Skip { reason: String },
     /// Capture a step again (R, or from review).
     Retake { step_id: String },
+    /// The operator confirms the pose of a step no gate can verify (Enter).
+    ConfirmPose,
 }
 
 /// What a step looks like on screen.
@@ -143,6 +146,12 @@ pub struct BoothView {
     pub finished: bool,
     /// Set when the booth thread stopped on an error.
     pub fatal: Option<String>,
+    /// Where each open stream's frames come from, as stored with its captures
+    /// ([`crate::domain::CaptureSource::Unknown`] until the booth thread has identified it).
+    pub sources: Vec<(CaptureRole, crate::domain::CaptureSource)>,
+    /// Why the current step waits for the operator's confirmation, when it does
+    /// (`StepSpec::operator_confirms`).
+    pub confirmation: Option<String>,
 }
 
 /// Why the booth cannot start.
@@ -248,6 +257,9 @@ struct BoothCore {
 
 struct OpenStream {
     role: CaptureRole,
+    /// What the settings named, and the provenance stored with this stream's captures.
+    configured: StreamSource,
+    source: crate::domain::CaptureSource,
     stream: LiveStream,
     ring: FrameRing,
     preview: Option<Arc<image::RgbImage>>,
@@ -328,6 +340,8 @@ impl BoothCore {
             })?;
             streams.push(OpenStream {
                 role,
+                configured: source.clone(),
+                source: crate::domain::CaptureSource::Unknown,
                 stream,
                 ring: FrameRing::new(Duration::from_secs_f64(ring_seconds)),
                 preview: None,
@@ -381,6 +395,18 @@ impl BoothCore {
         stop: &std::sync::atomic::AtomicBool,
     ) {
         let mut last_result = None;
+        // Hashing a recording reads all of it: here on the booth thread, before any capture.
+        for open in &mut self.streams {
+            match provenance::describe(&open.configured, open.stream.info()) {
+                Ok(source) => open.source = source,
+                Err(e) => {
+                    self.message = Some(format!(
+                        "The {} stream's source cannot be identified, so its frames cannot be stored: {e}",
+                        open.role.name()
+                    ))
+                }
+            }
+        }
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
             while let Ok(command) = commands.try_recv() {
                 self.handle(command);
@@ -519,6 +545,13 @@ impl BoothCore {
             BoothCommand::Retake { step_id } => {
                 self.session.retake(&step_id).map_err(|e| e.to_string())
             }
+            BoothCommand::ConfirmPose => match self.session.confirm(now) {
+                Ok(action) => {
+                    self.store_capture(&action, origin);
+                    Ok(())
+                }
+                Err(e) => Err(e.to_string()),
+            },
         };
         self.message = result.err();
     }
@@ -531,6 +564,7 @@ impl BoothCore {
             best_score,
             clip,
             manual_reason,
+            confirmed_by_operator,
         } = action;
         let Some(step) = self.session.protocol().step(step_id).cloned() else {
             return;
@@ -556,6 +590,11 @@ impl BoothCore {
         }
         let consultation = self.consultation;
         let model_id = self.model_id;
+        let sources: Vec<(CaptureRole, crate::domain::CaptureSource)> = self
+            .streams
+            .iter()
+            .map(|s| (s.role, s.source.clone()))
+            .collect();
         let outcome = match manual_reason {
             Some(reason) => StepOutcome::CapturedManually {
                 reason: reason.clone(),
@@ -576,6 +615,9 @@ impl BoothCore {
                 }
                 if let Some(reason) = manual_reason {
                     quality.insert("manual_reason".into(), reason.clone().into());
+                }
+                if *confirmed_by_operator {
+                    quality.insert("operator_confirmed".into(), true.into());
                 }
                 let observation = (*role == CaptureRole::Frontal)
                     .then(|| {
@@ -598,6 +640,11 @@ impl BoothCore {
                     frame_time_us: u64::try_from(frame.timestamp_ns / 1000).unwrap_or(0),
                     quality,
                     step_outcome_id: Some(outcome_id),
+                    source: sources
+                        .iter()
+                        .find(|(r, _)| r == role)
+                        .map(|(_, s)| s.clone())
+                        .unwrap_or(crate::domain::CaptureSource::Unknown),
                 })?;
                 if let (Some(o), true) = (observation, *best) {
                     w.add_landmark_set(&crate::store::landmarks::NewLandmarkSet {
@@ -697,6 +744,15 @@ impl BoothCore {
             captures_stored: self.captures_stored,
             finished: self.session.is_finished(),
             fatal: None,
+            sources: self
+                .streams
+                .iter()
+                .map(|s| (s.role, s.source.clone()))
+                .collect(),
+            confirmation: self
+                .session
+                .current_step()
+                .and_then(|s| s.operator_confirms.clone()),
         }
     }
 }

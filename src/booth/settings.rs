@@ -51,6 +51,17 @@ pub enum SettingsError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    #[error("{}: field {field}: {problem}", path.display())]
+    Field {
+        path: PathBuf,
+        field: String,
+        problem: String,
+    },
+    #[error("{}: {source}", path.display())]
+    Unusable {
+        path: PathBuf,
+        source: Box<SettingsError>,
+    },
     #[error("cannot save {}: {source}", path.display())]
     Write {
         path: PathBuf,
@@ -77,13 +88,79 @@ fn source_of(field: &'static str, text: &str) -> Result<StreamSource, SettingsEr
     }
 }
 
+/// The fields of `settings.json`, and whether each may be `null`.
+const FIELDS: [(&str, bool); 5] = [
+    ("frontal", false),
+    ("profile", false),
+    ("depth", false),
+    ("landmark_model", false),
+    ("protocol_file", true),
+];
+
+/// Checks the JSON field by field, so that an error names the field at fault (serde alone
+/// says "invalid type: integer, expected a string at line 1 column 14").
+fn check_fields(value: &serde_json::Value, path: &Path) -> Result<(), SettingsError> {
+    let field_error = |field: &str, problem: String| SettingsError::Field {
+        path: path.to_path_buf(),
+        field: field.to_string(),
+        problem,
+    };
+    let Some(object) = value.as_object() else {
+        return Err(field_error(
+            "(the whole file)",
+            "must be a JSON object of settings".into(),
+        ));
+    };
+    let known: Vec<&str> = FIELDS.iter().map(|(name, _)| *name).collect();
+    if let Some(unknown) = object.keys().find(|key| !known.contains(&key.as_str())) {
+        return Err(field_error(
+            unknown,
+            format!("unknown field (the fields are {})", known.join(", ")),
+        ));
+    }
+    for (name, nullable) in FIELDS {
+        match object.get(name) {
+            Some(serde_json::Value::String(_)) => {}
+            Some(serde_json::Value::Null) | None if nullable => {}
+            None => return Err(field_error(name, "is missing".into())),
+            Some(other) => {
+                return Err(field_error(
+                    name,
+                    format!(
+                        "must be text{}, found {other}",
+                        if nullable { " or null" } else { "" }
+                    ),
+                ))
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The booth settings in force: `<dir>/settings.json` read and checked (the demo defaults
+/// when there is no file yet). Every error names the file, and the field when one is at
+/// fault, so the screen can show what to fix instead of silently using the demo.
+pub fn load_booth_settings(data_dir: &Path) -> Result<BoothSettings, SettingsError> {
+    let file = SettingsFile::load(data_dir)?;
+    file.to_booth().map_err(|source| SettingsError::Unusable {
+        path: data_dir.join(SETTINGS_FILE),
+        source: Box::new(source),
+    })
+}
+
 impl SettingsFile {
     /// Reads `<dir>/settings.json`; the defaults when the file does not exist yet.
     pub fn load(data_dir: &Path) -> Result<SettingsFile, SettingsError> {
         let path = data_dir.join(SETTINGS_FILE);
         match std::fs::read_to_string(&path) {
             Ok(text) => {
-                serde_json::from_str(&text).map_err(|source| SettingsError::Json { path, source })
+                let value: serde_json::Value = serde_json::from_str(&text)
+                    .map_err(|source| SettingsError::Json {
+                        path: path.clone(),
+                        source,
+                    })?;
+                check_fields(&value, &path)?;
+                serde_json::from_value(value).map_err(|source| SettingsError::Json { path, source })
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(SettingsFile::default()),
             Err(source) => Err(SettingsError::Read { path, source }),
@@ -166,5 +243,31 @@ mod tests {
         std::fs::write(dir.path().join(SETTINGS_FILE), "{ \"frontal\": 3 }").unwrap();
         let err = SettingsFile::load(dir.path()).unwrap_err().to_string();
         assert!(err.contains(SETTINGS_FILE), "{err}");
+        assert!(err.contains("field frontal: must be text, found 3"), "{err}");
+    }
+
+    #[test]
+    fn unusable_settings_name_the_file_and_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join(SETTINGS_FILE);
+        let write = |json: &str| std::fs::write(&file, json).unwrap();
+        let problem = || load_booth_settings(dir.path()).unwrap_err().to_string();
+        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "protocl_file": null}"#);
+        let err = problem();
+        assert!(
+            err.contains(&file.display().to_string()) && err.contains("field protocl_file: unknown field"),
+            "{err}"
+        );
+        write(r#"{"frontal": "demo", "profile": "demo", "landmark_model": "/x.dat"}"#);
+        assert!(problem().contains("field depth: is missing"), "{}", problem());
+        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/nonexistent/model.dat"}"#);
+        let err = problem();
+        assert!(
+            err.starts_with(&format!("{}: landmark_model:", file.display()))
+                && err.contains("/nonexistent/model.dat"),
+            "{err}"
+        );
+        write("{ not json");
+        assert!(problem().contains(&file.display().to_string()), "{}", problem());
     }
 }

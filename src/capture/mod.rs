@@ -22,6 +22,7 @@ pub mod error;
 pub mod frame;
 #[cfg(feature = "openni2")]
 pub mod openni2;
+pub mod provenance;
 pub mod recording;
 pub mod replay;
 pub mod source;

@@ -172,6 +172,9 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
                         frame_time_us: index as u64 * 33_333,
                         quality: serde_json::Map::new(),
                         step_outcome_id: None,
+                        source: crate::domain::CaptureSource::Synthetic {
+                            description: "db bench: random bytes".into(),
+                        },
                     })?;
                 }
                 Ok(())

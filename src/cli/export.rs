@@ -28,6 +28,16 @@ pub fn run(
         ExportCommand::Cohort { out } => {
             let store = Store::open_existing(data_dir)?;
             let export = store.cohort_export()?;
+            let not_patient = export
+                .sources
+                .iter()
+                .filter(|source| !source.is_patient_data())
+                .count();
+            if not_patient > 0 {
+                eprintln!(
+                    "{not_patient} consultation(s) have demo, synthetic or unrecorded-source captures: see the source column"
+                );
+            }
             let rows = export.rows;
             if export.patients_without_consent > 0 {
                 eprintln!(

@@ -156,6 +156,7 @@ fn train_difficulty(
                 "training": trained.model.training,
                 "threshold": trained.model.threshold,
                 "evaluation": trained.report,
+                "excluded": trained.excluded.iter().map(|(reason, count)| serde_json::json!({"reason": reason, "count": count})).collect::<Vec<_>>(),
             }),
         )?;
         writeln!(out)?;
@@ -177,6 +178,9 @@ fn train_difficulty(
         model.training.controls,
         model.features.len()
     )?;
+    for (reason, count) in &trained.excluded {
+        writeln!(out, "left out {count} consultation(s): {reason}")?;
+    }
     writeln!(
         out,
         "{} partitions: AUC {:.3} (95% CI {:.3}–{:.3})",
@@ -249,6 +253,9 @@ pub fn run_predict(
         PredictionAvailability::Ready(p) => {
             if let Some(banner) = &p.banner {
                 writeln!(out, "{banner}")?;
+            }
+            if let Some(warning) = p.capture_source.warning() {
+                writeln!(out, "{warning}")?;
             }
             writeln!(
                 out,

@@ -53,6 +53,12 @@ pub struct CohortRow {
     pub ids_difficulty: Option<DifficultyDegree>,
     pub cormack_lehane_grade: Option<CormackLehane>,
     pub label: GroundTruthLabel,
+    /// Where the consultation's captures in force came from
+    /// ([`super::provenance::SourceSummary::column_text`]): `device`, `recording`, `demo`,
+    /// `synthetic`, `unknown`, joined by `+`; empty without captures. Filled by the store,
+    /// which knows the captures.
+    #[serde(default)]
+    pub source: String,
 }
 
 impl CohortRow {
@@ -104,6 +110,7 @@ impl CohortRow {
             ids_difficulty: ids.map(Ids::difficulty),
             cormack_lehane_grade: grade,
             label: ground_truth_label(ids, grade),
+            source: String::new(),
         }
     }
 }
@@ -220,7 +227,7 @@ mod tests {
             "{data}"
         );
         assert!(
-            data.ends_with(",3,slight_difficulty,2b,intermediate"),
+            data.ends_with(",3,slight_difficulty,2b,intermediate,"),
             "{data}"
         );
     }

@@ -42,6 +42,29 @@ pub mod field {
     pub const THYROSTERNAL: &str = "measurements.thyrosternal_distance_cm";
     pub const RECEDING_MANDIBLE: &str = "measurements.receding_mandible";
     pub const BUCK_TEETH: &str = "measurements.buck_teeth";
+
+    /// The consultation form's label of a field, for messages a clinician reads ("needs
+    /// Weight, Head and neck movement"); an unknown path is returned unchanged.
+    pub fn label(path: &str) -> &str {
+        match path {
+            HEIGHT => "Height",
+            WEIGHT => "Weight",
+            PREVIOUS_DIFFICULT_INTUBATION => "Previous difficult intubation",
+            DISEASES => "Diseases associated with DI",
+            AIRWAY_SYMPTOMS => "Symptoms of airway pathology",
+            MALLAMPATI => "Modified Mallampati",
+            THYROMENTAL => "Thyromental distance",
+            INTERINCISOR => "Interincisor gap",
+            SUBLUXATION => "Mandibular subluxation",
+            HEAD_NECK => "Head and neck movement",
+            UPPER_LIP_BITE => "Upper lip bite test",
+            NECK_CIRCUMFERENCE => "Neck circumference",
+            THYROSTERNAL => "Thyrosternal distance",
+            RECEDING_MANDIBLE => "Receding mandible",
+            BUCK_TEETH => "Buck teeth",
+            other => other,
+        }
+    }
 }
 
 /// Modified Mallampati class (Samsoon and Young 1987; thesis section 2.2.2), 1 = soft palate,

@@ -11,6 +11,7 @@ pub mod consultation;
 pub mod ground_truth;
 pub mod intubation;
 pub mod patient;
+pub mod provenance;
 pub mod scores;
 pub mod units;
 pub mod validation;
@@ -28,6 +29,7 @@ pub use intubation::{
     VocalCords,
 };
 pub use patient::{Consent, Identity, Patient, Sex, StudyId};
+pub use provenance::{CaptureSource, SourceKind, SourceSummary};
 pub use scores::{BedsideScores, ScoreName, ScoreOutcome, ScoreResult, Threshold, ThresholdRule};
 pub use units::{Centimetres, Degrees, Kilograms};
 pub use validation::{ValidationError, ValidationErrors};

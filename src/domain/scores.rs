@@ -157,8 +157,13 @@ impl fmt::Display for ScoreResult {
                 };
                 write!(f, " (threshold {threshold}): {verdict}")
             }
+            // In the form's words: the list is read by clinicians (the paths stay in JSON).
             ScoreOutcome::Incomplete { needs } => {
-                write!(f, "incomplete: needs {}", needs.join(", "))
+                let labels: Vec<&str> = needs
+                    .iter()
+                    .map(|path| super::consultation::field::label(path))
+                    .collect();
+                write!(f, "incomplete: needs {}", labels.join(", "))
             }
         }
     }
@@ -989,7 +994,7 @@ mod tests {
         }
         assert_eq!(
             scores.arne.to_string(),
-            "Arné simplified score: incomplete: needs measurements.thyromental_distance_cm"
+            "Arné simplified score: incomplete: needs Thyromental distance"
         );
     }
 

@@ -149,6 +149,8 @@ pub struct TrainedModel {
     pub version: u32,
     pub model: DifficultyModel,
     pub report: ScenarioReport,
+    /// Consultations left out of training, by reason (demo-sourced captures among them).
+    pub excluded: Vec<(String, usize)>,
 }
 
 /// A registered difficulty model with its artefact loaded.
@@ -173,6 +175,9 @@ pub struct ConsultationPrediction {
     pub banner: Option<String>,
     /// The captures whose landmarks the features come from.
     pub input_captures: Vec<RowId>,
+    /// Where the consultation's captures came from: a prediction from demo captures is not
+    /// about the patient and says so ([`crate::domain::SourceSummary::warning`]).
+    pub capture_source: crate::domain::SourceSummary,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -327,6 +332,12 @@ fn difficulty_label(label: GroundTruthLabel) -> Option<DifficultyLabel> {
 }
 
 const NO_LABEL: &str = "no ground-truth label yet (IDS and Cormack–Lehane grade incomplete)";
+/// Demo and synthetic captures are not photographs of the patient and never train a model.
+pub const NOT_PATIENT_DATA: &str =
+    "captured from the demo recording or a synthetic sensor, not from the patient";
+/// Captures stored before their source was recorded may be the demo (the former default).
+pub const SOURCE_NOT_RECORDED: &str =
+    "captures stored before their source was recorded (they may be the demo); retake them";
 const NO_FRONTAL: &str = "no landmarks on the frontal neutral capture";
 
 fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, ServiceError> {
@@ -342,7 +353,16 @@ fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, Servic
         excluded: BTreeMap::new(),
         demo: false,
     };
-    for (row, &consultation) in export.rows.iter().zip(&export.consultation_ids) {
+    for ((row, &consultation), source) in export
+        .rows
+        .iter()
+        .zip(&export.consultation_ids)
+        .zip(&export.sources)
+    {
+        if let Some(reason) = source_exclusion(source) {
+            *out.excluded.entry(reason.into()).or_default() += 1;
+            continue;
+        }
         let Some(label) = difficulty_label(row.label) else {
             *out.excluded.entry(NO_LABEL.into()).or_default() += 1;
             continue;
@@ -363,6 +383,18 @@ fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, Servic
         out.dates.extend(date);
     }
     Ok(out)
+}
+
+/// Why a consultation's captures may not train a clinical model, if they may not.
+fn source_exclusion(source: &crate::domain::SourceSummary) -> Option<&'static str> {
+    use crate::domain::SourceKind;
+    if source.has(SourceKind::Demo) || source.has(SourceKind::Synthetic) {
+        Some(NOT_PATIENT_DATA)
+    } else if source.has(SourceKind::Unknown) {
+        Some(SOURCE_NOT_RECORDED)
+    } else {
+        None
+    }
 }
 
 fn demo_shapes(seed: u64) -> Result<LabelledShapes, ServiceError> {
@@ -575,9 +607,22 @@ pub fn train_with_config(
         path: "<new model>".into(),
         source,
     })?;
+    let excluded: Vec<(String, usize)> = data
+        .excluded
+        .iter()
+        .map(|(reason, count)| (reason.clone(), *count))
+        .collect();
+    let mut parameters = model_parameters(&model, request);
+    parameters.insert(
+        "excluded_consultations".into(),
+        serde_json::json!(excluded
+            .iter()
+            .map(|(reason, count)| serde_json::json!({"reason": reason, "count": count}))
+            .collect::<Vec<_>>()),
+    );
     let registration = NewModel {
         kind: DIFFICULTY_MODEL_KIND.into(),
-        parameters: model_parameters(&model, request),
+        parameters,
         metrics: model_metrics(&scenario_report),
         file: ModelFile::None,
     };
@@ -597,6 +642,7 @@ pub fn train_with_config(
         version,
         model,
         report: scenario_report,
+        excluded,
     })
 }
 
@@ -734,6 +780,7 @@ pub fn predict_consultation(
             contributions,
             bedside: BedsideScores::compute(&record.consultation.assessment),
             input_captures: stored.captures,
+            capture_source: store.consultation_source(consultation)?,
         },
     )))
 }
@@ -764,6 +811,8 @@ pub fn record_prediction(
         "features": prediction.features.values,
         "contributions": prediction.contributions,
         "banner": prediction.banner,
+        "capture_source": prediction.capture_source.column_text(),
+        "capture_source_warning": prediction.capture_source.warning(),
     }) {
         serde_json::Value::Object(map) => map,
         _ => serde_json::Map::new(),
@@ -775,8 +824,10 @@ pub fn record_prediction(
             // The forest separates difficult from the rest; "not difficult" is no class of
             // its own (easy or intermediate), so only a positive decision names a label, and a
             // demo model's decision names none.
-            predicted_label: (prediction.prediction.difficult && prediction.banner.is_none())
-                .then_some(GroundTruthLabel::Difficult),
+            predicted_label: (prediction.prediction.difficult
+                && prediction.banner.is_none()
+                && prediction.capture_source.is_patient_data())
+            .then_some(GroundTruthLabel::Difficult),
             score: Some(prediction.prediction.probability_difficult),
             outputs,
             input_captures: prediction.input_captures.clone(),
@@ -833,10 +884,18 @@ pub fn train_mallampati(
     let mut shapes = Vec::new();
     let mut subjects = Vec::new();
     let mut classes = Vec::new();
-    for (row, &consultation) in export.rows.iter().zip(&export.consultation_ids) {
+    for ((row, &consultation), source) in export
+        .rows
+        .iter()
+        .zip(&export.consultation_ids)
+        .zip(&export.sources)
+    {
         let Some(class) = row.mallampati_class else {
             continue;
         };
+        if source_exclusion(source).is_some() {
+            continue;
+        }
         let stored = consultation_shapes(store, consultation)?.shapes;
         if stored
             .steps

@@ -26,6 +26,10 @@ pub enum Phase {
     Waiting,
     /// Every gate holds since `since`; the capture fires at `since + countdown`.
     Holding { since: f64 },
+    /// The gates of a step no gate can verify ([`StepSpec::operator_confirms`]) have held for
+    /// the countdown; the capture waits for [`Session::confirm`]. Falls back to `Waiting` when
+    /// a gate stops holding.
+    AwaitingConfirmation,
     /// A capture was requested and awaits [`Session::capture_stored`].
     AwaitingStore,
     /// Every step has an outcome.
@@ -44,6 +48,8 @@ pub enum Action {
         best_score: f64,
         clip: Option<(f64, f64)>,
         manual_reason: Option<String>,
+        /// The operator confirmed the pose of a step no gate can verify.
+        confirmed_by_operator: bool,
     },
 }
 
@@ -69,6 +75,8 @@ pub enum SessionError {
     Finished,
     #[error("no capture is awaiting storage")]
     NothingAwaiting,
+    #[error("{0}")]
+    NotAwaitingConfirmation(String),
 }
 
 /// One consultation's walk through a protocol.
@@ -166,6 +174,11 @@ impl Session {
             self.best = None;
             return self.update(reports, None, None);
         }
+        if self.phase == Phase::AwaitingConfirmation {
+            // The operator confirms what they see now; the gates still hold.
+            self.best = Some((score, now));
+            return self.update(reports, Some(0.0), None);
+        }
         let since = match self.phase {
             Phase::Holding { since } => since,
             _ => {
@@ -181,6 +194,10 @@ impl Session {
         if remaining > 0.0 {
             return self.update(reports, Some(remaining), None);
         }
+        if step.operator_confirms.is_some() {
+            self.phase = Phase::AwaitingConfirmation;
+            return self.update(reports, Some(0.0), None);
+        }
         let (best_score, best_time) = self.best.unwrap_or((score, now));
         let clip = match step.kind {
             StepKind::Movement { clip_seconds } => Some(((now - clip_seconds).max(started), now)),
@@ -192,10 +209,48 @@ impl Session {
             best_score,
             clip,
             manual_reason: None,
+            confirmed_by_operator: false,
         };
         self.pending = Some((self.current, StepOutcome::Captured));
         self.phase = Phase::AwaitingStore;
         self.update(reports, Some(0.0), Some(action))
+    }
+
+    /// The operator confirms the pose of a step no gate can verify, once its gates have held
+    /// for the countdown: the frame at `now` is kept (what the operator saw).
+    pub fn confirm(&mut self, now: f64) -> Result<Action, SessionError> {
+        if self.phase == Phase::Finished {
+            return Err(SessionError::Finished);
+        }
+        let step = &self.protocol.steps[self.current];
+        if step.operator_confirms.is_none() {
+            return Err(SessionError::NotAwaitingConfirmation(format!(
+                "{} is verified by its gates and captures by itself",
+                step.title
+            )));
+        }
+        if self.phase != Phase::AwaitingConfirmation {
+            return Err(SessionError::NotAwaitingConfirmation(format!(
+                "{}: wait until every check shows OK, or capture by hand with a reason",
+                step.title
+            )));
+        }
+        let started = self.step_started.unwrap_or(now);
+        let clip = match step.kind {
+            StepKind::Movement { clip_seconds } => Some(((now - clip_seconds).max(started), now)),
+            StepKind::Still => None,
+        };
+        let action = Action::Capture {
+            step_id: step.id.clone(),
+            best_time: now,
+            best_score: self.best.map_or(0.0, |(s, _)| s),
+            clip,
+            manual_reason: None,
+            confirmed_by_operator: true,
+        };
+        self.pending = Some((self.current, StepOutcome::Captured));
+        self.phase = Phase::AwaitingStore;
+        Ok(action)
     }
 
     /// The operator captures now although the gates do not hold (space bar).
@@ -219,6 +274,7 @@ impl Session {
             best_score: self.best.map_or(0.0, |(s, _)| s),
             clip,
             manual_reason: Some(reason.to_string()),
+            confirmed_by_operator: false,
         };
         self.pending = Some((
             self.current,
@@ -490,6 +546,47 @@ mod tests {
             finished.capture_stored(),
             Err(SessionError::NothingAwaiting)
         );
+    }
+
+    #[test]
+    fn a_step_no_gate_verifies_waits_for_the_operator_instead_of_capturing() {
+        let p = Protocol::default_booth().unwrap();
+        let mut s = Session::new(p);
+        s.retake("upper_lip_bite").unwrap();
+        assert!(s.current_step().unwrap().operator_confirms.is_some());
+        assert!(matches!(
+            s.confirm(0.0),
+            Err(SessionError::NotAwaitingConfirmation(_))
+        ));
+        // A frontal, still face for 20 s: its gates (face, frontal, 0.8 s still, 1 s
+        // countdown) hold after 1.8 s, and frontal_neutral would have captured by then.
+        let (_, action) = run(&mut s, 0.0, 20.0, |_| frontal(0.0, 0.0, 0.0, 0.0));
+        assert_eq!(action, None, "captured without the operator");
+        assert_eq!(s.phase(), &Phase::AwaitingConfirmation);
+        // A turned head withdraws the readiness; holding again brings it back.
+        s.observe(20.0, &frontal(30.0, 0.0, 0.0, 0.0));
+        assert_eq!(s.phase(), &Phase::Waiting);
+        assert!(matches!(
+            s.confirm(20.0),
+            Err(SessionError::NotAwaitingConfirmation(_))
+        ));
+        let (_, action) = run(&mut s, 20.1, 5.0, |_| frontal(0.0, 0.0, 0.0, 0.0));
+        assert_eq!(action, None);
+        assert_eq!(s.phase(), &Phase::AwaitingConfirmation);
+        let Action::Capture {
+            step_id,
+            best_time,
+            manual_reason,
+            confirmed_by_operator,
+            ..
+        } = s.confirm(25.2).unwrap();
+        assert_eq!(step_id, "upper_lip_bite");
+        assert_eq!((best_time, manual_reason, confirmed_by_operator), (25.2, None, true));
+        s.capture_stored().unwrap();
+        assert_eq!(s.outcome(7), Some(&StepOutcome::Captured));
+        // A gate-verified step refuses a confirmation.
+        let mut s = Session::new(Protocol::default_booth().unwrap());
+        assert!(s.confirm(0.0).is_err());
     }
 
     #[test]

@@ -103,6 +103,12 @@ pub struct StepSpec {
     pub gates: Vec<Gate>,
     /// Countdown length while the gates hold, before the automatic capture.
     pub countdown_seconds: f64,
+    /// Why no gate can verify this step's pose, for a step whose gates only check that the
+    /// face is there, frontal and still (the upper lip bite: no gate sees whether the lower
+    /// teeth cover the upper lip). Such a step never captures by itself: when its gates have
+    /// held for the countdown it waits for the operator to confirm the pose.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operator_confirms: Option<String>,
 }
 
 /// A whole protocol, as read from `ui-assets/protocols/*.json`.
@@ -204,6 +210,16 @@ impl Protocol {
                     "must be between 0 and 60",
                 ));
             }
+            if step
+                .operator_confirms
+                .as_ref()
+                .is_some_and(|why| why.trim().is_empty())
+            {
+                return Err(invalid(
+                    field("operator_confirms"),
+                    "say why no gate can verify the pose (shown to the operator)",
+                ));
+            }
             if let StepKind::Movement { clip_seconds } = step.kind {
                 if !(clip_seconds > 0.0 && clip_seconds <= 60.0) {
                     return Err(invalid(field("kind.clip_seconds"), "must be in (0, 60]"));
@@ -286,6 +302,15 @@ mod tests {
             .gates
             .iter()
             .any(|g| matches!(g, Gate::MouthOpenAtLeast { .. })));
+        // No gate sees the lower teeth over the upper lip: the operator confirms that pose, and
+        // only that one (every other default step has a gate on the pose itself).
+        let confirmed: Vec<&str> = p
+            .steps
+            .iter()
+            .filter(|s| s.operator_confirms.is_some())
+            .map(|s| s.id.as_str())
+            .collect();
+        assert_eq!(confirmed, ["upper_lip_bite"]);
         let scan = p.step("depth_scan").unwrap();
         assert!(scan.streams.contains(&StreamRole::Depth));
         assert!(matches!(scan.kind, StepKind::Movement { clip_seconds } if clip_seconds >= 15.0));

@@ -12,6 +12,8 @@ use std::path::Path;
 use rusqlite::{params, Connection};
 use serde::{Deserialize, Serialize};
 
+use crate::domain::provenance::{CaptureSource, SourceKind, SourceSummary};
+
 use super::consultations::get_consultation;
 use super::ids::RowId;
 use super::media::MediaHash;
@@ -49,6 +51,9 @@ pub struct NewCapture {
     /// The protocol step outcome this frame was stored for ([`Writer::record_step_outcome`]);
     /// `None` outside a protocol session.
     pub step_outcome_id: Option<RowId>,
+    /// Where the frame came from (migration 0005); [`CaptureSource::Unknown`] only on rows
+    /// written before sources were recorded, and refused for new captures.
+    pub source: CaptureSource,
 }
 
 /// A stored capture.
@@ -254,6 +259,13 @@ impl Writer<'_> {
                 capture.frame_time_us
             ),
         })?;
+        if capture.source == CaptureSource::Unknown {
+            return Err(StoreError::Invalid {
+                field: "capture.source".into(),
+                reason: "a new capture must say which device, recording or demo it came from"
+                    .into(),
+            });
+        }
         self.require_consultation(capture.consultation_id)?;
         self.require_media(&capture.media, "capture.media")?;
         if let Some(outcome_id) = capture.step_outcome_id {
@@ -263,8 +275,8 @@ impl Writer<'_> {
         self.tx
             .execute(
                 "INSERT INTO captures (id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
-                    captured_at, captured_by, quality, step_outcome_id)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                    captured_at, captured_by, quality, step_outcome_id, source_kind, source)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
                 params![
                     id,
                     capture.consultation_id,
@@ -275,7 +287,9 @@ impl Writer<'_> {
                     self.now,
                     self.actor,
                     sql::to_json("capture.quality", &capture.quality)?,
-                    capture.step_outcome_id
+                    capture.step_outcome_id,
+                    capture.source.kind().as_str(),
+                    sql::to_json("capture.source", &capture.source)?
                 ],
             )
             .map_err(self.sqlite_error("insert capture"))?;
@@ -376,6 +390,76 @@ impl Store {
         rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
     }
 
+    /// The kinds of source of the captures in force of each consultation (those of its step
+    /// outcomes not superseded by a retake), in one query: the patient list, the export and
+    /// training read it for every consultation. Consultations without captures are absent.
+    pub fn consultation_sources(
+        &self,
+    ) -> Result<std::collections::HashMap<RowId, SourceSummary>, StoreError> {
+        self.sources_where("c.consultation_id", "1 = 1", [])
+    }
+
+    /// The kinds of source of the captures in force of each patient's consultations, by
+    /// patient (the patient list's mark). Patients without captures are absent.
+    pub fn patient_sources(
+        &self,
+    ) -> Result<std::collections::HashMap<RowId, SourceSummary>, StoreError> {
+        self.sources_where("k.patient_id", "1 = 1", [])
+    }
+
+    /// [`Store::consultation_sources`] of one consultation (empty without captures).
+    pub fn consultation_source(&self, consultation_id: RowId) -> Result<SourceSummary, StoreError> {
+        Ok(self
+            .sources_where("c.consultation_id", "c.consultation_id = ?1", [consultation_id])?
+            .remove(&consultation_id)
+            .unwrap_or_default())
+    }
+
+    fn sources_where<P: rusqlite::Params>(
+        &self,
+        group: &str,
+        condition: &str,
+        parameters: P,
+    ) -> Result<std::collections::HashMap<RowId, SourceSummary>, StoreError> {
+        let read = |source| StoreError::sqlite(&self.path, "read capture sources", source);
+        let mut statement = self
+            .conn
+            .prepare(&format!(
+                "SELECT {group}, c.source_kind, count(*) FROM captures c
+                 JOIN protocol_step_outcomes o ON o.id = c.step_outcome_id
+                 JOIN consultations k ON k.id = c.consultation_id
+                 WHERE {condition}
+                   AND NOT EXISTS (SELECT 1 FROM protocol_step_outcomes n WHERE n.supersedes = o.id)
+                 GROUP BY {group}, c.source_kind"
+            ))
+            .map_err(read)?;
+        let rows = statement
+            .query_map(parameters, |row| {
+                Ok((
+                    row.get::<_, RowId>(0)?,
+                    row.get::<_, Option<String>>(1)?,
+                    row.get::<_, i64>(2)?,
+                ))
+            })
+            .map_err(read)?;
+        let mut sources: std::collections::HashMap<RowId, SourceSummary> = Default::default();
+        for row in rows {
+            let (consultation, kind, count) = row.map_err(read)?;
+            let kind = match kind.as_deref() {
+                None => SourceKind::Unknown,
+                Some(text) => SourceKind::parse(text).ok_or_else(|| StoreError::Invalid {
+                    field: format!("captures.source_kind ({consultation})"),
+                    reason: format!("unknown source kind {text:?} (written by a newer airway-booth?)"),
+                })?,
+            };
+            sources
+                .entry(consultation)
+                .or_default()
+                .add(kind, u64::try_from(count).unwrap_or(0));
+        }
+        Ok(sources)
+    }
+
     pub fn scans_of(&self, consultation_id: RowId) -> Result<Vec<ScanRecord>, StoreError> {
         let read = |source| StoreError::sqlite(&self.path, "list scans", source);
         let mut statement = self
@@ -428,7 +512,7 @@ pub(crate) fn get_media(
 
 const SELECT_CAPTURE: &str =
     "SELECT id, consultation_id, protocol_step, stream_role, media_sha256, frame_time_us,
-        captured_at, captured_by, quality, step_outcome_id FROM captures";
+        captured_at, captured_by, quality, step_outcome_id, source FROM captures";
 
 pub(crate) fn get_capture(conn: &Connection, id: RowId) -> rusqlite::Result<Option<CaptureRecord>> {
     sql::optional(conn.query_row(
@@ -449,6 +533,8 @@ fn read_capture(row: &rusqlite::Row<'_>) -> rusqlite::Result<CaptureRecord> {
             frame_time_us: row.get(5)?,
             quality: sql::json_column(row, 8, "captures.quality")?,
             step_outcome_id: row.get(9)?,
+            source: sql::opt_json_column(row, 10, "captures.source")?
+                .unwrap_or(CaptureSource::Unknown),
         },
         captured_at: row.get(6)?,
         captured_by: row.get(7)?,

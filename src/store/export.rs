@@ -27,6 +27,8 @@ pub struct CohortExport {
     pub consultation_ids: Vec<super::RowId>,
     /// Patients left out because their consent is not given.
     pub patients_without_consent: usize,
+    /// Where each row's captures came from (same order as `rows`; the `source` column).
+    pub sources: Vec<crate::domain::SourceSummary>,
 }
 
 impl Store {
@@ -36,6 +38,7 @@ impl Store {
         let read = |source| StoreError::sqlite(&self.path, "read cohort", source);
         let snapshot = self.conn.unchecked_transaction().map_err(read)?;
         let consultations = list_consultations(&snapshot, None).map_err(read)?;
+        let sources = self.consultation_sources()?;
         let mut rows = Vec::with_capacity(consultations.len());
         let mut current_patient = None;
         let mut number = 0u32;
@@ -61,15 +64,17 @@ impl Store {
                     without_consent.insert(patient.id);
                     continue;
                 }
-                rows.push((
-                    record.id,
-                    CohortRow::new(
-                        &patient.patient,
-                        number,
-                        &record.consultation,
-                        intubation.as_ref().map(|version| &version.record),
-                    ),
-                ));
+                let mut row = CohortRow::new(
+                    &patient.patient,
+                    number,
+                    &record.consultation,
+                    intubation.as_ref().map(|version| &version.record),
+                );
+                row.source = sources
+                    .get(&record.id)
+                    .map(|summary| summary.column_text())
+                    .unwrap_or_default();
+                rows.push((record.id, row));
             }
         }
         let patients_without_consent = without_consent.len()
@@ -78,11 +83,16 @@ impl Store {
         rows.sort_by(|(_, a), (_, b)| {
             (&a.study_id, a.consultation_number).cmp(&(&b.study_id, b.consultation_number))
         });
-        let (consultation_ids, rows) = rows.into_iter().unzip();
+        let (consultation_ids, rows): (Vec<_>, Vec<_>) = rows.into_iter().unzip();
+        let sources = consultation_ids
+            .iter()
+            .map(|id| sources.get(id).cloned().unwrap_or_default())
+            .collect();
         Ok(CohortExport {
             rows,
             consultation_ids,
             patients_without_consent,
+            sources,
         })
     }
 }
@@ -147,4 +157,5 @@ const COHORT_COLUMNS: &[&str] = &[
     "ids_difficulty",
     "cormack_lehane_grade",
     "label",
+    "source",
 ];

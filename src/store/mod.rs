@@ -15,7 +15,8 @@
 //! - Media files are written and fsynced *before* the row that names them is committed
 //!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
 //!
-//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql, 0003_step_reviews.sql)
+//! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql, 0003_step_reviews.sql,
+//! 0005_capture_sources.sql: the source of every capture)
 //! `sites`, `patients` + `patient_identities` (identifying fields apart, so exports and
 //! exchange drop one table) + `consents` ([`patients`]); `consultations` +
 //! `bedside_measurements` ([`consultations`]); `intubation_records`, versioned

@@ -6,9 +6,10 @@
 use std::sync::Arc;
 
 use super::prediction_panel::{PredictionPanel, RefreshKey};
+use super::review::ReviewPanel;
 use crate::booth::{BoothCommand, BoothRunner, BoothView, StreamView};
 use crate::protocol::{Phase, StepOutcome};
-use crate::store::steps::StepVerdict;
+use crate::domain::{CaptureSource, SourceKind};
 use crate::store::{RowId, Store};
 
 /// A texture cached per stream, re-uploaded only when the booth publishes a new frame.
@@ -25,12 +26,19 @@ pub struct CaptureScreen {
     textures: Vec<(crate::capture::StreamRole, StreamTexture)>,
     /// Step illustrations by file, or why a file could not be shown.
     illustrations: Vec<(std::path::PathBuf, Result<egui::TextureHandle, String>)>,
-    review_message: Option<String>,
+    review: Option<ReviewPanel>,
     prediction: PredictionPanel,
+    /// Streams the settings feed from the demo or a synthetic sensor (role, what), known
+    /// before the booth thread has identified the sources.
+    non_patient: Vec<(&'static str, &'static str)>,
 }
 
 impl CaptureScreen {
-    pub fn new(runner: BoothRunner, consultation: RowId) -> CaptureScreen {
+    pub fn new(
+        runner: BoothRunner,
+        consultation: RowId,
+        non_patient: Vec<(&'static str, &'static str)>,
+    ) -> CaptureScreen {
         CaptureScreen {
             runner,
             consultation,
@@ -38,8 +46,9 @@ impl CaptureScreen {
             reason_missing: false,
             textures: Vec::new(),
             illustrations: Vec::new(),
-            review_message: None,
+            review: None,
             prediction: PredictionPanel::new(consultation),
+            non_patient,
         }
     }
 
@@ -67,6 +76,7 @@ impl CaptureScreen {
                 format!("The booth stopped: {fatal}"),
             );
         }
+        self.provenance_banner_ui(ui, &view);
         // The review grid lists every step with its outcome, so the review leaves out the step
         // list and gives its width to the grid beside the prediction panel.
         if !view.finished {
@@ -88,7 +98,12 @@ impl CaptureScreen {
             });
         egui::CentralPanel::default().show(ui, |ui| {
             if view.finished {
-                self.review_ui(ui, &view, store, operator);
+                let review = self
+                    .review
+                    .get_or_insert_with(|| ReviewPanel::new(self.consultation, store));
+                if let Some(step_id) = review.ui(ui, &view, store, operator) {
+                    self.runner.send(BoothCommand::Retake { step_id });
+                }
             } else {
                 ui.horizontal_top(|ui| {
                     self.illustration_ui(ui, &view);
@@ -101,11 +116,12 @@ impl CaptureScreen {
 
     fn controls_ui(&mut self, ui: &mut egui::Ui, view: &BoothView) {
         let typing = ui.ctx().memory(|m| m.focused().is_some());
-        let (space, r, n) = ui.input(|i| {
+        let (space, r, n, enter) = ui.input(|i| {
             (
                 i.key_pressed(egui::Key::Space),
                 i.key_pressed(egui::Key::R),
                 i.key_pressed(egui::Key::N),
+                i.key_pressed(egui::Key::Enter),
             )
         });
         ui.add_space(6.0);
@@ -123,6 +139,17 @@ impl CaptureScreen {
                 .clicked()
                 || (r && !typing);
             let skip = ui.add_enabled(!view.finished, big("Skip (N)")).clicked() || (n && !typing);
+            if view.confirmation.is_some() {
+                let ready = view.phase == Some(Phase::AwaitingConfirmation);
+                let confirm = ui
+                    .add_enabled(ready, big("Confirm pose (Enter)"))
+                    .on_disabled_hover_text("Every check must show OK first")
+                    .clicked()
+                    || (enter && ready && !typing);
+                if confirm {
+                    self.runner.send(BoothCommand::ConfirmPose);
+                }
+            }
             ui.vertical(|ui| {
                 let label = ui.label("Reason (needed to capture by hand or skip):");
                 let edit = ui.add(
@@ -164,9 +191,66 @@ impl CaptureScreen {
             }
         });
         if let Some(message) = &view.message {
-            ui.colored_label(ui.visuals().warn_fg_color, message);
+            ui.add(
+                egui::Label::new(egui::RichText::new(message).color(ui.visuals().warn_fg_color))
+                    .wrap(),
+            );
         }
         ui.add_space(6.0);
+    }
+
+    /// The mark of frames that are not live photographs of the patient, on every state of the
+    /// screen (capture and review): demo and synthetic sources in the warning colour, a
+    /// replayed recording as a plain note.
+    fn provenance_banner_ui(&self, ui: &mut egui::Ui, view: &BoothView) {
+        let mut not_patient: Vec<String> = view
+            .sources
+            .iter()
+            .filter(|(_, s)| matches!(s.kind(), SourceKind::Demo | SourceKind::Synthetic))
+            .map(|(role, s)| format!("{} stream: {}", role.name(), s.describe()))
+            .collect();
+        if not_patient.is_empty() {
+            not_patient = self
+                .non_patient
+                .iter()
+                .map(|(role, what)| format!("{role} stream: {what}"))
+                .collect();
+        }
+        let recordings: Vec<String> = view
+            .sources
+            .iter()
+            .filter(|(_, s)| matches!(s, CaptureSource::Recording { .. }))
+            .map(|(role, s)| format!("{} stream: {}", role.name(), s.describe()))
+            .collect();
+        if !not_patient.is_empty() {
+            egui::Frame::new()
+                .fill(egui::Color32::from_rgb(120, 30, 20))
+                .inner_margin(8.0)
+                .show(ui, |ui| {
+                    ui.set_width(ui.available_width());
+                    ui.add(
+                        egui::Label::new(
+                            egui::RichText::new(format!(
+                                "DEMO — these frames are not photographs of this patient ({}). They are stored marked DEMO and never train a model.",
+                                not_patient.join("; ")
+                            ))
+                            .color(egui::Color32::WHITE)
+                            .size(16.0)
+                            .strong(),
+                        )
+                        .wrap(),
+                    );
+                });
+        }
+        if !recordings.is_empty() {
+            ui.add(
+                egui::Label::new(format!(
+                    "RECORDING — replayed, not live: {}",
+                    recordings.join("; ")
+                ))
+                .wrap(),
+            );
+        }
     }
 
     fn streams_ui(&mut self, ui: &mut egui::Ui, view: &BoothView) {
@@ -279,119 +363,6 @@ impl CaptureScreen {
         ));
         texture
     }
-
-    /// Every step with its captures: accept, retake, or flag for annotation.
-    fn review_ui(
-        &mut self,
-        ui: &mut egui::Ui,
-        view: &BoothView,
-        store: &mut Store,
-        operator: &str,
-    ) {
-        ui.heading("Review");
-        ui.label("Every step of the protocol has an outcome. Accept the captures, retake a step, or flag it for the annotators.");
-        if let Some(message) = &self.review_message {
-            ui.label(message);
-        }
-        let captures = store
-            .current_captures(self.consultation)
-            .unwrap_or_default();
-        let verdicts = store.step_verdicts(self.consultation).unwrap_or_default();
-        egui::ScrollArea::vertical().show(ui, |ui| {
-            egui::Grid::new("review_grid")
-                .num_columns(5)
-                .striped(true)
-                .spacing([16.0, 8.0])
-                .show(ui, |ui| {
-                    for title in ["Step", "Outcome", "Frames stored", "Landmarks", ""] {
-                        ui.strong(title);
-                    }
-                    ui.end_row();
-                    for step in &view.steps {
-                        let of_step: Vec<_> = captures
-                            .iter()
-                            .filter(|c| c.capture.protocol_step == step.id)
-                            .collect();
-                        let landmarks: usize = of_step
-                            .iter()
-                            .filter(|c| {
-                                c.capture.quality.get("best_frame")
-                                    == Some(&serde_json::Value::Bool(true))
-                            })
-                            .filter_map(|c| store.landmark_sets_of(c.id).ok())
-                            .map(|sets| sets.len())
-                            .sum();
-                        ui.label(&step.title);
-                        let verdict = verdicts
-                            .iter()
-                            .find(|(id, _)| *id == step.id)
-                            .map(|(_, v)| *v);
-                        ui.label(match verdict {
-                            Some(StepVerdict::Accepted) => {
-                                format!("{} — accepted", outcome_text(step.outcome.as_ref()))
-                            }
-                            Some(StepVerdict::FlaggedForAnnotation) => {
-                                format!(
-                                    "{} — flagged for annotation",
-                                    outcome_text(step.outcome.as_ref())
-                                )
-                            }
-                            None => outcome_text(step.outcome.as_ref()),
-                        });
-                        ui.label(of_step.len().to_string());
-                        ui.label(if landmarks > 0 {
-                            format!("{landmarks} set(s)")
-                        } else {
-                            "–".into()
-                        });
-                        ui.horizontal(|ui| {
-                            let captured = !of_step.is_empty();
-                            if ui
-                                .add_enabled(captured, egui::Button::new("Accept"))
-                                .clicked()
-                            {
-                                self.record(store, operator, &step.id, StepVerdict::Accepted);
-                            }
-                            if ui.button("Retake").clicked() {
-                                self.runner.send(BoothCommand::Retake {
-                                    step_id: step.id.clone(),
-                                });
-                            }
-                            if ui
-                                .add_enabled(captured, egui::Button::new("Flag for annotation"))
-                                .clicked()
-                            {
-                                self.record(
-                                    store,
-                                    operator,
-                                    &step.id,
-                                    StepVerdict::FlaggedForAnnotation,
-                                );
-                            }
-                        });
-                        ui.end_row();
-                    }
-                });
-        });
-    }
-
-    fn record(&mut self, store: &mut Store, operator: &str, step: &str, verdict: StepVerdict) {
-        self.review_message = Some(
-            match store.review_step(operator, self.consultation, step, verdict, None) {
-                Ok(_) => format!("{step}: saved."),
-                Err(e) => format!("{step}: not saved: {e}"),
-            },
-        );
-    }
-}
-
-fn outcome_text(outcome: Option<&StepOutcome>) -> String {
-    match outcome {
-        None => "to do".into(),
-        Some(StepOutcome::Captured) => "captured".into(),
-        Some(StepOutcome::CapturedManually { reason }) => format!("captured by hand: {reason}"),
-        Some(StepOutcome::Skipped { reason }) => format!("skipped: {reason}"),
-    }
 }
 
 fn steps_ui(ui: &mut egui::Ui, view: &BoothView) {
@@ -421,7 +392,15 @@ fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {
     if let Some(index) = view.current {
         ui.label(egui::RichText::new(&view.steps[index].title).size(18.0));
     }
-    ui.label(egui::RichText::new(&view.instruction).size(26.0).strong());
+    ui.add(egui::Label::new(egui::RichText::new(&view.instruction).size(26.0).strong()).wrap());
+    if let Some(why) = &view.confirmation {
+        ui.add(
+            egui::Label::new(
+                egui::RichText::new(format!("You confirm this pose: {why}")).size(16.0),
+            )
+            .wrap(),
+        );
+    }
     ui.horizontal_wrapped(|ui| {
         for gate in &view.gates {
             let (mark, colour) = if gate.satisfied {
@@ -438,6 +417,13 @@ fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {
     });
     let hint = view.gates.iter().find_map(|g| g.hint.as_deref());
     match (&view.phase, view.countdown_remaining, hint) {
+        (Some(Phase::AwaitingConfirmation), _, _) => {
+            ui.label(
+                egui::RichText::new("Checks hold: look at the patient, then press Enter to confirm the pose")
+                    .size(26.0)
+                    .color(egui::Color32::from_rgb(80, 200, 110)),
+            );
+        }
         (Some(Phase::Holding { .. }), Some(left), _) => {
             ui.label(
                 egui::RichText::new(format!("Hold it… {left:.1} s"))

@@ -545,7 +545,10 @@ fn scores_ui(ui: &mut egui::Ui, form: &ConsultationForm) {
                         format!("{text} — predicts difficult"),
                     ),
                     Some(false) => ui.label(format!("{text} — does not predict difficult")),
-                    None => ui.weak(text),
+                    // "incomplete: needs …" can list a dozen fields: wrap it.
+                    None => ui.add(
+                        egui::Label::new(egui::RichText::new(text).weak()).wrap(),
+                    ),
                 };
                 ui.end_row();
             }

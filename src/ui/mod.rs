@@ -3,9 +3,11 @@
 
 mod capture;
 pub mod consultation;
+mod images;
 mod models;
 mod patients;
 pub mod prediction_panel;
+mod review;
 mod settings;
 
 use crate::booth::settings::SettingsFile;
@@ -21,14 +23,11 @@ use settings::SettingsScreen;
 /// or corrupt database is reported on the terminal before any window opens.
 pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     let store = Store::open(&data_dir)?;
-    // Settings that no longer work (a model or protocol file moved) are reported on the
-    // Settings screen; the booth falls back to the embedded defaults meanwhile.
-    let file = crate::booth::settings::SettingsFile::load(data_dir.root());
-    let settings = file.as_ref().ok().and_then(|f| f.to_booth().ok());
-    let settings = match settings {
-        Some(settings) => settings,
-        None => BoothSettings::demo()?,
-    };
+    // Settings that cannot be used (unreadable file, bad field, a model or protocol file
+    // moved) are shown on every screen, naming the file and field, and the booth refuses to
+    // start until they are fixed: no silent fallback to the demo.
+    let settings = crate::booth::settings::load_booth_settings(data_dir.root())
+        .map_err(|e| e.to_string());
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("airway-booth")
@@ -40,7 +39,7 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
         "airway-booth",
         options,
         Box::new(move |_cc| {
-            Ok(Box::new(BoothApp::new(
+            Ok(Box::new(BoothApp::with_settings(
                 store,
                 operator_from_environment(),
                 settings,
@@ -64,7 +63,10 @@ pub struct BoothApp {
     patients: PatientsScreen,
     consultation: Option<ConsultationScreen>,
     capture: Option<CaptureScreen>,
-    settings: BoothSettings,
+    /// The booth settings, or why the saved ones cannot be used (file and field).
+    settings: Result<BoothSettings, String>,
+    /// A consultation whose capture waits for the operator to accept demo sources.
+    demo_confirmation: Option<crate::store::RowId>,
     settings_screen: SettingsScreen,
     models: ModelsScreen,
     screen: Screen,
@@ -84,6 +86,17 @@ enum Screen {
 impl BoothApp {
     /// The application on `store`, acting as `operator`, capturing with `settings`.
     pub fn new(store: Store, operator: String, settings: BoothSettings) -> BoothApp {
+        BoothApp::with_settings(store, operator, Ok(settings))
+    }
+
+    /// The application with settings that may have failed to load (`Err` names the file and
+    /// field): the problem is shown on every screen and the booth does not start until the
+    /// settings are saved again.
+    pub fn with_settings(
+        store: Store,
+        operator: String,
+        settings: Result<BoothSettings, String>,
+    ) -> BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
         let data_root = store.data_dir().root().to_path_buf();
@@ -94,9 +107,8 @@ impl BoothApp {
             consultation: None,
             capture: None,
             settings,
-            settings_screen: SettingsScreen::new(
-                SettingsFile::load(&data_root).unwrap_or_default(),
-            ),
+            demo_confirmation: None,
+            settings_screen: SettingsScreen::new(SettingsFile::load(&data_root)),
             models: ModelsScreen::default(),
             screen: Screen::Patients,
             error: None,
@@ -106,6 +118,7 @@ impl BoothApp {
     /// Draws one frame; separate from `eframe::App` so UI tests can drive it with kittest.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.models.poll(ui.ctx(), &self.store);
+        let screen_before = self.screen;
         egui::Panel::top("top_bar").show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.heading("airway-booth");
@@ -126,9 +139,33 @@ impl BoothApp {
                 });
             });
         });
+        if self.screen == Screen::Patients && screen_before != Screen::Patients {
+            // Consultations and their captures' sources may have changed meanwhile.
+            self.patients.reload(&self.store);
+        }
+        if let Err(problem) = &self.settings {
+            egui::Panel::top("settings_problem").show(ui, |ui| {
+                ui.add(
+                    egui::Label::new(
+                        egui::RichText::new(format!(
+                            "The booth settings cannot be used, so the booth will not start until they are fixed on the Settings screen: {problem}"
+                        ))
+                        .color(ui.visuals().error_fg_color)
+                        .strong(),
+                    )
+                    .wrap(),
+                );
+            });
+        }
+        self.demo_confirmation_ui(ui.ctx());
         egui::CentralPanel::default().show(ui, |ui| {
             if let Some(error) = &self.error {
-                ui.colored_label(ui.visuals().error_fg_color, error);
+                ui.add(
+                    egui::Label::new(
+                        egui::RichText::new(error).color(ui.visuals().error_fg_color),
+                    )
+                    .wrap(),
+                );
             }
             match (
                 self.screen,
@@ -138,7 +175,7 @@ impl BoothApp {
                 (Screen::Settings, _, _) => {
                     let data_dir = self.store.data_dir().clone();
                     if let Some(settings) = self.settings_screen.ui(ui, &data_dir) {
-                        self.settings = settings;
+                        self.settings = Ok(settings);
                     }
                 }
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
@@ -150,7 +187,7 @@ impl BoothApp {
                 ),
                 (Screen::Consultation, Some(screen), _) => {
                     if let Some(consultation) = screen.ui(ui, &mut self.store, &self.operator) {
-                        self.start_capture(consultation);
+                        self.request_capture(consultation);
                     }
                 }
                 _ => {
@@ -175,18 +212,77 @@ impl BoothApp {
 }
 
 impl BoothApp {
+    /// Starts the booth on `consultation`, first asking the operator to accept sources that are
+    /// not cameras on the patient (the demo recording, a synthetic sensor).
+    pub fn request_capture(&mut self, consultation: crate::store::RowId) {
+        match &self.settings {
+            Ok(settings) if !settings.non_patient_streams().is_empty() => {
+                self.demo_confirmation = Some(consultation);
+            }
+            _ => self.start_capture(consultation),
+        }
+    }
+
+    fn demo_confirmation_ui(&mut self, ctx: &egui::Context) {
+        let (Some(consultation), Ok(settings)) = (self.demo_confirmation, &self.settings) else {
+            return;
+        };
+        let streams: Vec<String> = settings
+            .non_patient_streams()
+            .iter()
+            .map(|(role, what)| format!("the {role} stream from {what}"))
+            .collect();
+        let mut choice = None;
+        egui::Modal::new(egui::Id::unique("demo_confirmation")).show(ctx, |ui| {
+            ui.set_max_width(560.0);
+            ui.heading("Capture from the demo recording?");
+            ui.add(
+                egui::Label::new(format!(
+                    "The booth settings take {}. These frames are not photographs of this patient: they will be stored marked DEMO, shown with a DEMO banner on the capture, review, patient list, exports and predictions, and never used to train a model.",
+                    streams.join(", ")
+                ))
+                .wrap(),
+            );
+            ui.add_space(8.0);
+            ui.horizontal(|ui| {
+                if ui.button("Capture from the demo anyway").clicked() {
+                    choice = Some(true);
+                }
+                if ui.button("Cancel and open Settings").clicked() {
+                    choice = Some(false);
+                }
+            });
+        });
+        match choice {
+            Some(true) => {
+                self.demo_confirmation = None;
+                self.start_capture(consultation);
+            }
+            Some(false) => {
+                self.demo_confirmation = None;
+                self.screen = Screen::Settings;
+            }
+            None => {}
+        }
+    }
+
     /// Starts the booth on `consultation` (resuming at its first step without an outcome).
     pub fn start_capture(&mut self, consultation: crate::store::RowId) {
         self.capture = None;
+        let settings = match &self.settings {
+            Ok(settings) => settings.clone(),
+            Err(problem) => {
+                self.error = Some(format!(
+                    "Cannot start the booth: the settings cannot be used: {problem}"
+                ));
+                return;
+            }
+        };
+        let non_patient = settings.non_patient_streams();
         let data_dir = self.store.data_dir().clone();
-        match BoothRunner::start(
-            &data_dir,
-            consultation,
-            &self.operator,
-            self.settings.clone(),
-        ) {
+        match BoothRunner::start(&data_dir, consultation, &self.operator, settings) {
             Ok(runner) => {
-                self.capture = Some(CaptureScreen::new(runner, consultation));
+                self.capture = Some(CaptureScreen::new(runner, consultation, non_patient));
                 self.screen = Screen::Capture;
                 self.error = None;
             }

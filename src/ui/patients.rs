@@ -14,6 +14,8 @@ struct Row {
     sex: Option<Sex>,
     consent_given: bool,
     consultations: u32,
+    /// "DEMO", "RECORDING"… when some of the patient's captures are not live photographs.
+    source_mark: Option<&'static str>,
 }
 
 /// The enrolment form's text fields, kept as typed so a bad date is shown, not lost.
@@ -172,7 +174,18 @@ impl PatientsScreen {
                         } else {
                             "not given"
                         });
-                        ui.label(row.consultations.to_string());
+                        match row.source_mark {
+                            Some(mark) => {
+                                ui.colored_label(
+                                    ui.visuals().warn_fg_color,
+                                    format!("{} ({mark} captures)", row.consultations),
+                                )
+                                .on_hover_text("Some captures of this patient's consultations are not live photographs of the patient; the review and the export say which.");
+                            }
+                            None => {
+                                ui.label(row.consultations.to_string());
+                            }
+                        }
                         ui.end_row();
                     }
                 });
@@ -182,6 +195,7 @@ impl PatientsScreen {
 
 fn load_rows(store: &Store) -> Result<Vec<Row>, StoreError> {
     let mut rows = Vec::new();
+    let sources = store.patient_sources()?;
     for summary in store.list_patients()? {
         let name = store
             .patient(summary.id)?
@@ -194,6 +208,7 @@ fn load_rows(store: &Store) -> Result<Vec<Row>, StoreError> {
             sex: summary.sex,
             consent_given: summary.consent_given,
             consultations: summary.consultations,
+            source_mark: sources.get(&summary.id).and_then(|s| s.mark()),
         });
     }
     Ok(rows)

@@ -68,37 +68,89 @@ impl PredictionPanel {
             })) => {
                 ui.add(
                     egui::Label::new(format!(
-                        "Difficulty model version {model_version} needs inputs that are not \
-                         captured yet:"
+                        "Difficulty model version {model_version} needs {}.",
+                        missing_in_words(missing)
                     ))
                     .wrap(),
                 );
-                for input in missing {
-                    ui.add(egui::Label::new(format!("{}: {}", input.name, input.reason)).wrap());
+                egui::CollapsingHeader::new("Details for the annotators")
+                    .id_salt("missing_inputs_details")
+                    .show(ui, |ui| {
+                        for input in missing {
+                            ui.add(
+                                egui::Label::new(format!("{}: {}", input.name, input.reason))
+                                    .wrap(),
+                            );
+                        }
+                    });
+            }
+            Some(Ok(PredictionAvailability::Ready(prediction))) => {
+                // A prediction from demo or synthetic captures is not about this patient: it is
+                // framed like a demo model's, whatever model made it.
+                let source_warning = (!prediction.capture_source.is_patient_data())
+                    .then(|| prediction.capture_source.warning())
+                    .flatten();
+                match (&prediction.banner, source_warning) {
+                    (Some(banner), Some(warning)) => {
+                        demo_frame_ui(ui, &[banner, &warning], |ui| prediction_ui(ui, prediction));
+                    }
+                    (Some(banner), None) => {
+                        demo_frame_ui(ui, &[banner], |ui| prediction_ui(ui, prediction));
+                    }
+                    (None, Some(warning)) => {
+                        demo_frame_ui(ui, &[&warning], |ui| prediction_ui(ui, prediction));
+                    }
+                    (None, None) => {
+                        if let Some(note) = prediction.capture_source.warning() {
+                            ui.add(egui::Label::new(note).wrap());
+                        }
+                        prediction_ui(ui, prediction)
+                    }
                 }
             }
-            Some(Ok(PredictionAvailability::Ready(prediction))) => match &prediction.banner {
-                Some(banner) => {
-                    demo_frame_ui(ui, banner, |ui| prediction_ui(ui, prediction));
-                }
-                None => prediction_ui(ui, prediction),
-            },
         }
+    }
+}
+
+/// The captures a model's missing features come from, in the protocol's step titles ("the
+/// landmarked Mouth wide open and Tongue out (Mallampati view) captures"): a feature is named
+/// `<step>.<measure>` (`morphometry::features`), which means nothing to a clinician.
+fn missing_in_words(missing: &[crate::morphometry::MissingFeature]) -> String {
+    let protocol = crate::protocol::Protocol::default_booth().ok();
+    let mut steps: Vec<String> = Vec::new();
+    for feature in missing {
+        let step = feature.name.split('.').next().unwrap_or(&feature.name);
+        let title = protocol
+            .as_ref()
+            .and_then(|p| p.step(step))
+            .map_or_else(|| step.replace('_', " "), |s| s.title.clone());
+        if !steps.contains(&title) {
+            steps.push(title);
+        }
+    }
+    match steps.as_slice() {
+        [] => "inputs that are not captured yet".into(),
+        [one] => format!("the landmarked {one} capture"),
+        [rest @ .., last] => format!("the landmarked {} and {last} captures", rest.join(", ")),
     }
 }
 
 /// Draws `content` inside a red frame with the demo banner above and below it, so that no
 /// part of a demo prediction can be read (or photographed) without it.
-fn demo_frame_ui(ui: &mut egui::Ui, banner: &str, content: impl FnOnce(&mut egui::Ui)) {
+fn demo_frame_ui(ui: &mut egui::Ui, banners: &[&str], content: impl FnOnce(&mut egui::Ui)) {
     let red = egui::Color32::from_rgb(200, 30, 30);
     egui::Frame::new()
         .stroke(egui::Stroke::new(3.0, red))
         .inner_margin(egui::Margin::same(8))
         .corner_radius(4.0)
         .show(ui, |ui| {
-            super::models::demo_banner_ui(ui, banner);
+            for banner in banners {
+                super::models::demo_banner_ui(ui, banner);
+            }
             content(ui);
-            super::models::demo_banner_ui(ui, banner);
+            for banner in banners {
+                super::models::demo_banner_ui(ui, banner);
+            }
         });
 }
 

@@ -16,7 +16,20 @@ pub struct SettingsScreen {
 }
 
 impl SettingsScreen {
-    pub fn new(current: SettingsFile) -> SettingsScreen {
+    /// The form on the saved settings; when they cannot be read, the form shows the defaults
+    /// and says why (file and field), and saving replaces the file.
+    pub fn new(loaded: Result<SettingsFile, crate::booth::settings::SettingsError>) -> SettingsScreen {
+        let (current, unreadable) = match loaded {
+            Ok(current) => (current, None),
+            Err(e) => (SettingsFile::default(), Some(e)),
+        };
+        if let Some(problem) = unreadable {
+            let mut screen = SettingsScreen::new(Ok(current));
+            screen.message = Some(Err(format!(
+                "The saved settings cannot be read: {problem}. The form shows the defaults; saving replaces the file."
+            )));
+            return screen;
+        }
         SettingsScreen {
             protocol_text: current
                 .protocol_file
@@ -26,7 +39,7 @@ impl SettingsScreen {
             model_text: current.landmark_model.display().to_string(),
             message: current.to_booth().err().map(|e| {
                 Err(format!(
-                    "The saved settings cannot be used, the demo defaults are in use: {e}"
+                    "The saved settings cannot be used, and the booth will not start until they are fixed: {e}"
                 ))
             }),
             edited: current,
@@ -99,7 +112,12 @@ impl SettingsScreen {
                 ui.label(text);
             }
             Some(Err(text)) => {
-                ui.colored_label(ui.visuals().error_fg_color, text);
+                ui.add(
+                    egui::Label::new(
+                        egui::RichText::new(text.as_str()).color(ui.visuals().error_fg_color),
+                    )
+                    .wrap(),
+                );
             }
             None => {}
         }

@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 
 use airway_booth::booth::{BoothCommand, BoothRunner, BoothSettings};
 use airway_booth::domain::{BedsideAssessment, Consent, Consultation, Identity, Patient};
-use airway_booth::protocol::StepOutcome;
+use airway_booth::domain::CaptureSource;
+use airway_booth::protocol::{Phase, StepOutcome};
 use airway_booth::store::{DataDir, RowId, Store};
 
 pub fn consultation_fixture(data_dir: &DataDir) -> RowId {
@@ -82,9 +83,28 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     assert!(view.streams.iter().any(|s| s.landmarks.len() == 68));
     // The demo has no open mouth or turned head: those gates cannot hold, so the operator
     // takes the manual path, which needs a reason.
+    let lip_bite = runner
+        .view()
+        .steps
+        .iter()
+        .position(|s| s.id == "upper_lip_bite")
+        .unwrap();
     for index in 1..steps {
         wait_until(&runner, "the next step", 10.0, |v| v.current == Some(index));
-        if index == steps - 1 {
+        if index == lip_bite {
+            // No gate sees the bite: the demo's still, frontal face satisfies every gate of
+            // the step, which then waits for the operator instead of capturing by itself.
+            assert!(runner.view().confirmation.is_some());
+            wait_until(&runner, "the step's gates to hold", 20.0, |v| {
+                v.phase == Some(Phase::AwaitingConfirmation)
+            });
+            // Three more seconds of a face that holds every gate (the step's countdown is 1 s).
+            std::thread::sleep(Duration::from_secs(3));
+            let view = runner.view();
+            assert_eq!(view.steps[index].outcome, None, "captured without the operator");
+            assert_eq!(view.current, Some(index));
+            runner.send(BoothCommand::ConfirmPose);
+        } else if index == steps - 1 {
             runner.send(BoothCommand::Skip {
                 reason: "no depth scan on the demo recording".into(),
             });
@@ -133,6 +153,24 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
         .all(|c| c.capture.quality["manual_reason"] == "pose not in the demo recording"));
     let outcomes = store.current_step_outcomes(consultation).unwrap();
     assert_eq!(outcomes.len(), steps);
+    let bite: Vec<_> = captures
+        .iter()
+        .filter(|c| c.capture.protocol_step == "upper_lip_bite")
+        .collect();
+    assert!(!bite.is_empty());
+    assert!(bite
+        .iter()
+        .all(|c| c.capture.quality["operator_confirmed"] == true
+            && c.capture.quality.get("manual_reason").is_none()));
+    assert_eq!(outcomes[lip_bite].outcome, StepOutcome::Captured);
+    // Every frame says it came from the demo recording, with the recording's content hash.
+    let demo = airway_booth::capture::provenance::demo_source().unwrap();
+    assert!(matches!(demo, CaptureSource::Demo { ref sha256, .. } if sha256.len() == 64));
+    assert!(captures.iter().all(|c| c.capture.source == demo));
+    assert_eq!(
+        store.consultation_source(consultation).unwrap().mark(),
+        Some("DEMO")
+    );
     let report = airway_booth::store::check::check(&store).unwrap();
     assert!(report.is_ok(), "{report:?}");
 }

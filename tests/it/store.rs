@@ -25,6 +25,7 @@ use airway_booth::domain::{
 };
 use airway_booth::protocol::StepOutcome;
 use airway_booth::store::audit::{entries_for_row, AuditAction};
+use airway_booth::domain::CaptureSource;
 use airway_booth::store::captures::{NewCapture, NewScan};
 use airway_booth::store::check::{check, remove_orphans};
 use airway_booth::store::landmarks::{
@@ -265,6 +266,7 @@ fn every_entity_round_trips() {
         frame_time_us: 1_250_000,
         quality,
         step_outcome_id: None,
+        source: test_camera(),
     };
     let depth_capture = NewCapture {
         stream_role: "depth".into(),
@@ -643,6 +645,7 @@ fn db_check_reports_deleted_tampered_and_orphaned_files() {
             frame_time_us: 0,
             quality: serde_json::Map::new(),
             step_outcome_id: None,
+            source: test_camera(),
         };
         store.write(ACTOR, |w| w.add_capture(&capture)).unwrap();
     }
@@ -778,6 +781,7 @@ fn writer_batch(store: &mut Store, batch: u32, frames: u32, frame_bytes: usize) 
                         serde_json::json!(batch),
                     )]),
                     step_outcome_id: Some(outcome),
+                    source: test_camera(),
                 })?;
             }
             Ok(())
@@ -1150,6 +1154,7 @@ fn out_of_range_values_are_rejected_naming_the_field() {
         frame_time_us: 0,
         quality: serde_json::Map::new(),
         step_outcome_id: None,
+        source: test_camera(),
     };
     let error = store.write(ACTOR, |w| w.add_capture(&capture)).unwrap_err();
     assert!(
@@ -1541,6 +1546,7 @@ fn step_outcomes_resume_a_session_and_retakes_supersede() {
                     frame_time_us: u64::from(seed),
                     quality: serde_json::Map::new(),
                     step_outcome_id: Some(outcome),
+                    source: test_camera(),
                 })
             })
             .unwrap()
@@ -1602,6 +1608,7 @@ fn step_outcomes_resume_a_session_and_retakes_supersede() {
                 frame_time_us: 0,
                 quality: serde_json::Map::new(),
                 step_outcome_id: Some(skipped_id),
+                source: test_camera(),
             })
         })
         .unwrap_err();
@@ -1622,4 +1629,12 @@ fn step_outcomes_resume_a_session_and_retakes_supersede() {
         matches!(error, StoreError::Invalid { ref field, .. } if field == "step_outcome.reason"),
         "{error}"
     );
+}
+
+/// The source the store tests' captures claim: a webcam as the booth describes one.
+fn test_camera() -> CaptureSource {
+    CaptureSource::Device {
+        spec: "/dev/video0".into(),
+        description: "HD Pro Webcam C920 (usb-0000:00:14.0-1)".into(),
+    }
 }

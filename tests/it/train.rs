@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use airway_booth::domain::{
-    BedsideAssessment, BedsideMeasurements, Consent, Consultation, CormackLehane, Identity,
+    BedsideAssessment, CaptureSource, BedsideMeasurements, Consent, Consultation, CormackLehane, Identity,
     IntubationRecord, LaryngealPressure, LiftingForce, MallampatiClass, Patient, VocalCords,
 };
 use airway_booth::morphometry::ConsultationShapes;
@@ -90,7 +90,25 @@ fn tiny_png() -> Vec<u8> {
 /// Enrols one consenting patient with a consultation whose captures carry `shapes` as manual
 /// 68-point landmark sets, and (when given) the intubation that labels it.
 fn enrol(store: &mut Store, shapes: &ConsultationShapes, label: Option<DifficultyLabel>) -> RowId {
-    enrol_with(store, shapes, label, None, &BTreeMap::new())
+    enrol_from(store, shapes, label, &camera())
+}
+
+/// The booth's description of a frontal webcam, the source of the fixtures' captures.
+fn camera() -> CaptureSource {
+    CaptureSource::Device {
+        spec: "/dev/video0".into(),
+        description: "HD Pro Webcam C920 (usb-0000:00:14.0-1)".into(),
+    }
+}
+
+/// [`enrol`] with captures stored as coming from `source`.
+fn enrol_from(
+    store: &mut Store,
+    shapes: &ConsultationShapes,
+    label: Option<DifficultyLabel>,
+    source: &CaptureSource,
+) -> RowId {
+    enrol_with(store, shapes, label, None, &BTreeMap::new(), source)
 }
 
 /// [`enrol`] with a Mallampati class at the bedside and, per step, the photo stored for it
@@ -101,6 +119,7 @@ fn enrol_with(
     label: Option<DifficultyLabel>,
     mallampati: Option<MallampatiClass>,
     photos: &BTreeMap<String, Vec<u8>>,
+    source: &CaptureSource,
 ) -> RowId {
     let png = tiny_png();
     store
@@ -154,6 +173,7 @@ fn enrol_with(
                     frame_time_us: 0,
                     quality,
                     step_outcome_id: Some(outcome),
+                    source: source.clone(),
                 })?;
                 w.add_landmark_set(&NewLandmarkSet {
                     capture_id: capture,
@@ -311,15 +331,35 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
     let mut neutral_only = cohort.shapes[1].clone();
     neutral_only.steps.remove("frontal_mouth_open");
     enrol(&mut store, &neutral_only, Some(DifficultyLabel::Easy));
+    // Thirty labelled consultations captured from the demo recording (all "difficult", so
+    // that training on them would show): left out of training, and counted.
+    let demo = CaptureSource::Demo {
+        path: "ui-assets/demo/recording".into(),
+        sha256: "d".repeat(64),
+    };
+    let difficult: Vec<usize> = (0..cohort.labels.len())
+        .filter(|&i| cohort.labels[i] == DifficultyLabel::Difficult)
+        .collect();
+    for i in 0..30 {
+        let shapes = &cohort.shapes[difficult[i % difficult.len()]];
+        enrol_from(&mut store, shapes, Some(DifficultyLabel::Difficult), &demo);
+    }
 
     let status = service::cohort_status(&store).unwrap();
+    assert!(
+        status
+            .excluded
+            .contains(&(service::NOT_PATIENT_DATA.to_string(), 30)),
+        "{:?}",
+        status.excluded
+    );
     let counts = |wanted| cohort.labels.iter().filter(|l| **l == wanted).count();
     let expected = [
         counts(DifficultyLabel::Easy),
         counts(DifficultyLabel::Intermediate),
         counts(DifficultyLabel::Difficult),
     ];
-    assert_eq!(status.consultations, 402);
+    assert_eq!(status.consultations, 432);
     assert_eq!(status.labelled, [expected[0] + 1, expected[1], expected[2]]);
     assert_eq!(status.usable, [expected[0] + 1, expected[1], expected[2]]);
 
@@ -332,8 +372,28 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
         service::train_with_config(&mut store, ACTOR, &request, &small_config(4), &mut |_| true)
             .unwrap();
     assert_eq!(trained.model.banner, None);
-    // The neutral-only consultation lacks the mouth features everyone else has.
+    // The neutral-only consultation lacks the mouth features everyone else has; the demo
+    // consultations never reach the features.
     assert_eq!(trained.model.training.patients, 400);
+    assert_eq!(trained.model.training.difficult, expected[2]);
+    assert!(
+        trained
+            .excluded
+            .contains(&(service::NOT_PATIENT_DATA.to_string(), 30)),
+        "{:?}",
+        trained.excluded
+    );
+    let registered = store.latest_model(service::DIFFICULTY_MODEL_KIND).unwrap().unwrap();
+    assert!(registered.model.parameters["excluded_consultations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|e| e["reason"] == service::NOT_PATIENT_DATA && e["count"] == 30));
+    // The export marks them in its source column.
+    let export = store.cohort_export().unwrap();
+    let sources: Vec<&str> = export.rows.iter().map(|r| r.source.as_str()).collect();
+    assert_eq!(sources.iter().filter(|s| **s == "demo").count(), 30);
+    assert_eq!(sources.iter().filter(|s| **s == "device").count(), 402);
     assert_eq!(trained.model.threshold.method, ThresholdMethod::Youden);
     assert!(
         trained.report.auc.mean > 0.85,
@@ -441,7 +501,7 @@ fn the_mallampati_classifier_trains_on_stored_tongue_out_photos() {
             "frontal_tongue_out".to_string(),
             tongue_out_photo(&open.points, class.number(), &mut rng),
         )]);
-        enrol_with(&mut store, &photo_shapes, None, Some(class), &photos);
+        enrol_with(&mut store, &photo_shapes, None, Some(class), &photos, &camera());
     }
     let trained = service::train_mallampati(&mut store, ACTOR, 33, 0).unwrap();
     let summary = &trained.summary;

@@ -250,6 +250,9 @@ fn whole_booth_protocol_through_the_window() {
     harness.run();
     harness.snapshot_options("consultation", &varying_ids_and_dates());
     harness.get_by_label("Start booth capture").click();
+    harness.run();
+    // The demo settings replay the demo recording: the booth asks before capturing.
+    harness.get_by_label("Capture from the demo anyway").click();
     harness.step();
 
     // frontal_neutral captures itself on the demo portrait.
@@ -400,6 +403,8 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
     harness.get_by_label("Save consultation").click();
     harness.run();
     harness.get_by_label("Start booth capture").click();
+    harness.run();
+    harness.get_by_label("Capture from the demo anyway").click();
     harness.run();
     harness.get_by_label_contains("Cannot start the booth: the protocol needs a frontal stream");
 }
@@ -615,6 +620,9 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
     harness.get_by_label("Save consultation").click();
     harness.run();
     harness.get_by_label("Start booth capture").click();
+    harness.run();
+    // The demo settings replay the demo recording: the booth asks before capturing.
+    harness.get_by_label("Capture from the demo anyway").click();
     harness.step();
     step_until(&mut harness, 10.0, "the capture screen's panel", |h| {
         h.query_by_label(NO_MODEL_TEXT).is_some()
