@@ -94,7 +94,7 @@ impl CaptureSource {
         }
     }
 
-    /// One line for the operator: "demo recording ui-assets/demo/recording (sha256 1a2b…)".
+    /// One line for the operator: "the DEMO recording (sha256 1a2b…)", "device /dev/video0 (…)".
     pub fn describe(&self) -> String {
         let short = |hash: &str| hash.chars().take(12).collect::<String>();
         match self {
@@ -104,8 +104,9 @@ impl CaptureSource {
             CaptureSource::Recording { path, sha256, .. } => {
                 format!("recording {path} (sha256 {}…)", short(sha256))
             }
-            CaptureSource::Demo { path, sha256 } => {
-                format!("DEMO recording {path} (sha256 {}…)", short(sha256))
+            // The demo's folder is the application's own: its hash says which demo it was.
+            CaptureSource::Demo { sha256, .. } => {
+                format!("the DEMO recording (sha256 {}…)", short(sha256))
             }
             CaptureSource::Synthetic { description } => format!("SYNTHETIC {description}"),
             CaptureSource::Unknown => "source not recorded".into(),

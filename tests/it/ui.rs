@@ -253,7 +253,8 @@ fn whole_booth_protocol_through_the_window() {
     harness.run();
     // The demo settings replay the demo recording: the booth asks before capturing.
     harness.get_by_label("Capture from the demo anyway").click();
-    harness.step();
+    // The closed dialog still holds the input for one frame (egui's modal layer).
+    harness.run_steps(3);
 
     // frontal_neutral captures itself on the demo portrait.
     step_until(
@@ -273,8 +274,8 @@ fn whole_booth_protocol_through_the_window() {
         .unwrap();
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
-    harness.run_steps(3);
-    harness.snapshot_options("review", &varying_ids_and_dates());
+    super::ui_provenance::until_frames_loaded(&mut harness);
+    harness.snapshot_options("review", &review_of_live_frames(0));
     harness.get_all_by_label("Accept").next().unwrap().click();
     harness.run_steps(3);
     harness.get_by_label("frontal_neutral: saved.");
@@ -322,6 +323,15 @@ fn whole_booth_protocol_through_the_window() {
 /// runs, nothing else may.
 fn varying_ids_and_dates() -> egui_kittest::SnapshotOptions {
     egui_kittest::SnapshotOptions::new().max_failed_pixels(3 * 130 * 18)
+}
+
+/// The review of frames the booth captured live from the demo recording: which frames were
+/// kept, and so the gate metrics line of each visible step (3 × 900 × 16 px) and its
+/// thumbnails (4 × 150 × 150 px), differ between runs, beside the data folder (3 × 130 × 18
+/// px) and `extra` pixels the caller names. The banners, the layout and the controls may not.
+fn review_of_live_frames(extra: usize) -> egui_kittest::SnapshotOptions {
+    egui_kittest::SnapshotOptions::new()
+        .max_failed_pixels(3 * 900 * 16 + 4 * 150 * 150 + 3 * 130 * 18 + extra)
 }
 
 /// Captures steps 1.. of the protocol by hand (the demo recording has only the neutral pose),
@@ -623,7 +633,8 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
     harness.run();
     // The demo settings replay the demo recording: the booth asks before capturing.
     harness.get_by_label("Capture from the demo anyway").click();
-    harness.step();
+    // The closed dialog still holds the input for one frame (egui's modal layer).
+    harness.run_steps(3);
     step_until(&mut harness, 10.0, "the capture screen's panel", |h| {
         h.query_by_label(NO_MODEL_TEXT).is_some()
     });
@@ -654,7 +665,7 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
-    harness.run_steps(3);
+    super::ui_provenance::until_frames_loaded(&mut harness);
     // The review screen: the demo prediction, framed above and below by the banner.
     harness.get_by_label_contains("P(difficult) = ");
     assert_eq!(harness.get_all_by_label(DEMO_BANNER).count(), 2);
@@ -688,7 +699,6 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
         // runs: the probability (about 110 × 30 px), the five feature rows (5 × 380 × 18 px)
         // and the frame counts of the nine steps (9 × 20 × 16 px) may change, beside the data
         // folder. The frame, the banners and the layout may not.
-        &egui_kittest::SnapshotOptions::new()
-            .max_failed_pixels(110 * 30 + 5 * 380 * 18 + 9 * 20 * 16 + 3 * 130 * 18),
+        &review_of_live_frames(110 * 30 + 5 * 380 * 18),
     );
 }

@@ -25,8 +25,8 @@ fn ellipse_points() -> Vec<LandmarkPoint> {
         .map(|i| {
             let t = i as f64 / 68.0 * std::f64::consts::TAU;
             LandmarkPoint {
-                x: 250.0 + 95.0 * t.cos(),
-                y: 230.0 + 125.0 * t.sin(),
+                x: 232.0 + 62.0 * t.cos(),
+                y: 160.0 + 82.0 * t.sin(),
                 visibility: Visibility::Visible,
             }
         })
@@ -138,7 +138,7 @@ fn reviewed_consultation(data_dir: &DataDir) -> RowId {
 }
 
 /// Runs the window until the review's worker has delivered every visible frame.
-fn until_frames_loaded(harness: &mut Harness<'_>) {
+pub fn until_frames_loaded(harness: &mut Harness<'_>) {
     // Done when five frames in a row have nothing in hand (a frame may queue new requests
     // after its label was drawn).
     let start = std::time::Instant::now();
@@ -192,11 +192,11 @@ fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
     // depth scan was skipped), and the six clip frames of the manual rotation.
     assert_eq!(harness.get_all_by_label_contains(" frontal frame ").count(), 8 + 6);
     harness.get_by_label("Turn the head left frontal frame 7");
-    harness.snapshot("review_thumbnails");
+    harness.snapshot_options("review_thumbnails", &temporary_data_folder());
 
     harness.get_by_label("Show landmarks").click();
     harness.run_steps(2);
-    harness.snapshot("review_thumbnails_no_landmarks");
+    harness.snapshot_options("review_thumbnails_no_landmarks", &temporary_data_folder());
     harness.get_by_label("Show landmarks").click();
     harness.run_steps(2);
 
@@ -205,10 +205,10 @@ fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
         .click();
     until_frames_loaded(&mut harness);
     harness.get_by_label_contains("Frontal, neutral — frontal frame");
-    harness.get_by_label_contains("source: DEMO recording");
+    harness.get_by_label_contains("source: the DEMO recording (sha256 ");
     harness.get_by_label("1:1").click();
     harness.run_steps(2);
-    harness.snapshot("review_enlarged");
+    harness.snapshot_options("review_enlarged", &temporary_data_folder());
 }
 
 #[test]
@@ -238,4 +238,10 @@ fn settings_that_fail_to_load_are_shown_with_file_and_field_and_stop_the_booth()
     harness.get_by_label("Settings").click();
     harness.run();
     harness.get_by_label_contains("The saved settings cannot be read");
+}
+
+/// The temporary data folder's name in the top bar (about 130 × 18 px of text) differs
+/// between runs; nothing else may.
+fn temporary_data_folder() -> egui_kittest::SnapshotOptions {
+    egui_kittest::SnapshotOptions::new().max_failed_pixels(130 * 18)
 }
