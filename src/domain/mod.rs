@@ -12,6 +12,7 @@ pub mod ground_truth;
 pub mod intubation;
 pub mod intubation_csv;
 pub mod patient;
+pub mod provenance;
 pub mod scores;
 pub mod units;
 pub mod validation;
@@ -29,6 +30,7 @@ pub use intubation::{
     VocalCords, ADNET_ITEMS,
 };
 pub use patient::{Consent, Identity, Patient, Sex, StudyId};
+pub use provenance::{CaptureSource, SourceKind, SourceSummary};
 pub use scores::{BedsideScores, ScoreName, ScoreOutcome, ScoreResult, Threshold, ThresholdRule};
 pub use units::{Centimetres, Degrees, Kilograms};
 pub use validation::{ValidationError, ValidationErrors};
