@@ -140,6 +140,9 @@ pub struct BoothView {
     /// Why the booth could not do something (a refused command, a failed store).
     pub message: Option<String>,
     pub captures_stored: u64,
+    /// Gate evaluations published so far: it keeps increasing while the booth analyses the
+    /// frontal stream, so a pause in it is a pause of the gates on screen (`bench ui`).
+    pub gate_updates: u64,
     pub finished: bool,
     /// Set when the booth thread stopped on an error.
     pub fatal: Option<String>,
@@ -244,6 +247,7 @@ struct BoothCore {
     last_update: Option<protocol::Update>,
     message: Option<String>,
     captures_stored: u64,
+    gate_updates: u64,
 }
 
 struct OpenStream {
@@ -371,6 +375,7 @@ impl BoothCore {
             last_update: None,
             message: None,
             captures_stored: 0,
+            gate_updates: 0,
         })
     }
 
@@ -467,6 +472,9 @@ impl BoothCore {
             depth: None,
         };
         let update = self.session.observe(now, &observations);
+        if !update.gates.is_empty() {
+            self.gate_updates += 1;
+        }
         if let Some(Action::Capture { .. }) = &update.action {
             let action = update.action.clone();
             self.last_update = Some(update);
@@ -695,6 +703,7 @@ impl BoothCore {
                 .collect(),
             message: self.message.clone(),
             captures_stored: self.captures_stored,
+            gate_updates: self.gate_updates,
             finished: self.session.is_finished(),
             fatal: None,
         }

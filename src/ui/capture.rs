@@ -48,6 +48,11 @@ impl CaptureScreen {
         self.runner.view()
     }
 
+    /// Sends an operator command to the booth, as the screen's buttons do.
+    pub fn send(&self, command: BoothCommand) {
+        self.runner.send(command);
+    }
+
     /// Draws the screen; `models_generation` changes when a model is trained, so that the
     /// prediction panel reads the prediction again.
     pub fn ui(

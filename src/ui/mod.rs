@@ -210,6 +210,12 @@ impl BoothApp {
     pub fn booth_view(&self) -> Option<crate::booth::BoothView> {
         self.capture.as_ref().map(|c| c.booth_view())
     }
+
+    /// Sends an operator command to the running booth (benchmarks drive the booth with it);
+    /// `false` when the capture screen is not open.
+    pub fn send_booth_command(&self, command: crate::booth::BoothCommand) -> bool {
+        self.capture.as_ref().map(|c| c.send(command)).is_some()
+    }
 }
 
 impl eframe::App for BoothApp {
