@@ -4,6 +4,7 @@
 pub mod capture;
 pub mod db;
 pub mod detect;
+pub mod ert_vs_dlib;
 pub mod export;
 pub mod morphometry;
 pub mod patients;

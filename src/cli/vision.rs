@@ -3,7 +3,6 @@
 //! shape_predictor timed on the same model, image and boxes when Python's dlib is installed).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -12,6 +11,7 @@ use nalgebra::Point2;
 use serde::Serialize;
 
 use crate::cli::detect::{bench_detectors, print_detector_timings, DetectorTiming};
+use crate::cli::ert_vs_dlib::{compare, ComparisonSetup, ErtComparison, Spread};
 use crate::vision::detect::{DlibRect, FaceBox, FaceDetector};
 use crate::vision::ert::{
     dlib_gray, FitScratch, FittedShape, ShapePredictor, DEFAULT_DLIB_MODEL_PATH,
@@ -68,6 +68,10 @@ pub struct BenchVisionArgs {
     /// Fits per box (each side of the comparison runs the same number).
     #[arg(long, default_value_t = 300)]
     pub iterations: u32,
+    /// Rounds the ERT comparison alternates between ours and dlib's (each runs
+    /// iterations / rounds fits per box per round).
+    #[arg(long, default_value_t = 20)]
+    pub rounds: usize,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -322,20 +326,12 @@ struct BenchReport {
     model_load_ms: f64,
     image: String,
     boxes: usize,
-    ert_per_face: Timing,
-    dlib_per_face: Option<Timing>,
-    dlib_status: String,
-    /// Our median per-face time over dlib's (medians resist other load on the machine).
-    ert_to_dlib_ratio: Option<f64>,
+    /// Ours and dlib's per-face times, interleaved in one run (`ert_vs_dlib`).
+    ert_vs_dlib: ErtComparison,
     tracking_frame_640x480: Timing,
     /// The detector engineer's detector benchmark (with OpenCV's time on the same cascade).
     detectors_640x480: Vec<DetectorTiming>,
     detectors_error: Option<String>,
-}
-
-#[derive(serde::Deserialize)]
-struct DlibBenchOutput {
-    per_face: Timing,
 }
 
 /// Times `run` `iterations` times per item, one sample per call.
@@ -359,40 +355,6 @@ fn frame_640x480(face: &RgbImage) -> (RgbImage, i64, i64) {
     let dy = (480 - i64::from(face.height().min(480))) / 2;
     image::imageops::overlay(&mut frame, face, dx, dy);
     (frame, dx, dy)
-}
-
-fn run_dlib(args: &BenchVisionArgs, image: &Path, rects: &[DlibRect]) -> Result<Timing, String> {
-    if !args.dlib_script.is_file() {
-        return Err(format!(
-            "dlib bench script {} not found",
-            args.dlib_script.display()
-        ));
-    }
-    let boxes = serde_json::to_string(rects).map_err(|e| e.to_string())?;
-    let output = Command::new(&args.python)
-        .arg(&args.dlib_script)
-        .arg("--model")
-        .arg(&args.model)
-        .arg("--image")
-        .arg(image)
-        .arg("--boxes")
-        .arg(&boxes)
-        .arg("--iterations")
-        .arg(args.iterations.to_string())
-        .output()
-        .map_err(|e| format!("dlib not installed ({} cannot run: {e})", args.python))?;
-    if output.status.code() == Some(3) {
-        return Err("dlib not installed (python module `dlib` missing)".into());
-    }
-    if !output.status.success() {
-        return Err(format!(
-            "dlib bench failed: {}",
-            String::from_utf8_lossy(&output.stderr).trim()
-        ));
-    }
-    serde_json::from_slice::<DlibBenchOutput>(&output.stdout)
-        .map(|o| o.per_face)
-        .map_err(|e| format!("unreadable dlib bench output: {e}"))
 }
 
 pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
@@ -427,24 +389,20 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
     let model = ShapePredictor::load(&args.model)?;
     let model_load_ms = millis(start.elapsed());
 
+    if args.rounds == 0 {
+        bail!("--rounds must be at least 1");
+    }
     let gray = dlib_gray(&rgb);
     let mut scratch = FitScratch::default();
-    // Warm up caches and page in the model once before timing.
-    for rect in &rects {
-        model.fit_with(&gray, *rect, &mut scratch);
-    }
-    let ert_samples = time_each(&rects, args.iterations, |rect| {
-        std::hint::black_box(model.fit_with(&gray, *rect, &mut scratch));
-    });
-    let ert_per_face = Timing::from_samples(ert_samples).context("no ERT timings")?;
-
-    let (dlib_per_face, dlib_status) = match run_dlib(args, &image_path, &rects) {
-        Ok(t) => (Some(t), "measured in the same run".to_string()),
-        Err(status) => (None, status),
+    let setup = ComparisonSetup {
+        python: &args.python,
+        script: &args.dlib_script,
+        model_path: &args.model,
+        image_path: &image_path,
+        rounds: args.rounds,
+        iterations_per_round: (args.iterations / args.rounds as u32).max(1),
     };
-    let ert_to_dlib_ratio = dlib_per_face
-        .as_ref()
-        .map(|d| ert_per_face.median_ms / d.median_ms);
+    let ert_vs_dlib = compare(&setup, &model, &gray, &rects).context("no ERT timings")?;
 
     // Tracking-mode frame: grey conversion, ERT on the previous frame's box, next box, head
     // pose and gate metrics, on a 640×480 frame.
@@ -483,10 +441,7 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         model_load_ms,
         image: image_path.display().to_string(),
         boxes: rects.len(),
-        ert_per_face,
-        dlib_per_face,
-        dlib_status,
-        ert_to_dlib_ratio,
+        ert_vs_dlib,
         tracking_frame_640x480,
         detectors_640x480,
         detectors_error,
@@ -505,17 +460,27 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         "model {} (load {:.0} ms)",
         report.model, report.model_load_ms
     );
+    let c = &report.ert_vs_dlib;
     println!(
-        "image {}, {} boxes, {} iterations",
-        report.image, report.boxes, args.iterations
+        "image {}, {} boxes, {} rounds × {} fits per box per side, interleaved",
+        report.image, report.boxes, c.rounds, c.iterations_per_round
     );
-    println!("ERT per face (ours):   {}", fmt(&report.ert_per_face));
-    match &report.dlib_per_face {
-        Some(d) => println!("ERT per face (dlib):   {}", fmt(d)),
-        None => println!("ERT per face (dlib):   {}", report.dlib_status),
+    let spread = |s: &Spread| {
+        format!(
+            "median {:.3} ms (quartiles {:.3}–{:.3}, min {:.3}, {} fits)",
+            s.median, s.p25, s.p75, s.min, s.samples
+        )
+    };
+    println!("ERT per face (ours):   {}", spread(&c.ours_ms));
+    match (&c.dlib_ms, &c.dlib_version) {
+        (Some(d), Some(v)) => println!("ERT per face (dlib {v}): {}", spread(d)),
+        _ => println!("ERT per face (dlib):   {}", c.dlib_status),
     }
-    if let Some(r) = report.ert_to_dlib_ratio {
-        println!("ratio ours / dlib (median): {r:.3} (goal ≤ 0.5)");
+    if let Some(r) = &c.ratio_per_round {
+        println!(
+            "ratio ours / dlib, per round: median {:.3} (range {:.3}–{:.3} over {} rounds; goal ≤ 0.5)",
+            r.median, r.min, r.max, r.samples
+        );
     }
     println!(
         "tracking-mode frame 640×480 (grey + ERT + next box + pose + gates): {} (goal ≤ 3 ms)",

@@ -2,10 +2,16 @@
 """Time dlib's own shape_predictor for `airway-booth bench vision`.
 
     python3 bench_dlib.py --model FILE --image FILE --boxes '[{"left":..,"top":..,"right":..,"bottom":..}, ...]' --iterations N
+    python3 bench_dlib.py --model FILE --image FILE --boxes '[...]' --serve
 
 Prints {"dlib_version": ..., "per_face": {"mean_ms", "median_ms", "min_ms", "runs"}} on stdout:
 one sample per shape_predictor call, the same loop (iterations × boxes) as the Rust side, on the
 image loaded with dlib.load_rgb_image (dlib converts RGB to grey while sampling).
+
+With --serve the model is loaded once and the script answers rounds, so that the benchmark can
+interleave dlib's rounds with its own in one run: it prints {"dlib_version": ...} when ready,
+then for every line "N" on stdin runs N iterations over the boxes and prints
+{"samples_ms": [...]} (one per call); an empty line or end of input stops it.
 Exits with status 3 when the dlib module is not installed.
 """
 
@@ -26,8 +32,11 @@ def main():
     parser.add_argument("--model", required=True)
     parser.add_argument("--image", required=True)
     parser.add_argument("--boxes", required=True)
-    parser.add_argument("--iterations", type=int, required=True)
+    parser.add_argument("--iterations", type=int)
+    parser.add_argument("--serve", action="store_true")
     args = parser.parse_args()
+    if args.iterations is None and not args.serve:
+        parser.error("--iterations or --serve is required")
 
     predictor = dlib.shape_predictor(args.model)
     image = dlib.load_rgb_image(args.image)
@@ -35,6 +44,9 @@ def main():
              for b in json.loads(args.boxes)]
     for r in rects:
         predictor(image, r)
+    if args.serve:
+        serve(predictor, image, rects)
+        return
     samples = []
     for _ in range(args.iterations):
         for r in rects:
@@ -51,6 +63,21 @@ def main():
             "runs": len(samples),
         },
     }))
+
+
+def serve(predictor, image, rects):
+    print(json.dumps({"dlib_version": dlib.__version__}), flush=True)
+    for line in sys.stdin:
+        line = line.strip()
+        if not line:
+            break
+        samples = []
+        for _ in range(int(line)):
+            for r in rects:
+                start = time.perf_counter()
+                predictor(image, r)
+                samples.append((time.perf_counter() - start) * 1e3)
+        print(json.dumps({"samples_ms": samples}), flush=True)
 
 
 if __name__ == "__main__":
