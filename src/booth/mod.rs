@@ -8,10 +8,14 @@
 //! the automatic landmarks and the gate metrics — is written in one transaction together with
 //! the step's outcome (`protocol_step_outcomes`), so a crash never leaves half a step, and a
 //! restarted consultation resumes at the first step without an outcome ([`resume_outcomes`]).
+//! The capture loop never writes itself: it hands finished captures to the booth's writer
+//! thread through a bounded queue ([`writer`]), so the gates and previews keep moving while a
+//! clip is encoded and fsynced (issue 12).
 
 mod frames;
 mod metrics;
 pub mod settings;
+mod writer;
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -35,6 +39,9 @@ use crate::vision::seeta::{SeetaDetector, SeetaParams};
 
 pub use frames::{depth_preview, FrameRing};
 pub use metrics::{FrontalAnalyser, FrontalObservation};
+pub use writer::{SaveStatus, QUEUE_CAPTURES};
+
+use writer::{BestFrontal, CaptureJob, PlannedFrame, StoreWriter, WriteJob};
 
 /// Where one stream's frames come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,6 +97,8 @@ pub struct StepView {
     pub id: String,
     pub title: String,
     pub outcome: Option<StepOutcome>,
+    /// The step's capture (or skip) is being written and not committed yet.
+    pub saving: bool,
 }
 
 /// The latest state of one stream, for display.
@@ -140,6 +149,8 @@ pub struct BoothView {
     /// Why the booth could not do something (a refused command, a failed store).
     pub message: Option<String>,
     pub captures_stored: u64,
+    /// Captures on their way to the store (shown while a clip is written).
+    pub saving: SaveStatus,
     /// Gate evaluations published so far: it keeps increasing while the booth analyses the
     /// frontal stream, so a pause in it is a pause of the gates on screen (`bench ui`).
     pub gate_updates: u64,
@@ -232,11 +243,17 @@ impl Drop for BoothRunner {
     }
 }
 
-/// The booth's synchronous core: owns the streams, the analysers, the session and the store.
+/// The booth's capture loop: owns the streams, the analysers and the session, and hands
+/// finished captures to its [`StoreWriter`].
 struct BoothCore {
-    store: Store,
+    writer: StoreWriter,
+    /// A capture or skip the writer's full queue did not take yet, and what the session does
+    /// once it is handed over; the booth stays on the step meanwhile.
+    held_back: Option<(WriteJob, OnHandOver)>,
+    /// Steps whose write failed while a job was held back: they are reopened once it is
+    /// handed over (reopening earlier would lose the held-back step's state).
+    reopen: Vec<String>,
     consultation: RowId,
-    operator: String,
     session: Session,
     streams: Vec<OpenStream>,
     frontal: FrontalAnalyser,
@@ -248,6 +265,15 @@ struct BoothCore {
     message: Option<String>,
     captures_stored: u64,
     gate_updates: u64,
+}
+
+/// What the session does when a job is handed to the writer.
+#[derive(Debug, Clone)]
+enum OnHandOver {
+    /// The capture is on its way: the session moves to the next step.
+    CaptureQueued,
+    /// The skip is on its way: the session records it and moves on.
+    Skip { reason: String },
 }
 
 struct OpenStream {
@@ -361,11 +387,13 @@ impl BoothCore {
         let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx)
             .map_err(BoothError::Thread)?;
         let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
+        let writer = StoreWriter::spawn(store, operator.to_string()).map_err(BoothError::Thread)?;
         Ok(BoothCore {
             session: Session::resume(settings.protocol, &done),
-            store,
+            writer,
+            held_back: None,
+            reopen: Vec::new(),
             consultation,
-            operator: operator.to_string(),
             streams,
             frontal: FrontalAnalyser::new(&frontal_info),
             pipeline_frames: Some(frame_tx),
@@ -387,6 +415,8 @@ impl BoothCore {
     ) {
         let mut last_result = None;
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            self.collect_writes();
+            self.retry_held_back();
             while let Ok(command) = commands.try_recv() {
                 self.handle(command);
             }
@@ -403,6 +433,77 @@ impl BoothCore {
             }
         }
         self.pipeline_frames = None;
+        // A capture still held back is written, not dropped; then the writer drains its queue.
+        if let Some((job, _)) = self.held_back.take() {
+            if let Err(job) = self.writer.submit_waiting(job) {
+                log::error!("the capture of {} could not be written: the writer stopped", job.step_title());
+            }
+        }
+        self.writer.finish();
+    }
+
+    /// Takes the writer's reports: frames stored, or a step whose capture was not saved is
+    /// opened again so that it is taken again.
+    fn collect_writes(&mut self) {
+        for done in self.writer.finished() {
+            match done.result {
+                Ok(frames) => {
+                    self.captures_stored += frames as u64;
+                    if self.held_back.is_none() {
+                        self.message = None;
+                    }
+                }
+                Err(e) => {
+                    let what = if done.is_capture { "capture" } else { "skip" };
+                    self.message = Some(format!(
+                        "The {what} of {} was not saved and will be taken again: {e}",
+                        done.step_title
+                    ));
+                    self.reopen.push(done.step_id);
+                }
+            }
+        }
+        if self.held_back.is_none() {
+            for step_id in std::mem::take(&mut self.reopen) {
+                let index = self.session.protocol().steps.iter().position(|s| s.id == step_id);
+                // A step retaken meanwhile is open already; its new capture will supersede.
+                if index.is_some_and(|i| self.session.outcome(i).is_some()) {
+                    let _ = self.session.retake(&step_id);
+                }
+            }
+        }
+    }
+
+    /// Hands the held-back job over once the writer has room.
+    fn retry_held_back(&mut self) {
+        if let Some((job, then)) = self.held_back.take() {
+            self.hand_over(job, then);
+        }
+    }
+
+    /// Submits `job` to the writer and moves the session on, or holds the job back (and the
+    /// session on its step) while the writer's queue is full.
+    fn hand_over(&mut self, job: WriteJob, then: OnHandOver) {
+        match self.writer.try_submit(job) {
+            Ok(()) => {
+                let moved = match then {
+                    OnHandOver::CaptureQueued => self.session.capture_stored().map(|_| ()),
+                    OnHandOver::Skip { reason } => self.session.skip(&reason).map(|_| ()),
+                };
+                if let Err(e) = moved {
+                    self.message = Some(e.to_string());
+                } else if self.message.as_deref().is_some_and(|m| m.starts_with(SAVING_BEHIND)) {
+                    self.message = None;
+                }
+            }
+            Err(job) => {
+                self.message = Some(format!(
+                    "{SAVING_BEHIND}: {} waits until the earlier captures are written (nothing is lost).",
+                    job.step_title()
+                ));
+                self.held_back = Some((job, then));
+            }
+        }
     }
 
     /// Moves every queued frame into its ring and the newest frontal frame to the landmarker.
@@ -471,6 +572,10 @@ impl BoothCore {
                 }),
             depth: None,
         };
+        if self.held_back.is_some() {
+            // The step waits for its capture or skip to be handed over: no new capture.
+            return;
+        }
         let update = self.session.observe(now, &observations);
         if !update.gates.is_empty() {
             self.gate_updates += 1;
@@ -496,6 +601,13 @@ impl BoothCore {
                 .max()
         });
         let now = latest.map_or(0.0, |t| (t - origin) as f64 * 1e-9);
+        if let Some((job, _)) = &self.held_back {
+            self.message = Some(format!(
+                "{SAVING_BEHIND}: {} still waits to be handed to the writer; try again in a moment.",
+                job.step_title()
+            ));
+            return;
+        }
         let result = match command {
             BoothCommand::ManualCapture { reason } => {
                 match self.session.manual_capture(now, &reason) {
@@ -507,16 +619,21 @@ impl BoothCore {
                 }
             }
             BoothCommand::Skip { reason } => {
-                let step = self.session.current_step().map(|s| s.id.clone());
-                match (step, self.session.skip(&reason)) {
-                    (Some(step), Ok(outcome)) => {
-                        let consultation = self.consultation;
-                        self.store
-                            .write(&self.operator, |w| {
-                                w.record_step_outcome(consultation, &step, &outcome)
-                            })
-                            .map(|_| ())
-                            .map_err(|e| format!("the skip was not saved: {e}"))
+                let step = self
+                    .session
+                    .current_step()
+                    .map(|s| (s.id.clone(), s.title.clone()));
+                // The outcome as the session would record it; recorded once handed over.
+                match (step, self.session.clone().skip(&reason)) {
+                    (Some((step_id, step_title)), Ok(outcome)) => {
+                        let job = WriteJob::Outcome {
+                            consultation: self.consultation,
+                            step_id,
+                            step_title,
+                            outcome,
+                        };
+                        self.hand_over(job, OnHandOver::Skip { reason });
+                        return;
                     }
                     (_, Err(e)) => Err(e.to_string()),
                     (None, Ok(_)) => Ok(()),
@@ -531,7 +648,8 @@ impl BoothCore {
         self.message = result.err();
     }
 
-    /// Stores the step's frames, landmarks, gate metrics and outcome in one transaction.
+    /// Hands the step's frames, landmarks, gate metrics and outcome to the writer, which
+    /// stores them in one transaction ([`writer`]).
     fn store_capture(&mut self, action: &Action, origin_ns: i64) {
         let Action::Capture {
             step_id,
@@ -546,103 +664,52 @@ impl BoothCore {
         let to_ns = |t: f64| origin_ns + (t * 1e9).round() as i64;
         let best_ns = to_ns(*best_time);
         let clip_ns = clip.map(|(a, b)| (to_ns(a), to_ns(b)));
-        let best_observation = self.frontal.observation_at(best_ns);
-        let mut plan: Vec<(CaptureRole, Frame, bool)> = Vec::new();
+        let best_frontal = self.frontal.observation_at(best_ns).map(|o| BestFrontal {
+            timestamp_ns: o.timestamp_ns,
+            landmarks: o.landmarks,
+            gate_metrics: o.gate_metrics,
+        });
+        let mut frames: Vec<PlannedFrame> = Vec::new();
         for role in &step.streams {
             let role = capture_role(*role);
             let Some(open) = self.streams.iter().find(|s| s.role == role) else {
                 continue;
             };
             if let Some(frame) = open.ring.nearest(best_ns) {
-                plan.push((role, frame.clone(), true));
+                frames.push(PlannedFrame {
+                    role,
+                    frame: frame.clone(),
+                    best: true,
+                });
             }
             if let Some((start, end)) = clip_ns {
                 for frame in open.ring.between(start, end) {
-                    plan.push((role, frame.clone(), false));
+                    frames.push(PlannedFrame {
+                        role,
+                        frame: frame.clone(),
+                        best: false,
+                    });
                 }
             }
         }
-        let consultation = self.consultation;
-        let model_id = self.model_id;
         let outcome = match manual_reason {
             Some(reason) => StepOutcome::CapturedManually {
                 reason: reason.clone(),
             },
             None => StepOutcome::Captured,
         };
-        let result = self.store.write(&self.operator, |w| {
-            let outcome_id = w.record_step_outcome(consultation, &step.id, &outcome)?;
-            for (clip_index, (role, frame, best)) in plan.iter().enumerate() {
-                let (bytes, mime) = frames::encode_for_store(frame)?;
-                let media = w.put_media(&bytes, mime, Some((frame.width, frame.height)))?;
-                let mut quality = serde_json::Map::new();
-                quality.insert("best_frame".into(), (*best).into());
-                quality.insert("gate_score".into(), serde_json::json!(best_score));
-                quality.insert("frame_index".into(), frame.index.into());
-                if !best {
-                    quality.insert("clip_index".into(), clip_index.into());
-                }
-                if let Some(reason) = manual_reason {
-                    quality.insert("manual_reason".into(), reason.clone().into());
-                }
-                let observation = (*role == CaptureRole::Frontal)
-                    .then(|| {
-                        best_observation
-                            .as_ref()
-                            .filter(|o| o.timestamp_ns == frame.timestamp_ns)
-                    })
-                    .flatten();
-                if let Some(o) = observation {
-                    quality.insert(
-                        "gate_metrics".into(),
-                        serde_json::to_value(&o.gate_metrics).unwrap_or_default(),
-                    );
-                }
-                let capture = w.add_capture(&crate::store::captures::NewCapture {
-                    consultation_id: consultation,
-                    protocol_step: step.id.clone(),
-                    stream_role: role.name().to_string(),
-                    media,
-                    frame_time_us: u64::try_from(frame.timestamp_ns / 1000).unwrap_or(0),
-                    quality,
-                    step_outcome_id: Some(outcome_id),
-                })?;
-                if let (Some(o), true) = (observation, *best) {
-                    w.add_landmark_set(&crate::store::landmarks::NewLandmarkSet {
-                        capture_id: capture,
-                        scheme: "ibug68".into(),
-                        source: crate::store::landmarks::LandmarkSource::Auto { model_id },
-                        supersedes: None,
-                        points: o
-                            .landmarks
-                            .iter()
-                            .map(|[x, y]| crate::store::landmarks::LandmarkPoint {
-                                x: *x,
-                                y: *y,
-                                visibility: crate::store::landmarks::Visibility::Visible,
-                            })
-                            .collect(),
-                    })?;
-                }
-            }
-            Ok(plan.len())
+        let job = WriteJob::Capture(CaptureJob {
+            consultation: self.consultation,
+            step_id: step.id.clone(),
+            step_title: step.title.clone(),
+            outcome,
+            best_score: *best_score,
+            manual_reason: manual_reason.clone(),
+            model_id: self.model_id,
+            frames,
+            best_frontal,
         });
-        match result {
-            Ok(count) => {
-                self.captures_stored += count as u64;
-                self.message = None;
-                if let Err(e) = self.session.capture_stored() {
-                    self.message = Some(e.to_string());
-                }
-            }
-            Err(e) => {
-                self.session.capture_failed();
-                self.message = Some(format!(
-                    "The capture of {} was not saved and will be taken again: {e}",
-                    step.title
-                ));
-            }
-        }
+        self.hand_over(job, OnHandOver::CaptureQueued);
     }
 
     fn view(&self) -> BoothView {
@@ -655,6 +722,11 @@ impl BoothCore {
                 id: s.id.clone(),
                 title: s.title.clone(),
                 outcome: self.session.outcome(i).cloned(),
+                saving: self.writer.is_writing(&s.id)
+                    || self
+                        .held_back
+                        .as_ref()
+                        .is_some_and(|(job, _)| job.step_id() == s.id),
             })
             .collect();
         let update = self
@@ -703,12 +775,29 @@ impl BoothCore {
                 .collect(),
             message: self.message.clone(),
             captures_stored: self.captures_stored,
+            saving: {
+                let (jobs, frames) = self.writer.in_flight();
+                SaveStatus {
+                    jobs,
+                    frames,
+                    held_back: self
+                        .held_back
+                        .as_ref()
+                        .map(|(job, _)| job.step_title().to_string()),
+                }
+            },
             gate_updates: self.gate_updates,
-            finished: self.session.is_finished(),
+            // The review reads the store: it opens once every capture is committed.
+            finished: self.session.is_finished()
+                && self.held_back.is_none()
+                && self.writer.in_flight().0 == 0,
             fatal: None,
         }
     }
 }
+
+/// How the capture screen's message starts while the writer holds the protocol back.
+const SAVING_BEHIND: &str = "Saving is behind";
 
 fn capture_role(role: StreamRole) -> CaptureRole {
     match role {

@@ -162,6 +162,48 @@ fn image_dimensions(
     Ok(Some(actual))
 }
 
+/// A media file already written durably to the media folder whose row is not committed yet
+/// ([`Store::stage_media`], then [`Writer::put_staged_media`]). The slow part of storing a
+/// frame — writing and fsyncing its file and the directory entry — then happens before the
+/// write transaction begins, so a clip of a thousand frames holds the database's write lock
+/// for milliseconds, not seconds, and the window's own saves never wait on it (issue 12). A
+/// crash in between leaves an orphan file, exactly as a crash inside the transaction would,
+/// which `db check` reports and removes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StagedMedia {
+    hash: MediaHash,
+    mime: String,
+    size: u64,
+    dimensions: Option<(u32, u32)>,
+}
+
+impl StagedMedia {
+    pub fn hash(&self) -> MediaHash {
+        self.hash
+    }
+}
+
+impl Store {
+    /// Checks `bytes` as [`Writer::put_media`] does and writes them durably to the media
+    /// folder, without touching the database.
+    pub fn stage_media(
+        &self,
+        bytes: &[u8],
+        mime: &str,
+        dimensions: Option<(u32, u32)>,
+    ) -> Result<StagedMedia, StoreError> {
+        check_mime(mime)?;
+        let dimensions = image_dimensions(bytes, mime, dimensions)?;
+        let hash = self.media.put(bytes)?;
+        Ok(StagedMedia {
+            hash,
+            mime: mime.to_owned(),
+            size: bytes.len() as u64,
+            dimensions,
+        })
+    }
+}
+
 impl Writer<'_> {
     /// Writes `bytes` to the media directory (durably, before this transaction commits) and
     /// records its metadata. Storing the same bytes twice yields the same hash and one row.
@@ -176,6 +218,28 @@ impl Writer<'_> {
         let hash = self.media.put(bytes)?;
         self.insert_media_row(hash, mime, bytes.len() as u64, dimensions)?;
         Ok(hash)
+    }
+
+    /// Records the row of a file staged by [`Store::stage_media`]. The file must still be
+    /// there with its size (a `db check --remove-orphans` in between would have removed it):
+    /// a row never names a missing file.
+    pub fn put_staged_media(&mut self, staged: &StagedMedia) -> Result<MediaHash, StoreError> {
+        let path = self.media.path_of(&staged.hash);
+        let on_disk = std::fs::metadata(&path)
+            .map_err(|source| StoreError::io(&path, "find staged media file", source))?;
+        if on_disk.len() != staged.size {
+            return Err(StoreError::Invalid {
+                field: "media".into(),
+                reason: format!(
+                    "staged file {} is {} bytes, {} were written",
+                    path.display(),
+                    on_disk.len(),
+                    staged.size
+                ),
+            });
+        }
+        self.insert_media_row(staged.hash, &staged.mime, staged.size, staged.dimensions)?;
+        Ok(staged.hash)
     }
 
     /// Like [`Writer::put_media`] for a file on disk, copied in constant memory (large depth

@@ -406,6 +406,7 @@ fn steps_ui(ui: &mut egui::Ui, view: &BoothView) {
         // clearer from a step away.
         let marker = match (&step.outcome, view.current == Some(index)) {
             (_, true) => "NOW",
+            (Some(_), false) if step.saving => "saving",
             (Some(StepOutcome::Captured), _) => "done",
             (Some(StepOutcome::CapturedManually { .. }), _) => "by hand",
             (Some(StepOutcome::Skipped { .. }), _) => "skipped",
@@ -420,6 +421,29 @@ fn steps_ui(ui: &mut egui::Ui, view: &BoothView) {
     }
     ui.separator();
     ui.label(format!("{} frames stored", view.captures_stored));
+    saving_ui(ui, &view.saving);
+}
+
+/// The writer's progress: captures handed over and not committed yet, and a capture held back
+/// because the writer's queue is full (the booth waits on its step; nothing is dropped).
+fn saving_ui(ui: &mut egui::Ui, saving: &crate::booth::SaveStatus) {
+    if saving.jobs > 0 {
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label(format!(
+                "Saving {} capture{} ({} frames)…",
+                saving.jobs,
+                if saving.jobs == 1 { "" } else { "s" },
+                saving.frames
+            ));
+        });
+    }
+    if let Some(step) = &saving.held_back {
+        ui.colored_label(
+            ui.visuals().warn_fg_color,
+            format!("Saving is behind: {step} waits for the earlier captures to be written."),
+        );
+    }
 }
 
 fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {

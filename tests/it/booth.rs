@@ -136,3 +136,112 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
     let report = airway_booth::store::check::check(&store).unwrap();
     assert!(report.is_ok(), "{report:?}");
 }
+
+/// Issue 12: the capture loop hands captures to the booth's writer, so while the store is slow
+/// — here another connection holds the database's write lock, as a backup or the window's
+/// own save does — the gates keep being evaluated and published, the capture is shown as
+/// saving, a capture the full queue cannot take is held back on its step and said so on screen,
+/// and once the lock is released every capture is committed, none lost. Before the fix the
+/// capture loop itself waited for the lock: no gate update, no preview, for as long as it was
+/// held.
+#[test]
+fn gates_keep_moving_and_captures_wait_in_order_while_the_store_is_locked() {
+    use airway_booth::booth::QUEUE_CAPTURES;
+    assert!(
+        dlib_model_available(),
+        "install libdlib-data (make test does)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path());
+    let consultation = consultation_fixture(&data_dir);
+    let runner =
+        BoothRunner::start(&data_dir, consultation, "nurse", BoothSettings::demo().unwrap())
+            .unwrap();
+    wait_until(&runner, "gate updates on the demo", 30.0, |v| {
+        v.gate_updates > 0 && v.streams.iter().all(|s| s.frames_received > 0)
+    });
+    // Held for less than the store's busy timeout (10 s), so the writer waits rather than fails.
+    let blocker = Store::open(&data_dir).unwrap();
+    blocker
+        .connection()
+        .execute_batch("BEGIN IMMEDIATE")
+        .unwrap();
+    let locked_at = Instant::now();
+    let reason = "pose not in the demo recording";
+    // The first capture (the demo may also have captured frontal_neutral by its gates).
+    let first = runner.view().current.unwrap();
+    runner.send(BoothCommand::ManualCapture {
+        reason: reason.into(),
+    });
+    wait_until(&runner, "the capture handed to the writer", 5.0, |v| {
+        v.current == Some(first + 1)
+    });
+    let handed = runner.view();
+    assert!(handed.steps[first].saving, "{handed:?}");
+    // While the writer waits for the lock, the gates of the next step keep coming.
+    std::thread::sleep(Duration::from_millis(1500));
+    let later = runner.view();
+    assert!(
+        later.gate_updates >= handed.gate_updates + 3,
+        "gate updates {} → {} in 1.5 s while the store was locked",
+        handed.gate_updates,
+        later.gate_updates
+    );
+    assert_eq!(later.captures_stored, 0, "committed through a held lock?");
+    assert!(later.saving.jobs >= 1, "{:?}", later.saving);
+
+    // Fill the writer: one job being written plus QUEUE_CAPTURES waiting; the next capture is
+    // held back on its step.
+    let held_step = first + 1 + QUEUE_CAPTURES;
+    let mut sent = first;
+    loop {
+        let view = runner.view();
+        if view.saving.held_back.is_some() {
+            break;
+        }
+        match view.current {
+            Some(i) if i > sent && i <= held_step => {
+                runner.send(BoothCommand::ManualCapture {
+                    reason: reason.into(),
+                });
+                sent = i;
+            }
+            _ => {}
+        }
+        assert!(
+            locked_at.elapsed() < Duration::from_secs(7),
+            "no capture was held back: {view:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let full = runner.view();
+    assert_eq!(full.current, Some(held_step), "{full:?}");
+    assert_eq!(
+        full.saving.held_back.as_deref(),
+        Some(full.steps[held_step].title.as_str())
+    );
+    assert!(
+        full.message.as_deref().is_some_and(|m| m.contains("Saving is behind")),
+        "{:?}",
+        full.message
+    );
+    assert_eq!(full.saving.jobs, QUEUE_CAPTURES + 1, "{:?}", full.saving);
+    assert!(locked_at.elapsed() < Duration::from_secs(9));
+    blocker.connection().execute_batch("ROLLBACK").unwrap();
+
+    wait_until(&runner, "every capture committed", 30.0, |v| {
+        v.current == Some(held_step + 1) && v.saving.jobs == 0 && v.saving.held_back.is_none()
+    });
+    let done = runner.view();
+    assert!(done.message.is_none(), "{:?}", done.message);
+    assert!(done.steps[..=held_step].iter().all(|s| s.outcome.is_some() && !s.saving));
+    drop(runner);
+    let store = Store::open(&data_dir).unwrap();
+    let outcomes = store.current_step_outcomes(consultation).unwrap();
+    assert_eq!(outcomes.len(), held_step + 1, "{outcomes:?}");
+    let captures = store.current_captures(consultation).unwrap();
+    assert_eq!(captures.len() as u64, done.captures_stored);
+    let report = airway_booth::store::check::check(&store).unwrap();
+    assert!(report.is_ok(), "{report:?}");
+}
