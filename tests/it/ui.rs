@@ -252,12 +252,17 @@ fn whole_booth_protocol_through_the_window() {
     harness.get_by_label("Start booth capture").click();
     harness.step();
 
-    // frontal_neutral captures itself on the demo portrait.
+    // frontal_neutral captures itself on the demo portrait; the snapshot waits until the
+    // booth's writer has committed it and the panel's worker has answered.
     step_until(
         &mut harness,
         40.0,
         "automatic capture of the neutral pose",
-        |h| h.query_by_label("NOW: Mouth wide open").is_some(),
+        |h| {
+            h.query_by_label("NOW: Mouth wide open").is_some()
+                && h.query_by_label_contains("Saving ").is_none()
+                && h.query_by_label(NO_MODEL_TEXT).is_some()
+        },
     );
     harness
         .try_snapshot_options(
@@ -271,6 +276,9 @@ fn whole_booth_protocol_through_the_window() {
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
     harness.run_steps(3);
+    step_until(&mut harness, 20.0, "the review's prediction panel", |h| {
+        h.query_by_label(NO_MODEL_TEXT).is_some()
+    });
     harness.snapshot_options("review", &varying_ids_and_dates());
     harness.get_all_by_label("Accept").next().unwrap().click();
     harness.run_steps(3);
@@ -647,8 +655,11 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
     );
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
     harness.run_steps(3);
-    // The review screen: the demo prediction, framed above and below by the banner.
-    harness.get_by_label_contains("P(difficult) = ");
+    // The review screen: the demo prediction (computed on the panel's worker), framed above
+    // and below by the banner.
+    step_until(&mut harness, 30.0, "the demo prediction", |h| {
+        h.query_by_label_contains("P(difficult) = ").is_some()
+    });
     assert_eq!(harness.get_all_by_label(DEMO_BANNER).count(), 2);
     harness.get_by_label_contains("Predicted ");
     harness.get_by_label("What pushed this prediction");
