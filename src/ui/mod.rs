@@ -3,6 +3,7 @@
 
 mod capture;
 pub mod consultation;
+mod file_dialog;
 mod models;
 mod patients;
 pub mod prediction_panel;

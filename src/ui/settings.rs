@@ -1,8 +1,11 @@
 //! Settings screen: which device or recording feeds each camera role, the landmark model and
 //! the protocol file; saved in the data directory. The data directory itself is chosen at
-//! start (`--data-dir`, `AIRWAY_BOOTH_DATA`) because it holds the open database.
+//! start (`--data-dir`, `AIRWAY_BOOTH_DATA`) because it holds the open database. Every path
+//! can be typed or chosen in the desktop's file dialog ([`super::file_dialog`]).
 
 use std::path::PathBuf;
+
+use super::file_dialog::{Choice, FileDialogs};
 
 use crate::booth::settings::SettingsFile;
 use crate::booth::BoothSettings;
@@ -13,7 +16,14 @@ pub struct SettingsScreen {
     protocol_text: String,
     model_text: String,
     message: Option<Result<String, String>>,
+    dialogs: FileDialogs,
 }
+
+const MODEL_FILTERS: &[(&str, &[&str])] = &[
+    ("Shape predictor (dlib .dat or native)", &["dat"]),
+    ("All files", &["*"]),
+];
+const PROTOCOL_FILTERS: &[(&str, &[&str])] = &[("Protocol (JSON)", &["json"])];
 
 impl SettingsScreen {
     pub fn new(current: SettingsFile) -> SettingsScreen {
@@ -30,6 +40,7 @@ impl SettingsScreen {
                 ))
             }),
             edited: current,
+            dialogs: FileDialogs::default(),
         }
     }
 
@@ -47,31 +58,59 @@ impl SettingsScreen {
             .spacing([12.0, 8.0])
             .show(ui, |ui| {
                 let hint = "demo, off, /dev/video0, a recording folder, openni2 or synthetic";
+                let dialogs = &mut self.dialogs;
                 for (label, value) in [
                     ("Frontal camera", &mut self.edited.frontal),
                     ("Profile camera", &mut self.edited.profile),
                     ("Depth sensor", &mut self.edited.depth),
                 ] {
-                    let label = ui.label(label);
-                    ui.add(
-                        egui::TextEdit::singleline(value)
-                            .hint_text(hint)
-                            .desired_width(420.0),
-                    )
-                    .labelled_by(label.id);
+                    let label_response = ui.label(label);
+                    ui.horizontal(|ui| {
+                        ui.add(
+                            egui::TextEdit::singleline(value)
+                                .hint_text(hint)
+                                .desired_width(420.0),
+                        )
+                        .labelled_by(label_response.id);
+                        dialogs.browse_button(
+                            ui,
+                            label,
+                            &format!("{label}: choose a recording folder"),
+                            Choice::Folder,
+                            value,
+                        );
+                    });
                     ui.end_row();
                 }
                 let label = ui.label("Landmark model");
-                ui.add(egui::TextEdit::singleline(&mut self.model_text).desired_width(420.0))
-                    .labelled_by(label.id);
+                ui.horizontal(|ui| {
+                    ui.add(egui::TextEdit::singleline(&mut self.model_text).desired_width(420.0))
+                        .labelled_by(label.id);
+                    dialogs.browse_button(
+                        ui,
+                        "Landmark model",
+                        "Choose the landmark model",
+                        Choice::File(MODEL_FILTERS),
+                        &mut self.model_text,
+                    );
+                });
                 ui.end_row();
                 let label = ui.label("Protocol file");
-                ui.add(
-                    egui::TextEdit::singleline(&mut self.protocol_text)
-                        .hint_text("empty: the thesis protocol shipped with the application")
-                        .desired_width(420.0),
-                )
-                .labelled_by(label.id);
+                ui.horizontal(|ui| {
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.protocol_text)
+                            .hint_text("empty: the thesis protocol shipped with the application")
+                            .desired_width(420.0),
+                    )
+                    .labelled_by(label.id);
+                    dialogs.browse_button(
+                        ui,
+                        "Protocol file",
+                        "Choose the protocol file",
+                        Choice::File(PROTOCOL_FILTERS),
+                        &mut self.protocol_text,
+                    );
+                });
                 ui.end_row();
             });
         if ui
