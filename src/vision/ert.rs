@@ -257,41 +257,57 @@ pub fn dlib_gray(rgb: &RgbImage) -> GrayImage {
     gray
 }
 
-/// Coordinates accumulated per pass of [`add_leaves`]: 16 `f32` are one cache line and fit in
-/// four SSE registers.
-const LEAF_CHUNK: usize = 16;
+/// Leaves whose lines are requested ahead of their addition in [`add_leaves`]: about 70 cache
+/// lines in flight, what one core's L2 can track, so the misses of successive trees overlap.
+const PREFETCH_TREES: usize = 8;
 
 /// `shape += leaf` for every leaf offset, in order — dlib's `current_shape += tree(...)`.
 ///
 /// Each coordinate receives exactly dlib's additions in dlib's order, so the result is
-/// bit-identical; but the loop runs over a 16-coordinate chunk at a time with the partial sums
-/// in registers. The leaves are scattered over a model much larger than the caches, and this
-/// order makes the loads of successive trees independent of each other, so the processor
-/// overlaps their cache misses instead of waiting for each leaf in turn.
+/// bit-identical. The leaves (2n floats each, 544 bytes for 68 points) are scattered over a
+/// model much larger than the caches, and which ones a fit needs is known only once every
+/// tree of the cascade is traversed: the cost is waiting for memory, not adding. So the leaf
+/// [`PREFETCH_TREES`] trees ahead is requested while the current one is added, and each leaf is
+/// read front to back, which the hardware prefetcher follows.
 fn add_leaves(shape: &mut [f32], leaves: &[f32], offsets: &[usize]) {
-    let shape_len = shape.len();
-    let mut start = 0;
-    while start + LEAF_CHUNK <= shape_len {
-        let mut acc = [0f32; LEAF_CHUNK];
-        acc.copy_from_slice(&shape[start..start + LEAF_CHUNK]);
-        for &offset in offsets {
-            let leaf = &leaves[offset + start..offset + start + LEAF_CHUNK];
-            for (a, l) in acc.iter_mut().zip(leaf) {
-                *a += *l;
-            }
-        }
-        shape[start..start + LEAF_CHUNK].copy_from_slice(&acc);
-        start += LEAF_CHUNK;
+    let n = shape.len();
+    for &ahead in offsets.iter().take(PREFETCH_TREES) {
+        prefetch(&leaves[ahead..ahead + n]);
     }
-    if start < shape_len {
-        let tail = &mut shape[start..];
-        for &offset in offsets {
-            let leaf = &leaves[offset + start..offset + shape_len];
-            for (a, l) in tail.iter_mut().zip(leaf) {
-                *a += *l;
-            }
+    for (i, &offset) in offsets.iter().enumerate() {
+        if let Some(&ahead) = offsets.get(i + PREFETCH_TREES) {
+            prefetch(&leaves[ahead..ahead + n]);
+        }
+        for (s, l) in shape.iter_mut().zip(&leaves[offset..offset + n]) {
+            *s += *l;
         }
     }
+}
+
+/// Asks for every cache line of `values` without waiting for them.
+#[inline]
+fn prefetch(values: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        const LINE: usize = 64;
+        let start = values.as_ptr().cast::<i8>();
+        let bytes = std::mem::size_of_val(values);
+        let mut at = 0;
+        while at < bytes {
+            // SAFETY: a prefetch is a hint that never faults and reads nothing into the
+            // program's state; the address is inside `values`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(start.add(at)) };
+            at += LINE;
+        }
+        // The last line when `values` does not start on a line boundary.
+        if bytes > 0 {
+            // SAFETY: as above, the last byte of `values`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(start.add(bytes - 1)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = values;
 }
 
 /// The unit-box → image transform of dlib's `unnormalizing_tform`: (0,0) ↦ top-left corner,
@@ -756,11 +772,10 @@ impl ShapePredictor {
                     let s = &tree[node];
                     let diff = i32::from(scratch.pixels[s.idx1 as usize])
                         - i32::from(scratch.pixels[s.idx2 as usize]);
-                    node = if diff > i32::from(s.threshold_floor) {
-                        2 * node + 1
-                    } else {
-                        2 * node + 2
-                    };
+                    // Left child when the difference exceeds the threshold, computed without a
+                    // branch: which way a tree goes is data, and a mispredicted branch per level
+                    // of 500 trees costs more than the comparison.
+                    node = 2 * node + 2 - usize::from(diff > i32::from(s.threshold_floor));
                 }
                 scratch
                     .leaf_offsets
@@ -1213,22 +1228,22 @@ mod tests {
     }
 
     #[test]
-    fn chunked_leaf_sums_are_bit_identical_to_sequential_sums() {
+    fn prefetched_leaf_sums_are_bit_identical_to_sequential_sums() {
         let shape_len = 2 * 68;
         let leaves: Vec<f32> = (0..shape_len * 40)
             .map(|i| ((i * 7919) % 1000) as f32 * 1e-3 - 0.4999 + (i % 3) as f32 * 1e-7)
             .collect();
         let offsets: Vec<usize> = (0..40).rev().map(|t| t * shape_len).collect();
         let mut expected: Vec<f32> = (0..shape_len).map(|i| i as f32 * 0.01).collect();
-        let mut chunked = expected.clone();
+        let mut summed = expected.clone();
         for &o in &offsets {
             for (s, l) in expected.iter_mut().zip(&leaves[o..o + shape_len]) {
                 *s += *l;
             }
         }
-        add_leaves(&mut chunked, &leaves, &offsets);
+        add_leaves(&mut summed, &leaves, &offsets);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&chunked), bits(&expected));
+        assert_eq!(bits(&summed), bits(&expected));
     }
 
     #[test]
