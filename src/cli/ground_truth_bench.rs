@@ -196,6 +196,9 @@ fn populate(store: &mut Store, n: u32, recorded_every: u32) -> anyhow::Result<()
                     frame_time_us: 0,
                     quality: serde_json::Map::new(),
                     step_outcome_id: None,
+                    source: crate::domain::CaptureSource::Synthetic {
+                        description: "bench ground-truth: generated worklist store".into(),
+                    },
                 })?;
                 if i % recorded_every == 0 {
                     w.record_intubation(

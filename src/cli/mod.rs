@@ -5,6 +5,7 @@ pub mod capture;
 pub mod consultations;
 pub mod db;
 pub mod detect;
+pub mod ert_vs_dlib;
 pub mod export;
 pub mod ground_truth_bench;
 pub mod intubation;

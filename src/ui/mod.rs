@@ -5,6 +5,7 @@ mod capture;
 pub mod consultation;
 mod ground_truth;
 mod images;
+mod file_dialog;
 mod models;
 mod patients;
 pub mod prediction_panel;
@@ -348,6 +349,12 @@ impl BoothApp {
     /// The running booth's state, when the capture screen is open.
     pub fn booth_view(&self) -> Option<crate::booth::BoothView> {
         self.capture.as_ref().map(|c| c.booth_view())
+    }
+
+    /// Sends an operator command to the running booth (benchmarks drive the booth with it);
+    /// `false` when the capture screen is not open.
+    pub fn send_booth_command(&self, command: crate::booth::BoothCommand) -> bool {
+        self.capture.as_ref().map(|c| c.send(command)).is_some()
     }
 }
 

@@ -57,6 +57,9 @@ pub fn add_frame(store: &mut Store, consultation: RowId) {
                 frame_time_us: 0,
                 quality: serde_json::Map::new(),
                 step_outcome_id: None,
+                source: airway_booth::domain::CaptureSource::Synthetic {
+                    description: "test frame".into(),
+                },
             })
         })
         .unwrap();

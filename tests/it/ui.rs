@@ -256,12 +256,17 @@ fn whole_booth_protocol_through_the_window() {
     // The closed dialog still holds the input for one frame (egui's modal layer).
     harness.run_steps(3);
 
-    // frontal_neutral captures itself on the demo portrait.
+    // frontal_neutral captures itself on the demo portrait; the snapshot waits until the
+    // booth's writer has committed it and the panel's worker has answered.
     step_until(
         &mut harness,
         40.0,
         "automatic capture of the neutral pose",
-        |h| h.query_by_label("NOW: Mouth wide open").is_some(),
+        |h| {
+            h.query_by_label("NOW: Mouth wide open").is_some()
+                && h.query_by_label_contains("Saving ").is_none()
+                && h.query_by_label(NO_MODEL_TEXT).is_some()
+        },
     );
     harness
         .try_snapshot_options(
@@ -274,6 +279,10 @@ fn whole_booth_protocol_through_the_window() {
         .unwrap();
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
+    harness.run_steps(3);
+    step_until(&mut harness, 20.0, "the review's prediction panel", |h| {
+        h.query_by_label(NO_MODEL_TEXT).is_some()
+    });
     super::ui_provenance::until_frames_loaded(&mut harness);
     harness.snapshot_options("review", &review_of_live_frames(0));
     harness.get_all_by_label("Accept").next().unwrap().click();
@@ -665,9 +674,13 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
+    harness.run_steps(3);
     super::ui_provenance::until_frames_loaded(&mut harness);
-    // The review screen: the demo prediction, framed above and below by the banner.
-    harness.get_by_label_contains("P(difficult) = ");
+    // The review screen: the demo prediction (computed on the panel's worker), framed above
+    // and below by the banner.
+    step_until(&mut harness, 30.0, "the demo prediction", |h| {
+        h.query_by_label_contains("P(difficult) = ").is_some()
+    });
     assert_eq!(harness.get_all_by_label(DEMO_BANNER).count(), 2);
     harness.get_by_label_contains("Predicted ");
     harness.get_by_label("What pushed this prediction");
