@@ -13,7 +13,7 @@
 //! `<step>.<measurement>_mm` (depth), `head_extension.extension_angle_deg`,
 //! `<step>.shape_pcNN` and `frontal_tongue_out.texture_pcNN`; `docs/morphometry.md` lists them.
 
-use std::borrow::Cow;
+use std::borrow::{Borrow, Cow};
 use std::collections::BTreeMap;
 
 use image::GrayImage;
@@ -590,16 +590,15 @@ impl FeatureExtractor {
     /// alignment and the shape PCA keeping `shape_energy` of the energy (eq. 4.2, 98 %), and the
     /// texture PCA of the oral cavity keeping `texture_variance` (75 %), thesis 4.3.2.
     ///
-    /// No label enters the fit — only landmarks and pixels — so fitting on every consultation
-    /// of the cohort, including those later held out for evaluation, leaks no ground truth into
-    /// the classifier (the PCA is a fixed, label-free change of coordinates, as the thesis's
-    /// shape model fitted on all tracked faces).
+    /// No label enters the fit, but the fit is still learnt from the consultations it is given:
+    /// an evaluation must fit it on each training set alone and apply it to the held-out
+    /// patients (`predict::refit`), or they shape the coordinates they are scored in.
     ///
     /// A model whose step has fewer than `min_samples` usable captures is not fitted; its
     /// features are absent from [`Self::feature_names`] and listed in [`Self::unfitted`]. The
     /// fit itself fails only on an invalid configuration or an empty cohort.
-    pub fn fit(
-        cohort: &[ConsultationShapes],
+    pub fn fit<S: Borrow<ConsultationShapes>>(
+        cohort: &[S],
         set: FeatureSetId,
         config: &ExtractorConfig,
     ) -> Result<Self, MorphometryError> {
@@ -619,7 +618,7 @@ impl FeatureExtractor {
             let features = format!("{step}.shape_pc*");
             let mut shapes: Vec<Vec<Point2<f64>>> = Vec::new();
             for (index, consultation) in cohort.iter().enumerate() {
-                match resolve(set, consultation, step)
+                match resolve(set, consultation.borrow(), step)
                     .and_then(|(_, scheme, shape)| model_frame(scheme, shape))
                 {
                     Ok(shape) => shapes.push(shape),
@@ -663,8 +662,8 @@ impl FeatureExtractor {
         })
     }
 
-    fn fit_texture(
-        cohort: &[ConsultationShapes],
+    fn fit_texture<S: Borrow<ConsultationShapes>>(
+        cohort: &[S],
         set: FeatureSetId,
         config: &ExtractorConfig,
         left_out: &mut Vec<MissingFeature>,
@@ -674,15 +673,16 @@ impl FeatureExtractor {
         // (consultation index, photo, region shape) of every usable capture.
         let mut resolved: Vec<(usize, &GrayImage, ResolvedPoints<'_>)> = Vec::new();
         for (index, consultation) in cohort.iter().enumerate() {
-            let usable = resolve(set, consultation, TEXTURE_STEP).and_then(|(image, _, shape)| {
-                let photo = image
-                    .image
-                    .as_ref()
-                    .ok_or_else(|| MorphometryError::NoImage {
-                        step: TEXTURE_STEP.to_owned(),
-                    })?;
-                Ok((photo, shape))
-            });
+            let usable =
+                resolve(set, consultation.borrow(), TEXTURE_STEP).and_then(|(image, _, shape)| {
+                    let photo = image
+                        .image
+                        .as_ref()
+                        .ok_or_else(|| MorphometryError::NoImage {
+                            step: TEXTURE_STEP.to_owned(),
+                        })?;
+                    Ok((photo, shape))
+                });
             match usable {
                 Ok((photo, shape)) => resolved.push((index, photo, shape)),
                 Err(error) => note_left_out(left_out, &features, index, error),
@@ -1248,7 +1248,10 @@ mod tests {
             FeatureExtractor::fit(&cohort, FeatureSetId::Ibug68V1, &invalid),
             Err(MorphometryError::InvalidConfig { .. })
         ));
-        assert!(FeatureExtractor::fit(&[], FeatureSetId::Ibug68V1, &config).is_err());
+        assert!(
+            FeatureExtractor::fit::<ConsultationShapes>(&[], FeatureSetId::Ibug68V1, &config)
+                .is_err()
+        );
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! - [`split`]: stratified train/test partitions and folds;
 //! - [`cohort`]: the features CSV with easy/intermediate/difficult labels and the scenarios;
 //! - [`protocol`]: the training pipeline and the R-partition evaluation;
+//! - [`refit`]: the morphometry features with their PCA refitted inside every training set;
 //! - [`demo`]: the synthetic demo cohort with a known signal;
 //! - [`histogram`]: per-class feature histograms (figure 4.6) for the Models screen;
 //! - [`model`]: the stored, versioned difficulty model with its model-card facts;
@@ -30,6 +31,7 @@ pub mod histogram;
 pub mod mallampati;
 pub mod model;
 pub mod protocol;
+pub mod refit;
 pub mod roc;
 pub mod service;
 pub mod split;

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use super::cohort::{Cohort, Scenario, DEMO_BANNER};
 use super::forest::{FeatureMatrix, ForestError, RandomForest};
 use super::protocol::{
-    train_pipeline_until, MethodSummary, ProtocolConfig, ProtocolError, ScenarioReport,
-    ThresholdMethod,
+    train_pipeline_refitting, FeatureSource, MethodSummary, ProtocolConfig, ProtocolError,
+    ScenarioReport, ThresholdMethod,
 };
 use super::roc::Summary;
 use crate::morphometry::FeatureExtractor;
@@ -191,6 +191,7 @@ impl DifficultyModel {
     ) -> Result<Self, ModelError> {
         Self::train_until(
             cohort,
+            &cohort.features,
             scenario,
             scheme,
             config,
@@ -202,10 +203,14 @@ impl DifficultyModel {
     }
 
     /// [`DifficultyModel::train`], cancellable between forests (see
-    /// [`super::protocol::train_pipeline_until`]).
+    /// [`super::protocol::train_pipeline_until`]). The forest is trained on `cohort.features`;
+    /// `features` (indexed by cohort row) gives the features of each cross-validation fold
+    /// that chooses k and the thresholds, with its feature models refitted on the fold's
+    /// training part ([`FeatureSource`]): `&cohort.features` when nothing is fitted.
     #[allow(clippy::too_many_arguments)]
     pub fn train_until(
         cohort: &Cohort,
+        features: &dyn FeatureSource,
         scenario: Scenario,
         scheme: &str,
         config: &ProtocolConfig,
@@ -220,7 +225,15 @@ impl DifficultyModel {
             .features
             .select(&problem.rows, &all_features)
             .map_err(ProtocolError::from)?;
-        let pipeline = train_pipeline_until(&x, &problem.labels, config, config.seed, keep_going)?;
+        let pipeline = train_pipeline_refitting(
+            &x,
+            features,
+            &problem.rows,
+            &problem.labels,
+            config,
+            config.seed,
+            keep_going,
+        )?;
         let reference_values = pipeline
             .selected
             .iter()

@@ -20,6 +20,10 @@
 //! trained on each training part and applied to its test part; mean AUC, mean ROC (vertical
 //! average), sensitivity and specificity for each threshold method with 95% intervals
 //! ([`Summary`]), for both scenarios of 4.4.2 and 4.4.3.
+//!
+//! Features that come from a model fitted on data (the shape and texture PCA of 4.3.2) are
+//! refitted inside every training set the protocol forms — each partition's training part and
+//! each fold's — and applied to the held-out patients ([`FeatureSource`], [`evaluate_with`]).
 
 use std::time::Instant;
 
@@ -55,6 +59,38 @@ pub enum ProtocolError {
     Roc(#[from] RocError),
     #[error("evaluation cancelled")]
     Cancelled,
+    #[error("cannot compute the features of a training set: {0}")]
+    Features(String),
+}
+
+/// Where the protocol gets the features of each training set and of its held-out patients.
+///
+/// Features that come out of a model fitted on data — the shape PCA of eq. 4.2 and the
+/// oral-cavity texture PCA of thesis 4.3.2 — must be fitted on the training patients alone and
+/// then applied to the held-out ones, in every training set the protocol forms: each 80 %
+/// partition (4.4.2) and each cross-validation fold inside it (4.3.3), whose validation AUCs
+/// choose k, the features per split and two of the thresholds. Fitted on the whole cohort, the
+/// held-out patients would shape the coordinates they are scored in and the AUC would be
+/// optimistic. A [`FeatureMatrix`] is the source whose features involve no fit (a features CSV).
+pub trait FeatureSource {
+    /// Fits the source's feature models on the cohort rows `fit` and returns the features of
+    /// the `fit` rows and of the `apply` rows, in that order and with the same columns.
+    fn fit_apply(
+        &self,
+        fit: &[usize],
+        apply: &[usize],
+    ) -> Result<(FeatureMatrix, FeatureMatrix), ProtocolError>;
+}
+
+impl FeatureSource for FeatureMatrix {
+    fn fit_apply(
+        &self,
+        fit: &[usize],
+        apply: &[usize],
+    ) -> Result<(FeatureMatrix, FeatureMatrix), ProtocolError> {
+        let all: Vec<usize> = (0..self.n_features()).collect();
+        Ok((self.select(fit, &all)?, self.select(apply, &all)?))
+    }
 }
 
 /// The three ways of choosing the decision threshold compared in thesis 4.3.3.
@@ -293,7 +329,36 @@ pub fn train_pipeline_until(
     seed: u64,
     keep_going: &mut dyn FnMut() -> bool,
 ) -> Result<TrainedPipeline, ProtocolError> {
+    let rows: Vec<usize> = (0..x.n_samples()).collect();
+    train_pipeline_refitting(x, x, &rows, y, config, seed, keep_going)
+}
+
+/// [`train_pipeline_until`] on the cohort rows `rows` of `source`, whose feature models are
+/// refitted on the training part of every cross-validation fold ([`FeatureSource`]). `x` holds
+/// the features of `rows` from models fitted on all of `rows`; the final forest is trained on
+/// it, and its columns are the ones [`TrainedPipeline::selected`] indexes. The grid of k is
+/// that of `x`; a fold whose own fit yields fewer features keeps all of them.
+pub fn train_pipeline_refitting(
+    x: &FeatureMatrix,
+    source: &dyn FeatureSource,
+    rows: &[usize],
+    y: &[usize],
+    config: &ProtocolConfig,
+    seed: u64,
+    keep_going: &mut dyn FnMut() -> bool,
+) -> Result<TrainedPipeline, ProtocolError> {
     config.validate()?;
+    if rows.len() != y.len() || x.n_samples() != y.len() {
+        return Err(ProtocolError::InvalidConfig {
+            field: "rows",
+            reason: format!(
+                "{} rows and {} feature rows for {} labels",
+                rows.len(),
+                x.n_samples(),
+                y.len()
+            ),
+        });
+    }
     let positives = y.iter().filter(|&&l| l == 1).count();
     let negatives = y.len() - positives;
     for (class, count) in [("difficult", positives), ("control", negatives)] {
@@ -310,7 +375,6 @@ pub fn train_pipeline_until(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let folds = stratified_folds(y, 2, config.cv_folds, &mut rng);
     let all_rows: Vec<usize> = (0..x.n_samples()).collect();
-    let all_features: Vec<usize> = (0..x.n_features()).collect();
     let k_values = config.k_grid.values(x.n_features());
     let grid: Vec<(usize, usize)> = k_values
         .iter()
@@ -334,26 +398,29 @@ pub fn train_pipeline_until(
             .collect();
         let y_training: Vec<usize> = training.iter().map(|&i| y[i]).collect();
         let positive_validation: Vec<bool> = validation.iter().map(|&i| y[i] == 1).collect();
-        let ranking = rank_features(
-            &x.select(&training, &all_features)?,
-            &y_training,
-            config,
-            rng.next_u64(),
+        // The fold's own feature models, fitted on its training part only.
+        let (x_fold, x_validation) = source.fit_apply(
+            &training.iter().map(|&i| rows[i]).collect::<Vec<_>>(),
+            &validation.iter().map(|&i| rows[i]).collect::<Vec<_>>(),
         )?;
+        let fold_rows: Vec<usize> = (0..x_fold.n_samples()).collect();
+        let validation_rows: Vec<usize> = (0..x_validation.n_samples()).collect();
+        let ranking = rank_features(&x_fold, &y_training, config, rng.next_u64())?;
         for (config_index, &(k, max_features)) in grid.iter().enumerate() {
             if !keep_going() {
                 return Err(ProtocolError::Cancelled);
             }
-            let selected = &ranking[..k];
-            let x_training = x.select(&training, selected)?;
+            let selected = &ranking[..k.min(ranking.len())];
+            let x_training = x_fold.select(&fold_rows, selected)?;
             let params = ForestParams {
                 n_trees: config.n_trees,
-                max_features,
+                max_features: max_features.min(selected.len()),
                 seed: rng.next_u64(),
                 n_threads: config.n_threads,
             };
             let forest = RandomForest::fit(&x_training, &y_training, 2, &params)?;
-            let scores = forest.predict_positive(&x.select(validation, selected)?)?;
+            let scores =
+                forest.predict_positive(&x_validation.select(&validation_rows, selected)?)?;
             fold_aucs[config_index] +=
                 RocCurve::new(&scores, &positive_validation)?.auc() / folds.len() as f64;
             for (&i, &s) in validation.iter().zip(&scores) {
@@ -523,15 +590,26 @@ pub fn evaluate(
     scenarios: &[Scenario],
     progress: &mut dyn FnMut(Progress) -> bool,
 ) -> Result<EvaluationReport, ProtocolError> {
+    evaluate_with(cohort, &cohort.features, config, scenarios, progress)
+}
+
+/// [`evaluate`] with the features of every training set and of its test patients taken from
+/// `source` (indexed by cohort row), whose feature models are fitted on each partition's
+/// training patients and, inside it, on each cross-validation fold's training part.
+pub fn evaluate_with(
+    cohort: &Cohort,
+    source: &dyn FeatureSource,
+    config: &ProtocolConfig,
+    scenarios: &[Scenario],
+    progress: &mut dyn FnMut(Progress) -> bool,
+) -> Result<EvaluationReport, ProtocolError> {
     config.validate()?;
-    let all_features: Vec<usize> = (0..cohort.features.n_features()).collect();
     let mut reports = Vec::new();
     for &scenario in scenarios {
         let started = Instant::now();
         let problem = cohort.problem(scenario);
         let [train_counts, test_counts] =
             check_class_sizes(scenario, problem.negatives(), problem.positives(), config)?;
-        let x = cohort.features.select(&problem.rows, &all_features)?;
         let mut seeds = ChaCha8Rng::seed_from_u64(scenario_seed(config.seed, scenario));
         let mut partitions = Vec::with_capacity(config.partitions);
         let mut curves = Vec::with_capacity(config.partitions);
@@ -543,9 +621,15 @@ pub fn evaluate(
             let y_train: Vec<usize> = split.train.iter().map(|&i| problem.labels[i]).collect();
             let positive_test: Vec<bool> =
                 split.test.iter().map(|&i| problem.labels[i] == 1).collect();
+            let train_rows: Vec<usize> = split.train.iter().map(|&i| problem.rows[i]).collect();
+            let test_rows: Vec<usize> = split.test.iter().map(|&i| problem.rows[i]).collect();
+            // The feature models of this partition see its training patients only.
+            let (x_train, x_test) = source.fit_apply(&train_rows, &test_rows)?;
             // Between forests, re-report the partitions done so far: the caller can cancel.
-            let pipeline = train_pipeline_until(
-                &x.select(&split.train, &all_features)?,
+            let pipeline = train_pipeline_refitting(
+                &x_train,
+                source,
+                &train_rows,
                 &y_train,
                 config,
                 pipeline_seed,
@@ -558,7 +642,7 @@ pub fn evaluate(
                 },
             )?;
             let scoring_started = Instant::now();
-            let scores = pipeline.predict(&x.select(&split.test, &all_features)?)?;
+            let scores = pipeline.predict(&x_test)?;
             let final_stage_seconds =
                 pipeline.final_fit_seconds + scoring_started.elapsed().as_secs_f64();
             let curve = RocCurve::new(&scores, &positive_test)?;
@@ -568,12 +652,12 @@ pub fn evaluate(
                 .collect::<Result<Vec<_>, _>>()?;
             partitions.push(PartitionResult {
                 index,
-                train_rows: split.train.iter().map(|&i| problem.rows[i]).collect(),
-                test_rows: split.test.iter().map(|&i| problem.rows[i]).collect(),
+                train_rows,
+                test_rows,
                 selected_features: pipeline
                     .selected
                     .iter()
-                    .map(|&f| cohort.features.names()[f].clone())
+                    .map(|&f| x_train.names()[f].clone())
                     .collect(),
                 max_features: pipeline.max_features,
                 cv_auc: pipeline.cv_auc,
@@ -665,10 +749,18 @@ fn summarise(
             ),
         })
         .collect();
-    let mut selection: Vec<SelectionCount> = cohort
-        .features
-        .names()
-        .iter()
+    // A partition's own fit may yield a coefficient the whole-cohort fit does not have (one
+    // more shape mode, say): it is counted too.
+    let mut names: Vec<&String> = cohort.features.names().iter().collect();
+    for p in &partitions {
+        for name in &p.selected_features {
+            if !names.contains(&name) {
+                names.push(name);
+            }
+        }
+    }
+    let mut selection: Vec<SelectionCount> = names
+        .into_iter()
         .map(|name| {
             let ranks: Vec<usize> = partitions
                 .iter()

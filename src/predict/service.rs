@@ -19,7 +19,10 @@ use super::mallampati::{
     MallampatiSample,
 };
 use super::model::{DifficultyModel, FeatureContribution, ModelError, Prediction};
-use super::protocol::{evaluate, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod};
+use super::protocol::{
+    evaluate_with, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod,
+};
+use super::refit::RefittedFeatures;
 use crate::domain::{BedsideScores, GroundTruthLabel};
 use crate::morphometry::{
     bedside_estimates, BedsideEstimates, ConsultationShapes, ExtractorConfig, FeatureExtractor,
@@ -395,17 +398,23 @@ fn labelled_shapes(store: &Store, data: TrainingData) -> Result<LabelledShapes, 
     }
 }
 
-/// The features of every labelled consultation as a cohort, with the fitted extractor that
-/// computed them. Features present in fewer than [`FEATURE_COVERAGE`] of the consultations are
-/// dropped; consultations lacking a kept feature are left out and counted in `excluded`.
-fn featurise(data: &mut LabelledShapes) -> Result<(Cohort, FeatureExtractor), ServiceError> {
+/// The features of every labelled consultation as a cohort, with the extractor fitted on all
+/// of them that computed them (the deployed model's), and the same consultations as a
+/// [`RefittedFeatures`] source whose models the evaluation refits inside every training set.
+/// Features present in fewer than [`FEATURE_COVERAGE`] of the consultations are dropped;
+/// consultations lacking a kept feature are left out and counted in `excluded`. The kept
+/// consultations' shapes move into the source.
+fn featurise(
+    data: &mut LabelledShapes,
+) -> Result<(Cohort, FeatureExtractor, RefittedFeatures), ServiceError> {
     if data.shapes.is_empty() {
         return Err(ServiceError::NotEnoughData(
             "no labelled consultation has landmarks on its frontal neutral capture".into(),
         ));
     }
     let set = FeatureExtractor::choose_feature_set(&data.shapes);
-    let extractor = FeatureExtractor::fit(&data.shapes, set, &ExtractorConfig::default())?;
+    let config = ExtractorConfig::default();
+    let extractor = FeatureExtractor::fit(&data.shapes, set, &config)?;
     let vectors: Vec<FeatureVector> = data.shapes.iter().map(|s| extractor.extract(s)).collect();
     let names = extractor.feature_names();
     let needed = (FEATURE_COVERAGE * vectors.len() as f64).ceil() as usize;
@@ -447,6 +456,14 @@ fn featurise(data: &mut LabelledShapes) -> Result<(Cohort, FeatureExtractor), Se
         .iter()
         .map(|name| rows.iter().map(|&i| vectors[i].values[name]).collect())
         .collect();
+    let source = RefittedFeatures::new(
+        rows.iter()
+            .map(|&i| std::mem::take(&mut data.shapes[i]))
+            .collect(),
+        set,
+        config,
+        &kept,
+    );
     let cohort = Cohort {
         source: data.source.clone(),
         ids: rows.iter().map(|&i| data.ids[i].clone()).collect(),
@@ -454,7 +471,7 @@ fn featurise(data: &mut LabelledShapes) -> Result<(Cohort, FeatureExtractor), Se
         features: FeatureMatrix::from_columns(kept, columns)?,
         demo: data.demo,
     };
-    Ok((cohort, extractor))
+    Ok((cohort, extractor, source))
 }
 
 /// What the stored cohort can train on now (cheap enough for a screen refresh on a few
@@ -528,10 +545,10 @@ pub fn train_with_config(
         .min()
         .copied()
         .zip(data.dates.iter().max().copied());
-    let (cohort, extractor) = featurise(&mut data)?;
+    let (cohort, extractor, refitted) = featurise(&mut data)?;
     report_progress(progress, TrainStage::Features, 0.05)?;
     let mut cancelled = false;
-    let report = evaluate(&cohort, config, &[request.scenario], &mut |p| {
+    let report = evaluate_with(&cohort, &refitted, config, &[request.scenario], &mut |p| {
         let done = p.partitions_done as f32 / p.partitions_total.max(1) as f32;
         let fraction = (0.05 + 0.85 * done).min(0.9);
         let stage = TrainStage::Evaluating {
@@ -552,6 +569,7 @@ pub fn train_with_config(
     report_progress(progress, TrainStage::FinalFit, 0.9)?;
     let final_fit = DifficultyModel::train_until(
         &cohort,
+        &refitted,
         request.scenario,
         extractor.feature_set().as_str(),
         config,

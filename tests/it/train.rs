@@ -11,7 +11,8 @@ use rand_chacha::ChaCha8Rng;
 
 use airway_booth::domain::{
     BedsideAssessment, BedsideMeasurements, Consent, Consultation, CormackLehane, Identity,
-    IntubationRecord, LaryngealPressure, LiftingForce, MallampatiClass, Patient, VocalCords,
+    IntubationRecord, LaryngealPressure, LiftingForce, MallampatiClass, Patient, StudyId,
+    VocalCords,
 };
 use airway_booth::morphometry::ConsultationShapes;
 use airway_booth::predict::cohort::{DifficultyLabel, Scenario, DEMO_BANNER};
@@ -371,6 +372,88 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
     for name in &trained.model.features {
         assert!(prediction.features.values[name].is_finite(), "{name}");
     }
+}
+
+/// The evaluation fits the shape PCA inside each partition's training set (and each fold's):
+/// a person's correction that moves the landmarks of one partition's test patients leaves
+/// everything the partition learnt from its training patients — the cross-validated AUC, the
+/// selected features, the thresholds — bit-identical. With the PCA fitted on the whole cohort
+/// first, the corrected test patients would move the training patients' coefficients.
+#[test]
+fn held_out_patients_do_not_shape_the_features_their_partition_trains_on() {
+    let (_dir, mut store) = temp_store();
+    let cohort = DemoShapeSpec {
+        patients: 150,
+        effect_size: 1.0,
+        seed: 21,
+    }
+    .generate();
+    for (shapes, label) in cohort.shapes.iter().zip(&cohort.labels) {
+        enrol(&mut store, shapes, Some(*label));
+    }
+    let request = TrainRequest {
+        partitions: 1,
+        ..TrainRequest::default()
+    };
+    let config = small_config(1);
+    let before =
+        service::train_with_config(&mut store, ACTOR, &request, &config, &mut |_| true).unwrap();
+    let partition = before.report.partitions[0].clone();
+    let rows = service::training_cohort(&store, TrainingData::StoredCohort).unwrap();
+    // The features the partition ranks include shape coefficients (eq. 4.2).
+    assert!(
+        rows.features.names().iter().any(|f| f.contains(".shape_pc")),
+        "{:?}",
+        rows.features.names()
+    );
+    for &row in &partition.test_rows {
+        let study_id = rows.ids[row].split('#').next().unwrap();
+        let patient = store
+            .patient_by_study_id(&StudyId::parse(study_id).unwrap())
+            .unwrap()
+            .unwrap();
+        let consultation = store.consultations_of(patient.id).unwrap()[0].id;
+        for capture in store.current_captures(consultation).unwrap() {
+            let old = store.current_landmark_sets(capture.id).unwrap().remove(0);
+            // A non-rigid change of the face (its lower half stretched), not a similarity
+            // the Procrustes alignment would remove.
+            let top = old.set.points.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+            let points = old
+                .set
+                .points
+                .iter()
+                .map(|p| LandmarkPoint {
+                    y: p.y + 0.005 * (p.y - top).powi(2),
+                    ..*p
+                })
+                .collect();
+            store
+                .write(ACTOR, |w| {
+                    w.add_landmark_set(&NewLandmarkSet {
+                        capture_id: capture.id,
+                        scheme: "ibug68".into(),
+                        source: LandmarkSource::Manual {
+                            annotator: "second annotator".into(),
+                        },
+                        supersedes: Some(old.id),
+                        points,
+                    })
+                })
+                .unwrap();
+        }
+    }
+    let after =
+        service::train_with_config(&mut store, ACTOR, &request, &config, &mut |_| true).unwrap();
+    let again = &after.report.partitions[0];
+    assert_eq!(again.train_rows, partition.train_rows);
+    assert_eq!(again.test_rows, partition.test_rows);
+    assert_eq!(again.selected_features, partition.selected_features);
+    assert_eq!(again.max_features, partition.max_features);
+    assert_eq!(again.thresholds, partition.thresholds);
+    assert_eq!(again.cv_auc, partition.cv_auc);
+    // The correction is in force: the test patients' own features moved.
+    let corrected = service::training_cohort(&store, TrainingData::StoredCohort).unwrap();
+    assert_ne!(corrected.features, rows.features);
 }
 
 /// A 640×480 tongue-out photo whose oral cavity (inside the inner-lip contour, points 60–67)
