@@ -489,11 +489,117 @@ mod tests {
             BinarySvm::fit_with_probability(&x, &positive, Kernel::Rbf { gamma: 1.0 }, 10.0, 5, 1)
                 .unwrap();
         assert!(svm.decision(&[0.0, 0.1]) > 0.0 && svm.decision(&[2.5, 0.0]) < 0.0);
+        // LibSVM on the same ring (`libsvm_reference`, set "ring") gives 0.993–0.995 and
+        // 0.017–0.019 over ten cross-validation seeds.
         let (p_in, p_out) = (
             svm.probability(&[0.0, 0.1]).unwrap(),
             svm.probability(&[0.0, -2.6]).unwrap(),
         );
-        assert!(p_in > 0.8 && p_out < 0.2, "{p_in} {p_out}");
+        assert!(p_in > 0.97 && p_out < 0.045, "{p_in} {p_out}");
+    }
+
+    /// `tests/data/predict/svm_libsvm_reference.json`, made by the script beside it with
+    /// scikit-learn's SVC (LibSVM).
+    fn libsvm_reference() -> serde_json::Value {
+        serde_json::from_str(include_str!(
+            "../../tests/data/predict/svm_libsvm_reference.json"
+        ))
+        .unwrap()
+    }
+
+    fn matrix(value: &serde_json::Value) -> Vec<Vec<f64>> {
+        value
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|row| {
+                row.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn vector(value: &serde_json::Value) -> Vec<f64> {
+        value
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    }
+
+    /// The SVM, its Platt sigmoid and the two together against LibSVM on the same data:
+    /// - decision values: both solve the same dual by SMO to a KKT violation of 10⁻³
+    ///   (LibSVM's `-e 0.001`), so the two solutions, and f(x) = Σ αᵢyᵢK(xᵢ, x) − ρ, agree to
+    ///   a few times that tolerance (5·10⁻³);
+    /// - the sigmoid fitted on LibSVM's own training decision values: the same convex
+    ///   objective (Platt's regularised targets) minimised to a gradient of 10⁻⁵ here and by
+    ///   scikit-learn's L-BFGS there, so A and B agree to 10⁻³;
+    /// - end to end: both fit the sigmoid on a random 5-fold cross-validation, so the
+    ///   probabilities vary with the split (LibSVM: up to 0.08 between seeds on the overlapping
+    ///   Gaussians); over ten seeds each, the mean probabilities at every test point must agree
+    ///   within three standard errors of their difference (plus 0.002 for the points near 0 or
+    ///   1, where both spreads vanish).
+    #[test]
+    fn decisions_sigmoid_and_probabilities_agree_with_libsvm() {
+        let reference = libsvm_reference();
+        for set in reference["sets"].as_array().unwrap() {
+            let name = set["name"].as_str().unwrap();
+            let x = matrix(&set["train_x"]);
+            let positive: Vec<bool> = set["train_positive"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_bool().unwrap())
+                .collect();
+            let kernel = Kernel::Rbf {
+                gamma: set["gamma"].as_f64().unwrap(),
+            };
+            let c = set["c"].as_f64().unwrap();
+            let test = matrix(&set["test_x"]);
+            let svm = BinarySvm::fit(&x, &positive, kernel, c).unwrap();
+            assert!(svm.converged);
+            for (point, expected) in test.iter().zip(vector(&set["test_decision"])) {
+                let ours = svm.decision(point);
+                assert!(
+                    (ours - expected).abs() < 5e-3,
+                    "{name} {point:?}: ours {ours}, LibSVM {expected}"
+                );
+            }
+            let (a, b) = fit_sigmoid(&vector(&set["train_decision"]), &positive);
+            let platt = vector(&set["platt_on_train_decision"]);
+            assert!(
+                (a - platt[0]).abs() < 1e-3 && (b - platt[1]).abs() < 1e-3,
+                "{name}: ours ({a}, {b}), scikit-learn {platt:?}"
+            );
+            // Mean and variance over cross-validation seeds, point by point.
+            let moments = |runs: &[Vec<f64>], i: usize| {
+                let n = runs.len() as f64;
+                let mean = runs.iter().map(|p| p[i]).sum::<f64>() / n;
+                let var = runs.iter().map(|p| (p[i] - mean).powi(2)).sum::<f64>() / (n - 1.0);
+                (mean, var, n)
+            };
+            let libsvm = matrix(&set["test_probability_by_seed"]);
+            let ours: Vec<Vec<f64>> = (0..libsvm.len() as u64)
+                .map(|seed| {
+                    let svm =
+                        BinarySvm::fit_with_probability(&x, &positive, kernel, c, 5, seed).unwrap();
+                    test.iter().map(|p| svm.probability(p).unwrap()).collect()
+                })
+                .collect();
+            for (i, point) in test.iter().enumerate() {
+                let (m_l, v_l, n_l) = moments(&libsvm, i);
+                let (m_o, v_o, n_o) = moments(&ours, i);
+                let bound = 3.0 * (v_l / n_l + v_o / n_o).sqrt() + 2e-3;
+                assert!(
+                    (m_o - m_l).abs() <= bound,
+                    "{name} {point:?}: ours {m_o:.4}, LibSVM {m_l:.4}, bound {bound:.4}"
+                );
+            }
+        }
     }
 
     #[test]
