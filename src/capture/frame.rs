@@ -365,7 +365,9 @@ pub fn decode_jpeg(
 }
 
 /// Cheap structural check of a JPEG file as delivered by a camera: it must start with the SOI
-/// marker and end with EOI, which catches truncated files without decoding them.
+/// marker and its last marker must be EOI, which catches truncated files without decoding
+/// them. Bytes after the EOI are accepted when they are padding (0x00 or 0xFF fill): webcams
+/// deliver MJPEG frames in fixed-size driver buffers and some pad the rest of the buffer.
 pub fn check_jpeg_markers(bytes: &[u8], path: &Path) -> Result<(), CaptureError> {
     if bytes.len() < 4 || bytes[..2] != [0xFF, 0xD8] {
         return Err(CaptureError::bad_frame(
@@ -373,10 +375,14 @@ pub fn check_jpeg_markers(bytes: &[u8], path: &Path) -> Result<(), CaptureError>
             "not a JPEG file (no SOI marker)",
         ));
     }
-    if bytes[bytes.len() - 2..] != [0xFF, 0xD9] {
+    let data_end = bytes
+        .iter()
+        .rposition(|&b| b != 0x00 && b != 0xFF)
+        .map_or(0, |last| last + 1);
+    if data_end < 4 || bytes[data_end - 2..data_end] != [0xFF, 0xD9] {
         return Err(CaptureError::bad_frame(
             path,
-            "JPEG is truncated (no EOI marker at the end)",
+            "JPEG is truncated (no EOI marker before the end or its padding)",
         ));
     }
     Ok(())
@@ -428,5 +434,56 @@ pub fn decode_png(
         (other, _) => Err(bad(format!(
             "PNG has colour type {other:?}; expected 8-bit RGB or 16-bit gray"
         ))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn jpeg(width: u32, height: u32) -> Vec<u8> {
+        let image = image::RgbImage::from_fn(width, height, |x, y| {
+            image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x + y) * 3) as u8])
+        });
+        let mut bytes = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90)
+            .encode_image(&image)
+            .unwrap();
+        bytes
+    }
+
+    #[test]
+    fn padding_after_the_eoi_is_accepted_and_a_missing_eoi_is_not() {
+        let path = Path::new("frame_000001.jpg");
+        let plain = jpeg(32, 24);
+        assert_eq!(plain[plain.len() - 2..], [0xFF, 0xD9]);
+        check_jpeg_markers(&plain, path).unwrap();
+        // A driver buffer padded with zeros, or with 0xFF fill bytes, after the EOI.
+        for fill in [0x00, 0xFF] {
+            let mut padded = plain.clone();
+            padded.extend(std::iter::repeat_n(fill, 4096));
+            check_jpeg_markers(&padded, path).unwrap();
+            let decoded = decode_jpeg(&padded, 32, 24, path).unwrap();
+            assert_eq!(decoded, decode_jpeg(&plain, 32, 24, path).unwrap());
+        }
+        // Truncated: the EOI is gone, with or without padding behind the cut.
+        let cut = &plain[..plain.len() - 40];
+        let mut cut_padded = cut.to_vec();
+        cut_padded.extend([0u8; 512]);
+        let mut eoi_only_byte = plain[..plain.len() - 1].to_vec();
+        eoi_only_byte.extend([0u8; 16]);
+        for broken in [cut, &cut_padded[..], &eoi_only_byte[..]] {
+            let error = check_jpeg_markers(broken, path).unwrap_err().to_string();
+            assert!(error.contains("truncated"), "{error}");
+            assert!(error.contains("frame_000001.jpg"), "{error}");
+        }
+        // Data after the EOI that is not padding is refused too.
+        let mut trailing = plain.clone();
+        trailing.extend(b"garbage");
+        assert!(check_jpeg_markers(&trailing, path).is_err());
+        let error = check_jpeg_markers(b"\x89PNG\r\n", path)
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("no SOI"), "{error}");
     }
 }

@@ -37,6 +37,28 @@ const MAX_DIMENSION: u32 = 8192;
 const MAX_MANIFEST_BYTES: u64 = 1 << 20;
 const MAX_FRAME_FILE_BYTES: u64 = 256 << 20;
 const MAX_TIMESTAMPS_BYTES: u64 = 512 << 20;
+/// Latest capture time a recording may hold: half of `i64`'s range (the year 2116 in
+/// nanoseconds since the Unix epoch, which is what cameras stamp), so that the difference and
+/// the sum of any two times — frame intervals, spans, synchronisation offsets — cannot
+/// overflow. Times before 0 are refused too: no clock the booth reads starts below zero.
+pub const MAX_TIMESTAMP_NS: i64 = i64::MAX / 2;
+/// Largest frame index, for the same reason (the count of missing indices is a difference).
+pub const MAX_FRAME_INDEX: u64 = i64::MAX as u64 / 2;
+
+/// Why a frame's index or capture time cannot be stored in a recording, if it cannot.
+fn out_of_range(index: u64, time_ns: i64) -> Option<String> {
+    if index > MAX_FRAME_INDEX {
+        Some(format!(
+            "frame index {index} is beyond the largest allowed, {MAX_FRAME_INDEX}"
+        ))
+    } else if !(0..=MAX_TIMESTAMP_NS).contains(&time_ns) {
+        Some(format!(
+            "time {time_ns} ns is outside 0..={MAX_TIMESTAMP_NS} ns (Unix epoch to 2116)"
+        ))
+    } else {
+        None
+    }
+}
 
 /// How a stream's frames are stored on disk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -356,6 +378,12 @@ impl StreamWriter {
     /// increase and timestamps must not go back, which is what the reader checks.
     pub fn write(&mut self, frame: &Frame) -> Result<(), CaptureError> {
         frame.check_matches(&self.info)?;
+        if let Some(reason) = out_of_range(frame.index, frame.timestamp_ns) {
+            return Err(CaptureError::StreamMismatch {
+                stream: self.info.role.name().to_string(),
+                reason,
+            });
+        }
         if let Some((index, timestamp)) = self.last {
             if frame.index <= index || frame.timestamp_ns < timestamp {
                 return Err(CaptureError::StreamMismatch {
@@ -572,7 +600,8 @@ impl RecordedStream {
 }
 
 /// Parses a timestamps file: header, then `index,time_ns` lines with strictly increasing
-/// indices and non-decreasing times.
+/// indices and non-decreasing times, each within [`MAX_FRAME_INDEX`] and
+/// `0..=`[`MAX_TIMESTAMP_NS`].
 fn read_timestamps(path: &Path) -> Result<Vec<(u64, i64)>, CaptureError> {
     let file = File::open(path).map_err(|e| CaptureError::io(path, e))?;
     let len = file
@@ -615,6 +644,9 @@ fn read_timestamps(path: &Path) -> Result<Vec<(u64, i64)>, CaptureError> {
             .trim()
             .parse()
             .map_err(|_| invalid(line_no, format!("time '{time}' is not an integer")))?;
+        if let Some(reason) = out_of_range(index, time) {
+            return Err(invalid(line_no, reason));
+        }
         if let Some(&(last_index, last_time)) = frames.last() {
             if index <= last_index {
                 return Err(invalid(
@@ -758,6 +790,143 @@ mod tests {
             recording.streams()[0].read_frame(6).unwrap(),
             depth_frame(8, 433 * ms)
         );
+    }
+
+    /// A recording of two depth frames whose files `summarize` and `read_frame` can use.
+    fn two_frame_recording(dir: &Path) -> PathBuf {
+        let out = dir.join("take");
+        let mut writers = create_recording(&out, &[depth_info()], "unit test").unwrap();
+        let mut writer = writers.pop().unwrap();
+        writer.write(&depth_frame(0, 0)).unwrap();
+        writer.write(&depth_frame(1, 33_000_000)).unwrap();
+        writer.finish().unwrap();
+        out
+    }
+
+    #[test]
+    fn out_of_range_times_and_indices_are_refused_with_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = two_frame_recording(dir.path());
+        let timestamps = stream_dir(&out, StreamRole::Depth).join(TIMESTAMPS_FILE);
+        for (body, line) in [
+            (format!("0,{}\n1,{}\n", i64::MIN, i64::MAX), 2),
+            ("0,-1\n".to_string(), 2),
+            (format!("0,0\n1,{}\n", MAX_TIMESTAMP_NS + 1), 3),
+            (format!("0,0\n{},5\n", u64::MAX), 3),
+        ] {
+            std::fs::write(&timestamps, format!("{TIMESTAMPS_HEADER}\n{body}")).unwrap();
+            let error = Recording::open(&out).unwrap_err().to_string();
+            assert!(
+                error.contains("depth/timestamps.csv") && error.contains(&format!("line {line}")),
+                "{error}"
+            );
+        }
+        // The writer refuses what the reader would.
+        let mut writers =
+            create_recording(&dir.path().join("other"), &[depth_info()], "unit test").unwrap();
+        assert!(writers[0].write(&depth_frame(0, -5)).is_err());
+        assert!(writers[0].write(&depth_frame(u64::MAX, 5)).is_err());
+    }
+
+    /// Values at and around the edges of the integer types and of the accepted ranges.
+    fn edge_u64() -> impl proptest::strategy::Strategy<Value = u64> {
+        use proptest::prelude::*;
+        prop_oneof![
+            0u64..50,
+            Just(MAX_FRAME_INDEX),
+            Just(MAX_FRAME_INDEX + 1),
+            Just(u64::MAX),
+            any::<u64>(),
+        ]
+    }
+
+    fn edge_i64() -> impl proptest::strategy::Strategy<Value = i64> {
+        use proptest::prelude::*;
+        prop_oneof![
+            -5i64..5_000_000_000,
+            Just(MAX_TIMESTAMP_NS),
+            Just(MAX_TIMESTAMP_NS + 1),
+            Just(i64::MIN),
+            Just(i64::MAX),
+            any::<i64>(),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(100))]
+
+        /// Any timestamps file — sorted extreme values, with an occasional malformed line —
+        /// opens or fails with an error naming the file, and whatever opens can be summarised,
+        /// spanned and read without panicking.
+        #[test]
+        fn any_timestamps_file_opens_or_names_its_line(
+            mut indices in proptest::collection::vec(edge_u64(), 1..8),
+            mut times in proptest::collection::vec(edge_i64(), 1..8),
+            junk in proptest::option::of((0usize..8, "[ -~]{0,12}")),
+        ) {
+            indices.sort_unstable();
+            times.sort_unstable();
+            let dir = tempfile::tempdir().unwrap();
+            let out = two_frame_recording(dir.path());
+            let timestamps = stream_dir(&out, StreamRole::Depth).join(TIMESTAMPS_FILE);
+            let mut lines: Vec<String> = indices
+                .iter()
+                .zip(&times)
+                .map(|(i, t)| format!("{i},{t}"))
+                .collect();
+            if let Some((at, text)) = junk {
+                lines.insert(at.min(lines.len()), text);
+            }
+            std::fs::write(&timestamps, format!("{TIMESTAMPS_HEADER}\n{}\n", lines.join("\n")))
+                .unwrap();
+            match Recording::open(&out) {
+                Ok(recording) => {
+                    let (first, last) = recording.time_span_ns();
+                    proptest::prop_assert!(first <= last);
+                    let summary = &summarize(&recording)[0];
+                    proptest::prop_assert!(summary.duration_s >= 0.0);
+                    let _ = recording.streams()[0].read_frame(0);
+                }
+                Err(error) => {
+                    let text = error.to_string();
+                    proptest::prop_assert!(text.contains("timestamps.csv"), "{}", text);
+                }
+            }
+        }
+
+        /// Any edit of a valid manifest reads or fails with an error naming the manifest.
+        #[test]
+        fn any_edited_manifest_reads_or_names_the_file(
+            edits in proptest::collection::vec((0usize..4_000, proptest::char::range(' ', '~')), 1..6),
+            cut in proptest::option::of(0usize..4_000),
+        ) {
+            let dir = tempfile::tempdir().unwrap();
+            let out = two_frame_recording(dir.path());
+            let path = out.join(MANIFEST_FILE);
+            let mut text: Vec<char> = std::fs::read_to_string(&path).unwrap().chars().collect();
+            for (at, c) in edits {
+                let at = at % text.len();
+                text[at] = c;
+            }
+            if let Some(cut) = cut {
+                text.truncate(cut % (text.len() + 1));
+            }
+            std::fs::write(&path, text.into_iter().collect::<String>()).unwrap();
+            match Recording::open(&out) {
+                Ok(recording) => {
+                    let _ = summarize(&recording);
+                    let _ = recording.validate();
+                }
+                Err(error) => {
+                    let text = error.to_string();
+                    proptest::prop_assert!(
+                        text.contains("manifest.json") || text.contains("take"),
+                        "{}",
+                        text
+                    );
+                }
+            }
+        }
     }
 
     #[test]
