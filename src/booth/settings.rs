@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{BoothSettings, StreamSource};
 use crate::protocol::Protocol;
+use crate::store::atomic::{write_atomically, Existing};
 use crate::vision::ert::DEFAULT_DLIB_MODEL_PATH;
 
 /// File name of the settings inside the data directory.
@@ -90,17 +91,17 @@ impl SettingsFile {
         }
     }
 
-    /// Writes the settings atomically (temporary file, then rename), after checking them.
+    /// Writes the settings atomically and durably ([`crate::store::atomic`]), after checking
+    /// them: a crash or a second window saving at the same time leaves the old settings or
+    /// the new ones, never a mixture.
     pub fn save(&self, data_dir: &Path) -> Result<(), SettingsError> {
         self.to_booth()?;
         let path = data_dir.join(SETTINGS_FILE);
-        let temporary = data_dir.join(format!("{SETTINGS_FILE}.tmp"));
         let json = serde_json::to_vec_pretty(self).map_err(|source| SettingsError::Json {
             path: path.clone(),
             source,
         })?;
-        std::fs::write(&temporary, json)
-            .and_then(|()| std::fs::rename(&temporary, &path))
+        write_atomically(&path, &json, Existing::Replace)
             .map_err(|source| SettingsError::Write { path, source })
     }
 
@@ -162,6 +163,17 @@ mod tests {
         if settings.landmark_model.is_file() {
             let err = settings.to_booth().unwrap_err().to_string();
             assert!(err.contains("missing.json"), "{err}");
+        }
+        // A leftover of an interrupted save under the old fixed temporary name (here even a
+        // directory) neither blocks the next save nor is mistaken for the settings.
+        let fresh = SettingsFile {
+            depth: "off".into(),
+            ..SettingsFile::default()
+        };
+        if fresh.landmark_model.is_file() {
+            std::fs::create_dir(dir.path().join(format!("{SETTINGS_FILE}.tmp"))).unwrap();
+            fresh.save(dir.path()).unwrap();
+            assert_eq!(SettingsFile::load(dir.path()).unwrap(), fresh);
         }
         std::fs::write(dir.path().join(SETTINGS_FILE), "{ \"frontal\": 3 }").unwrap();
         let err = SettingsFile::load(dir.path()).unwrap_err().to_string();

@@ -2,10 +2,11 @@
 //! consultation, without identifying fields (see `store::export`).
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 
+use crate::store::atomic::{write_atomically, Existing};
 use crate::store::export::write_cohort_csv;
 use crate::store::{DataDir, Store};
 
@@ -41,7 +42,8 @@ pub fn run(
                 Some(path) => {
                     let mut csv = Vec::new();
                     write_cohort_csv(&rows, &mut csv).context("cannot format the cohort as CSV")?;
-                    write_atomically(path, &csv)?;
+                    write_atomically(path, &csv, Existing::Replace)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
                     writeln!(
                         stdout,
                         "exported {} consultation(s) to {}",
@@ -51,30 +53,6 @@ pub fn run(
                 }
             }
         }
-    }
-    Ok(())
-}
-
-/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it over `path`, so
-/// a reader (or a crash) never sees a half-written export.
-fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} has no file name", path.display()))?;
-    let temp = path.with_file_name(format!(
-        ".{}.partial-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let written = (|| -> std::io::Result<()> {
-        let mut file = std::fs::File::create(&temp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&temp, path)
-    })();
-    if let Err(error) = written {
-        let _ = std::fs::remove_file(&temp);
-        return Err(error).with_context(|| format!("cannot write {}", path.display()));
     }
     Ok(())
 }

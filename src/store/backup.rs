@@ -5,8 +5,9 @@
 //! meanwhile (stepping in small chunks would instead restart whenever another connection
 //! writes, and could never finish under a steady capture stream). The copy is written to a
 //! temporary file beside the target, switched to a self-contained rollback journal, verified
-//! with `integrity_check`, fsynced, and only then renamed into place: a backup file that
-//! exists is always complete. Media files are immutable and content-addressed, so they are
+//! with `integrity_check`, fsynced, and only then moved into place without replacing anything
+//! (`store::atomic`): a backup file that exists is always complete, and an existing file is
+//! never overwritten, even one created while the copy ran. Media files are immutable and content-addressed, so they are
 //! backed up by copying `media/` (any order, any time, e.g. with rsync).
 
 use std::path::{Path, PathBuf};
@@ -17,7 +18,7 @@ use rusqlite::backup::{Backup, StepResult};
 use rusqlite::Connection;
 use serde::Serialize;
 
-use super::media::sync_dir;
+use super::atomic::{self, Existing};
 use super::{schema, Store, StoreError};
 
 /// How often and how long a backup retries when the source is locked (e.g. a checkpoint).
@@ -43,43 +44,40 @@ impl Store {
                 reason: "the file already exists".into(),
             });
         }
-        backup_connection(&self.conn, &self.path, target)
+        backup_connection(&self.conn, &self.path, target, Existing::Refuse)
     }
 }
 
-/// Copies the database open on `source` (at `source_path`) to `target` atomically.
+/// Copies the database open on `source` (at `source_path`) to `target` atomically. With
+/// [`Existing::Refuse`] a target that exists is kept — also one that appears while the copy
+/// runs: the finished copy is moved into place with a no-replace rename ([`atomic::commit`]),
+/// not checked and then renamed over.
 pub(crate) fn backup_connection(
     source: &Connection,
     source_path: &Path,
     target: &Path,
+    existing: Existing,
 ) -> Result<BackupReport, StoreError> {
-    let fail = |reason: String| StoreError::Backup {
-        path: target.to_path_buf(),
-        reason,
-    };
-    let directory = match target.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let file_name = target
-        .file_name()
-        .ok_or_else(|| fail("the target has no file name".into()))?;
-    let temp = directory.join(format!(
-        ".{}.partial-{}",
-        file_name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = copy_and_verify(source, source_path, &temp);
-    let report = match result {
+    let (temp, file) = atomic::create_temp_beside(target)
+        .map_err(|source| StoreError::io(target, "create backup file", source))?;
+    drop(file);
+    let report = match copy_and_verify(source, source_path, &temp) {
         Ok(report) => report,
         Err(error) => {
             let _ = std::fs::remove_file(&temp);
             return Err(error);
         }
     };
-    std::fs::rename(&temp, target)
-        .map_err(|source| StoreError::io(target, "move backup into place", source))?;
-    sync_dir(&directory)?;
+    atomic::commit(&temp, target, existing).map_err(|source| {
+        if source.kind() == std::io::ErrorKind::AlreadyExists {
+            StoreError::Backup {
+                path: target.to_path_buf(),
+                reason: "the file already exists".into(),
+            }
+        } else {
+            StoreError::io(target, "move backup into place", source)
+        }
+    })?;
     let bytes = std::fs::metadata(target)
         .map_err(|source| StoreError::io(target, "stat backup", source))?
         .len();
@@ -160,4 +158,32 @@ fn copy_and_verify(
         pages,
         bytes: 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::DataDir;
+
+    /// A file that appears at the target after the up-front check (another backup, a user's
+    /// copy) is kept, the copy is refused and no temporary file is left behind.
+    #[test]
+    fn a_target_that_appears_meanwhile_is_never_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(&DataDir::at(dir.path().join("data"))).unwrap();
+        let out = dir.path().join("backups");
+        std::fs::create_dir(&out).unwrap();
+        let target = out.join("nightly.sqlite");
+        std::fs::write(&target, b"someone else's file").unwrap();
+        let error =
+            backup_connection(&store.conn, &store.path, &target, Existing::Refuse).unwrap_err();
+        assert!(error.to_string().contains("already exists"), "{error}");
+        assert_eq!(std::fs::read(&target).unwrap(), b"someone else's file");
+        let left: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
+        assert_eq!(left.len(), 1);
+        let fresh = out.join("fresh.sqlite");
+        let report = backup_connection(&store.conn, &store.path, &fresh, Existing::Refuse).unwrap();
+        assert_eq!(report.path, fresh);
+        assert!(report.bytes > 0);
+    }
 }

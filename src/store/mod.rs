@@ -25,6 +25,7 @@
 //! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
 //! timestamps have millisecond resolution and two quick saves can share one.
 
+pub mod atomic;
 pub mod audit;
 pub mod backup;
 pub mod captures;
@@ -114,7 +115,14 @@ impl Store {
             }
         } else {
             if found > 0 {
-                backup::backup_connection(&conn, &path, &safety_copy_path(&path, found))?;
+                // Refreshed before every attempt: a copy left by an earlier failed attempt
+                // would lack what was written since.
+                backup::backup_connection(
+                    &conn,
+                    &path,
+                    &safety_copy_path(&path, found),
+                    atomic::Existing::Replace,
+                )?;
             }
             schema::apply(&mut conn, &path, migrations)?
         };
