@@ -5,15 +5,18 @@
 //! cascades propose windows, SURF-feature MLP cascades refine and re-locate them. It is more
 //! robust to pose and expression than the holistic Viola-Jones detector (the limitation noted in
 //! thesis 1.2.1), which matters for the mouth-open and tongue-out poses of the protocol
-//! (thesis 4.3.1). The model ships inside the `rustface` package; the build script
-//! (`src/build.rs`) finds it and it is embedded here, so no model path is configured.
+//! (thesis 4.3.1). The model ships with the application in `ui-assets/models/` (copied from
+//! the `rustface` package, with its BSD-2-Clause licence) and is embedded here, so no model path
+//! is configured and no build step has to find the crate's sources.
 
 use image::GrayImage;
 
 use super::detect::{check_image, sort_best_first, DetectError, FaceBox, FaceDetector};
 
-/// The SeetaFace frontal model (`seeta_fd_frontal_v1.0.bin`, BSD-2-Clause), embedded at build time.
-static SEETA_FRONTAL_MODEL: &[u8] = include_bytes!(env!("AIRWAY_BOOTH_SEETA_MODEL"));
+/// The SeetaFace frontal model (`ui-assets/models/seeta_fd_frontal_v1.0.bin`, BSD-2-Clause),
+/// embedded at build time.
+static SEETA_FRONTAL_MODEL: &[u8] =
+    include_bytes!("../../ui-assets/models/seeta_fd_frontal_v1.0.bin");
 
 /// SeetaFace's detection window: faces smaller than this are not searched for.
 pub const SEETA_WINDOW: u32 = 40;
@@ -170,6 +173,25 @@ impl FaceDetector for SeetaDetector {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The embedded model is the file shipped in `ui-assets/models/` — the one its README
+    /// names by SHA-256, with its licence beside it — not a copy found in a cargo registry.
+    #[test]
+    fn the_embedded_model_is_the_shipped_file_with_its_licence() {
+        use sha2::{Digest, Sha256};
+        let dir = std::path::Path::new(crate::protocol::spec::UI_ASSETS_DIR).join("models");
+        let shipped = std::fs::read(dir.join("seeta_fd_frontal_v1.0.bin")).unwrap();
+        assert_eq!(SEETA_FRONTAL_MODEL, &shipped[..]);
+        let hash: String = Sha256::digest(&shipped)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+        assert!(readme.contains(&hash), "README lacks {hash}");
+        let licence = std::fs::read_to_string(dir.join("seeta_fd_frontal_v1.0.LICENSE")).unwrap();
+        assert!(licence.contains("Redistributions in binary form must reproduce"));
+        assert!(rustface::read_model(SEETA_FRONTAL_MODEL).is_ok());
+    }
 
     #[test]
     fn out_of_range_parameters_are_refused_instead_of_panicking() {
