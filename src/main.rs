@@ -2,6 +2,7 @@
 //! subcommand it opens the booth window.
 
 use airway_booth::cli;
+use airway_booth::store::data_dir::DATA_DIR_ENV;
 use airway_booth::store::DataDir;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -15,9 +16,10 @@ use std::process::ExitCode;
 )]
 struct Cli {
     /// Data directory holding the database and media files [default: the platform's user data
-    /// directory, or $AIRWAY_BOOTH_DATA].
-    #[arg(long, global = true, value_name = "DIR")]
-    data_dir: Option<PathBuf>,
+    /// directory]. An empty value counts as unset.
+    #[arg(long, global = true, value_name = "DIR", env = DATA_DIR_ENV,
+          value_parser = clap::value_parser!(std::ffi::OsString))]
+    data_dir: Option<std::ffi::OsString>,
 
     #[command(subcommand)]
     command: Option<Command>,
@@ -77,6 +79,7 @@ fn main() -> ExitCode {
     let args = Cli::parse();
     match run(args) {
         Ok(code) => code,
+        Err(error) if cli::is_broken_pipe(&error) => ExitCode::SUCCESS,
         Err(error) => {
             eprintln!("airway-booth: {error:#}");
             ExitCode::FAILURE
@@ -85,7 +88,10 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Cli) -> anyhow::Result<ExitCode> {
-    let flag = args.data_dir;
+    let flag = args
+        .data_dir
+        .filter(|dir| !dir.is_empty())
+        .map(PathBuf::from);
     let data_dir = || DataDir::resolve(flag.clone());
     match args.command {
         None => airway_booth::ui::run(data_dir()?)?,

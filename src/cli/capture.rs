@@ -1,5 +1,6 @@
 //! `record`, `replay`, `import tum`, `devices`, `demo-build` and `bench capture`.
 
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -113,6 +114,7 @@ pub struct BenchCaptureArgs {
 
 /// Runs a capture subcommand.
 pub fn run(command: CaptureCommand) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     match command {
         CaptureCommand::Record(args) => run_record(&args),
         CaptureCommand::Replay(args) => run_replay(&args),
@@ -120,18 +122,20 @@ pub fn run(command: CaptureCommand) -> anyhow::Result<()> {
         CaptureCommand::Devices => run_devices(),
         CaptureCommand::DemoBuild(args) => {
             let summary = build_demo(&args.portrait, &args.out, &DemoOptions::default())?;
-            println!(
+            writeln!(
+                stdout,
                 "demo recording written to {}: {} frontal frames, {} depth frames",
                 args.out.display(),
                 summary.frontal_frames,
                 summary.depth_frames
-            );
+            )?;
             Ok(())
         }
     }
 }
 
 fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let mode = CameraMode {
         width: args.width,
         height: args.height,
@@ -153,7 +157,7 @@ fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
                 args.seed,
             )
             .with_context(|| format!("cannot open the {role} device '{device}'"))?;
-            println!("{role}: {}", stream.info().device);
+            writeln!(stdout, "{role}: {}", stream.info().device)?;
             streams.push(stream);
         }
     }
@@ -161,24 +165,30 @@ fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
         bail!("nothing to record: give at least one of --frontal, --profile, --depth");
     }
     let summaries = record(streams, args.seconds, &args.out)?;
-    println!("recorded {}", args.out.display());
+    writeln!(stdout, "recorded {}", args.out.display())?;
     for s in summaries {
-        println!(
+        writeln!(
+            stdout,
             "  {}: {} frames written, {} produced, {} dropped",
             s.info.role, s.frames_written, s.counters.produced, s.counters.dropped
-        );
+        )?;
     }
     Ok(())
 }
 
 fn run_replay(args: &ReplayArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let recording = Recording::open(&args.dir)?;
     if args.info {
         print_info(&recording, args.json)?;
     }
     if args.validate {
         let checked = recording.validate()?;
-        println!("{}: all {checked} frames decode", args.dir.display());
+        writeln!(
+            stdout,
+            "{}: all {checked} frames decode",
+            args.dir.display()
+        )?;
     }
     if args.info || args.validate {
         return Ok(());
@@ -207,36 +217,41 @@ fn run_replay(args: &ReplayArgs) -> anyhow::Result<()> {
             .join()
             .map_err(|_| anyhow::anyhow!("replay thread panicked"))?;
         let counters = outcome?;
-        println!(
+        writeln!(
+            stdout,
             "{role}: {received} frames delivered, {} dropped",
             counters.dropped
-        );
+        )?;
     }
     let (first, last) = recording.time_span_ns();
-    println!(
+    writeln!(
+        stdout,
         "replayed {:.2} s of recording in {:.2} s",
         (last - first) as f64 * 1e-9,
         started.elapsed().as_secs_f64()
-    );
+    )?;
     Ok(())
 }
 
 fn print_info(recording: &Recording, json: bool) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let summaries = summarize(recording);
     if json {
-        println!("{}", serde_json::to_string_pretty(&summaries)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&summaries)?)?;
         return Ok(());
     }
     let manifest = recording.manifest();
-    println!(
+    writeln!(
+        stdout,
         "{}: format version {}, created {}, {}",
         recording.dir().display(),
         manifest.format_version,
         manifest.created,
         manifest.origin
-    );
+    )?;
     for s in summaries {
-        println!(
+        writeln!(
+            stdout,
             "  {}: {}x{} {:?}, {} frames, {:.3} s, {:.2} fps measured, {} frame indices missing, {} gaps",
             s.role,
             s.width,
@@ -247,10 +262,10 @@ fn print_info(recording: &Recording, json: bool) -> anyhow::Result<()> {
             s.measured_fps,
             s.missing_indices,
             s.gaps.len()
-        );
-        println!("    device: {}", s.device);
+        )?;
+        writeln!(stdout, "    device: {}", s.device)?;
         for (after, seconds) in s.gaps.iter().take(10) {
-            println!("    gap of {:.3} s after frame {after}", seconds);
+            writeln!(stdout, "    gap of {:.3} s after frame {after}", seconds)?;
         }
     }
     Ok(())
@@ -269,81 +284,98 @@ fn parse_intrinsics(text: &str) -> anyhow::Result<Intrinsics> {
 }
 
 fn run_import_tum(args: &TumArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let intrinsics = match &args.intrinsics {
         Some(text) => parse_intrinsics(text)?,
         None => TUM_DEFAULT_INTRINSICS,
     };
     let summary = import_tum(&args.dir, &args.out, intrinsics)?;
-    println!(
+    writeln!(
+        stdout,
         "imported {} colour and {} depth frames into {}",
         summary.colour_frames,
         summary.depth_frames,
         args.out.display()
-    );
+    )?;
     Ok(())
 }
 
 fn run_devices() -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     match list_cameras() {
-        Ok(cameras) if cameras.is_empty() => println!("cameras: no cameras found"),
+        Ok(cameras) if cameras.is_empty() => writeln!(stdout, "cameras: no cameras found")?,
         Ok(cameras) => {
-            println!("cameras:");
+            writeln!(stdout, "cameras:")?;
             for camera in cameras {
-                println!("  {camera}");
+                writeln!(stdout, "  {camera}")?;
             }
         }
-        Err(e) => println!("cameras: no cameras found ({e})"),
+        Err(e) => writeln!(stdout, "cameras: no cameras found ({e})")?,
     }
-    print_depth_sensors();
-    println!("also available: 'synthetic' (any role) and recording folders (replayed)");
+    print_depth_sensors(&mut stdout)?;
+    writeln!(
+        stdout,
+        "also available: 'synthetic' (any role) and recording folders (replayed)"
+    )?;
     Ok(())
 }
 
 #[cfg(feature = "openni2")]
-fn print_depth_sensors() {
+fn print_depth_sensors(stdout: &mut dyn std::io::Write) -> std::io::Result<()> {
     match crate::capture::openni2::list_depth_sensors() {
         Ok(sensors) if sensors.is_empty() => {
-            println!("depth sensors: no OpenNI depth sensors found")
+            writeln!(stdout, "depth sensors: no OpenNI depth sensors found")?
         }
         Ok(sensors) => {
-            println!("depth sensors:");
+            writeln!(stdout, "depth sensors:")?;
             for s in sensors {
-                println!("  openni2:{} ({} {})", s.uri, s.vendor, s.name);
+                writeln!(stdout, "  openni2:{} ({} {})", s.uri, s.vendor, s.name)?;
             }
         }
-        Err(e) => println!("depth sensors: none ({e})"),
+        Err(e) => writeln!(stdout, "depth sensors: none ({e})")?,
     }
+    Ok(())
 }
 
 #[cfg(not(feature = "openni2"))]
-fn print_depth_sensors() {
-    println!("depth sensors: not searched (built without the 'openni2' feature)");
+fn print_depth_sensors(stdout: &mut dyn std::io::Write) -> std::io::Result<()> {
+    writeln!(
+        stdout,
+        "depth sensors: not searched (built without the 'openni2' feature)"
+    )
 }
 
 /// Runs `bench capture`.
 pub fn run_bench(args: &BenchCaptureArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let report = run_capture_bench(args.frames)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
-    println!("16-bit PNG settings on 640x480 noisy head depth maps:");
+    writeln!(
+        stdout,
+        "16-bit PNG settings on 640x480 noisy head depth maps:"
+    )?;
     for c in &report.png_depth_settings {
-        println!(
+        writeln!(
+            stdout,
             "  {:>12} / {:<8}  {:6.2} ms/frame  {:7.1} KiB/frame",
             c.compression, c.filter, c.encode_ms_per_frame, c.kib_per_frame
-        );
+        )?;
     }
     let w = &report.writer_booth;
-    println!(
+    writeln!(
+            stdout,
         "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.0} KiB/frame, {:.1}x the booth's 90 frames/s",
         w.what, w.frames, w.frames_per_s, w.cpu_ms_per_frame, w.kib_per_frame, report.writer_realtime_factor
-    );
+    )?;
     for t in &report.replay_decode {
-        println!(
+        writeln!(
+            stdout,
             "{}: {} frames, {:.0} frames/s, {:.2} ms CPU/frame, {:.0} KiB/frame",
             t.what, t.frames, t.frames_per_s, t.cpu_ms_per_frame, t.kib_per_frame
-        );
+        )?;
     }
     Ok(())
 }

@@ -426,12 +426,16 @@ pub fn bench_detectors(repetitions: usize) -> anyhow::Result<Vec<DetectorTiming>
 }
 
 /// Prints [`bench_detectors`] results as a table.
-pub fn print_detector_timings(timings: &[DetectorTiming]) {
-    println!(
+pub fn print_detector_timings(
+    stdout: &mut dyn Write,
+    timings: &[DetectorTiming],
+) -> std::io::Result<()> {
+    writeln!(
+        stdout,
         "face detection, {} (median of {} runs, one thread; wall / thread CPU time)",
         timings.first().map_or("", |t| t.frame.as_str()),
         timings.first().map_or(0, |t| t.repetitions)
-    );
+    )?;
     let cpu = |ms: Option<f64>| ms.map_or("n/a".to_string(), |ms| format!("{ms:.1}"));
     for t in timings {
         let opencv = match (t.opencv_median_ms, t.ratio_to_opencv) {
@@ -441,7 +445,8 @@ pub fn print_detector_timings(timings: &[DetectorTiming]) {
             ),
             _ => "OpenCV n/a".to_string(),
         };
-        println!(
+        writeln!(
+            stdout,
             "  {:<12} {:.1} / {} ms, {} face(s); {opencv}  [{}{}]",
             format!("{:?}", t.detector),
             t.median_ms,
@@ -450,6 +455,7 @@ pub fn print_detector_timings(timings: &[DetectorTiming]) {
             t.settings,
             t.scan
                 .map_or(String::new(), |scan| format!("; scan: {scan}"))
-        );
+        )?;
     }
+    Ok(())
 }

@@ -12,3 +12,15 @@ pub mod scores;
 pub mod train;
 pub mod ui_bench;
 pub mod vision;
+
+/// Whether a command failed only because its standard output was closed (`… --json | head`):
+/// the reader has what it wanted, so the program ends normally, as Unix tools do on SIGPIPE.
+/// Every command writes through a locked `stdout` handle and passes write errors up, so a
+/// closed pipe arrives here as an `io::Error` rather than a `println!` panic.
+pub fn is_broken_pipe(error: &anyhow::Error) -> bool {
+    error.chain().any(|cause| {
+        cause
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}

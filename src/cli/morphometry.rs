@@ -2,6 +2,7 @@
 //! (`morphometry::bench`).
 
 use anyhow::Context;
+use std::io::Write as _;
 
 use crate::morphometry::bench;
 
@@ -19,12 +20,13 @@ pub struct BenchMorphometryArgs {
 }
 
 pub fn run_bench(args: &BenchMorphometryArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let report =
         bench::run(args.consultations, args.seed).context("morphometry benchmark failed")?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        println!("{report}");
+        writeln!(stdout, "{report}")?;
     }
     Ok(())
 }

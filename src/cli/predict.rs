@@ -137,6 +137,7 @@ pub fn run(command: PredictCommand) -> anyhow::Result<()> {
 }
 
 fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let cohort = Cohort::read(&args.cohort, &args.id, &args.label)?;
     let config = ProtocolConfig {
         partitions: args.splits,
@@ -178,9 +179,9 @@ fn run_evaluate(args: EvaluateArgs) -> anyhow::Result<()> {
             .with_context(|| format!("writing partitions to {}", path.display()))?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print!("{}", format_report(&report));
+        write!(stdout, "{}", format_report(&report))?;
     }
     Ok(())
 }
@@ -308,6 +309,7 @@ fn format_scenario(out: &mut String, s: &ScenarioReport) {
 }
 
 fn run_demo_cohort(args: DemoCohortArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let spec = DemoCohortSpec {
         patients: args.patients,
         informative: args.informative,
@@ -319,23 +321,26 @@ fn run_demo_cohort(args: DemoCohortArgs) -> anyhow::Result<()> {
     let demo = spec.generate()?;
     std::fs::write(&args.out, demo.to_csv())
         .with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
+    writeln!(
+        stdout,
         "wrote {} — {}",
         args.out.display(),
         crate::predict::cohort::DEMO_BANNER
-    );
+    )?;
     for scenario in Scenario::BOTH {
-        println!(
+        writeln!(
+            stdout,
             "best achievable AUC {}: {:.4} (one informative feature alone: {:.4})",
             scenario.as_str(),
             spec.bayes_auc(scenario),
             spec.single_feature_auc(scenario)
-        );
+        )?;
     }
     Ok(())
 }
 
 fn run_evaluate_mallampati(args: EvaluateMallampatiArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let samples = mallampati::read_samples(&args.features, &args.subject, &args.class)?;
     let config = mallampati::MallampatiConfig {
         selected_features: args.selected,
@@ -345,34 +350,38 @@ fn run_evaluate_mallampati(args: EvaluateMallampatiArgs) -> anyhow::Result<()> {
     let report = mallampati::leave_one_subject_out(&samples, &config)
         .with_context(|| format!("evaluating {}", args.features.display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
-    println!(
+    writeln!(
+        stdout,
         "leave-one-subject-out, {} samples, {} features kept per pair",
         samples.len(),
         args.selected
-    );
-    println!("true \\ predicted      1     2     3     4");
+    )?;
+    writeln!(stdout, "true \\ predicted      1     2     3     4")?;
     for (class, row) in report.confusion.iter().enumerate() {
-        println!(
+        writeln!(
+            stdout,
             "{:>16} {:5} {:5} {:5} {:5}",
             class + 1,
             row[0],
             row[1],
             row[2],
             row[3]
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        stdout,
         "accuracy {:.3} ({} tied votes broken by probability); without the tied samples {:.3}",
         report.accuracy, report.ties, report.accuracy_without_ties
-    );
+    )?;
     Ok(())
 }
 
 /// `airway-booth bench predict`.
 pub fn run_bench(args: BenchPredictArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let figures = bench::run(&BenchSettings {
         patients: args.patients,
         features: args.features,
@@ -383,33 +392,42 @@ pub fn run_bench(args: BenchPredictArgs) -> anyhow::Result<()> {
         seed: args.seed,
     })?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&figures)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&figures)?)?;
         return Ok(());
     }
     let s = &figures.settings;
-    println!(
+    writeln!(
+            stdout,
         "random forest, {} trees, entropy, {} of {} features per split, {} training patients (demo cohort)",
         s.n_trees, figures.max_features, s.features, figures.training_patients
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "fit, 1 thread:            {:8.2} ms (median of {})",
         figures.fit_ms_one_thread, s.repetitions
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "fit, {} threads:           {:8.2} ms",
         s.n_threads, figures.fit_ms_threads
-    );
-    println!("predict test set:         {:8.2} ms", figures.predict_ms);
-    println!(
+    )?;
+    writeln!(
+        stdout,
+        "predict test set:         {:8.2} ms",
+        figures.predict_ms
+    )?;
+    writeln!(
+        stdout,
         "permutation importance:   {:8.2} ms",
         figures.permutation_importance_ms
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "mean nodes per tree:      {:8.1}",
         figures.mean_nodes_per_tree
-    );
+    )?;
     if let Some(ms) = figures.pipeline_ms {
-        println!("whole training pipeline:  {:8.0} ms (ranking + k × features-per-split grid, 4-fold CV, final forest)", ms);
+        writeln!(stdout, "whole training pipeline:  {:8.0} ms (ranking + k × features-per-split grid, 4-fold CV, final forest)", ms)?;
     }
     Ok(())
 }

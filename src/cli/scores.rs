@@ -3,6 +3,7 @@
 
 use crate::domain::{BedsideAssessment, BedsideScores};
 use anyhow::{bail, Context};
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -14,8 +15,9 @@ pub struct ScoresArgs {
 
 /// Reads, validates and scores the assessment; the JSON result goes to stdout.
 pub fn run(args: &ScoresArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let scores = scores_of_file(&args.json)?;
-    println!("{}", serde_json::to_string_pretty(&scores)?);
+    writeln!(stdout, "{}", serde_json::to_string_pretty(&scores)?)?;
     Ok(())
 }
 

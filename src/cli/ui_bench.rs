@@ -7,6 +7,7 @@
 //! rasterisation is not included (this machine renders with a software rasteriser that says
 //! nothing about a booth PC's graphics card).
 
+use std::io::Write as _;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -34,6 +35,7 @@ pub struct BenchUiArgs {
 const FRAME_NS: i64 = 33_333_333;
 
 pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let work = tempfile_dir()?;
     let recording = work.join("two-cameras-30fps");
     write_two_camera_recording(&recording, args.seconds + 2.0)?;
@@ -113,23 +115,25 @@ pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
         "streams": streams,
     });
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        println!(
+        writeln!(
+            stdout,
             "capture screen, 2 colour streams at 30 fps + landmarks: {} frames, median {:.2} ms, p99 {:.2} ms, max {:.2} ms (target < 33 ms)",
             frame_ms.len(),
             quantile(0.5),
             quantile(0.99),
             frame_ms.last().copied().unwrap_or(0.0)
-        );
+        )?;
         for s in &view.streams {
-            println!(
+            writeln!(
+                stdout,
                 "  {}: {:.1} fps received, {} dropped, landmarks {} after capture",
                 s.role.name(),
                 s.fps,
                 s.frames_dropped,
                 s.latency_ms.map_or("–".into(), |ms| format!("{ms:.1} ms"))
-            );
+            )?;
         }
     }
     std::fs::remove_dir_all(&work).with_context(|| format!("cannot remove {}", work.display()))?;

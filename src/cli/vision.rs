@@ -2,6 +2,7 @@
 //! `airway-booth bench vision` (ERT, tracking-mode frame and detector timings, with dlib's own
 //! shape_predictor timed on the same model, image and boxes when Python's dlib is installed).
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -142,6 +143,7 @@ struct LandmarkTimings {
 }
 
 fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let rgb = load_image(&args.image)?;
     let start = Instant::now();
     let model = ShapePredictor::load(&args.model)?;
@@ -222,14 +224,16 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
         },
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
-    println!(
+    writeln!(
+        stdout,
         "{} ({}×{}), model {}",
         report.image, report.width, report.height, report.model
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "face box ({}): x {:.0} y {:.0} w {:.0} h {:.0} → dlib rect [{}, {}, {}, {}]",
         report.box_source,
         face_box.x,
@@ -240,43 +244,50 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
         rect.top,
         rect.right,
         rect.bottom
-    );
+    )?;
     for (i, (p, r)) in report.points.iter().zip(&report.points_rounded).enumerate() {
-        println!("{i:3}  {:8.2} {:8.2}   ({}, {})", p[0], p[1], r[0], r[1]);
+        writeln!(
+            stdout,
+            "{i:3}  {:8.2} {:8.2}   ({}, {})",
+            p[0], p[1], r[0], r[1]
+        )?;
     }
     if let Some(residual) = report.shape_residual {
-        println!("shape residual vs mean face: {residual:.3}");
+        writeln!(stdout, "shape residual vs mean face: {residual:.3}")?;
     }
     match (&report.pose, &report.pose_error) {
-        (Some(p), _) => println!(
+        (Some(p), _) => writeln!(
+            stdout,
             "head pose: yaw {:.1}°, pitch {:.1}°, roll {:.1}° (fov {}°)",
             p.yaw_deg, p.pitch_deg, p.roll_deg, args.fov_deg
-        ),
-        (None, Some(e)) => println!("head pose: unavailable ({e})"),
+        )?,
+        (None, Some(e)) => writeln!(stdout, "head pose: unavailable ({e})")?,
         (None, None) => {}
     }
     match (&report.gates, &report.gates_error) {
         (Some(g), _) => {
             if let Some(f) = g.frontalness_deg {
-                println!("frontalness: {f:.1}° from frontal");
+                writeln!(stdout, "frontalness: {f:.1}° from frontal")?;
             }
-            println!(
+            writeln!(
+                stdout,
                 "inter-ocular {:.1} px, mouth opening {:.3}, eye openness R {:.3} L {:.3}",
                 g.inter_ocular_px, g.mouth_opening, g.eye_openness_right, g.eye_openness_left
-            );
+            )?;
         }
-        (None, Some(e)) => println!("gate metrics: unavailable ({e})"),
+        (None, Some(e)) => writeln!(stdout, "gate metrics: unavailable ({e})")?,
         (None, None) => {}
     }
     let t = &report.timings_ms;
-    println!(
+    writeln!(
+            stdout,
         "timings: model load {:.0} ms, grayscale {:.3} ms, detection {}, landmarks {:.3} ms, pose+gates {:.3} ms",
         t.model_load,
         t.grayscale,
         t.detection.map_or("–".to_string(), |d| format!("{d:.2} ms")),
         t.landmarks,
         t.pose_and_gates
-    );
+    )?;
     Ok(())
 }
 
@@ -396,6 +407,7 @@ fn run_dlib(args: &BenchVisionArgs, image: &Path, rects: &[DlibRect]) -> Result<
 }
 
 pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     if args.iterations == 0 {
         bail!("--iterations must be at least 1");
     }
@@ -492,7 +504,7 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         detectors_error,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
     let fmt = |t: &Timing| {
@@ -501,29 +513,36 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
             t.mean_ms, t.median_ms, t.min_ms, t.runs
         )
     };
-    println!(
+    writeln!(
+        stdout,
         "model {} (load {:.0} ms)",
         report.model, report.model_load_ms
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "image {}, {} boxes, {} iterations",
         report.image, report.boxes, args.iterations
-    );
-    println!("ERT per face (ours):   {}", fmt(&report.ert_per_face));
+    )?;
+    writeln!(
+        stdout,
+        "ERT per face (ours):   {}",
+        fmt(&report.ert_per_face)
+    )?;
     match &report.dlib_per_face {
-        Some(d) => println!("ERT per face (dlib):   {}", fmt(d)),
-        None => println!("ERT per face (dlib):   {}", report.dlib_status),
+        Some(d) => writeln!(stdout, "ERT per face (dlib):   {}", fmt(d))?,
+        None => writeln!(stdout, "ERT per face (dlib):   {}", report.dlib_status)?,
     }
     if let Some(r) = report.ert_to_dlib_ratio {
-        println!("ratio ours / dlib (median): {r:.3} (goal ≤ 0.5)");
+        writeln!(stdout, "ratio ours / dlib (median): {r:.3} (goal ≤ 0.5)")?;
     }
-    println!(
+    writeln!(
+        stdout,
         "tracking-mode frame 640×480 (grey + ERT + next box + pose + gates): {} (goal ≤ 3 ms)",
         fmt(&report.tracking_frame_640x480)
-    );
+    )?;
     match &report.detectors_error {
-        Some(e) => println!("detectors: {e}"),
-        None => print_detector_timings(&report.detectors_640x480),
+        Some(e) => writeln!(stdout, "detectors: {e}")?,
+        None => print_detector_timings(&mut stdout, &report.detectors_640x480)?,
     }
     Ok(())
 }

@@ -22,20 +22,12 @@ pub struct DataDir {
 }
 
 impl DataDir {
-    /// Resolves the data directory by precedence: the `--data-dir` flag, then the
-    /// `AIRWAY_BOOTH_DATA` environment variable, then the platform user data directory
+    /// The data directory chosen at start-up — the `--data-dir` flag or, below it, the
+    /// [`DATA_DIR_ENV`] environment variable, which the command line parser (clap's `env`)
+    /// merges into one value — or else the platform user data directory
     /// (`directories::ProjectDirs` for "airway-booth", e.g. `~/.local/share/airway-booth`).
-    pub fn resolve(flag: Option<PathBuf>) -> Result<Self, StoreError> {
-        let from_env = std::env::var_os(DATA_DIR_ENV)
-            .filter(|value| !value.is_empty())
-            .map(PathBuf::from);
-        Self::resolve_from(flag, from_env)
-    }
-
-    /// Precedence logic of [`DataDir::resolve`] with the environment value passed in, so it
-    /// can be tested without mutating the process environment.
-    fn resolve_from(flag: Option<PathBuf>, from_env: Option<PathBuf>) -> Result<Self, StoreError> {
-        if let Some(root) = flag.or(from_env) {
+    pub fn resolve(chosen: Option<PathBuf>) -> Result<Self, StoreError> {
+        if let Some(root) = chosen {
             return Ok(Self::at(root));
         }
         directories::ProjectDirs::from("", "", "airway-booth")
@@ -87,20 +79,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn flag_wins_over_environment() {
-        let dir = DataDir::resolve_from(Some("/flag".into()), Some("/env".into())).unwrap();
-        assert_eq!(dir.root(), Path::new("/flag"));
-    }
-
-    #[test]
-    fn environment_wins_over_platform_default() {
-        let dir = DataDir::resolve_from(None, Some("/env".into())).unwrap();
-        assert_eq!(dir.root(), Path::new("/env"));
-    }
-
-    #[test]
-    fn platform_default_names_the_application() {
-        let dir = DataDir::resolve_from(None, None).unwrap();
+    fn the_chosen_directory_wins_over_the_platform_default() {
+        let dir = DataDir::resolve(Some("/chosen".into())).unwrap();
+        assert_eq!(dir.root(), Path::new("/chosen"));
+        let dir = DataDir::resolve(None).unwrap();
         assert!(dir.root().to_string_lossy().contains("airway-booth"));
     }
 

@@ -3,6 +3,7 @@
 mod booth;
 mod booth_restart;
 mod capture;
+mod cli;
 mod predict;
 mod scores;
 mod store;

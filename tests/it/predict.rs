@@ -93,6 +93,77 @@ fn forest_auc_lies_between_one_feature_and_the_bayes_optimum() {
     );
 }
 
+/// Breiman's out-of-bag error is an unbiased estimate of a tree's generalisation error: the
+/// out-of-bag patients took no part in growing it. On two unit-Gaussian classes two features
+/// apart by d′ = 1 (Mahalanobis δ = √2), for 40 single trees, the mean out-of-bag error must
+/// agree with the mean error on 2 × 2000 fresh patients within sampling error, and both must lie
+/// above the Bayes error Φ(−δ/2) = 0.240 that no classifier can beat; the 100-tree forest's
+/// test error lies between that bound and its trees' mean error (averaging votes helps).
+#[test]
+fn out_of_bag_error_agrees_with_test_error_above_the_bayes_error() {
+    use airway_booth::predict::forest::ImportanceMeasure;
+    let d = 1.0;
+    let delta = d * std::f64::consts::SQRT_2;
+    let bayes_error = normal_cdf(-delta / 2.0);
+    let (x_train, y_train) = gaussian_classes(500, 2, 3, d, 21);
+    let (x_test, y_test) = gaussian_classes(2000, 2, 3, d, 22);
+    let test_error = |forest: &RandomForest| {
+        let scores = forest.predict_positive(&x_test).unwrap();
+        let wrong = scores
+            .iter()
+            .zip(&y_test)
+            .filter(|(s, &y)| (**s > 0.5) != (y == 1))
+            .count();
+        wrong as f64 / y_test.len() as f64
+    };
+    let trees = 40;
+    let (mut oob_sum, mut test_sum) = (0.0, 0.0);
+    for seed in 0..trees {
+        let params = ForestParams {
+            n_trees: 1,
+            max_features: 2,
+            seed: 100 + seed,
+            n_threads: 1,
+        };
+        let tree = RandomForest::fit(&x_train, &y_train, 2, &params).unwrap();
+        let oob = tree
+            .permutation_importance(&x_train, &y_train, ImportanceMeasure::Misclassification, 7, 1)
+            .unwrap()
+            .oob_error;
+        oob_sum += oob;
+        test_sum += test_error(&tree);
+    }
+    let (oob_mean, test_mean) = (oob_sum / trees as f64, test_sum / trees as f64);
+    // One tree's out-of-bag estimate rests on ≈ 0.368 × 1000 patients: a binomial standard
+    // error of ≈ 0.024 at an error of 0.32; over 40 trees (sharing their training set, so
+    // not fully independent) the mean's error is at most that, and 0.025 is ≈ 3 standard
+    // errors of 40 independent trees plus the test set's own ≈ 0.007.
+    assert!(
+        (oob_mean - test_mean).abs() < 0.025,
+        "mean out-of-bag error {oob_mean:.4}, mean test error {test_mean:.4}"
+    );
+    // The test set's binomial standard error at the Bayes error is ≈ 0.007.
+    let margin = 3.0 * (bayes_error * (1.0 - bayes_error) / y_test.len() as f64).sqrt();
+    assert!(test_mean > bayes_error - margin, "{test_mean:.4} < {bayes_error:.4}");
+    let forest = RandomForest::fit(
+        &x_train,
+        &y_train,
+        2,
+        &ForestParams {
+            n_trees: 100,
+            max_features: 2,
+            seed: 5,
+            n_threads: 2,
+        },
+    )
+    .unwrap();
+    let ensemble = test_error(&forest);
+    assert!(
+        ensemble > bayes_error - margin && ensemble < test_mean,
+        "forest test error {ensemble:.4}: Bayes {bayes_error:.4}, single trees {test_mean:.4}"
+    );
+}
+
 #[test]
 fn forest_on_noise_alone_is_at_chance() {
     // With no informative feature the population AUC is 0.5 for every classifier.
