@@ -15,6 +15,7 @@
 //! rasterisation is not included (this machine renders with a software rasteriser that says
 //! nothing about a booth PC's graphics card).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -61,17 +62,18 @@ const DEPTH_SCAN_STEP: &str = "depth_scan";
 const SAVE_TIMEOUT: Duration = Duration::from_secs(180);
 
 pub fn run(args: &BenchUiArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let work = tempfile_dir()?;
     let result = (|| {
         let mut reports = serde_json::Map::new();
         if matches!(args.scenario, UiScenario::TwoCameras | UiScenario::All) {
-            reports.insert("two_cameras".into(), two_cameras(args, &work)?);
+            reports.insert("two_cameras".into(), two_cameras(args, &work, &mut stdout)?);
         }
         if matches!(args.scenario, UiScenario::DepthSave | UiScenario::All) {
-            reports.insert("depth_save".into(), depth_save(args, &work)?);
+            reports.insert("depth_save".into(), depth_save(args, &work, &mut stdout)?);
         }
         if args.json {
-            println!("{}", serde_json::to_string_pretty(&reports)?);
+            writeln!(stdout, "{}", serde_json::to_string_pretty(&reports)?)?;
         }
         Ok(())
     })();
@@ -153,19 +155,24 @@ fn streams_json(view: &crate::booth::BoothView) -> Vec<serde_json::Value> {
         .collect()
 }
 
-fn print_streams(view: &crate::booth::BoothView) {
+fn print_streams(out: &mut dyn Write, view: &crate::booth::BoothView) -> std::io::Result<()> {
     for s in &view.streams {
-        println!(
+        writeln!(out, 
             "  {}: {:.1} fps received, {} dropped, landmarks {} after capture",
             s.role.name(),
             s.fps,
             s.frames_dropped,
             s.latency_ms.map_or("–".into(), |ms| format!("{ms:.1} ms"))
-        );
+        )?;
     }
+    Ok(())
 }
 
-fn two_cameras(args: &BenchUiArgs, work: &Path) -> anyhow::Result<serde_json::Value> {
+fn two_cameras(
+    args: &BenchUiArgs,
+    work: &Path,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     let recording = work.join("two-cameras-30fps");
     let count = ((args.seconds + 2.0) * 30.0).ceil() as usize;
     write_recording(&recording, &[StreamRole::Frontal, StreamRole::Profile], count)?;
@@ -191,14 +198,14 @@ fn two_cameras(args: &BenchUiArgs, work: &Path) -> anyhow::Result<serde_json::Va
     report["target_ms"] = 33.0.into();
     report["streams"] = streams_json(&view).into();
     if !args.json {
-        println!(
+        writeln!(out, 
             "capture screen, 2 colour streams at 30 fps + landmarks: {} frames, median {}, p99 {}, max {} (target < 33 ms)",
             frames.len(),
             ms(&report, "median_ms"),
             ms(&report, "p99_ms"),
             ms(&report, "max_ms"),
-        );
-        print_streams(&view);
+        )?;
+        print_streams(out, &view)?;
     }
     Ok(report)
 }
@@ -224,7 +231,11 @@ impl Drop for DemoDirOverride {
     }
 }
 
-fn depth_save(args: &BenchUiArgs, work: &Path) -> anyhow::Result<serde_json::Value> {
+fn depth_save(
+    args: &BenchUiArgs,
+    work: &Path,
+    out: &mut dyn Write,
+) -> anyhow::Result<serde_json::Value> {
     // Three seconds of three streams at 30 fps, replayed in a loop (timestamps keep
     // increasing), as the demo source does: the booth's rings see a continuous 30 fps feed.
     let recording = work.join("three-streams-30fps");
@@ -329,7 +340,7 @@ fn depth_save(args: &BenchUiArgs, work: &Path) -> anyhow::Result<serde_json::Val
     report["gate_updates_during_save"] = gate_updates_during_save.into();
     report["streams"] = streams_json(&after).into();
     if !args.json {
-        println!(
+        writeln!(out, 
             "capture screen while the {clip_seconds} s depth-scan clip is stored ({stored} frames, {:.1} s), 2 colour + depth at 30 fps: {} UI frames, median {}, p99 {}, max {} (target p99 < 33 ms); longest gap in the gate metrics {:.0} ms (target ≤ 100 ms), {gate_updates_during_save} gate updates during the save",
             (save_end - save_start).as_secs_f64(),
             during.len(),
@@ -337,8 +348,8 @@ fn depth_save(args: &BenchUiArgs, work: &Path) -> anyhow::Result<serde_json::Val
             ms(&report, "p99_ms"),
             ms(&report, "max_ms"),
             longest_gap.as_secs_f64() * 1e3,
-        );
-        print_streams(&after);
+        )?;
+        print_streams(out, &after)?;
     }
     Ok(report)
 }

@@ -2,6 +2,7 @@
 //! `airway-booth bench vision` (ERT, tracking-mode frame and detector timings, with dlib's own
 //! shape_predictor timed on the same model, image and boxes when Python's dlib is installed).
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -146,6 +147,7 @@ struct LandmarkTimings {
 }
 
 fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let rgb = load_image(&args.image)?;
     let start = Instant::now();
     let model = ShapePredictor::load(&args.model)?;
@@ -226,14 +228,16 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
         },
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
-    println!(
+    writeln!(
+        stdout,
         "{} ({}×{}), model {}",
         report.image, report.width, report.height, report.model
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "face box ({}): x {:.0} y {:.0} w {:.0} h {:.0} → dlib rect [{}, {}, {}, {}]",
         report.box_source,
         face_box.x,
@@ -244,43 +248,50 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
         rect.top,
         rect.right,
         rect.bottom
-    );
+    )?;
     for (i, (p, r)) in report.points.iter().zip(&report.points_rounded).enumerate() {
-        println!("{i:3}  {:8.2} {:8.2}   ({}, {})", p[0], p[1], r[0], r[1]);
+        writeln!(
+            stdout,
+            "{i:3}  {:8.2} {:8.2}   ({}, {})",
+            p[0], p[1], r[0], r[1]
+        )?;
     }
     if let Some(residual) = report.shape_residual {
-        println!("shape residual vs mean face: {residual:.3}");
+        writeln!(stdout, "shape residual vs mean face: {residual:.3}")?;
     }
     match (&report.pose, &report.pose_error) {
-        (Some(p), _) => println!(
+        (Some(p), _) => writeln!(
+            stdout,
             "head pose: yaw {:.1}°, pitch {:.1}°, roll {:.1}° (fov {}°)",
             p.yaw_deg, p.pitch_deg, p.roll_deg, args.fov_deg
-        ),
-        (None, Some(e)) => println!("head pose: unavailable ({e})"),
+        )?,
+        (None, Some(e)) => writeln!(stdout, "head pose: unavailable ({e})")?,
         (None, None) => {}
     }
     match (&report.gates, &report.gates_error) {
         (Some(g), _) => {
             if let Some(f) = g.frontalness_deg {
-                println!("frontalness: {f:.1}° from frontal");
+                writeln!(stdout, "frontalness: {f:.1}° from frontal")?;
             }
-            println!(
+            writeln!(
+                stdout,
                 "inter-ocular {:.1} px, mouth opening {:.3}, eye openness R {:.3} L {:.3}",
                 g.inter_ocular_px, g.mouth_opening, g.eye_openness_right, g.eye_openness_left
-            );
+            )?;
         }
-        (None, Some(e)) => println!("gate metrics: unavailable ({e})"),
+        (None, Some(e)) => writeln!(stdout, "gate metrics: unavailable ({e})")?,
         (None, None) => {}
     }
     let t = &report.timings_ms;
-    println!(
+    writeln!(
+            stdout,
         "timings: model load {:.0} ms, grayscale {:.3} ms, detection {}, landmarks {:.3} ms, pose+gates {:.3} ms",
         t.model_load,
         t.grayscale,
         t.detection.map_or("–".to_string(), |d| format!("{d:.2} ms")),
         t.landmarks,
         t.pose_and_gates
-    );
+    )?;
     Ok(())
 }
 
@@ -358,6 +369,7 @@ fn frame_640x480(face: &RgbImage) -> (RgbImage, i64, i64) {
 }
 
 pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     if args.iterations == 0 {
         bail!("--iterations must be at least 1");
     }
@@ -447,7 +459,7 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         detectors_error,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
         return Ok(());
     }
     let fmt = |t: &Timing| {
@@ -456,39 +468,41 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
             t.mean_ms, t.median_ms, t.min_ms, t.runs
         )
     };
-    println!(
+    writeln!(
+        stdout,
         "model {} (load {:.0} ms)",
         report.model, report.model_load_ms
-    );
+    )?;
     let c = &report.ert_vs_dlib;
-    println!(
+    writeln!(stdout, 
         "image {}, {} boxes, {} rounds × {} fits per box per side, interleaved",
         report.image, report.boxes, c.rounds, c.iterations_per_round
-    );
+    )?;
     let spread = |s: &Spread| {
         format!(
             "median {:.3} ms (quartiles {:.3}–{:.3}, min {:.3}, {} fits)",
             s.median, s.p25, s.p75, s.min, s.samples
         )
     };
-    println!("ERT per face (ours):   {}", spread(&c.ours_ms));
+    writeln!(stdout, "ERT per face (ours):   {}", spread(&c.ours_ms))?;
     match (&c.dlib_ms, &c.dlib_version) {
-        (Some(d), Some(v)) => println!("ERT per face (dlib {v}): {}", spread(d)),
-        _ => println!("ERT per face (dlib):   {}", c.dlib_status),
+        (Some(d), Some(v)) => writeln!(stdout, "ERT per face (dlib {v}): {}", spread(d))?,
+        _ => writeln!(stdout, "ERT per face (dlib):   {}", c.dlib_status)?,
     }
     if let Some(r) = &c.ratio_per_round {
-        println!(
+        writeln!(stdout, 
             "ratio ours / dlib, per round: median {:.3} (range {:.3}–{:.3} over {} rounds; goal ≤ 0.5)",
             r.median, r.min, r.max, r.samples
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        stdout,
         "tracking-mode frame 640×480 (grey + ERT + next box + pose + gates): {} (goal ≤ 3 ms)",
         fmt(&report.tracking_frame_640x480)
-    );
+    )?;
     match &report.detectors_error {
-        Some(e) => println!("detectors: {e}"),
-        None => print_detector_timings(&report.detectors_640x480),
+        Some(e) => writeln!(stdout, "detectors: {e}")?,
+        None => print_detector_timings(&mut stdout, &report.detectors_640x480)?,
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 mod booth;
 mod booth_restart;
 mod capture;
+mod cli;
 mod ground_truth;
 mod ground_truth_ui;
 mod predict;
