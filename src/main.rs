@@ -70,6 +70,8 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
+    /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
+    Landmarks(cli::landmarks_bench::BenchLandmarksArgs),
 }
 
 fn main() -> ExitCode {
@@ -115,6 +117,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
+        }
+        Some(Command::Bench(BenchCommand::Landmarks(bench))) => {
+            cli::landmarks_bench::run(&bench)?
         }
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

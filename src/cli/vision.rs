@@ -32,9 +32,14 @@ pub enum VisionCommand {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct LandmarksArgs {
+    /// Train or test a landmark model on a dlib imglab XML data set instead.
+    #[command(subcommand)]
+    pub model_command: Option<crate::cli::landmarks::LandmarksModelCommand>,
     /// Image file (PNG or JPEG).
-    pub image: PathBuf,
+    #[arg(required = true)]
+    pub image: Option<PathBuf>,
     /// Shape-predictor model: dlib `.dat` or this application's native format.
     #[arg(long, default_value = DEFAULT_DLIB_MODEL_PATH)]
     pub model: PathBuf,
@@ -75,7 +80,11 @@ pub struct BenchVisionArgs {
 
 pub fn run(command: &VisionCommand) -> anyhow::Result<()> {
     match command {
-        VisionCommand::Landmarks(args) => run_landmarks(args),
+        VisionCommand::Landmarks(args) => match (&args.model_command, &args.image) {
+            (Some(command), _) => crate::cli::landmarks::run(command),
+            (None, Some(image)) => run_landmarks(args, image),
+            (None, None) => bail!("landmarks: give an IMAGE, or `train` or `test`"),
+        },
     }
 }
 
@@ -141,8 +150,8 @@ struct LandmarkTimings {
     pose_and_gates: f64,
 }
 
-fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
-    let rgb = load_image(&args.image)?;
+fn run_landmarks(args: &LandmarksArgs, image: &Path) -> anyhow::Result<()> {
+    let rgb = load_image(image)?;
     let start = Instant::now();
     let model = ShapePredictor::load(&args.model)?;
     let model_load = start.elapsed();
@@ -162,7 +171,7 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
             let Some(best) = faces.first().copied() else {
                 bail!(
                     "no face found in {} by the frontal detector; give one with --box x,y,w,h",
-                    args.image.display()
+                    image.display()
                 );
             };
             (best, "haar-frontal detector", Some(elapsed))
@@ -199,7 +208,7 @@ fn run_landmarks(args: &LandmarksArgs) -> anyhow::Result<()> {
     let pose_and_gates = start.elapsed();
 
     let report = LandmarksReport {
-        image: args.image.display().to_string(),
+        image: image.display().to_string(),
         width: rgb.width(),
         height: rgb.height(),
         model: args.model.display().to_string(),

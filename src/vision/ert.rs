@@ -327,7 +327,7 @@ impl UnitBoxToImage {
 /// only: the offsets it carries are relative to an anchor, so translation cancels). Same
 /// minimiser as dlib's Umeyama-based `find_similarity_transform`, computed in `f64` and rounded
 /// to `f32` as dlib does. Returns the identity for a degenerate `from`.
-fn similarity_linear_part(from: &[f32], to: &[f32]) -> [f32; 4] {
+pub(super) fn similarity_linear_part(from: &[f32], to: &[f32]) -> [f32; 4] {
     let n = (from.len() / 2) as f64;
     let (mut mfx, mut mfy, mut mtx, mut mty) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for (f, t) in from.chunks_exact(2).zip(to.chunks_exact(2)) {

@@ -6,8 +6,14 @@
 pub mod detect;
 pub mod dlib_format;
 pub mod ert;
+pub mod ert_cv;
+pub mod ert_train;
+pub mod face_augment;
 pub mod gates;
 pub mod haar;
+pub mod imglab;
+pub mod landmark_error;
+pub mod landmark_formats;
 pub mod pipeline;
 pub mod pose;
 pub mod scheme;

@@ -1,0 +1,350 @@
+//! `airway-booth bench landmarks`: the ERT trainer against dlib 20's `train_shape_predictor` /
+//! `test_shape_predictor` (Python `dlib-bin`) in one run, on the same imglab XML, the same
+//! options and the same thread count, for two option sets: dlib's defaults, and the small-data
+//! settings of dlib's `train_shape_predictor.py` example (oversampling 300, ν 0.05, tree depth
+//! 2) on a small training subset, as that example uses them.
+//!
+//! The data set is made here (no face corpus can be downloaded): perturbed copies
+//! ([`crate::vision::face_augment`]) of the public-domain NASA portrait in
+//! `tests/data/vision/goldens/astronaut_face.png` with the 68 parts dlib's own model gives on it
+//! (`ert_dlib68.json`, case `original`). Both sides' models are scored by dlib's
+//! `test_shape_predictor` and by `landmarks test`'s code (whose fitter matches dlib to the
+//! pixel), and the exported `.dat` of ours is run through dlib's `shape_predictor` to count the
+//! points that differ from our fitter's.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::cli::landmarks::{evaluate, load_set};
+use crate::vision::detect::DlibRect;
+use crate::vision::ert::ShapePredictor;
+use crate::vision::ert_train::{self, TrainOptions};
+use crate::vision::face_augment::{augment, AugmentParams};
+use crate::vision::imglab::{BoxEntry, Dataset, ImageEntry};
+use crate::vision::landmark_error::IBUG68_OUTER_EYE_CORNERS;
+use crate::vision::scheme::BuiltinScheme;
+
+#[derive(Debug, clap::Args)]
+pub struct BenchLandmarksArgs {
+    /// Folder for the generated data set and the models (created and kept; default: one in the
+    /// system's temporary folder).
+    #[arg(long)]
+    pub work_dir: Option<PathBuf>,
+    /// Training images (dlib-defaults option set).
+    #[arg(long, default_value_t = 100)]
+    pub train_images: usize,
+    /// Training images of the small-data option set (dlib's example trains on 4).
+    #[arg(long, default_value_t = 8)]
+    pub small_train_images: usize,
+    /// Held-out test images.
+    #[arg(long, default_value_t = 40)]
+    pub test_images: usize,
+    /// Threads of each trainer.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Trees per cascade level (500 is dlib's default; fewer for a quick run).
+    #[arg(long, default_value_t = 500)]
+    pub trees: u32,
+    /// Script running dlib (needs the `dlib` Python module).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vision/scripts/train_dlib.py"))]
+    pub dlib_script: PathBuf,
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Only write the data sets (train.xml, small.xml, test.xml and their images) and stop.
+    #[arg(long)]
+    pub data_only: bool,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Deserialize)]
+struct Golden {
+    cases: Vec<GoldenCase>,
+}
+
+#[derive(Deserialize)]
+struct GoldenCase {
+    name: String,
+    rect: DlibRect,
+    parts: Vec<[i64; 2]>,
+}
+
+#[derive(Deserialize)]
+struct DlibOutput {
+    dlib_version: String,
+    train_seconds: f64,
+    dlib_model_test_error_px: f64,
+    our_model_test_error_px: f64,
+    our_model_points: Vec<Vec<[i64; 2]>>,
+}
+
+#[derive(Debug, Serialize)]
+struct OptionSetResult {
+    name: String,
+    train_images: usize,
+    test_images: usize,
+    options: TrainOptions,
+    dlib_version: String,
+    our_train_seconds: f64,
+    dlib_train_seconds: f64,
+    time_ratio: f64,
+    /// dlib's `test_shape_predictor` (mean pixel error) on the held-out set.
+    our_test_error_px_by_dlib: f64,
+    dlib_test_error_px_by_dlib: f64,
+    error_ratio_by_dlib: f64,
+    /// `landmarks test` on the held-out set.
+    our_test_error_px: f64,
+    dlib_test_error_px: f64,
+    our_test_error_interocular: Option<f64>,
+    dlib_test_error_interocular: Option<f64>,
+    /// Points where dlib's `shape_predictor` with our exported `.dat` differs from our fitter.
+    exported_points_differing: usize,
+    exported_points_total: usize,
+}
+
+const SOURCE_IMAGE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/data/vision/goldens/astronaut_face.png"
+);
+const SOURCE_GOLDEN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/data/vision/goldens/ert_dlib68.json"
+);
+
+/// Writes `count` perturbed faces as PNGs and an imglab XML `name.xml` in `dir`.
+fn write_set(dir: &Path, name: &str, count: usize, seed: u64) -> anyhow::Result<PathBuf> {
+    let source = crate::cli::landmarks::load_grey(Path::new(SOURCE_IMAGE))?;
+    let golden: Golden = serde_json::from_slice(
+        &std::fs::read(SOURCE_GOLDEN).with_context(|| format!("cannot read {SOURCE_GOLDEN}"))?,
+    )
+    .with_context(|| format!("{SOURCE_GOLDEN}"))?;
+    let case = golden
+        .cases
+        .iter()
+        .find(|c| c.name == "original")
+        .context("golden case `original` missing")?;
+    let parts: Vec<[f64; 2]> = case
+        .parts
+        .iter()
+        .map(|p| [p[0] as f64, p[1] as f64])
+        .collect();
+    let scheme = BuiltinScheme::Ibug68.load()?;
+    let mirror: Vec<usize> = (0..parts.len())
+        .map(|i| scheme.mirror_of(i).unwrap_or(i))
+        .collect();
+    let names = Dataset::numbered_part_names(parts.len());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let params = AugmentParams::default();
+    let mut dataset = Dataset {
+        name: format!("{name}: perturbed copies of the NASA astronaut portrait (one person)"),
+        comment: "DEMO data made by airway-booth bench landmarks".into(),
+        images: Vec::new(),
+    };
+    for i in 0..count {
+        let face = augment(&source, &parts, case.rect, Some(&mirror), &params, &mut rng);
+        let file = format!("{name}_{i:04}.png");
+        face.image
+            .save(dir.join(&file))
+            .with_context(|| format!("cannot write {}", dir.join(&file).display()))?;
+        dataset.images.push(ImageEntry {
+            file,
+            boxes: vec![BoxEntry {
+                rect: face.rect,
+                ignore: false,
+                label: None,
+                parts: names.iter().cloned().zip(face.parts).collect(),
+            }],
+        });
+    }
+    let xml = dir.join(format!("{name}.xml"));
+    dataset.write(&xml)?;
+    Ok(xml)
+}
+
+/// dlib's Python field names for our options.
+fn python_options(o: &TrainOptions) -> serde_json::Value {
+    serde_json::json!({
+        "cascade_depth": o.cascade_depth,
+        "tree_depth": o.tree_depth,
+        "num_trees_per_cascade_level": o.num_trees_per_cascade_level,
+        "nu": o.nu,
+        "oversampling_amount": o.oversampling_amount,
+        "oversampling_translation_jitter": o.oversampling_translation_jitter,
+        "feature_pool_size": o.feature_pool_size,
+        "lambda_param": o.lambda,
+        "num_test_splits": o.num_test_splits,
+        "feature_pool_region_padding": o.feature_pool_region_padding,
+        "landmark_relative_padding_mode": o.landmark_relative_padding_mode,
+        "random_seed": o.random_seed,
+        "num_threads": o.num_threads,
+    })
+}
+
+pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
+    if !args.data_only && !args.dlib_script.is_file() {
+        bail!("dlib script {} not found", args.dlib_script.display());
+    }
+    let dir = args.work_dir.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!(
+            "airway-booth-bench-landmarks-{}",
+            std::process::id()
+        ))
+    });
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let train_xml = write_set(&dir, "train", args.train_images, 1)?;
+    let small_xml = write_set(&dir, "small", args.small_train_images, 2)?;
+    let test_xml = write_set(&dir, "test", args.test_images, 3)?;
+    if args.data_only {
+        println!("data sets written to {}", dir.display());
+        return Ok(());
+    }
+    let test_set = load_set(&test_xml)?;
+    let defaults = TrainOptions {
+        num_trees_per_cascade_level: args.trees,
+        num_threads: args.threads,
+        ..TrainOptions::default()
+    };
+    let small = TrainOptions {
+        oversampling_amount: 300,
+        nu: 0.05,
+        tree_depth: 2,
+        ..defaults.clone()
+    };
+    let mut results = Vec::new();
+    for (name, xml, options) in [
+        ("dlib defaults", &train_xml, defaults),
+        ("dlib example small-data settings", &small_xml, small),
+    ] {
+        let set = load_set(xml)?;
+        let start = Instant::now();
+        let ours = ert_train::train(&set.images, &options)?;
+        let our_train_seconds = start.elapsed().as_secs_f64();
+        let tag = if name.starts_with("dlib defaults") {
+            "defaults"
+        } else {
+            "small"
+        };
+        let our_dat = dir.join(format!("ours_{tag}.dat"));
+        std::fs::write(&our_dat, ours.to_dlib_bytes())?;
+        let dlib_dat = dir.join(format!("dlib_{tag}.dat"));
+        let boxes_json = dir.join("test_boxes.json");
+        let dir_ref = &dir;
+        let boxes: Vec<serde_json::Value> = test_set
+            .images
+            .iter()
+            .flat_map(|i| {
+                i.objects.iter().map(move |o| {
+                    serde_json::json!({"file": dir_ref.join(&i.name).display().to_string(), "rect": o.rect})
+                })
+            })
+            .collect();
+        std::fs::write(&boxes_json, serde_json::to_vec(&boxes)?)?;
+        let output = Command::new(&args.python)
+            .arg(&args.dlib_script)
+            .arg("--train-xml")
+            .arg(xml)
+            .arg("--test-xml")
+            .arg(&test_xml)
+            .arg("--options")
+            .arg(python_options(&options).to_string())
+            .arg("--out")
+            .arg(&dlib_dat)
+            .arg("--ours")
+            .arg(&our_dat)
+            .arg("--boxes")
+            .arg(&boxes_json)
+            .output()
+            .with_context(|| format!("cannot run {}", args.python))?;
+        if output.status.code() == Some(3) {
+            bail!(
+                "dlib not installed (python module `dlib` missing for {})",
+                args.python
+            );
+        }
+        if !output.status.success() {
+            bail!(
+                "dlib side failed: {}",
+                String::from_utf8_lossy(&output.stderr).trim()
+            );
+        }
+        let dlib: DlibOutput =
+            serde_json::from_slice(&output.stdout).context("unreadable dlib output")?;
+        let dlib_model = ShapePredictor::load(&dlib_dat)?;
+        let eyes = Some(IBUG68_OUTER_EYE_CORNERS);
+        let our_report = evaluate(&ours, &test_set, eyes);
+        let dlib_report = evaluate(&dlib_model, &test_set, eyes);
+        let mut differing = 0;
+        let mut total = 0;
+        let mut k = 0;
+        for image in &test_set.images {
+            for object in &image.objects {
+                let fit = ours.fit(&image.image, object.rect).rounded();
+                if let Some(theirs) = dlib.our_model_points.get(k) {
+                    total += fit.len();
+                    differing += fit.iter().zip(theirs).filter(|(a, b)| a != b).count()
+                        + fit.len().abs_diff(theirs.len());
+                }
+                k += 1;
+            }
+        }
+        results.push(OptionSetResult {
+            name: name.to_string(),
+            train_images: set.images.len(),
+            test_images: test_set.images.len(),
+            options,
+            dlib_version: dlib.dlib_version,
+            our_train_seconds,
+            dlib_train_seconds: dlib.train_seconds,
+            time_ratio: our_train_seconds / dlib.train_seconds,
+            our_test_error_px_by_dlib: dlib.our_model_test_error_px,
+            dlib_test_error_px_by_dlib: dlib.dlib_model_test_error_px,
+            error_ratio_by_dlib: dlib.our_model_test_error_px / dlib.dlib_model_test_error_px,
+            our_test_error_px: our_report.mean_error_px,
+            dlib_test_error_px: dlib_report.mean_error_px,
+            our_test_error_interocular: our_report.mean_error_interocular,
+            dlib_test_error_interocular: dlib_report.mean_error_interocular,
+            exported_points_differing: differing,
+            exported_points_total: total,
+        });
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        println!(
+            "data set: {} (perturbed copies of one public-domain portrait)",
+            dir.display()
+        );
+        for r in &results {
+            println!(
+                "{} ({} train / {} test images, {} threads, dlib {}):\n  training  ours {:.2} s  dlib {:.2} s  ratio {:.3}\n  \
+                 test error (dlib's test_shape_predictor)  ours {:.3} px  dlib {:.3} px  ratio {:.3}\n  \
+                 test error (landmarks test)  ours {:.3} px / {:.4} IOD  dlib {:.3} px / {:.4} IOD\n  \
+                 exported .dat through dlib: {} of {} points differ from our fitter",
+                r.name,
+                r.train_images,
+                r.test_images,
+                r.options.num_threads,
+                r.dlib_version,
+                r.our_train_seconds,
+                r.dlib_train_seconds,
+                r.time_ratio,
+                r.our_test_error_px_by_dlib,
+                r.dlib_test_error_px_by_dlib,
+                r.error_ratio_by_dlib,
+                r.our_test_error_px,
+                r.our_test_error_interocular.unwrap_or(f64::NAN),
+                r.dlib_test_error_px,
+                r.dlib_test_error_interocular.unwrap_or(f64::NAN),
+                r.exported_points_differing,
+                r.exported_points_total
+            );
+        }
+    }
+    Ok(())
+}
