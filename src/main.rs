@@ -118,9 +118,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
         }
-        Some(Command::Bench(BenchCommand::Landmarks(bench))) => {
-            cli::landmarks_bench::run(&bench)?
-        }
+        Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
         }
