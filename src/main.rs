@@ -83,6 +83,8 @@ enum BenchCommand {
     Morphometry(cli::morphometry::BenchMorphometryArgs),
     /// Ground-truth worklist count and Ground truth screen opening time on a large store.
     GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
+    /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
+    Landmarks(cli::landmarks_bench::BenchLandmarksArgs),
 }
 
 fn main() -> ExitCode {
@@ -147,6 +149,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::GroundTruth(bench))) => {
             cli::ground_truth_bench::run(&bench, &mut std::io::stdout().lock())?
         }
+        Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
         }
