@@ -70,6 +70,8 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
+    /// Depth fusion on a synthetic head turn against Open3D's ScalableTSDFVolume.
+    Recon(cli::recon_bench::BenchReconArgs),
 }
 
 fn main() -> ExitCode {
@@ -116,6 +118,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
         }
+        Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
         }

@@ -1,4 +1,34 @@
-//! 3D reconstruction: triangle meshes and (to come) the KinectFusion-style fusion of the booth's
-//! depth-scan clips into a face scan (thesis 5.3).
+//! 3D reconstruction: triangle meshes and the KinectFusion-style fusion of the booth's
+//! depth-scan clips into a face scan (thesis 5.3, fig. 5.1), one operator per file:
+//!
+//! - [`depth_image`]: depth maps in mm and the calibration matrix K per pyramid level;
+//! - [`bilateral`], [`pyramid`], [`maps`]: the measurement step, eqs. (5.1), (5.2);
+//! - [`icp`]: projective data association and point-to-plane ICP, eq. (5.4);
+//! - [`tsdf`]: the voxel-block TSDF and its update, eqs. (5.5)–(5.7);
+//! - [`raycast`]: surface prediction, 5.3.4;
+//! - [`marching_cubes`], [`components`]: the mesh of the zero level set, its largest piece;
+//! - [`head_cut`]: the head cut from background and shoulders;
+//! - [`fusion`]: the loop over frames with tracking-loss rejection;
+//! - [`clip`], [`trajectory`]: fusing a recording, TUM trajectories;
+//! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth.
 
+pub mod bench;
+pub mod bilateral;
+pub mod clip;
+pub mod components;
+pub mod depth_image;
+pub mod distance;
+pub mod error;
+pub mod fusion;
+pub mod head_cut;
+pub mod icp;
+pub mod maps;
+pub mod marching_cubes;
 pub mod mesh;
+pub mod pyramid;
+pub mod raycast;
+pub mod sequence;
+pub mod trajectory;
+pub mod tsdf;
+
+pub use error::ReconError;

@@ -4,6 +4,7 @@ mod booth;
 mod booth_restart;
 mod capture;
 mod predict;
+mod recon;
 mod scores;
 mod store;
 mod train;

@@ -1,0 +1,466 @@
+//! The global reconstruction S_k of thesis 5.3.3: a truncated signed distance function
+//! (Curless and Levoy 1996) on a voxel grid, updated with each depth map by a running weighted
+//! average, eqs. (5.5)–(5.7).
+//!
+//! Only voxels near a surface matter, so the grid is split into blocks of 8³ voxels that are
+//! allocated the first time a depth reading's truncation band touches them (the voxel-block
+//! scheme of Nießner et al., "Real-time 3D reconstruction at scale using voxel hashing", 2013,
+//! with a dense block index instead of a hash since the booth's volume is bounded). A head
+//! seen at 0.6 m touches a few hundred blocks per frame instead of the volume's ~16 million
+//! voxels.
+//!
+//! Units are millimetres. Voxel `g` (integer coordinates) has its centre at
+//! `origin + (g + ½)·voxel`.
+
+use nalgebra::{Isometry3, Vector3};
+
+use super::depth_image::{DepthImage, PinholeCamera};
+use super::maps::is_valid;
+
+/// Voxels per block side.
+pub const BLOCK_SIDE: usize = 8;
+const BLOCK_VOXELS: usize = BLOCK_SIDE * BLOCK_SIDE * BLOCK_SIDE;
+const UNALLOCATED: u32 = u32::MAX;
+/// Longest side of the volume, in voxels, so that a setting cannot ask for unbounded memory
+/// (1024 voxels of 2 mm: a 2 m cube, whose dense block index is 2 M entries).
+pub const MAX_VOXELS_PER_SIDE: usize = 1024;
+
+/// One block of 8³ voxels: TSDF F (normalised to [−1, 1]), its weight W, and the colour with
+/// its own weight (a voxel can be seen by depth before any colour reaches it).
+#[derive(Debug, Clone)]
+pub struct Block {
+    pub coord: [usize; 3],
+    pub tsdf: Vec<f32>,
+    pub weight: Vec<f32>,
+    pub colour: Vec<[f32; 3]>,
+    pub colour_weight: Vec<f32>,
+}
+
+impl Block {
+    fn new(coord: [usize; 3]) -> Block {
+        Block {
+            coord,
+            tsdf: vec![1.0; BLOCK_VOXELS],
+            weight: vec![0.0; BLOCK_VOXELS],
+            colour: vec![[0.0; 3]; BLOCK_VOXELS],
+            colour_weight: vec![0.0; BLOCK_VOXELS],
+        }
+    }
+}
+
+/// Local index of voxel (i, j, k) in a block.
+pub fn local_index(i: usize, j: usize, k: usize) -> usize {
+    (k * BLOCK_SIDE + j) * BLOCK_SIDE + i
+}
+
+/// A depth map with what integration needs: the raw readings R_k (eq. 5.5 fuses the raw map,
+/// not the filtered one), the camera-frame normals of the filtered map for the weights of
+/// (5.6), the pose T_g,k and ‖K⁻¹ẋ‖ per pixel (λ of eq. 5.7).
+pub struct DepthView<'a> {
+    pub raw: &'a DepthImage,
+    pub normals: &'a [Vector3<f32>],
+    pub camera: PinholeCamera,
+    pub ray_norms: &'a [f32],
+    pub camera_to_world: Isometry3<f32>,
+}
+
+/// A colour image registered to the volume: packed RGB and the pose of the colour camera.
+pub struct ColourView<'a> {
+    pub rgb: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    pub camera: PinholeCamera,
+    pub world_to_camera: Isometry3<f32>,
+}
+
+/// What one integration did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct IntegrationStats {
+    pub blocks_touched: usize,
+    pub blocks_allocated: usize,
+    pub voxels_updated: usize,
+}
+
+/// ‖K⁻¹·(u, v, 1)ᵀ‖ for every pixel (λ of eq. 5.7).
+pub fn ray_norms(camera: &PinholeCamera, width: usize, height: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(width * height);
+    for y in 0..height {
+        for x in 0..width {
+            out.push(camera.ray(x as f32, y as f32).norm());
+        }
+    }
+    out
+}
+
+/// The TSDF volume.
+#[derive(Debug, Clone)]
+pub struct TsdfVolume {
+    voxel_mm: f32,
+    truncation_mm: f32,
+    max_weight: f32,
+    origin: Vector3<f32>,
+    blocks_per_side: usize,
+    block_index: Vec<u32>,
+    blocks: Vec<Block>,
+    touched: Vec<u32>,
+    stamp: u32,
+    /// Allocated block range (inclusive), for raycasting only where there is something.
+    block_min: [usize; 3],
+    block_max: [usize; 3],
+}
+
+impl TsdfVolume {
+    /// A cube of `side_mm` (rounded up to whole blocks, at most [`MAX_VOXELS_PER_SIDE`]
+    /// voxels) centred on `centre`. `truncation_mm` is μ of eq. (5.7); `max_weight` caps W so
+    /// that the average keeps following the newest frames.
+    pub fn new(
+        centre: Vector3<f32>,
+        side_mm: f32,
+        voxel_mm: f32,
+        truncation_mm: f32,
+        max_weight: f32,
+    ) -> Result<TsdfVolume, String> {
+        let positive = |v: f32| v.is_finite() && v > 0.0;
+        if !positive(voxel_mm) || !positive(truncation_mm) || !positive(side_mm) {
+            return Err("voxel size, truncation and volume side must be positive".into());
+        }
+        if !positive(max_weight) {
+            return Err("maximum weight must be positive".into());
+        }
+        if truncation_mm < voxel_mm {
+            return Err(format!(
+                "truncation {truncation_mm} mm is below one voxel ({voxel_mm} mm)"
+            ));
+        }
+        let voxels = (side_mm / voxel_mm).ceil();
+        if voxels > MAX_VOXELS_PER_SIDE as f32 {
+            return Err(format!(
+                "a {side_mm} mm volume of {voxel_mm} mm voxels has {voxels} voxels per side, more than {MAX_VOXELS_PER_SIDE}"
+            ));
+        }
+        let blocks_per_side = (voxels as usize).div_ceil(BLOCK_SIDE).max(1);
+        let half = (blocks_per_side * BLOCK_SIDE) as f32 * voxel_mm / 2.0;
+        let count = blocks_per_side.pow(3);
+        Ok(TsdfVolume {
+            voxel_mm,
+            truncation_mm,
+            max_weight,
+            origin: centre - Vector3::repeat(half),
+            blocks_per_side,
+            block_index: vec![UNALLOCATED; count],
+            blocks: Vec::new(),
+            touched: vec![0; count],
+            stamp: 0,
+            block_min: [usize::MAX; 3],
+            block_max: [0; 3],
+        })
+    }
+
+    pub fn voxel_mm(&self) -> f32 {
+        self.voxel_mm
+    }
+
+    pub fn truncation_mm(&self) -> f32 {
+        self.truncation_mm
+    }
+
+    pub fn origin(&self) -> Vector3<f32> {
+        self.origin
+    }
+
+    /// Voxels per side.
+    pub fn voxels_per_side(&self) -> usize {
+        self.blocks_per_side * BLOCK_SIDE
+    }
+
+    pub fn blocks(&self) -> &[Block] {
+        &self.blocks
+    }
+
+    /// World corners (min, max) of the allocated blocks, `None` before any integration.
+    pub fn allocated_bounds(&self) -> Option<(Vector3<f32>, Vector3<f32>)> {
+        if self.blocks.is_empty() {
+            return None;
+        }
+        let size = BLOCK_SIDE as f32 * self.voxel_mm;
+        let lo = Vector3::from(self.block_min.map(|b| b as f32)) * size + self.origin;
+        let hi = Vector3::from(self.block_max.map(|b| (b + 1) as f32)) * size + self.origin;
+        Some((lo, hi))
+    }
+
+    /// World coordinates of the centre of voxel `g`.
+    pub fn voxel_centre(&self, g: [i64; 3]) -> Vector3<f32> {
+        self.origin + Vector3::new(g[0] as f32 + 0.5, g[1] as f32 + 0.5, g[2] as f32 + 0.5) * self.voxel_mm
+    }
+
+    fn block_slot(&self, b: [usize; 3]) -> usize {
+        (b[2] * self.blocks_per_side + b[1]) * self.blocks_per_side + b[0]
+    }
+
+    /// Block coordinates of a world point, `None` outside the volume.
+    pub fn block_of(&self, p: &Vector3<f32>) -> Option<[usize; 3]> {
+        let size = BLOCK_SIDE as f32 * self.voxel_mm;
+        let rel = (p - self.origin) / size;
+        let n = self.blocks_per_side as f32;
+        if rel.iter().all(|&c| c >= 0.0 && c < n) {
+            Some([rel.x as usize, rel.y as usize, rel.z as usize])
+        } else {
+            None
+        }
+    }
+
+    /// Whether block `b` is allocated.
+    pub fn is_allocated(&self, b: [usize; 3]) -> bool {
+        self.block_index[self.block_slot(b)] != UNALLOCATED
+    }
+
+    /// (F, W, colour, colour weight) of voxel `g`, `None` outside the volume or in an
+    /// unallocated block (never observed).
+    pub fn voxel(&self, g: [i64; 3]) -> Option<(f32, f32, [f32; 3], f32)> {
+        let n = self.voxels_per_side() as i64;
+        if g.iter().any(|&c| c < 0 || c >= n) {
+            return None;
+        }
+        let b = g.map(|c| c as usize / BLOCK_SIDE);
+        let slot = self.block_index[self.block_slot(b)];
+        if slot == UNALLOCATED {
+            return None;
+        }
+        let block = &self.blocks[slot as usize];
+        let l = local_index(
+            g[0] as usize % BLOCK_SIDE,
+            g[1] as usize % BLOCK_SIDE,
+            g[2] as usize % BLOCK_SIDE,
+        );
+        Some((
+            block.tsdf[l],
+            block.weight[l],
+            block.colour[l],
+            block.colour_weight[l],
+        ))
+    }
+
+    /// F and W of voxel `g` (the fast path of [`Self::voxel`]).
+    pub fn tsdf_at(&self, g: [i64; 3]) -> Option<(f32, f32)> {
+        let n = self.voxels_per_side() as i64;
+        if g.iter().any(|&c| c < 0 || c >= n) {
+            return None;
+        }
+        let b = g.map(|c| c as usize / BLOCK_SIDE);
+        let slot = self.block_index[self.block_slot(b)];
+        if slot == UNALLOCATED {
+            return None;
+        }
+        let block = &self.blocks[slot as usize];
+        let l = local_index(
+            g[0] as usize % BLOCK_SIDE,
+            g[1] as usize % BLOCK_SIDE,
+            g[2] as usize % BLOCK_SIDE,
+        );
+        Some((block.tsdf[l], block.weight[l]))
+    }
+
+    /// Trilinear interpolation of F at a world point; `None` if any of the eight voxels was
+    /// never observed (W = 0) or lies outside the volume.
+    pub fn sample(&self, p: &Vector3<f32>) -> Option<f32> {
+        let g = (p - self.origin) / self.voxel_mm - Vector3::repeat(0.5);
+        let base = [g.x.floor(), g.y.floor(), g.z.floor()];
+        let (fx, fy, fz) = (g.x - base[0], g.y - base[1], g.z - base[2]);
+        let b = base.map(|c| c as i64);
+        let mut corner = [0f32; 8];
+        for (c, value) in corner.iter_mut().enumerate() {
+            let (dx, dy, dz) = ((c & 1) as i64, ((c >> 1) & 1) as i64, ((c >> 2) & 1) as i64);
+            let (f, w) = self.tsdf_at([b[0] + dx, b[1] + dy, b[2] + dz])?;
+            if w <= 0.0 {
+                return None;
+            }
+            *value = f;
+        }
+        let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
+        let x00 = lerp(corner[0], corner[1], fx);
+        let x10 = lerp(corner[2], corner[3], fx);
+        let x01 = lerp(corner[4], corner[5], fx);
+        let x11 = lerp(corner[6], corner[7], fx);
+        Some(lerp(lerp(x00, x10, fy), lerp(x01, x11, fy), fz))
+    }
+
+    /// Integrates one depth map, eqs. (5.5)–(5.7):
+    /// F_Rk(p) = Ψ(R_k(x) − λ⁻¹‖t_g,k − p‖) with x = ⌊π(K·T_g,k⁻¹·p)⌋ and λ = ‖K⁻¹ẋ‖,
+    /// Ψ(η) = min(1, η/μ)·sgn(η) for η ≥ −μ and null otherwise, weighted by
+    /// W_k(p) = cos θ / R_k(x) (5.6). The sign is KinectFusion's implementation convention
+    /// (positive in front of the surface, in free space), which the thesis' (5.5) writes with
+    /// the two terms swapped; with it Ψ's null branch is the occluded space behind a surface.
+    /// R in (5.6) is taken in metres so that W counts "head-on frames at 1 m".
+    ///
+    /// Colour, when given, is averaged with the same weight into the voxels of the truncation
+    /// band (the colour integration the thesis contributed to kinfu_remake, 5.3).
+    pub fn integrate(
+        &mut self,
+        view: &DepthView,
+        colour: Option<&ColourView>,
+    ) -> IntegrationStats {
+        let mut stats = IntegrationStats::default();
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            self.touched.iter_mut().for_each(|t| *t = 0);
+            self.stamp = 1;
+        }
+        let mu = self.truncation_mm;
+        let (width, height) = (view.raw.width, view.raw.height);
+        let pose = view.camera_to_world;
+        // 1. Blocks touched by the truncation band [R − μ, R + μ] of every reading.
+        let mut touched_blocks: Vec<usize> = Vec::new();
+        let offsets = [-mu, -0.5 * mu, 0.0, 0.5 * mu, mu];
+        for y in 0..height {
+            for x in 0..width {
+                let d = view.raw.mm[y * width + x];
+                if d <= 0.0 {
+                    continue;
+                }
+                let ray = view.camera.ray(x as f32, y as f32);
+                let unit = ray / view.ray_norms[y * width + x];
+                for s in offsets {
+                    let p = pose * nalgebra::Point3::from(ray * d + unit * s);
+                    let Some(b) = self.block_of(&p.coords) else {
+                        continue;
+                    };
+                    let slot = self.block_slot(b);
+                    if self.touched[slot] == self.stamp {
+                        continue;
+                    }
+                    self.touched[slot] = self.stamp;
+                    if self.block_index[slot] == UNALLOCATED {
+                        self.block_index[slot] = self.blocks.len() as u32;
+                        self.blocks.push(Block::new(b));
+                        stats.blocks_allocated += 1;
+                        for axis in 0..3 {
+                            self.block_min[axis] = self.block_min[axis].min(b[axis]);
+                            self.block_max[axis] = self.block_max[axis].max(b[axis]);
+                        }
+                    }
+                    touched_blocks.push(self.block_index[slot] as usize);
+                }
+            }
+        }
+        stats.blocks_touched = touched_blocks.len();
+        // 2. Every voxel of those blocks, projected into the depth map.
+        let world_to_camera = pose.inverse();
+        let rotation = world_to_camera.rotation.to_rotation_matrix();
+        let step = rotation.matrix() * self.voxel_mm;
+        let (step_x, step_y, step_z) = (
+            step.column(0).into_owned(),
+            step.column(1).into_owned(),
+            step.column(2).into_owned(),
+        );
+        let colour_pose = colour.map(|c| c.world_to_camera);
+        let voxel_mm = self.voxel_mm;
+        let origin = self.origin;
+        let max_weight = self.max_weight;
+        let cam = view.camera;
+        for &slot in &touched_blocks {
+            let block = &mut self.blocks[slot];
+            let corner = origin
+                + Vector3::from(block.coord.map(|c| (c * BLOCK_SIDE) as f32 + 0.5)) * voxel_mm;
+            let base = world_to_camera * nalgebra::Point3::from(corner);
+            for k in 0..BLOCK_SIDE {
+                for j in 0..BLOCK_SIDE {
+                    let row = base.coords + step_y * j as f32 + step_z * k as f32;
+                    for i in 0..BLOCK_SIDE {
+                        let q = row + step_x * i as f32;
+                        if q.z <= 0.0 {
+                            continue;
+                        }
+                        let u = (cam.fx * q.x / q.z + cam.cx).round();
+                        let v = (cam.fy * q.y / q.z + cam.cy).round();
+                        if u < 0.0 || v < 0.0 || u >= width as f32 || v >= height as f32 {
+                            continue;
+                        }
+                        let pixel = v as usize * width + u as usize;
+                        let r = view.raw.mm[pixel];
+                        if r <= 0.0 {
+                            continue;
+                        }
+                        let lambda = view.ray_norms[pixel];
+                        let eta = r - q.norm() / lambda;
+                        if eta < -mu {
+                            continue;
+                        }
+                        let normal = view.normals[pixel];
+                        if !is_valid(&normal) {
+                            continue;
+                        }
+                        let ray = cam.ray(u, v);
+                        let cos_theta = normal.dot(&ray).abs() / lambda;
+                        let w = cos_theta * 1000.0 / r;
+                        if w <= 0.0 {
+                            continue;
+                        }
+                        let f = (eta / mu).min(1.0);
+                        let l = local_index(i, j, k);
+                        let w_old = block.weight[l];
+                        block.tsdf[l] = (block.tsdf[l] * w_old + f * w) / (w_old + w);
+                        block.weight[l] = (w_old + w).min(max_weight);
+                        stats.voxels_updated += 1;
+                        if let (Some(c), Some(cpose)) = (colour, colour_pose) {
+                            if eta.abs() < mu {
+                                let p = corner
+                                    + Vector3::new(i as f32, j as f32, k as f32) * voxel_mm;
+                                let qc = cpose * nalgebra::Point3::from(p);
+                                if qc.z > 0.0 {
+                                    let (cu, cv) = c.camera.project(&qc.coords);
+                                    let (cu, cv) = (cu.round(), cv.round());
+                                    if cu >= 0.0
+                                        && cv >= 0.0
+                                        && (cu as usize) < c.width
+                                        && (cv as usize) < c.height
+                                    {
+                                        let at = 3 * (cv as usize * c.width + cu as usize);
+                                        if let Some(rgb) = c.rgb.get(at..at + 3) {
+                                            let cw = block.colour_weight[l];
+                                            for ch in 0..3 {
+                                                block.colour[l][ch] = (block.colour[l][ch] * cw
+                                                    + f32::from(rgb[ch]) * w)
+                                                    / (cw + w);
+                                            }
+                                            block.colour_weight[l] = (cw + w).min(max_weight);
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        stats
+    }
+}
+
+/// The volume as a field for marching cubes: grid points are voxel centres; a voxel that no
+/// frame updated (W = 0) is unknown, so surfaces end where observation ends.
+impl super::marching_cubes::Field for TsdfVolume {
+    fn cells(&self) -> Vec<[i64; 3]> {
+        let mut out = Vec::with_capacity(self.blocks.len() * BLOCK_VOXELS);
+        for block in &self.blocks {
+            let base = block.coord.map(|c| (c * BLOCK_SIDE) as i64);
+            for k in 0..BLOCK_SIDE as i64 {
+                for j in 0..BLOCK_SIDE as i64 {
+                    for i in 0..BLOCK_SIDE as i64 {
+                        out.push([base[0] + i, base[1] + j, base[2] + k]);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn at(&self, g: [i64; 3]) -> Option<(f32, Option<[f32; 3]>)> {
+        let (f, w, colour, colour_weight) = self.voxel(g)?;
+        (w > 0.0).then_some((f, (colour_weight > 0.0).then_some(colour)))
+    }
+
+    fn position(&self, g: [i64; 3]) -> [f64; 3] {
+        let p = self.voxel_centre(g);
+        [f64::from(p.x), f64::from(p.y), f64::from(p.z)]
+    }
+}
