@@ -268,13 +268,33 @@ impl TsdfVolume {
         let (fx, fy, fz) = (g.x - base[0], g.y - base[1], g.z - base[2]);
         let b = base.map(|c| c as i64);
         let mut corner = [0f32; 8];
-        for (c, value) in corner.iter_mut().enumerate() {
-            let (dx, dy, dz) = ((c & 1) as i64, ((c >> 1) & 1) as i64, ((c >> 2) & 1) as i64);
-            let (f, w) = self.tsdf_at([b[0] + dx, b[1] + dy, b[2] + dz])?;
-            if w <= 0.0 {
+        let side = BLOCK_SIDE as i64;
+        let n = self.voxels_per_side() as i64;
+        let inner = b.iter().all(|&c| c >= 0 && c + 1 < n && c % side != side - 1);
+        if inner {
+            // All eight voxels in one block: one block lookup instead of eight.
+            let slot = self.block_index[self.block_slot(b.map(|c| (c / side) as usize))];
+            if slot == UNALLOCATED {
                 return None;
             }
-            *value = f;
+            let block = &self.blocks[slot as usize];
+            let l = b.map(|c| (c % side) as usize);
+            for (c, value) in corner.iter_mut().enumerate() {
+                let i = local_index(l[0] + (c & 1), l[1] + ((c >> 1) & 1), l[2] + ((c >> 2) & 1));
+                if block.weight[i] <= 0.0 {
+                    return None;
+                }
+                *value = block.tsdf[i];
+            }
+        } else {
+            for (c, value) in corner.iter_mut().enumerate() {
+                let (dx, dy, dz) = ((c & 1) as i64, ((c >> 1) & 1) as i64, ((c >> 2) & 1) as i64);
+                let (f, w) = self.tsdf_at([b[0] + dx, b[1] + dy, b[2] + dz])?;
+                if w <= 0.0 {
+                    return None;
+                }
+                *value = f;
+            }
         }
         let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
         let x00 = lerp(corner[0], corner[1], fx);
