@@ -85,6 +85,8 @@ enum BenchCommand {
     GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
     /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
     Landmarks(cli::landmarks_bench::BenchLandmarksArgs),
+    /// Depth fusion on a synthetic head turn against Open3D's ScalableTSDFVolume.
+    Recon(cli::recon_bench::BenchReconArgs),
 }
 
 fn main() -> ExitCode {
@@ -150,6 +152,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
             cli::ground_truth_bench::run(&bench, &mut std::io::stdout().lock())?
         }
         Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
+        Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?
         }

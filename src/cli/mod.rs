@@ -16,6 +16,7 @@ pub mod morphometry;
 pub mod output;
 pub mod patients;
 pub mod predict;
+pub mod recon_bench;
 pub mod scores;
 pub mod train;
 pub mod ui_bench;

@@ -8,6 +8,7 @@ mod ground_truth;
 mod ground_truth_ui;
 mod predict;
 mod provenance;
+mod recon;
 mod scores;
 mod store;
 mod train;
