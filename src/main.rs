@@ -19,6 +19,12 @@ struct Cli {
     #[arg(long, global = true, value_name = "DIR")]
     data_dir: Option<PathBuf>,
 
+    /// Account to sign in as for commands that open the store [default: the administrator];
+    /// the password comes from the terminal or AIRWAY_BOOTH_PASSWORD, the site passphrase
+    /// from the terminal or AIRWAY_BOOTH_PASSPHRASE.
+    #[arg(long, global = true, value_name = "NAME")]
+    user: Option<String>,
+
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -30,6 +36,12 @@ enum Command {
     /// Database maintenance: init, check, backup, migrate.
     #[command(subcommand)]
     Db(cli::db::DbCommand),
+    /// The audit log: filter by patient, account, table, action and date; export CSV
+    /// (administrator).
+    Audit(cli::audit::AuditArgs),
+    /// Accounts of this site (administrator).
+    #[command(subcommand)]
+    Users(cli::users::UsersCommand),
     /// Enrolled patients (pseudonymous).
     #[command(subcommand)]
     Patients(cli::patients::PatientsCommand),
@@ -86,12 +98,33 @@ fn main() -> ExitCode {
 
 fn run(args: Cli) -> anyhow::Result<ExitCode> {
     let flag = args.data_dir;
-    let data_dir = || DataDir::resolve(flag.clone());
+    let user = args.user;
+    // Commands that open the store sign in first (cli::access); the others read only the
+    // files named on their command line.
+    let data_dir = || -> anyhow::Result<DataDir> {
+        cli::access::sign_in(DataDir::resolve(flag.clone())?, user.as_deref())
+    };
     match args.command {
-        None => airway_booth::ui::run(data_dir()?)?,
+        None => airway_booth::ui::run(DataDir::resolve(flag.clone())?)?,
         Some(Command::Scores(scores)) => cli::scores::run(&scores)?,
         Some(Command::Db(command)) => {
-            cli::db::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
+            let (command, data_dir) = match command {
+                // The first start creates the administrator, named "admin" unless told.
+                cli::db::DbCommand::Init { admin } => (
+                    cli::db::DbCommand::Init {
+                        admin: Some(admin.unwrap_or_else(|| "admin".into())),
+                    },
+                    cli::access::prepare_init(DataDir::resolve(flag.clone())?, user.as_deref())?,
+                ),
+                command => (command, data_dir()?),
+            };
+            cli::db::run(&command, &data_dir, &mut std::io::stdout().lock())?
+        }
+        Some(Command::Audit(args)) => {
+            cli::audit::run(&args, &data_dir()?, &mut std::io::stdout().lock())?
+        }
+        Some(Command::Users(command)) => {
+            cli::users::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
         }
         Some(Command::Patients(command)) => {
             cli::patients::run(&command, &data_dir()?, &mut std::io::stdout().lock())?

@@ -11,7 +11,16 @@ use crate::store::{DataDir, Store};
 #[derive(Debug, clap::Subcommand)]
 pub enum DbCommand {
     /// Create the data directory and its database (an existing one is brought up to date).
-    Init,
+    /// A new directory is encrypted with the site passphrase; with no account yet, creates
+    /// the administrator NAME (password from the terminal or AIRWAY_BOOTH_PASSWORD).
+    Init {
+        /// Name of the administrator to create on first start.
+        #[arg(long, value_name = "NAME")]
+        admin: Option<String>,
+    },
+    /// Change the site passphrase (administrator): the data key is rewrapped, no data is
+    /// re-encrypted. The new one comes from the terminal or AIRWAY_BOOTH_NEW_PASSPHRASE.
+    Passphrase,
     /// Verify the database (integrity_check, foreign_key_check) and every media file; exits
     /// non-zero when anything is wrong.
     Check {
@@ -29,23 +38,87 @@ pub enum DbCommand {
         file: PathBuf,
     },
     /// Apply pending schema migrations and report the schema version.
-    Migrate,
+    Migrate {
+        /// Also convert a plain data directory to an encrypted one in place (verified backup
+        /// first; the new site passphrase from the terminal or AIRWAY_BOOTH_PASSPHRASE).
+        #[arg(long)]
+        encrypt: bool,
+    },
 }
 
 /// Runs a `db` subcommand on the data directory, printing to `out`.
 pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyhow::Result<()> {
     match command {
-        DbCommand::Init => {
-            let store = Store::open(data_dir)
+        DbCommand::Init { admin } => {
+            let mut store = Store::open(data_dir)
                 .with_context(|| format!("cannot initialise {}", data_dir.root().display()))?;
+            if let Some(admin) = admin {
+                if store.session().account_name().is_none() {
+                    let password = super::access::secret(
+                        super::access::PASSWORD_ENV,
+                        &format!("password for the new administrator {admin}: "),
+                        true,
+                    )?;
+                    store.create_first_administrator(admin, &password)?;
+                    writeln!(out, "administrator {admin} created")?;
+                }
+            }
             writeln!(
                 out,
-                "database {} ready at schema version {}",
+                "database {} ready at schema version {} ({})",
                 store.database_path().display(),
-                store.schema_version()?
+                store.schema_version()?,
+                if store.is_encrypted() {
+                    "encrypted: SQLCipher database, sealed media"
+                } else {
+                    "NOT encrypted: convert with db migrate --encrypt"
+                }
             )?;
         }
-        DbCommand::Migrate => {
+        DbCommand::Passphrase => {
+            let store = Store::open_existing(data_dir)?;
+            store.authorize(crate::store::Action::ChangePassphrase)?;
+            if !store.is_encrypted() {
+                bail!("{} is not encrypted", data_dir.root().display());
+            }
+            let old = super::access::secret(
+                super::access::PASSPHRASE_ENV,
+                "current site passphrase: ",
+                false,
+            )?;
+            let new = super::access::secret(
+                super::access::NEW_PASSPHRASE_ENV,
+                "new site passphrase: ",
+                true,
+            )?;
+            crate::store::keys::change_passphrase(data_dir.root(), &old, &new)?;
+            writeln!(
+                out,
+                "site passphrase changed; the data key was rewrapped, no data re-encrypted"
+            )?;
+        }
+        DbCommand::Migrate { encrypt: true } => {
+            let store = Store::open_existing(data_dir)?;
+            store.authorize(crate::store::Action::ChangePassphrase)?;
+            let passphrase = super::access::secret(
+                super::access::PASSPHRASE_ENV,
+                "new site passphrase: ",
+                true,
+            )?;
+            let (_, report) = crate::store::encrypt::encrypt_in_place(store, &passphrase)?;
+            writeln!(
+                out,
+                "encrypted {}: {} tables, {} rows, {} media files verified; the plain copies \
+                 {} and {} hold identifying data: delete them once db check is clean",
+                data_dir.root().display(),
+                report.tables,
+                report.rows,
+                report.media_files,
+                report.database_backup.display(),
+                report.media_backup.display()
+            )?;
+        }
+        DbCommand::Migrate { encrypt: false } => {
             let store = Store::open_existing(data_dir)?;
             let report = store.migration_report();
             if report.applied.is_empty() {
@@ -116,10 +189,29 @@ pub struct StoreBenchArgs {
     pub frame_bytes: usize,
 }
 
-/// Times, in a scratch data directory under the system temp dir (removed afterwards):
-/// transactions of `frames` captures with their media files (each file and each commit
-/// fsynced, synchronous=FULL), an online backup, and `db check`. Prints the figures.
+/// Times, in scratch data directories under the system temp dir (removed afterwards), first
+/// a plain then an encrypted store (SQLCipher database, sealed media): transactions of
+/// `frames` captures with their media files (each file and each commit fsynced,
+/// synchronous=FULL), an online backup, and `db check`. Prints the figures and the
+/// encrypted/plain throughput ratio of this run.
 pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<()> {
+    writeln!(out, "-- plain store")?;
+    let plain = bench_one(args, false, out)?;
+    writeln!(
+        out,
+        "-- encrypted store (SQLCipher + XChaCha20-Poly1305 media)"
+    )?;
+    let encrypted = bench_one(args, true, out)?;
+    writeln!(
+        out,
+        "encrypted / plain capture-transaction throughput: {:.2} ({encrypted:.1} vs {plain:.1} transactions/s, same run)",
+        encrypted / plain
+    )?;
+    Ok(())
+}
+
+/// One run of [`run_bench`]; returns transactions per second.
+fn bench_one(args: &StoreBenchArgs, encrypted: bool, out: &mut dyn Write) -> anyhow::Result<f64> {
     use crate::domain::{Consent, Consultation, Identity, Patient};
     use crate::store::captures::NewCapture;
     use rand::RngCore;
@@ -129,9 +221,17 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
         args.transactions > 0 && args.frames > 0 && args.frame_bytes > 0,
         "all bench sizes must be positive"
     );
-    let scratch = std::env::temp_dir().join(format!("airway-booth-bench-{}", std::process::id()));
-    let data_dir = DataDir::at(&scratch);
-    let result = (|| -> anyhow::Result<()> {
+    let scratch = std::env::temp_dir().join(format!(
+        "airway-booth-bench-{}-{}",
+        std::process::id(),
+        if encrypted { "encrypted" } else { "plain" }
+    ));
+    let result = (|| -> anyhow::Result<f64> {
+        let data_dir = if encrypted {
+            DataDir::at(&scratch).create_encrypted("bench passphrase")?
+        } else {
+            DataDir::at(&scratch)
+        };
         let mut store = Store::open(&data_dir)?;
         let mut rng = rand::rng();
         let mut latencies = Vec::with_capacity(args.transactions as usize);
@@ -218,9 +318,10 @@ pub fn run_bench(args: &StoreBenchArgs, out: &mut dyn Write) -> anyhow::Result<(
             report.media_rows,
             begun.elapsed().as_secs_f64() * 1e3
         )?;
-        Ok(())
+        Ok(f64::from(args.transactions) / total)
     })();
     let cleanup = std::fs::remove_dir_all(&scratch);
-    result?;
-    cleanup.with_context(|| format!("cannot remove the bench directory {}", scratch.display()))
+    let throughput = result?;
+    cleanup.with_context(|| format!("cannot remove the bench directory {}", scratch.display()))?;
+    Ok(throughput)
 }

@@ -1,6 +1,8 @@
 //! Command-line interface: every command is usable headless; the binary only parses and
 //! dispatches. Each concept keeps its subcommands in its own file here.
 
+pub mod access;
+pub mod audit;
 pub mod capture;
 pub mod db;
 pub mod detect;
@@ -11,4 +13,5 @@ pub mod predict;
 pub mod scores;
 pub mod train;
 pub mod ui_bench;
+pub mod users;
 pub mod vision;

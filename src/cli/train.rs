@@ -84,8 +84,12 @@ fn resolve_consultation(store: &Store, given: &str) -> anyhow::Result<RowId> {
         .with_context(|| format!("patient {given} has no consultation yet"))
 }
 
-fn actor() -> String {
-    std::env::var("USER").unwrap_or_else(|_| "unknown-operator".into())
+/// The signed-in account (the login name on a store without accounts).
+fn actor(store: &Store) -> String {
+    match store.session().account_name() {
+        Some(name) => name.to_owned(),
+        None => std::env::var("USER").unwrap_or_else(|_| "unknown-operator".into()),
+    }
 }
 
 pub fn run(command: &TrainCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyhow::Result<()> {
@@ -93,8 +97,8 @@ pub fn run(command: &TrainCommand, data_dir: &DataDir, out: &mut dyn Write) -> a
     match command {
         TrainCommand::Difficulty(args) => train_difficulty(&mut store, args, out),
         TrainCommand::Mallampati(args) => {
-            let trained =
-                service::train_mallampati(&mut store, &actor(), args.selected, args.seed)?;
+            let actor = actor(&store);
+            let trained = service::train_mallampati(&mut store, &actor, args.selected, args.seed)?;
             if args.json {
                 serde_json::to_writer_pretty(&mut *out, &trained.summary)?;
                 writeln!(out)?;
@@ -135,7 +139,8 @@ fn train_difficulty(
         threshold: args.threshold,
     };
     let mut last_reported = usize::MAX;
-    let trained = service::train_difficulty(store, &actor(), &request, &mut |p| {
+    let actor = actor(store);
+    let trained = service::train_difficulty(store, &actor, &request, &mut |p| {
         if let TrainStage::Evaluating { done, total } = p.stage {
             if done * 10 / total.max(1) != last_reported {
                 last_reported = done * 10 / total.max(1);
@@ -214,11 +219,10 @@ pub fn run_predict(
     let availability = service::predict_consultation(&store, consultation)
         .with_context(|| format!("cannot predict consultation {consultation}"))?;
     let recorded = match (&availability, args.record) {
-        (PredictionAvailability::Ready(prediction), true) => Some(service::record_prediction(
-            &mut store,
-            &actor(),
-            prediction,
-        )?),
+        (PredictionAvailability::Ready(prediction), true) => {
+            let actor = actor(&store);
+            Some(service::record_prediction(&mut store, &actor, prediction)?)
+        }
         _ => None,
     };
     if args.json {

@@ -2,9 +2,12 @@
 //!
 //! Entries are written by the [`Writer`] inside the transaction of the change itself, so the
 //! log can never disagree with the data (a crash loses both or neither). Values are the JSON
-//! of the stored record; identifying fields of a patient are logged under the separate table
-//! name `patient_identities`, so an exchange that drops that table can drop its audit rows
-//! too. The table is append-only (database triggers refuse UPDATE and DELETE).
+//! of the stored record, except for identifying fields: changes to `patient_identities` are
+//! logged as the list of fields set or changed (`{"changed_fields": [...]}`), never their
+//! values, so that erasing the identity row erases every copy (issue 11). Sign-ins and
+//! failed sign-ins are logged too (the rate limit of [`super::accounts`] reads them back).
+//! `actor` is the signed-in account. The table is append-only (database triggers refuse
+//! UPDATE and DELETE).
 
 use rusqlite::params;
 use serde::{Deserialize, Serialize};
@@ -19,6 +22,10 @@ use super::{StoreError, Writer};
 pub enum AuditAction {
     Insert,
     Update,
+    Delete,
+    Erase,
+    SignIn,
+    SignInFailed,
 }
 
 /// One audit log entry.
@@ -64,6 +71,33 @@ impl Writer<'_> {
         self.write_audit(table, row_id, AuditAction::Update, Some(old), Some(new))
     }
 
+    /// Records which fields of `row_id` were set (`Insert`) or changed (`Update`), without
+    /// their values: the form used for identifying data. Nothing is logged for no field.
+    pub(crate) fn audit_fields(
+        &self,
+        table: &'static str,
+        row_id: &str,
+        action: AuditAction,
+        fields: &[&str],
+    ) -> Result<(), StoreError> {
+        if fields.is_empty() && action == AuditAction::Update {
+            return Ok(());
+        }
+        let new = serde_json::json!({ "changed_fields": fields }).to_string();
+        self.write_audit(table, row_id, action, None, Some(new))
+    }
+
+    /// Records an event with a JSON description (`Erase`, `Delete`, account changes).
+    pub(crate) fn audit_event(
+        &self,
+        table: &'static str,
+        row_id: &str,
+        action: AuditAction,
+        value: &serde_json::Value,
+    ) -> Result<(), StoreError> {
+        self.write_audit(table, row_id, action, None, Some(value.to_string()))
+    }
+
     fn write_audit(
         &self,
         table: &'static str,
@@ -72,15 +106,47 @@ impl Writer<'_> {
         old: Option<String>,
         new: Option<String>,
     ) -> Result<(), StoreError> {
-        self.tx
-            .execute(
-                "INSERT INTO audit_log (id, at, actor, table_name, row_id, action, old_value, new_value)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-                params![RowId::new(), self.now, self.actor, table, row_id, sql::enum_text(&action), old, new],
-            )
-            .map_err(self.sqlite_error(format!("write audit entry for {table} {row_id}")))?;
-        Ok(())
+        insert_entry(
+            &self.tx,
+            &self.now,
+            &self.actor,
+            table,
+            row_id,
+            action,
+            old,
+            new,
+        )
+        .map_err(self.sqlite_error(format!("write audit entry for {table} {row_id}")))
     }
+}
+
+/// Appends one entry (for the [`Writer`] and for sign-ins, which happen before a session).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn insert_entry(
+    conn: &rusqlite::Connection,
+    at: &str,
+    actor: &str,
+    table: &str,
+    row_id: &str,
+    action: AuditAction,
+    old: Option<String>,
+    new: Option<String>,
+) -> rusqlite::Result<()> {
+    conn.execute(
+        "INSERT INTO audit_log (id, at, actor, table_name, row_id, action, old_value, new_value)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+        params![
+            RowId::new(),
+            at,
+            actor,
+            table,
+            row_id,
+            sql::enum_text(&action),
+            old,
+            new
+        ],
+    )?;
+    Ok(())
 }
 
 /// Audit entries about one row, oldest first.
@@ -118,4 +184,114 @@ fn read_entry(row: &rusqlite::Row<'_>) -> rusqlite::Result<AuditEntry> {
         old_value: sql::opt_json_column(row, 7, "audit_log.old_value")?,
         new_value: sql::opt_json_column(row, 8, "audit_log.new_value")?,
     })
+}
+
+/// What the audit viewer asks for; every field narrows the result (`None`: any).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AuditFilter {
+    /// Entries about the patient: its own rows and every row whose logged value names it
+    /// (consents, consultations).
+    pub patient: Option<RowId>,
+    pub account: Option<String>,
+    pub table: Option<String>,
+    pub action: Option<AuditAction>,
+    /// First and last calendar day (UTC), inclusive.
+    pub from: Option<chrono::NaiveDate>,
+    pub to: Option<chrono::NaiveDate>,
+}
+
+impl super::Store {
+    /// Audit entries matching `filter`, oldest first (administrator).
+    pub fn audit_entries(&self, filter: &AuditFilter) -> Result<Vec<AuditEntry>, StoreError> {
+        self.authorize(super::roles::Action::ReadAudit)?;
+        let mut clauses = Vec::new();
+        let mut values: Vec<Box<dyn rusqlite::ToSql>> = Vec::new();
+        if let Some(patient) = filter.patient {
+            values.push(Box::new(patient.to_string()));
+            let n = values.len();
+            clauses.push(format!(
+                "(row_id = ?{n} OR instr(coalesce(new_value, ''), ?{n}) > 0 OR instr(coalesce(old_value, ''), ?{n}) > 0)"
+            ));
+        }
+        if let Some(account) = &filter.account {
+            values.push(Box::new(account.clone()));
+            clauses.push(format!("actor = ?{}", values.len()));
+        }
+        if let Some(table) = &filter.table {
+            values.push(Box::new(table.clone()));
+            clauses.push(format!("table_name = ?{}", values.len()));
+        }
+        if let Some(action) = filter.action {
+            values.push(Box::new(sql::enum_text(&action)));
+            clauses.push(format!("action = ?{}", values.len()));
+        }
+        if let Some(from) = filter.from {
+            values.push(Box::new(from.to_string()));
+            clauses.push(format!("at >= ?{}", values.len()));
+        }
+        if let Some(to) = filter.to.and_then(|to| to.succ_opt()) {
+            values.push(Box::new(to.to_string()));
+            clauses.push(format!("at < ?{}", values.len()));
+        }
+        let condition = if clauses.is_empty() {
+            String::new()
+        } else {
+            format!("WHERE {}", clauses.join(" AND "))
+        };
+        let read = |source| StoreError::sqlite(&self.path, "read audit log", source);
+        let mut statement = self
+            .conn
+            .prepare(&format!(
+                "SELECT seq, id, at, actor, table_name, row_id, action, old_value, new_value FROM audit_log {condition} ORDER BY seq"
+            ))
+            .map_err(read)?;
+        let rows = statement
+            .query_map(
+                rusqlite::params_from_iter(values.iter().map(|value| value.as_ref())),
+                read_entry,
+            )
+            .map_err(read)?;
+        rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
+    }
+}
+
+/// The entries as CSV (one row each: seq, at, actor, table, row, action, old and new value
+/// as JSON text), for the audit viewer's export.
+pub fn write_audit_csv(
+    entries: &[AuditEntry],
+    output: impl std::io::Write,
+) -> Result<(), csv::Error> {
+    let mut writer = csv::Writer::from_writer(output);
+    writer.write_record([
+        "seq",
+        "at",
+        "actor",
+        "table",
+        "row_id",
+        "action",
+        "old_value",
+        "new_value",
+    ])?;
+    for entry in entries {
+        let json = |value: &Option<serde_json::Value>| {
+            value.as_ref().map(|v| v.to_string()).unwrap_or_default()
+        };
+        writer.write_record([
+            entry.seq.to_string(),
+            entry.at.clone(),
+            entry.actor.clone(),
+            entry.table_name.clone(),
+            entry.row_id.clone(),
+            sql::enum_text(&entry.action),
+            json(&entry.old_value),
+            json(&entry.new_value),
+        ])?;
+    }
+    writer.flush()?;
+    Ok(())
+}
+
+/// The action as stored (`sign_in_failed`, …).
+pub fn action_text(action: AuditAction) -> String {
+    sql::enum_text(&action)
 }

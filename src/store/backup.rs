@@ -17,7 +17,9 @@ use rusqlite::backup::{Backup, StepResult};
 use rusqlite::Connection;
 use serde::Serialize;
 
+use super::keys::SiteKeys;
 use super::media::sync_dir;
+use super::roles::Action;
 use super::{schema, Store, StoreError};
 
 /// How often and how long a backup retries when the source is locked (e.g. a checkpoint).
@@ -37,21 +39,37 @@ impl Store {
     /// Backs the database up to `target`, which must not exist yet (an older backup is never
     /// overwritten by mistake).
     pub fn backup_to(&self, target: &Path) -> Result<BackupReport, StoreError> {
+        self.authorize(Action::Backup)?;
         if target.exists() {
             return Err(StoreError::Backup {
                 path: target.to_path_buf(),
                 reason: "the file already exists".into(),
             });
         }
-        backup_connection(&self.conn, &self.path, target)
+        let report = backup_connection(&self.conn, &self.path, target, self.data_dir.keys())?;
+        if self.data_dir.keys().is_some() {
+            super::keys::copy_envelope(self.data_dir.root(), &envelope_path_of(target))?;
+        }
+        Ok(report)
     }
 }
 
+/// Where the key envelope of an encrypted backup `FILE` goes: `FILE.keys`, so the copy opens
+/// with the site passphrase wherever it is restored (as `airway-booth.sqlite` beside it as
+/// `airway-booth.keys`).
+pub fn envelope_path_of(backup: &Path) -> PathBuf {
+    let mut name = backup.file_name().unwrap_or_default().to_os_string();
+    name.push(".keys");
+    backup.with_file_name(name)
+}
+
 /// Copies the database open on `source` (at `source_path`) to `target` atomically.
+/// With `keys`, the copy is encrypted with the same SQLCipher key as the source.
 pub(crate) fn backup_connection(
     source: &Connection,
     source_path: &Path,
     target: &Path,
+    keys: Option<&SiteKeys>,
 ) -> Result<BackupReport, StoreError> {
     let fail = |reason: String| StoreError::Backup {
         path: target.to_path_buf(),
@@ -69,7 +87,7 @@ pub(crate) fn backup_connection(
         file_name.to_string_lossy(),
         std::process::id()
     ));
-    let result = copy_and_verify(source, source_path, &temp);
+    let result = copy_and_verify(source, source_path, &temp, keys);
     let report = match result {
         Ok(report) => report,
         Err(error) => {
@@ -94,6 +112,7 @@ fn copy_and_verify(
     source: &Connection,
     source_path: &Path,
     temp: &Path,
+    keys: Option<&SiteKeys>,
 ) -> Result<BackupReport, StoreError> {
     let fail = |reason: String| StoreError::Backup {
         path: temp.to_path_buf(),
@@ -101,6 +120,9 @@ fn copy_and_verify(
     };
     let mut destination =
         Connection::open(temp).map_err(|error| fail(format!("cannot create: {error}")))?;
+    if let Some(keys) = keys {
+        super::apply_key(&destination, temp, keys)?;
+    }
     {
         let backup = Backup::new(source, &mut destination)
             .map_err(|error| StoreError::sqlite(source_path, "start online backup", error))?;

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::consultations::get_consultation;
 use super::ids::RowId;
 use super::media::MediaHash;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -171,6 +172,7 @@ impl Writer<'_> {
         mime: &str,
         dimensions: Option<(u32, u32)>,
     ) -> Result<MediaHash, StoreError> {
+        self.authorize(Action::Capture)?;
         check_mime(mime)?;
         let dimensions = image_dimensions(bytes, mime, dimensions)?;
         let hash = self.media.put(bytes)?;
@@ -186,10 +188,12 @@ impl Writer<'_> {
         mime: &str,
         dimensions: Option<(u32, u32)>,
     ) -> Result<MediaHash, StoreError> {
+        self.authorize(Action::Capture)?;
         check_mime(mime)?;
         let (hash, size) = self.media.put_file(path)?;
         let dimensions = if matches!(mime, "image/png" | "image/jpeg") {
-            let file = std::fs::File::open(self.media.path_of(&hash))
+            // The source holds the same bytes as the (possibly sealed) stored file.
+            let file = std::fs::File::open(path)
                 .map_err(|source| StoreError::io(path, "open media file", source))?;
             let mut reader = image::ImageReader::new(std::io::BufReader::new(file));
             reader.set_format(if mime == "image/png" {
@@ -245,6 +249,7 @@ impl Writer<'_> {
 
     /// Stores a capture of already stored media.
     pub fn add_capture(&mut self, capture: &NewCapture) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         check_identifier("capture.protocol_step", &capture.protocol_step)?;
         check_identifier("capture.stream_role", &capture.stream_role)?;
         let frame_time = i64::try_from(capture.frame_time_us).map_err(|_| StoreError::Invalid {
@@ -285,6 +290,7 @@ impl Writer<'_> {
 
     /// Stores a fused scan whose mesh is already stored media.
     pub fn add_scan(&mut self, scan: &NewScan) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         check_identifier("scan.method", &scan.method)?;
         self.require_consultation(scan.consultation_id)?;
         self.require_media(&scan.media, "scan.media")?;
@@ -346,16 +352,19 @@ impl Writer<'_> {
 
 impl Store {
     pub fn media_info(&self, hash: &MediaHash) -> Result<Option<MediaInfo>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         get_media(&self.conn, hash)
             .map_err(|source| StoreError::sqlite(&self.path, "read media", source))
     }
 
     /// Reads and verifies a media file's bytes.
     pub fn read_media(&self, hash: &MediaHash) -> Result<Vec<u8>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         self.media.read(hash)
     }
 
     pub fn capture(&self, id: RowId) -> Result<Option<CaptureRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         get_capture(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read capture", source))
     }
@@ -363,6 +372,7 @@ impl Store {
     /// All captures of a consultation, retaken ones included, ordered by frame time
     /// ([`Store::current_captures`] keeps only those of the step outcomes in force).
     pub fn captures_of(&self, consultation_id: RowId) -> Result<Vec<CaptureRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "list captures", source);
         let mut statement = self
             .conn
@@ -377,6 +387,7 @@ impl Store {
     }
 
     pub fn scans_of(&self, consultation_id: RowId) -> Result<Vec<ScanRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "list scans", source);
         let mut statement = self
             .conn

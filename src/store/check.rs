@@ -8,6 +8,8 @@
 //!   and every content file under `media/` has a row (orphans). Orphans are the expected trace
 //!   of a transaction that wrote its file and was then interrupted or rolled back; they waste
 //!   space but lose nothing, and [`remove_orphans`] deletes them safely.
+//! - In a sealed (encrypted) store, every file is authenticated (XChaCha20-Poly1305): an
+//!   altered byte, a truncation or a file sealed by another key is reported as tampered.
 //!
 //! The file list is taken *before* the rows are read, so a write committed during the check
 //! cannot make a file look orphaned; a transaction still open at that moment can (its file
@@ -20,7 +22,8 @@ use std::path::PathBuf;
 use rusqlite::TransactionBehavior;
 use serde::Serialize;
 
-use super::media::{FileState, MediaEntry, MediaHash};
+use super::media::{FileState, MediaEntry, MediaHash, MediaStore};
+use super::roles::Action;
 use super::{Store, StoreError};
 
 /// A row whose foreign key points at no parent row.
@@ -39,6 +42,14 @@ pub struct CorruptFile {
     pub path: PathBuf,
 }
 
+/// A sealed media file that failed authentication.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct TamperedFile {
+    pub sha256: MediaHash,
+    pub path: PathBuf,
+    pub reason: String,
+}
+
 /// Everything `db check` found.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
 pub struct CheckReport {
@@ -50,6 +61,8 @@ pub struct CheckReport {
     /// Rows whose file is absent.
     pub missing_files: Vec<MediaHash>,
     pub corrupt_files: Vec<CorruptFile>,
+    /// Sealed files whose authentication failed, with the reason.
+    pub tampered_files: Vec<TamperedFile>,
     /// Content files with no `media` row.
     pub orphaned_files: Vec<PathBuf>,
     /// Temporary files left by an interrupted write.
@@ -65,6 +78,7 @@ impl CheckReport {
             && self.foreign_key_violations.is_empty()
             && self.missing_files.is_empty()
             && self.corrupt_files.is_empty()
+            && self.tampered_files.is_empty()
             && self.orphaned_files.is_empty()
             && self.temporary_files.is_empty()
             && self.foreign_files.is_empty()
@@ -76,6 +90,7 @@ impl CheckReport {
             && self.foreign_key_violations.is_empty()
             && self.missing_files.is_empty()
             && self.corrupt_files.is_empty()
+            && self.tampered_files.is_empty()
     }
 }
 
@@ -119,6 +134,10 @@ impl fmt::Display for CheckReport {
                 corrupt.actual
             )?;
         }
+        writeln!(f, "tampered files: {}", self.tampered_files.len())?;
+        for tampered in &self.tampered_files {
+            writeln!(f, "  {}: {}", tampered.path.display(), tampered.reason)?;
+        }
         writeln!(f, "orphaned files: {}", self.orphaned_files.len())?;
         for path in &self.orphaned_files {
             writeln!(f, "  {}", path.display())?;
@@ -147,6 +166,7 @@ impl fmt::Display for CheckReport {
 
 /// Runs every check; see the module documentation.
 pub fn check(store: &Store) -> Result<CheckReport, StoreError> {
+    store.authorize(Action::CheckStore)?;
     let conn = store.connection();
     let path = store.database_path();
     let sqlite = |context: &'static str| move |source| StoreError::sqlite(path, context, source);
@@ -187,9 +207,15 @@ pub fn check(store: &Store) -> Result<CheckReport, StoreError> {
                 actual,
                 path: store.media().path_of(hash),
             }),
+            FileState::Tampered { reason } => report.tampered_files.push(TamperedFile {
+                sha256: *hash,
+                path: store.media().path_of(hash),
+                reason,
+            }),
         }
     }
-    classify_leftovers(&entries, &rows, &mut report);
+    let names = file_names(store.media(), &rows);
+    classify_leftovers(&entries, &names, &mut report);
     Ok(report)
 }
 
@@ -206,10 +232,20 @@ fn media_rows(store: &Store) -> Result<HashSet<MediaHash>, StoreError> {
     Ok(rows)
 }
 
-fn classify_leftovers(entries: &[MediaEntry], rows: &HashSet<MediaHash>, report: &mut CheckReport) {
+/// The digests the files of `rows` are named by (keyed in a sealed store).
+fn file_names(media: &MediaStore, rows: &HashSet<MediaHash>) -> HashSet<MediaHash> {
+    rows.iter().map(|hash| media.name_of(hash)).collect()
+}
+
+/// `names`: the file-name digests of the media rows ([`file_names`]).
+fn classify_leftovers(
+    entries: &[MediaEntry],
+    names: &HashSet<MediaHash>,
+    report: &mut CheckReport,
+) {
     for entry in entries {
         match entry {
-            MediaEntry::Content { hash, path } if !rows.contains(hash) => {
+            MediaEntry::Content { hash, path } if !names.contains(hash) => {
                 report.orphaned_files.push(path.clone())
             }
             MediaEntry::Content { .. } => {}
@@ -223,6 +259,7 @@ fn classify_leftovers(entries: &[MediaEntry], rows: &HashSet<MediaHash>, report:
 /// transaction can be between writing its file and committing its row. Foreign files are
 /// never touched. Returns the deleted paths.
 pub fn remove_orphans(store: &mut Store) -> Result<Vec<PathBuf>, StoreError> {
+    store.authorize(Action::CheckStore)?;
     let path = store.database_path().to_path_buf();
     let media = store.media().clone();
     let tx = store
@@ -239,7 +276,7 @@ pub fn remove_orphans(store: &mut Store) -> Result<Vec<PathBuf>, StoreError> {
         .map_err(|source| StoreError::sqlite(&path, "list media", source))?;
     drop(statement);
     let mut leftovers = CheckReport::default();
-    classify_leftovers(&entries, &rows, &mut leftovers);
+    classify_leftovers(&entries, &file_names(&media, &rows), &mut leftovers);
     let mut removed = Vec::new();
     for file in leftovers
         .orphaned_files

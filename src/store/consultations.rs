@@ -9,6 +9,7 @@ use crate::domain::{
 
 use super::ids::RowId;
 use super::patients::get_patient;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -37,6 +38,7 @@ impl Writer<'_> {
         patient_id: RowId,
         consultation: &Consultation,
     ) -> Result<RowId, StoreError> {
+        self.authorize(Action::EditConsultations)?;
         let patient = get_patient(&self.tx, patient_id)
             .map_err(self.sqlite_error("read patient"))?
             .ok_or_else(|| StoreError::NotFound {
@@ -96,6 +98,7 @@ impl Writer<'_> {
         id: RowId,
         consultation: &Consultation,
     ) -> Result<(), StoreError> {
+        self.authorize(Action::EditConsultations)?;
         let current = get_consultation(&self.tx, id)
             .map_err(self.sqlite_error("read consultation"))?
             .ok_or_else(|| StoreError::NotFound {
@@ -196,6 +199,7 @@ impl Store {
     }
 
     pub fn consultation(&self, id: RowId) -> Result<Option<ConsultationRecord>, StoreError> {
+        self.authorize(Action::ReadConsultations)?;
         get_consultation(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read consultation", source))
     }
@@ -205,6 +209,7 @@ impl Store {
         &self,
         patient_id: RowId,
     ) -> Result<Vec<ConsultationRecord>, StoreError> {
+        self.authorize(Action::ReadConsultations)?;
         list_consultations(&self.conn, Some(patient_id))
             .map_err(|source| StoreError::sqlite(&self.path, "list consultations", source))
     }

@@ -6,8 +6,11 @@
 //! stopped, is a complete and consistent archive; `db backup` covers the running case.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use super::error::StoreError;
+use super::keys::{self, SiteKeys};
+use super::roles::Session;
 
 /// Environment variable that overrides the platform data directory (below `--data-dir`).
 pub const DATA_DIR_ENV: &str = "AIRWAY_BOOTH_DATA";
@@ -16,9 +19,43 @@ pub const DATA_DIR_ENV: &str = "AIRWAY_BOOTH_DATA";
 pub const DATABASE_FILE: &str = "airway-booth.sqlite";
 
 /// The resolved data directory and the fixed layout inside it.
-#[derive(Debug, Clone, PartialEq, Eq)]
+///
+/// A `DataDir` can also carry what opening it needs beyond its path: the site keys once
+/// [`DataDir::unlock`] checked the passphrase, and the session once an account signed in
+/// ([`Store::sign_in`](super::Store::sign_in)). The `DataDir` of a signed-in store
+/// ([`Store::data_dir`](super::Store::data_dir)) therefore opens further connections (the
+/// booth thread, training workers) with the same keys and as the same account, and a bare
+/// `DataDir::at` opens only an unclaimed plain store (no account yet: tests, benchmarks).
+#[derive(Clone)]
 pub struct DataDir {
     root: PathBuf,
+    keys: Option<Arc<SiteKeys>>,
+    session: Option<Arc<Session>>,
+}
+
+impl PartialEq for DataDir {
+    /// Two handles are the same directory whatever they carry.
+    fn eq(&self, other: &Self) -> bool {
+        self.root == other.root
+    }
+}
+
+impl Eq for DataDir {}
+
+impl std::fmt::Debug for DataDir {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DataDir")
+            .field("root", &self.root)
+            .field("unlocked", &self.keys.is_some())
+            .field(
+                "account",
+                &self
+                    .session
+                    .as_ref()
+                    .and_then(|s| s.account_name().map(str::to_owned)),
+            )
+            .finish()
+    }
 }
 
 impl DataDir {
@@ -45,7 +82,67 @@ impl DataDir {
 
     /// A data directory rooted at an explicit path (tests, tools).
     pub fn at(root: impl Into<PathBuf>) -> Self {
-        Self { root: root.into() }
+        Self {
+            root: root.into(),
+            keys: None,
+            session: None,
+        }
+    }
+
+    /// Whether the directory holds a site key envelope, i.e. its data are encrypted.
+    pub fn is_encrypted(&self) -> bool {
+        self.keys_path().is_file()
+    }
+
+    /// `<dir>/airway-booth.keys`: the data key wrapped by the site passphrase.
+    pub fn keys_path(&self) -> PathBuf {
+        keys::keys_path(&self.root)
+    }
+
+    /// This directory with its keys, unwrapped with the site passphrase. A wrong passphrase
+    /// is [`StoreError::WrongPassphrase`] and changes nothing.
+    pub fn unlock(&self, passphrase: &str) -> Result<DataDir, StoreError> {
+        let keys = keys::unlock(&self.root, passphrase)?;
+        Ok(self.with_keys(keys))
+    }
+
+    /// Makes a new data directory encrypted: writes its key envelope (refused when the
+    /// directory already holds a database or an envelope) and returns it unlocked.
+    pub fn create_encrypted(&self, passphrase: &str) -> Result<DataDir, StoreError> {
+        if self.database_path().exists() {
+            return Err(StoreError::Invalid {
+                field: "data directory".into(),
+                reason: format!(
+                    "{} already holds a database; convert it with db migrate --encrypt",
+                    self.root.display()
+                ),
+            });
+        }
+        self.create()?;
+        let keys = keys::create(&self.root, passphrase)?;
+        Ok(self.with_keys(keys))
+    }
+
+    pub(crate) fn with_keys(&self, keys: SiteKeys) -> DataDir {
+        DataDir {
+            keys: Some(Arc::new(keys)),
+            ..self.clone()
+        }
+    }
+
+    pub(crate) fn with_session(&self, session: Session) -> DataDir {
+        DataDir {
+            session: Some(Arc::new(session)),
+            ..self.clone()
+        }
+    }
+
+    pub(crate) fn keys(&self) -> Option<&SiteKeys> {
+        self.keys.as_deref()
+    }
+
+    pub(crate) fn session(&self) -> Option<&Session> {
+        self.session.as_deref()
     }
 
     /// Creates the directory and its `media/` subdirectory if they do not exist yet.

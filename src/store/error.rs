@@ -80,6 +80,52 @@ pub enum StoreError {
 
     #[error("backup to {} failed: {reason}", path.display())]
     Backup { path: PathBuf, reason: String },
+
+    /// The session's role does not allow the action (the store checks every call).
+    #[error("{account} (role {role}) may not {action}")]
+    Forbidden {
+        account: String,
+        role: super::roles::Role,
+        action: super::roles::Action,
+    },
+
+    #[error("the store is signed in as {account}; it cannot record work as {given:?}")]
+    ActorMismatch { account: String, given: String },
+
+    #[error(
+        "{} has accounts: sign in first (--user NAME, the password from the terminal or \
+         AIRWAY_BOOTH_PASSWORD)",
+        path.display()
+    )]
+    SignInRequired { path: PathBuf },
+
+    /// Deliberately the same message for an unknown name and a wrong password.
+    #[error("sign-in failed for {name:?}: unknown account or wrong password")]
+    SignInFailed { name: String },
+
+    #[error(
+        "account {name:?} is disabled; an administrator can enable it with users reset-password"
+    )]
+    AccountDisabled { name: String },
+
+    #[error("too many failed sign-ins for {name:?}; try again after {until}")]
+    RateLimited { name: String, until: String },
+
+    #[error(
+        "data directory {} is encrypted: give the site passphrase (from the terminal or \
+         AIRWAY_BOOTH_PASSPHRASE)",
+        path.display()
+    )]
+    Encrypted { path: PathBuf },
+
+    #[error("wrong site passphrase for {}; nothing was changed", path.display())]
+    WrongPassphrase { path: PathBuf },
+
+    #[error("{}: {reason}", path.display())]
+    Crypto { path: PathBuf, reason: String },
+
+    #[error("media file {} failed authentication: {reason}", path.display())]
+    MediaTampered { path: PathBuf, reason: String },
 }
 
 impl StoreError {

@@ -16,6 +16,7 @@ use crate::domain::CohortRow;
 use super::consultations::list_consultations;
 use super::intubations::latest_version;
 use super::patients::get_patient;
+use super::roles::Action;
 use super::{Store, StoreError};
 
 /// The rows of an export and what was left out.
@@ -33,6 +34,7 @@ impl Store {
     /// Every consultation of a consenting patient as a cohort row, ordered by study id, then
     /// visit (consultations are numbered per patient in visit order).
     pub fn cohort_export(&self) -> Result<CohortExport, StoreError> {
+        self.authorize(Action::ExportCohort)?;
         let read = |source| StoreError::sqlite(&self.path, "read cohort", source);
         let snapshot = self.conn.unchecked_transaction().map_err(read)?;
         let consultations = list_consultations(&snapshot, None).map_err(read)?;

@@ -10,6 +10,7 @@ use crate::domain::{Blade, IntubationRecord};
 
 use super::consultations::get_consultation;
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -42,6 +43,7 @@ impl Writer<'_> {
         consultation_id: RowId,
         record: &IntubationRecord,
     ) -> Result<(RowId, u32), StoreError> {
+        self.authorize(Action::EditGroundTruth)?;
         let consultation = get_consultation(&self.tx, consultation_id)
             .map_err(self.sqlite_error("read consultation"))?
             .ok_or_else(|| StoreError::NotFound {
@@ -126,6 +128,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Option<IntubationVersion>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         latest_version(&self.conn, consultation_id)
             .map_err(|source| StoreError::sqlite(&self.path, "read intubation record", source))
     }
@@ -135,6 +138,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<IntubationVersion>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         let read = |source| StoreError::sqlite(&self.path, "read intubation records", source);
         let mut statement = self
             .conn

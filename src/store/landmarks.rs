@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::captures::{check_identifier, get_capture};
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -171,6 +172,11 @@ impl NewLandmarkSet {
 
 impl Writer<'_> {
     pub fn add_landmark_set(&mut self, set: &NewLandmarkSet) -> Result<RowId, StoreError> {
+        // A model's fit is part of the booth's capture; a person's set is annotation.
+        self.authorize(match set.source {
+            LandmarkSource::Auto { .. } => Action::Capture,
+            LandmarkSource::Manual { .. } => Action::Annotate,
+        })?;
         set.validate()?;
         if get_capture(&self.tx, set.capture_id)
             .map_err(self.sqlite_error("read capture"))?
@@ -232,7 +238,18 @@ impl Writer<'_> {
                 ],
             )
             .map_err(self.sqlite_error("insert landmark set"))?;
-        self.audit_insert("landmark_sets", &id.to_string(), set)?;
+        // The points are derived from the face: the log records the set, not its points.
+        self.audit_insert(
+            "landmark_sets",
+            &id.to_string(),
+            &serde_json::json!({
+                "capture_id": set.capture_id,
+                "scheme": set.scheme,
+                "source": set.source,
+                "supersedes": set.supersedes,
+                "point_count": set.points.len(),
+            }),
+        )?;
         Ok(id)
     }
 
@@ -243,6 +260,7 @@ impl Writer<'_> {
         verdict: ReviewVerdict,
         comment: Option<&str>,
     ) -> Result<RowId, StoreError> {
+        self.authorize(Action::Annotate)?;
         if get_landmark_set(&self.tx, set_id)
             .map_err(self.sqlite_error("read landmark set"))?
             .is_none()
@@ -283,6 +301,7 @@ impl Store {
     }
 
     pub fn landmark_set(&self, id: RowId) -> Result<Option<LandmarkSetRecord>, StoreError> {
+        self.authorize(Action::ReadLandmarks)?;
         get_landmark_set(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read landmark set", source))
     }
@@ -292,6 +311,7 @@ impl Store {
         &self,
         capture_id: RowId,
     ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+        self.authorize(Action::ReadLandmarks)?;
         self.query_sets("WHERE capture_id = ?1 ORDER BY rowid", capture_id)
     }
 
@@ -300,6 +320,7 @@ impl Store {
         &self,
         capture_id: RowId,
     ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+        self.authorize(Action::ReadLandmarks)?;
         self.query_sets(
             "WHERE capture_id = ?1 AND NOT EXISTS (SELECT 1 FROM landmark_sets n WHERE n.supersedes = landmark_sets.id)
              ORDER BY rowid",
@@ -308,6 +329,7 @@ impl Store {
     }
 
     pub fn reviews_of(&self, set_id: RowId) -> Result<Vec<LandmarkReview>, StoreError> {
+        self.authorize(Action::ReadLandmarks)?;
         let read = |source| StoreError::sqlite(&self.path, "read landmark reviews", source);
         let mut statement = self
             .conn

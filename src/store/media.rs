@@ -7,6 +7,15 @@
 //! (temporary file in the same directory, write, fsync, rename, fsync directory) and always
 //! *before* the database row that refers to them is committed, so a crash can leave at worst
 //! an orphaned file, never a row pointing at a missing or half-written file.
+//!
+//! In an encrypted data directory (issue 11) the store is *sealed*: each file holds the
+//! XChaCha20-Poly1305 STREAM of its bytes ([`super::sealed`]) under a random nonce, and its
+//! name is the keyed hash HMAC-SHA256(name key, SHA-256 of the bytes) rather than the plain
+//! digest, so neither a file's content nor its name reveals anything (a plain digest would
+//! let anyone holding a copy of a photo confirm that it is stored). Rows keep the plain
+//! SHA-256 (inside the encrypted database), so the content address, deduplication and the
+//! API are the same in both modes; every reader goes through [`MediaStore::read`], never
+//! through the file.
 
 use std::fmt;
 use std::fs::{self, File};
@@ -18,6 +27,8 @@ use rand::RngCore;
 use sha2::{Digest, Sha256};
 
 use super::error::StoreError;
+use super::keys::{hmac_sha256, MediaKeys};
+use super::sealed;
 
 /// Largest media file [`MediaStore::read`] loads into memory. Colour frames are a few MB and
 /// depth frames about 1 MB; a fused scan or a model file stays well below this bound, which
@@ -32,6 +43,10 @@ const TEMP_PREFIX: &str = ".tmp-";
 pub struct MediaHash([u8; 32]);
 
 impl MediaHash {
+    pub(crate) fn from_digest(digest: [u8; 32]) -> Self {
+        Self(digest)
+    }
+
     pub fn of_bytes(bytes: &[u8]) -> Self {
         Self(Sha256::digest(bytes).into())
     }
@@ -131,12 +146,18 @@ pub enum FileState {
     Corrupt {
         actual: MediaHash,
     },
+    /// A sealed file whose authentication failed: altered, truncated or not sealed by this
+    /// site's key.
+    Tampered {
+        reason: String,
+    },
 }
 
 /// An entry found under `media/` while scanning.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum MediaEntry {
-    /// A correctly named content file.
+    /// A correctly named content file. `hash` is the digest it is named by: the content's
+    /// SHA-256 in a plain store, its keyed hash in a sealed one ([`MediaStore::name_of`]).
     Content { hash: MediaHash, path: PathBuf },
     /// A leftover temporary file from an interrupted write.
     Temporary { path: PathBuf },
@@ -148,20 +169,47 @@ pub enum MediaEntry {
 #[derive(Debug, Clone)]
 pub struct MediaStore {
     dir: PathBuf,
+    /// `Some` for a sealed store (module documentation).
+    keys: Option<MediaKeys>,
 }
 
 impl MediaStore {
+    /// A plain store: files hold the bytes and are named by their SHA-256.
     pub fn new(dir: impl Into<PathBuf>) -> Self {
-        Self { dir: dir.into() }
+        Self {
+            dir: dir.into(),
+            keys: None,
+        }
+    }
+
+    /// A sealed store (module documentation).
+    pub fn sealed(dir: impl Into<PathBuf>, keys: MediaKeys) -> Self {
+        Self {
+            dir: dir.into(),
+            keys: Some(keys),
+        }
     }
 
     pub fn dir(&self) -> &Path {
         &self.dir
     }
 
-    /// `media/ab/cdef…` for a digest `abcdef…`.
+    pub fn is_sealed(&self) -> bool {
+        self.keys.is_some()
+    }
+
+    /// The digest the file of `hash` is named by: `hash` itself in a plain store, the keyed
+    /// hash in a sealed one.
+    pub fn name_of(&self, hash: &MediaHash) -> MediaHash {
+        match &self.keys {
+            None => *hash,
+            Some(keys) => MediaHash(hmac_sha256(&keys.names, &hash.0)),
+        }
+    }
+
+    /// `media/ab/cdef…` for a file named by the digest `abcdef…` ([`MediaStore::name_of`]).
     pub fn path_of(&self, hash: &MediaHash) -> PathBuf {
-        let hex = hash.to_string();
+        let hex = self.name_of(hash).to_string();
         self.dir.join(&hex[..2]).join(&hex[2..])
     }
 
@@ -175,8 +223,11 @@ impl MediaStore {
         let target = self.path_of(&hash);
         let parent = self.ensure_fan_out_dir(&target)?;
         let (temp_path, mut file) = create_temp_file(&parent)?;
-        let written = file
-            .write_all(bytes)
+        let content = match &self.keys {
+            None => file.write_all(bytes),
+            Some(keys) => sealed::seal(&keys.seal, bytes, &mut file).map(|_| ()),
+        };
+        let written = content
             .and_then(|()| file.sync_all())
             .map_err(|source| StoreError::io(&temp_path, "write media file", source));
         if let Err(error) = written {
@@ -196,6 +247,13 @@ impl MediaStore {
             .map_err(|source| StoreError::io(&self.dir, "create directory", source))?;
         let (temp_path, file) = create_temp_file(&self.dir)?;
         let copied = (|| -> io::Result<(MediaHash, u64)> {
+            if let Some(keys) = &self.keys {
+                let mut writer = io::BufWriter::new(file);
+                let result = sealed::seal(&keys.seal, &mut source, &mut writer)?;
+                let file = writer.into_inner().map_err(|error| error.into_error())?;
+                file.sync_all()?;
+                return Ok(result);
+            }
             let mut tee = HashingWriter {
                 inner: file,
                 hasher: Sha256::new(),
@@ -228,6 +286,22 @@ impl MediaStore {
         let path = self.path_of(hash);
         let file =
             File::open(&path).map_err(|source| StoreError::io(&path, "open media file", source))?;
+        if let Some(keys) = &self.keys {
+            let mut bytes = Vec::new();
+            sealed::open(&keys.seal, file, MAX_MEDIA_READ_BYTES, |chunk| {
+                bytes.extend_from_slice(chunk)
+            })
+            .map_err(|error| open_error(&path, hash, error))?;
+            let actual = MediaHash::of_bytes(&bytes);
+            if actual != *hash {
+                return Err(StoreError::MediaHashMismatch {
+                    path,
+                    expected: hash.to_string(),
+                    actual: actual.to_string(),
+                });
+            }
+            return Ok(bytes);
+        }
         let size = file
             .metadata()
             .map_err(|source| StoreError::io(&path, "stat media file", source))?
@@ -254,7 +328,8 @@ impl MediaStore {
         Ok(bytes)
     }
 
-    /// Whether the file for `hash` exists and holds exactly the bytes with that hash.
+    /// Whether the file for `hash` exists and holds exactly the bytes with that hash (for a
+    /// sealed file: authenticates, then hashes the plaintext, in constant memory).
     pub fn state(&self, hash: &MediaHash) -> Result<FileState, StoreError> {
         let path = self.path_of(hash);
         let file = match File::open(&path) {
@@ -262,6 +337,25 @@ impl MediaStore {
             Err(error) if error.kind() == io::ErrorKind::NotFound => return Ok(FileState::Missing),
             Err(source) => return Err(StoreError::io(&path, "open media file", source)),
         };
+        if let Some(keys) = &self.keys {
+            let mut hasher = Sha256::new();
+            return match sealed::open(&keys.seal, file, u64::MAX, |chunk| hasher.update(chunk)) {
+                Ok(_) => {
+                    let actual = MediaHash(hasher.finalize().into());
+                    Ok(if actual == *hash {
+                        FileState::Intact
+                    } else {
+                        FileState::Corrupt { actual }
+                    })
+                }
+                Err(sealed::OpenError::Io(source)) => {
+                    Err(StoreError::io(&path, "read media file", source))
+                }
+                Err(error) => Ok(FileState::Tampered {
+                    reason: error.to_string(),
+                }),
+            };
+        }
         let (actual, _) = MediaHash::of_reader(file)
             .map_err(|source| StoreError::io(&path, "read media file", source))?;
         Ok(if actual == *hash {
@@ -345,6 +439,22 @@ impl MediaStore {
             ));
         }
         sync_dir(parent)
+    }
+}
+
+/// A sealed file that did not open, as a store error naming the file.
+fn open_error(path: &Path, hash: &MediaHash, error: sealed::OpenError) -> StoreError {
+    match error {
+        sealed::OpenError::Io(source) => StoreError::io(path, "read media file", source),
+        sealed::OpenError::TooLarge { limit } => StoreError::MediaTooLarge {
+            sha256: hash.to_string(),
+            size: limit + 1,
+            limit,
+        },
+        other => StoreError::MediaTampered {
+            path: path.to_path_buf(),
+            reason: other.to_string(),
+        },
     }
 }
 

@@ -15,6 +15,14 @@
 //! - Media files are written and fsynced *before* the row that names them is committed
 //!   ([`media`]); `db check` ([`check`]) verifies the database and the files together.
 //!
+//! # Who and how (issue 11)
+//! - Every store acts for a [`Session`] ([`roles`]): a signed-in account, or "unclaimed" for
+//!   a data directory that has no account yet. Every public read and write begins with
+//!   `self.authorize(Action::…)?`; the audit log records the signed-in account's name.
+//! - An encrypted data directory ([`keys`]) opens its database with SQLCipher's raw key and
+//!   seals its media files ([`sealed`]); a plain one (tests, benchmarks, data from before
+//!   issue 11 until `db migrate --encrypt`) behaves as before.
+//!
 //! # Tables (migrations/0001_initial.sql, 0002_protocol_step_outcomes.sql, 0003_step_reviews.sql)
 //! `sites`, `patients` + `patient_identities` (identifying fields apart, so exports and
 //! exchange drop one table) + `consents` ([`patients`]); `consultations` +
@@ -25,21 +33,27 @@
 //! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
 //! timestamps have millisecond resolution and two quick saves can share one.
 
+pub mod accounts;
 pub mod audit;
 pub mod backup;
 pub mod captures;
 pub mod check;
 pub mod consultations;
 pub mod data_dir;
+pub mod encrypt;
+pub mod erasure;
 pub mod error;
 pub mod export;
 pub mod ids;
 pub mod intubations;
+pub mod keys;
 pub mod landmarks;
 pub mod media;
 pub mod models;
 pub mod patients;
+pub mod roles;
 pub mod schema;
+pub mod sealed;
 mod sql;
 pub mod steps;
 
@@ -52,6 +66,7 @@ pub use data_dir::DataDir;
 pub use error::StoreError;
 pub use ids::RowId;
 pub use media::{MediaHash, MediaStore};
+pub use roles::{Action, Role, Session};
 pub use schema::MigrationReport;
 
 /// How long a connection waits for another process's write lock before reporting busy.
@@ -67,6 +82,7 @@ pub struct Store {
     path: PathBuf,
     local_site: RowId,
     migration: MigrationReport,
+    session: Session,
 }
 
 impl std::fmt::Debug for Store {
@@ -83,8 +99,27 @@ impl Store {
     /// database that already holds data, an online backup `airway-booth.sqlite.vN-backup`
     /// (N = its version before the upgrade) is taken so an unexpected migration problem can
     /// be undone by hand.
+    ///
+    /// The store acts for the session `data_dir` carries (see [`DataDir`]); a bare
+    /// `DataDir` opens only a store without accounts ([`Session::Unclaimed`]), and an
+    /// encrypted directory needs its keys ([`DataDir::unlock`]).
     pub fn open(data_dir: &DataDir) -> Result<Self, StoreError> {
-        Self::open_with(data_dir, schema::MIGRATIONS)
+        let store = Self::open_with(data_dir, schema::MIGRATIONS)?;
+        if store.session == Session::Unclaimed && accounts::any_account(&store.conn, &store.path)? {
+            return Err(StoreError::SignInRequired { path: store.path });
+        }
+        Ok(store)
+    }
+
+    /// Opens `data_dir` and signs `name` in with `password` (rate-limited and audited, see
+    /// [`accounts`]). Further stores opened on [`Store::data_dir`] act as the same account.
+    pub fn sign_in(data_dir: &DataDir, name: &str, password: &str) -> Result<Self, StoreError> {
+        let mut store = Self::open_with(data_dir, schema::MIGRATIONS)?;
+        let signed_in = accounts::sign_in(&mut store.conn, &store.path, name, password)?;
+        let session = Session::Account(signed_in);
+        store.data_dir = store.data_dir.with_session(session.clone());
+        store.session = session;
+        Ok(store)
     }
 
     /// [`Store::open`] with an explicit migration list, so the upgrade path (safety copy,
@@ -92,11 +127,20 @@ impl Store {
     fn open_with(data_dir: &DataDir, migrations: &[schema::Migration]) -> Result<Self, StoreError> {
         data_dir.create()?;
         let path = data_dir.database_path();
+        let keys = data_dir.keys();
+        if keys.is_none() && data_dir.is_encrypted() {
+            return Err(StoreError::Encrypted {
+                path: data_dir.root().to_path_buf(),
+            });
+        }
         let supported = migrations.last().map_or(0, |migration| migration.version);
         let mut conn = open_connection(
             &path,
             OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE,
         )?;
+        if let Some(keys) = keys {
+            apply_key(&conn, &path, keys)?;
+        }
         let found = schema::current_version(&conn, &path)?;
         if found > supported {
             return Err(StoreError::NewerSchema {
@@ -114,19 +158,40 @@ impl Store {
             }
         } else {
             if found > 0 {
-                backup::backup_connection(&conn, &path, &safety_copy_path(&path, found))?;
+                backup::backup_connection(&conn, &path, &safety_copy_path(&path, found), keys)?;
             }
             schema::apply(&mut conn, &path, migrations)?
         };
         let local_site = ensure_local_site(&mut conn, &path)?;
+        let media = match keys {
+            Some(keys) => MediaStore::sealed(data_dir.media_dir(), keys.media().clone()),
+            None => MediaStore::new(data_dir.media_dir()),
+        };
         Ok(Self {
             conn,
             data_dir: data_dir.clone(),
-            media: MediaStore::new(data_dir.media_dir()),
+            media,
             path,
             local_site,
             migration,
+            session: data_dir.session().cloned().unwrap_or(Session::Unclaimed),
         })
+    }
+
+    /// On whose behalf this store acts.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Whether the database is SQLCipher-encrypted and the media sealed.
+    pub fn is_encrypted(&self) -> bool {
+        self.media.is_sealed()
+    }
+
+    /// Refuses `action` unless the session's role allows it ([`roles`]); the first line of
+    /// every public entry point of the store.
+    pub fn authorize(&self, action: Action) -> Result<(), StoreError> {
+        authorize(&self.session, &self.conn, &self.path, action)
     }
 
     /// Opens a data directory that must already hold a database (for `db check`, `backup`,
@@ -172,7 +237,10 @@ impl Store {
 
     /// Runs `work` in one immediate transaction on behalf of `actor` and commits it. If
     /// `work` fails, nothing it did is committed (media files it wrote stay as orphans, which
-    /// `db check` reports). `actor` is the logged-in user recorded in the audit log.
+    /// `db check` reports). `actor` is the user recorded in the audit log: for a signed-in
+    /// store it must be the account's name (no screen can write in someone else's name),
+    /// for an unclaimed store it is recorded as given. Each [`Writer`] method checks the
+    /// session's role for its own action.
     pub fn write<T>(
         &mut self,
         actor: &str,
@@ -183,6 +251,14 @@ impl Store {
                 field: "actor".into(),
                 reason: "must name the acting user".into(),
             });
+        }
+        if let Session::Account(signed_in) = &self.session {
+            if actor.trim() != signed_in.name {
+                return Err(StoreError::ActorMismatch {
+                    account: signed_in.name.clone(),
+                    given: actor.trim().to_owned(),
+                });
+            }
         }
         let tx = self
             .conn
@@ -195,6 +271,7 @@ impl Store {
             path: &self.path,
             media: &self.media,
             local_site: self.local_site,
+            session: &self.session,
         };
         let value = work(&mut writer)?;
         writer
@@ -214,9 +291,15 @@ pub struct Writer<'s> {
     path: &'s Path,
     media: &'s MediaStore,
     local_site: RowId,
+    session: &'s Session,
 }
 
 impl Writer<'_> {
+    /// [`Store::authorize`] inside the transaction: the first line of every mutation.
+    pub fn authorize(&self, action: Action) -> Result<(), StoreError> {
+        authorize(self.session, &self.tx, self.path, action)
+    }
+
     /// The acting user recorded in the audit log.
     pub fn actor(&self) -> &str {
         &self.actor
@@ -239,6 +322,59 @@ impl Writer<'_> {
         let context = context.into();
         move |source| StoreError::sqlite(self.path, context, source)
     }
+}
+
+/// The check behind [`Store::authorize`]: an account's role must allow `action`; an
+/// unclaimed store is allowed everything only while it has no account.
+fn authorize(
+    session: &Session,
+    conn: &Connection,
+    path: &Path,
+    action: Action,
+) -> Result<(), StoreError> {
+    match session {
+        Session::Account(signed_in) if signed_in.role.may(action) => Ok(()),
+        Session::Account(signed_in) => Err(StoreError::Forbidden {
+            account: signed_in.name.clone(),
+            role: signed_in.role,
+            action,
+        }),
+        Session::Unclaimed if accounts::any_account(conn, path)? => {
+            Err(StoreError::SignInRequired {
+                path: path.to_path_buf(),
+            })
+        }
+        Session::Unclaimed => Ok(()),
+    }
+}
+
+/// Keys a fresh connection with the site's SQLCipher key and proves that it took: plain
+/// SQLite accepts `PRAGMA key` and ignores it, so `cipher_version` must answer, and a wrong
+/// key shows only when a page is read.
+pub(crate) fn apply_key(
+    conn: &Connection,
+    path: &Path,
+    keys: &keys::SiteKeys,
+) -> Result<(), StoreError> {
+    conn.execute_batch(&format!("PRAGMA key = \"{}\";", keys.sqlcipher_pragma()))
+        .map_err(|source| StoreError::sqlite(path, "set the SQLCipher key", source))?;
+    let version: Option<String> =
+        sql::optional(conn.query_row("PRAGMA cipher_version", [], |row| row.get(0)))
+            .map_err(|source| StoreError::sqlite(path, "read cipher_version", source))?;
+    if version.is_none_or(|version| version.trim().is_empty()) {
+        return Err(StoreError::Crypto {
+            path: path.to_path_buf(),
+            reason: "this SQLite has no SQLCipher (PRAGMA cipher_version is empty): refusing to write unencrypted data".into(),
+        });
+    }
+    conn.query_row("SELECT count(*) FROM sqlite_schema", [], |row| {
+        row.get::<_, i64>(0)
+    })
+    .map_err(|source| StoreError::Crypto {
+        path: path.to_path_buf(),
+        reason: format!("the database does not open with the site key ({source})"),
+    })?;
+    Ok(())
 }
 
 /// Where the copy taken before upgrading a version-`version` database goes.
@@ -275,6 +411,10 @@ fn configure(conn: &Connection, path: &Path) -> Result<(), StoreError> {
     }
     conn.pragma_update(None, "synchronous", "FULL")
         .map_err(|source| StoreError::sqlite(path, "set synchronous=FULL", source))?;
+    // Deleted and overwritten content is zeroed in the file, so an erased identity leaves no
+    // trace in free pages (issue 11: erasure).
+    conn.pragma_update(None, "secure_delete", true)
+        .map_err(|source| StoreError::sqlite(path, "set secure_delete", source))?;
     conn.pragma_update(None, "foreign_keys", true)
         .map_err(|source| StoreError::sqlite(path, "enable foreign keys", source))?;
     let foreign_keys: bool = conn

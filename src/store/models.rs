@@ -17,6 +17,7 @@ use crate::domain::GroundTruthLabel;
 use super::captures::{check_identifier, get_capture};
 use super::ids::RowId;
 use super::media::MediaHash;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -81,6 +82,7 @@ pub struct PredictionRecord {
 impl Writer<'_> {
     /// Registers a model as the next version of its kind; returns its id and version.
     pub fn register_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
+        self.authorize(Action::ManageModels)?;
         check_identifier("model.kind", &model.kind)?;
         let (file_sha256, external_path) = match &model.file {
             ModelFile::None => (None, None),
@@ -140,6 +142,7 @@ impl Writer<'_> {
     }
 
     pub fn add_prediction(&mut self, prediction: &NewPrediction) -> Result<RowId, StoreError> {
+        self.authorize(Action::Predict)?;
         if let Some(score) = prediction.score {
             if !score.is_finite() {
                 return Err(StoreError::Invalid {
@@ -212,12 +215,14 @@ impl Store {
     }
 
     pub fn model(&self, id: RowId) -> Result<Option<ModelRecord>, StoreError> {
+        self.authorize(Action::ReadModels)?;
         get_model(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read model", source))
     }
 
     /// The highest version of a kind, if any is registered.
     pub fn latest_model(&self, kind: &str) -> Result<Option<ModelRecord>, StoreError> {
+        self.authorize(Action::ReadModels)?;
         sql::optional(self.conn.query_row(
             &format!("{SELECT_MODEL} WHERE kind = ?1 ORDER BY version DESC LIMIT 1"),
             params![kind],
@@ -228,6 +233,7 @@ impl Store {
 
     /// Every model, by kind then version.
     pub fn list_models(&self) -> Result<Vec<ModelRecord>, StoreError> {
+        self.authorize(Action::ReadModels)?;
         let read = |source| StoreError::sqlite(&self.path, "list models", source);
         let mut statement = self
             .conn
@@ -250,6 +256,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<PredictionRecord>, StoreError> {
+        self.authorize(Action::ReadPredictions)?;
         let read = |source| StoreError::sqlite(&self.path, "list predictions", source);
         let mut statement = self
             .conn

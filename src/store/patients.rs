@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::domain::{Consent, Identity, Patient, Sex, StudyId, ValidationErrors};
 
+use super::audit::AuditAction;
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -21,6 +23,8 @@ pub struct PatientRecord {
     pub created_by: String,
     /// The consent row currently in force.
     pub consent_id: RowId,
+    /// The identity was erased ([`super::erasure`]): `patient.identity` is blank.
+    pub identity_erased: bool,
 }
 
 /// One line of `patients list`: no identifying field.
@@ -54,6 +58,7 @@ impl Writer<'_> {
     /// A study id not yet used in this database (the domain draws 50 random bits; the loop
     /// only guards the astronomically rare collision).
     pub fn new_study_id(&self) -> Result<StudyId, StoreError> {
+        self.authorize(Action::EditPatients)?;
         let mut rng = rand::rng();
         loop {
             let candidate = StudyId::generate(&mut rng);
@@ -68,6 +73,7 @@ impl Writer<'_> {
 
     /// Enrols a patient at this site, with its identity and consent.
     pub fn create_patient(&mut self, patient: &Patient) -> Result<RowId, StoreError> {
+        self.authorize(Action::EditPatients)?;
         patient.validate()?;
         if find_patient_id(&self.tx, &patient.study_id)
             .map_err(self.sqlite_error("look up study id"))?
@@ -102,6 +108,7 @@ impl Writer<'_> {
     /// Replaces a patient's sex, identity and consent. The study id is a permanent pseudonym
     /// and cannot change. A changed consent is appended as a new row superseding the old one.
     pub fn update_patient(&mut self, id: RowId, patient: &Patient) -> Result<(), StoreError> {
+        self.authorize(Action::EditPatients)?;
         patient.validate()?;
         let current = get_patient(&self.tx, id)
             .map_err(self.sqlite_error("read patient"))?
@@ -109,6 +116,12 @@ impl Writer<'_> {
                 entity: "patient",
                 id: id.to_string(),
             })?;
+        if current.identity_erased {
+            return Err(StoreError::Invalid {
+                field: "patient".into(),
+                reason: format!("the identity of {} was erased", current.patient.study_id),
+            });
+        }
         if current.patient.study_id != patient.study_id {
             return Err(StoreError::Invalid {
                 field: "patient.study_id".into(),
@@ -152,11 +165,11 @@ impl Writer<'_> {
                     params![id, identity.full_name, identity.date_of_birth.map(|d| d.to_string()), identity.hospital_record_number],
                 )
                 .map_err(self.sqlite_error("update patient identity"))?;
-            self.audit_update(
+            self.audit_fields(
                 "patient_identities",
                 &id.to_string(),
-                &current.patient.identity,
-                identity,
+                AuditAction::Update,
+                &changed_identity_fields(&current.patient.identity, identity),
             )?;
         }
         if current.patient.consent != patient.consent {
@@ -199,10 +212,22 @@ impl Writer<'_> {
                 params![patient_id, identity.full_name, identity.date_of_birth.map(|d| d.to_string()), identity.hospital_record_number],
             )
             .map_err(self.sqlite_error("insert patient identity"))?;
-        self.audit_insert("patient_identities", &patient_id.to_string(), identity)
+        self.audit_fields(
+            "patient_identities",
+            &patient_id.to_string(),
+            AuditAction::Insert,
+            &changed_identity_fields(
+                &Identity {
+                    full_name: String::new(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
+                identity,
+            ),
+        )
     }
 
-    fn append_consent(
+    pub(super) fn append_consent(
         &self,
         patient_id: RowId,
         supersedes: Option<RowId>,
@@ -254,6 +279,7 @@ impl Store {
     }
 
     pub fn patient(&self, id: RowId) -> Result<Option<PatientRecord>, StoreError> {
+        self.authorize(Action::ReadIdentity)?;
         get_patient(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read patient", source))
     }
@@ -262,6 +288,7 @@ impl Store {
         &self,
         study_id: &StudyId,
     ) -> Result<Option<PatientRecord>, StoreError> {
+        self.authorize(Action::ReadIdentity)?;
         let read = |source| StoreError::sqlite(&self.path, "read patient", source);
         match find_patient_id(&self.conn, study_id).map_err(read)? {
             Some(id) => get_patient(&self.conn, id).map_err(read),
@@ -271,12 +298,14 @@ impl Store {
 
     /// All patients by study id, without identifying fields.
     pub fn list_patients(&self) -> Result<Vec<PatientSummary>, StoreError> {
+        self.authorize(Action::ReadPatients)?;
         list_patients(&self.conn)
             .map_err(|source| StoreError::sqlite(&self.path, "list patients", source))
     }
 
     /// The consent history of a patient, oldest first.
     pub fn consent_history(&self, patient_id: RowId) -> Result<Vec<Consent>, StoreError> {
+        self.authorize(Action::ReadPatients)?;
         let mut statement = self
             .conn
             .prepare("SELECT given, signed_on, taken_by FROM consents WHERE patient_id = ?1 ORDER BY rowid")
@@ -287,6 +316,22 @@ impl Store {
             .map_err(|source| StoreError::sqlite(&self.path, "read consents", source))?;
         Ok(rows)
     }
+}
+
+/// The identity fields that differ between `old` and `new`, by column name: what the audit
+/// log records instead of the values (issue 11).
+fn changed_identity_fields(old: &Identity, new: &Identity) -> Vec<&'static str> {
+    let mut fields = Vec::new();
+    if old.full_name != new.full_name {
+        fields.push("full_name");
+    }
+    if old.date_of_birth != new.date_of_birth {
+        fields.push("date_of_birth");
+    }
+    if old.hospital_record_number != new.hospital_record_number {
+        fields.push("hospital_record_number");
+    }
+    fields
 }
 
 fn find_patient_id(conn: &Connection, study_id: &StudyId) -> rusqlite::Result<Option<RowId>> {
@@ -309,7 +354,7 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
     let found = sql::optional(conn.query_row(
         "SELECT p.study_id, p.sex, p.site_id, p.created_at, p.created_by,
                 i.full_name, i.date_of_birth, i.hospital_record_number
-         FROM patients p JOIN patient_identities i ON i.patient_id = p.id
+         FROM patients p LEFT JOIN patient_identities i ON i.patient_id = p.id
          WHERE p.id = ?1",
         params![id],
         |row| {
@@ -327,14 +372,17 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
                 row.get::<_, RowId>(2)?,
                 row.get::<_, String>(3)?,
                 row.get::<_, String>(4)?,
-                Identity {
-                    full_name: row.get(5)?,
-                    date_of_birth: sql::opt_date_column(
-                        row,
-                        6,
-                        "patient_identities.date_of_birth",
-                    )?,
-                    hospital_record_number: row.get(7)?,
+                match row.get::<_, Option<String>>(5)? {
+                    Some(full_name) => Some(Identity {
+                        full_name,
+                        date_of_birth: sql::opt_date_column(
+                            row,
+                            6,
+                            "patient_identities.date_of_birth",
+                        )?,
+                        hospital_record_number: row.get(7)?,
+                    }),
+                    None => None,
                 },
             ))
         },
@@ -342,6 +390,13 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
     let Some((study_id, sex, site_id, created_at, created_by, identity)) = found else {
         return Ok(None);
     };
+    // Only an erasure removes the identity row (see super::erasure).
+    let erased = identity.is_none();
+    let identity = identity.unwrap_or(Identity {
+        full_name: String::new(),
+        date_of_birth: None,
+        hospital_record_number: None,
+    });
     let (consent_id, consent) = conn.query_row(
         "SELECT id, given, signed_on, taken_by FROM consents c
          WHERE patient_id = ?1 AND NOT EXISTS (SELECT 1 FROM consents n WHERE n.supersedes = c.id)",
@@ -369,6 +424,7 @@ pub(crate) fn get_patient(conn: &Connection, id: RowId) -> rusqlite::Result<Opti
         created_at,
         created_by,
         consent_id,
+        identity_erased: erased,
     }))
 }
 

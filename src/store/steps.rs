@@ -10,6 +10,7 @@ use crate::protocol::StepOutcome;
 
 use super::captures::{check_identifier, NewCapture};
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -52,6 +53,7 @@ impl Writer<'_> {
         protocol_step: &str,
         outcome: &StepOutcome,
     ) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         check_identifier("step_outcome.protocol_step", protocol_step)?;
         let (kind, reason) = outcome_parts(outcome);
         if reason.is_some_and(|reason| reason.trim().is_empty()) {
@@ -125,6 +127,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<(String, StepOutcome)>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         Ok(self
             .current_step_outcomes(consultation_id)?
             .into_iter()
@@ -137,6 +140,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<StepOutcomeRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "read step outcomes", source);
         let mut statement = self
             .conn
@@ -157,6 +161,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<super::captures::CaptureRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let current: std::collections::HashSet<RowId> = self
             .current_step_outcomes(consultation_id)?
             .into_iter()
@@ -256,6 +261,7 @@ impl Store {
         verdict: StepVerdict,
         note: Option<&str>,
     ) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         self.write(actor, |w| {
             let outcome = current_outcome(&w.tx, consultation_id, protocol_step)
                 .map_err(w.sqlite_error("read step outcome"))?
@@ -284,6 +290,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<(String, StepVerdict)>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "read step reviews", source);
         let mut verdicts = Vec::new();
         for outcome in self.current_step_outcomes(consultation_id)? {

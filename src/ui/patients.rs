@@ -2,6 +2,7 @@
 //! the only screen that shows identifying fields (name, date of birth, record number).
 
 use crate::domain::{Consent, Identity, Patient, Sex, ValidationError, ValidationErrors};
+use crate::store::Action;
 use crate::store::{RowId, Store, StoreError};
 use chrono::NaiveDate;
 
@@ -90,14 +91,15 @@ impl PatientsScreen {
                     .desired_width(240.0),
             )
             .labelled_by(label.id);
-            if ui.button("New patient").clicked() && self.form.is_none() {
+            let editor = super::may(store, Action::EditPatients);
+            if editor && ui.button("New patient").clicked() && self.form.is_none() {
                 self.form = Some(NewPatientForm::default());
             }
             if let Some(id) = self.selected {
                 if ui.button("Open consultations").clicked() {
                     open = Some(id);
                 }
-                if ui.button("Edit patient").clicked() && self.form.is_none() {
+                if editor && ui.button("Edit patient").clicked() && self.form.is_none() {
                     match store.patient(id) {
                         Ok(Some(record)) => {
                             self.form = Some(NewPatientForm::editing(id, &record.patient))
@@ -130,11 +132,12 @@ impl PatientsScreen {
             }
             ui.separator();
         }
-        self.table_ui(ui);
+        self.table_ui(ui, super::may(store, Action::ReadIdentity));
         open
     }
 
-    fn table_ui(&mut self, ui: &mut egui::Ui) {
+    /// The table; without `names` (annotators, reviewers) the name column is not drawn.
+    fn table_ui(&mut self, ui: &mut egui::Ui, names: bool) {
         let needle = self.search.trim().to_lowercase();
         let visible: Vec<&Row> = self
             .rows
@@ -153,11 +156,13 @@ impl PatientsScreen {
         egui::ScrollArea::vertical().show(ui, |ui| {
             egui::Grid::new("patients_table")
                 .striped(true)
-                .num_columns(5)
+                .num_columns(if names { 5 } else { 4 })
                 .spacing([24.0, 6.0])
                 .show(ui, |ui| {
                     for title in ["Study id", "Name", "Sex", "Consent", "Consultations"] {
-                        ui.strong(title);
+                        if names || title != "Name" {
+                            ui.strong(title);
+                        }
                     }
                     ui.end_row();
                     for row in visible {
@@ -165,7 +170,9 @@ impl PatientsScreen {
                         if ui.selectable_label(selected, &row.study_id).clicked() {
                             self.selected = Some(row.id);
                         }
-                        ui.label(&row.name);
+                        if names {
+                            ui.label(&row.name);
+                        }
                         ui.label(row.sex.map_or("–", sex_label));
                         ui.label(if row.consent_given {
                             "given"
@@ -181,12 +188,17 @@ impl PatientsScreen {
 }
 
 fn load_rows(store: &Store) -> Result<Vec<Row>, StoreError> {
+    let names = super::may(store, Action::ReadIdentity);
     let mut rows = Vec::new();
     for summary in store.list_patients()? {
-        let name = store
-            .patient(summary.id)?
-            .map(|record| record.patient.identity.full_name)
-            .unwrap_or_default();
+        let name = if names {
+            store
+                .patient(summary.id)?
+                .map(|record| record.patient.identity.full_name)
+                .unwrap_or_default()
+        } else {
+            String::new()
+        };
         rows.push(Row {
             id: summary.id,
             study_id: summary.study_id.to_string(),

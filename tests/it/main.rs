@@ -1,5 +1,7 @@
 //! The single integration-test binary: one module per area, so the application links once.
 
+mod auth;
+mod auth_ui;
 mod booth;
 mod booth_restart;
 mod capture;

@@ -36,7 +36,7 @@ use airway_booth::store::{DataDir, MediaHash, RowId, Store, StoreError};
 
 const ACTOR: &str = "dr.martin";
 
-fn date(y: i32, m: u32, d: u32) -> NaiveDate {
+pub(crate) fn date(y: i32, m: u32, d: u32) -> NaiveDate {
     NaiveDate::from_ymd_opt(y, m, d).unwrap()
 }
 
@@ -46,7 +46,7 @@ fn temp_store() -> (tempfile::TempDir, Store) {
     (dir, store)
 }
 
-fn patient(study_id: StudyId, name: &str) -> Patient {
+pub(crate) fn patient(study_id: StudyId, name: &str) -> Patient {
     Patient {
         study_id,
         identity: Identity {
@@ -64,7 +64,7 @@ fn patient(study_id: StudyId, name: &str) -> Patient {
 }
 
 /// A consultation whose scores are worked out by hand in `cohort_export_*` below.
-fn consultation() -> Consultation {
+pub(crate) fn consultation() -> Consultation {
     Consultation {
         visit_date: date(2016, 4, 12),
         operator: "Dr Martin".into(),
@@ -97,7 +97,7 @@ fn consultation() -> Consultation {
 
 /// IDS by thesis Table 2.1: N1 = 1 (2 attempts), N2 = 0, N3 = 1 (one technique), N4 = 1
 /// (grade 2b counts as 2), N5 = 1 (increased force), N6 = 1 (pressure), N7 = 0 → IDS 5.
-fn intubation() -> IntubationRecord {
+pub(crate) fn intubation() -> IntubationRecord {
     IntubationRecord {
         intubation_date: Some(date(2016, 4, 20)),
         attempts: Some(2),
@@ -121,7 +121,7 @@ fn intubation() -> IntubationRecord {
     }
 }
 
-fn png(width: u32, height: u32, seed: u8) -> Vec<u8> {
+pub(crate) fn png(width: u32, height: u32, seed: u8) -> Vec<u8> {
     let image = image::RgbImage::from_fn(width, height, |x, y| {
         image::Rgb([seed, (x % 256) as u8, (y % 256) as u8])
     });
@@ -135,7 +135,7 @@ fn png(width: u32, height: u32, seed: u8) -> Vec<u8> {
     bytes
 }
 
-fn count(store: &Store, table: &str) -> i64 {
+pub(crate) fn count(store: &Store, table: &str) -> i64 {
     store
         .connection()
         .query_row(&format!("SELECT count(*) FROM {table}"), [], |row| {
@@ -453,7 +453,12 @@ fn a_database_from_a_newer_version_is_refused_untouched() {
         before,
         "the newer database was modified"
     );
-    let cli = db_cli::run(&DbCommand::Migrate, &data, &mut Vec::new()).unwrap_err();
+    let cli = db_cli::run(
+        &DbCommand::Migrate { encrypt: false },
+        &data,
+        &mut Vec::new(),
+    )
+    .unwrap_err();
     assert!(
         format!("{cli:#}").contains(&format!("version {future}")),
         "{cli:#}"
@@ -796,6 +801,9 @@ const CRASH_FRAME_BYTES: usize = 32 * 1024;
 /// outcome, and per frame one media row and one capture.
 const CRASH_AUDIT_ROWS: i64 = 6 + 2 * CRASH_FRAMES as i64;
 const CRASH_CHILD_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_DIR";
+/// Set for the encrypted run of the crash test: the child unlocks its directory with it.
+const CRASH_PASSPHRASE_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_PASSPHRASE";
+const CRASH_PASSPHRASE: &str = "crash test passphrase";
 
 /// What the database of a crash test holds after a kill.
 #[derive(Debug, Default)]
@@ -873,7 +881,10 @@ fn verify_whole_batches(data: &DataDir) -> CrashState {
 fn crash_writer_child() {
     match std::env::var_os(CRASH_CHILD_ENV) {
         Some(dir) => {
-            let data = DataDir::at(dir);
+            let data = match std::env::var(CRASH_PASSPHRASE_ENV) {
+                Ok(passphrase) => DataDir::at(dir).unlock(&passphrase).unwrap(),
+                Err(_) => DataDir::at(dir),
+            };
             let mut store = Store::open(&data).unwrap();
             let mut next = count(&store, "consultations") as u32 + 1;
             let stdout = std::io::stdout();
@@ -903,9 +914,24 @@ fn crash_writer_child() {
 /// committed (synchronous=FULL: a returned commit is durable).
 #[test]
 fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
+    crash_test(false);
+}
+
+/// The same crash test on an encrypted store (SQLCipher database, sealed media; issue 11).
+#[test]
+fn sigkill_on_an_encrypted_store_leaves_only_whole_transactions() {
+    crash_test(true);
+}
+
+fn crash_test(encrypted: bool) {
     const KILLS: u32 = 40;
     let dir = tempfile::tempdir().unwrap();
     let data = DataDir::at(dir.path().join("crash"));
+    let data = if encrypted {
+        data.create_encrypted(CRASH_PASSPHRASE).unwrap()
+    } else {
+        data
+    };
     let exe = std::env::current_exe().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0x5EED_2017);
     let mut committed_per_run = Vec::new();
@@ -924,6 +950,7 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
                 "-q",
             ])
             .env(CRASH_CHILD_ENV, data.root())
+            .envs(encrypted.then_some((CRASH_PASSPHRASE_ENV, CRASH_PASSPHRASE)))
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -974,10 +1001,11 @@ fn sigkill_during_a_stream_of_inserts_leaves_only_whole_transactions() {
     }
     let total: u32 = committed_per_run.iter().sum();
     println!(
-        "crash test: {KILLS} SIGKILLs in {:.1} s, {total} whole transactions committed \
+        "crash test{}: {KILLS} SIGKILLs in {:.1} s, {total} whole transactions committed \
          (per run: min {}, max {}, runs with none: {}), {kills_inside_a_transaction} kills inside an \
          open transaction after its media were written, losses {losses}, partial transactions 0, \
          {leftovers} leftover media files; per run: {committed_per_run:?}",
+        if encrypted { " (encrypted store)" } else { "" },
         started.elapsed().as_secs_f64(),
         committed_per_run.iter().min().unwrap(),
         committed_per_run.iter().max().unwrap(),
@@ -1362,7 +1390,7 @@ fn cli_lists_patients_and_refuses_a_missing_database() {
     );
 
     let mut out = Vec::new();
-    db_cli::run(&DbCommand::Init, &data, &mut out).unwrap();
+    db_cli::run(&DbCommand::Init { admin: None }, &data, &mut out).unwrap();
     assert!(String::from_utf8(out)
         .unwrap()
         .contains(&format!("schema version {}", latest_version())));
@@ -1383,7 +1411,7 @@ fn cli_lists_patients_and_refuses_a_missing_database() {
         "{table}"
     );
     let mut migrate = Vec::new();
-    db_cli::run(&DbCommand::Migrate, &data, &mut migrate).unwrap();
+    db_cli::run(&DbCommand::Migrate { encrypt: false }, &data, &mut migrate).unwrap();
     assert!(String::from_utf8(migrate)
         .unwrap()
         .contains("nothing to migrate"));
