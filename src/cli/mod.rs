@@ -1,6 +1,8 @@
 //! Command-line interface: every command is usable headless; the binary only parses and
 //! dispatches. Each concept keeps its subcommands in its own file here.
 
+pub mod access;
+pub mod audit;
 pub mod capture;
 pub mod consultations;
 pub mod db;
@@ -20,6 +22,7 @@ pub mod recon_bench;
 pub mod scores;
 pub mod train;
 pub mod ui_bench;
+pub mod users;
 pub mod vision;
 
 /// Whether a command failed only because its standard output was closed (`… --json | head`):

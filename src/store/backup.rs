@@ -19,6 +19,8 @@ use rusqlite::Connection;
 use serde::Serialize;
 
 use super::atomic::{self, Existing};
+use super::keys::SiteKeys;
+use super::roles::Action;
 use super::{schema, Store, StoreError};
 
 /// How often and how long a backup retries when the source is locked (e.g. a checkpoint).
@@ -38,30 +40,52 @@ impl Store {
     /// Backs the database up to `target`, which must not exist yet (an older backup is never
     /// overwritten by mistake).
     pub fn backup_to(&self, target: &Path) -> Result<BackupReport, StoreError> {
+        self.authorize(Action::Backup)?;
         if target.exists() {
             return Err(StoreError::Backup {
                 path: target.to_path_buf(),
                 reason: "the file already exists".into(),
             });
         }
-        backup_connection(&self.conn, &self.path, target, Existing::Refuse)
+        let report = backup_connection(
+            &self.conn,
+            &self.path,
+            target,
+            Existing::Refuse,
+            self.data_dir.keys(),
+        )?;
+        if self.data_dir.keys().is_some() {
+            super::keys::copy_envelope(self.data_dir.root(), &envelope_path_of(target))?;
+        }
+        Ok(report)
     }
+}
+
+/// Where the key envelope of an encrypted backup `FILE` goes: `FILE.keys`, so the copy opens
+/// with the site passphrase wherever it is restored (as `airway-booth.sqlite` beside it as
+/// `airway-booth.keys`).
+pub fn envelope_path_of(backup: &Path) -> PathBuf {
+    let mut name = backup.file_name().unwrap_or_default().to_os_string();
+    name.push(".keys");
+    backup.with_file_name(name)
 }
 
 /// Copies the database open on `source` (at `source_path`) to `target` atomically. With
 /// [`Existing::Refuse`] a target that exists is kept — also one that appears while the copy
 /// runs: the finished copy is moved into place with a no-replace rename ([`atomic::commit`]),
-/// not checked and then renamed over.
+/// not checked and then renamed over. With `keys`, the copy is encrypted with the same
+/// SQLCipher key as the source.
 pub(crate) fn backup_connection(
     source: &Connection,
     source_path: &Path,
     target: &Path,
     existing: Existing,
+    keys: Option<&SiteKeys>,
 ) -> Result<BackupReport, StoreError> {
     let (temp, file) = atomic::create_temp_beside(target)
         .map_err(|source| StoreError::io(target, "create backup file", source))?;
     drop(file);
-    let report = match copy_and_verify(source, source_path, &temp) {
+    let report = match copy_and_verify(source, source_path, &temp, keys) {
         Ok(report) => report,
         Err(error) => {
             let _ = std::fs::remove_file(&temp);
@@ -92,6 +116,7 @@ fn copy_and_verify(
     source: &Connection,
     source_path: &Path,
     temp: &Path,
+    keys: Option<&SiteKeys>,
 ) -> Result<BackupReport, StoreError> {
     let fail = |reason: String| StoreError::Backup {
         path: temp.to_path_buf(),
@@ -99,6 +124,9 @@ fn copy_and_verify(
     };
     let mut destination =
         Connection::open(temp).map_err(|error| fail(format!("cannot create: {error}")))?;
+    if let Some(keys) = keys {
+        super::apply_key(&destination, temp, keys)?;
+    }
     {
         let backup = Backup::new(source, &mut destination)
             .map_err(|error| StoreError::sqlite(source_path, "start online backup", error))?;
@@ -176,13 +204,13 @@ mod tests {
         let target = out.join("nightly.sqlite");
         std::fs::write(&target, b"someone else's file").unwrap();
         let error =
-            backup_connection(&store.conn, &store.path, &target, Existing::Refuse).unwrap_err();
+            backup_connection(&store.conn, &store.path, &target, Existing::Refuse, None).unwrap_err();
         assert!(error.to_string().contains("already exists"), "{error}");
         assert_eq!(std::fs::read(&target).unwrap(), b"someone else's file");
         let left: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
         assert_eq!(left.len(), 1);
         let fresh = out.join("fresh.sqlite");
-        let report = backup_connection(&store.conn, &store.path, &fresh, Existing::Refuse).unwrap();
+        let report = backup_connection(&store.conn, &store.path, &fresh, Existing::Refuse, None).unwrap();
         assert_eq!(report.path, fresh);
         assert!(report.bytes > 0);
     }

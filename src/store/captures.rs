@@ -17,6 +17,7 @@ use crate::domain::provenance::{CaptureSource, SourceKind, SourceSummary};
 use super::consultations::get_consultation;
 use super::ids::RowId;
 use super::media::MediaHash;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -179,6 +180,9 @@ pub struct StagedMedia {
     hash: MediaHash,
     mime: String,
     size: u64,
+    /// The file's length on disk: `size` in a plain store, more in a sealed one (the AEAD
+    /// stream's header and tags).
+    file_size: u64,
     dimensions: Option<(u32, u32)>,
 }
 
@@ -197,13 +201,19 @@ impl Store {
         mime: &str,
         dimensions: Option<(u32, u32)>,
     ) -> Result<StagedMedia, StoreError> {
+        self.authorize(Action::Capture)?;
         check_mime(mime)?;
         let dimensions = image_dimensions(bytes, mime, dimensions)?;
         let hash = self.media.put(bytes)?;
+        let path = self.media.path_of(&hash);
+        let file_size = std::fs::metadata(&path)
+            .map_err(|source| StoreError::io(&path, "find staged media file", source))?
+            .len();
         Ok(StagedMedia {
             hash,
             mime: mime.to_owned(),
             size: bytes.len() as u64,
+            file_size,
             dimensions,
         })
     }
@@ -218,6 +228,7 @@ impl Writer<'_> {
         mime: &str,
         dimensions: Option<(u32, u32)>,
     ) -> Result<MediaHash, StoreError> {
+        self.authorize(Action::Capture)?;
         check_mime(mime)?;
         let dimensions = image_dimensions(bytes, mime, dimensions)?;
         let hash = self.media.put(bytes)?;
@@ -229,17 +240,18 @@ impl Writer<'_> {
     /// there with its size (a `db check --remove-orphans` in between would have removed it):
     /// a row never names a missing file.
     pub fn put_staged_media(&mut self, staged: &StagedMedia) -> Result<MediaHash, StoreError> {
+        self.authorize(Action::Capture)?;
         let path = self.media.path_of(&staged.hash);
         let on_disk = std::fs::metadata(&path)
             .map_err(|source| StoreError::io(&path, "find staged media file", source))?;
-        if on_disk.len() != staged.size {
+        if on_disk.len() != staged.file_size {
             return Err(StoreError::Invalid {
                 field: "media".into(),
                 reason: format!(
                     "staged file {} is {} bytes, {} were written",
                     path.display(),
                     on_disk.len(),
-                    staged.size
+                    staged.file_size
                 ),
             });
         }
@@ -255,10 +267,12 @@ impl Writer<'_> {
         mime: &str,
         dimensions: Option<(u32, u32)>,
     ) -> Result<MediaHash, StoreError> {
+        self.authorize(Action::Capture)?;
         check_mime(mime)?;
         let (hash, size) = self.media.put_file(path)?;
         let dimensions = if matches!(mime, "image/png" | "image/jpeg") {
-            let file = std::fs::File::open(self.media.path_of(&hash))
+            // The source holds the same bytes as the (possibly sealed) stored file.
+            let file = std::fs::File::open(path)
                 .map_err(|source| StoreError::io(path, "open media file", source))?;
             let mut reader = image::ImageReader::new(std::io::BufReader::new(file));
             reader.set_format(if mime == "image/png" {
@@ -314,6 +328,7 @@ impl Writer<'_> {
 
     /// Stores a capture of already stored media.
     pub fn add_capture(&mut self, capture: &NewCapture) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         check_identifier("capture.protocol_step", &capture.protocol_step)?;
         check_identifier("capture.stream_role", &capture.stream_role)?;
         let frame_time = i64::try_from(capture.frame_time_us).map_err(|_| StoreError::Invalid {
@@ -363,6 +378,7 @@ impl Writer<'_> {
 
     /// Stores a fused scan whose mesh is already stored media.
     pub fn add_scan(&mut self, scan: &NewScan) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
         check_identifier("scan.method", &scan.method)?;
         self.require_consultation(scan.consultation_id)?;
         self.require_media(&scan.media, "scan.media")?;
@@ -424,16 +440,19 @@ impl Writer<'_> {
 
 impl Store {
     pub fn media_info(&self, hash: &MediaHash) -> Result<Option<MediaInfo>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         get_media(&self.conn, hash)
             .map_err(|source| StoreError::sqlite(&self.path, "read media", source))
     }
 
     /// Reads and verifies a media file's bytes.
     pub fn read_media(&self, hash: &MediaHash) -> Result<Vec<u8>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         self.media.read(hash)
     }
 
     pub fn capture(&self, id: RowId) -> Result<Option<CaptureRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         get_capture(&self.conn, id)
             .map_err(|source| StoreError::sqlite(&self.path, "read capture", source))
     }
@@ -441,6 +460,7 @@ impl Store {
     /// All captures of a consultation, retaken ones included, ordered by frame time
     /// ([`Store::current_captures`] keeps only those of the step outcomes in force).
     pub fn captures_of(&self, consultation_id: RowId) -> Result<Vec<CaptureRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "list captures", source);
         let mut statement = self
             .conn
@@ -460,6 +480,7 @@ impl Store {
     pub fn consultation_sources(
         &self,
     ) -> Result<std::collections::HashMap<RowId, SourceSummary>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         self.sources_where("c.consultation_id", "1 = 1", [])
     }
 
@@ -468,11 +489,13 @@ impl Store {
     pub fn patient_sources(
         &self,
     ) -> Result<std::collections::HashMap<RowId, SourceSummary>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         self.sources_where("k.patient_id", "1 = 1", [])
     }
 
     /// [`Store::consultation_sources`] of one consultation (empty without captures).
     pub fn consultation_source(&self, consultation_id: RowId) -> Result<SourceSummary, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         Ok(self
             .sources_where("c.consultation_id", "c.consultation_id = ?1", [consultation_id])?
             .remove(&consultation_id)
@@ -525,6 +548,7 @@ impl Store {
     }
 
     pub fn scans_of(&self, consultation_id: RowId) -> Result<Vec<ScanRecord>, StoreError> {
+        self.authorize(Action::ReadCaptures)?;
         let read = |source| StoreError::sqlite(&self.path, "list scans", source);
         let mut statement = self
             .conn

@@ -12,6 +12,7 @@ use rusqlite::{params, Connection};
 use crate::domain::intubation_csv::{column_of, CsvErrors, CsvProblem, CsvRow};
 use crate::domain::StudyId;
 
+use super::roles::Action;
 use super::ids::RowId;
 use super::intubations::latest_version;
 use super::sql;
@@ -128,6 +129,7 @@ impl Store {
         reference: &str,
         visit_date: Option<NaiveDate>,
     ) -> Result<RowId, StoreError> {
+        self.authorize(Action::ReadConsultations)?;
         resolve_consultation(&self.conn, reference, visit_date)
             .map_err(|source| StoreError::sqlite(&self.path, "find consultation", source))?
             .map_err(|reason| StoreError::Invalid {

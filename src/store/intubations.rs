@@ -11,6 +11,7 @@ use crate::domain::{Blade, IntubationRecord};
 
 use super::consultations::get_consultation;
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -47,6 +48,7 @@ impl Writer<'_> {
         consultation_id: RowId,
         record: &IntubationRecord,
     ) -> Result<(RowId, u32), StoreError> {
+        self.authorize(Action::EditGroundTruth)?;
         self.append_intubation(consultation_id, record, None)
     }
 
@@ -58,6 +60,7 @@ impl Writer<'_> {
         record: &IntubationRecord,
         reason: &str,
     ) -> Result<(RowId, u32), StoreError> {
+        self.authorize(Action::EditGroundTruth)?;
         if reason.trim().is_empty() {
             return Err(StoreError::Invalid {
                 field: "Reason for the correction".into(),
@@ -194,6 +197,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Option<IntubationVersion>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         latest_version(&self.conn, consultation_id)
             .map_err(|source| StoreError::sqlite(&self.path, "read intubation record", source))
     }
@@ -203,6 +207,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Vec<IntubationVersion>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         let read = |source| StoreError::sqlite(&self.path, "read intubation records", source);
         let mut statement = self
             .conn

@@ -50,6 +50,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0005_capture_sources.sql",
         sql: include_str!("../../migrations/0005_capture_sources.sql"),
     },
+    Migration {
+        version: 6,
+        name: "0006_accounts.sql",
+        sql: include_str!("../../migrations/0006_accounts.sql"),
+    },
 ];
 
 /// The schema version this build writes.

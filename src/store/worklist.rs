@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use crate::domain::StudyId;
 
+use super::roles::Action;
 use super::ids::RowId;
 use super::sql;
 use super::{Store, StoreError};
@@ -73,6 +74,7 @@ impl Store {
         &self,
         filter: &WorklistFilter,
     ) -> Result<Vec<GroundTruthRow>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         let read =
             |source| StoreError::sqlite(&self.path, "read the ground-truth worklist", source);
         let mut statement = self
@@ -90,6 +92,7 @@ impl Store {
     /// How many consultations [`Store::ground_truth_worklist`] would list (for the tab's
     /// count, without reading the rows).
     pub fn ground_truth_worklist_count(&self, filter: &WorklistFilter) -> Result<u64, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         count_awaiting(&self.conn, filter).map_err(|source| {
             StoreError::sqlite(&self.path, "count the ground-truth worklist", source)
         })
@@ -98,6 +101,7 @@ impl Store {
     /// The operators of the consultations awaiting ground truth, alphabetically (the
     /// worklist's operator filter offers them).
     pub fn ground_truth_operators(&self) -> Result<Vec<String>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         let read = |source| StoreError::sqlite(&self.path, "read the worklist operators", source);
         let mut statement = self
             .conn
@@ -121,6 +125,7 @@ impl Store {
         text: &str,
         limit: usize,
     ) -> Result<(Vec<GroundTruthRow>, u64), StoreError> {
+        self.authorize(Action::ReadIdentity)?;
         let read = |source| StoreError::sqlite(&self.path, "search consultations", source);
         let needle = text.trim();
         if needle.is_empty() {
@@ -157,6 +162,7 @@ impl Store {
         &self,
         consultation_id: RowId,
     ) -> Result<Option<GroundTruthRow>, StoreError> {
+        self.authorize(Action::ReadGroundTruth)?;
         sql::optional(self.conn.query_row(
             &format!("{SELECT_ROW} WHERE c.id = ?1"),
             params![consultation_id],
