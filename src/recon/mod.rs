@@ -2,3 +2,4 @@
 //! depth-scan clips into a face scan (thesis 5.3).
 
 pub mod mesh;
+pub mod mesh_io;
