@@ -51,6 +51,9 @@ enum Command {
     /// rests on and the bedside scores beside it.
     #[command(name = "predict")]
     PredictConsultation(cli::train::PredictArgs),
+    /// Scan meshes: compare two.
+    #[command(subcommand)]
+    Scan(cli::scan::ScanCommand),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -70,6 +73,8 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
+    /// Scan viewer: orbit frame rate, picking, distance map, ratio vs trimesh.
+    Viewer(cli::scan::BenchViewerArgs),
 }
 
 fn main() -> ExitCode {
@@ -100,6 +105,10 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
             cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
         }
         Some(Command::Capture(command)) => cli::capture::run(command)?,
+        Some(Command::Bench(BenchCommand::Viewer(bench))) => {
+            cli::scan::run_bench(&bench, &mut std::io::stdout().lock())?
+        }
+        Some(Command::Scan(command)) => cli::scan::run(&command, &mut std::io::stdout().lock())?,
         Some(Command::Bench(BenchCommand::Capture(bench))) => cli::capture::run_bench(&bench)?,
         Some(Command::Detect(detect)) => cli::detect::run(&detect)?,
         Some(Command::Vision(command)) => cli::vision::run(&command)?,

@@ -8,6 +8,7 @@ pub mod export;
 pub mod morphometry;
 pub mod patients;
 pub mod predict;
+pub mod scan;
 pub mod scores;
 pub mod train;
 pub mod ui_bench;

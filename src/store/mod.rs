@@ -39,6 +39,8 @@ pub mod landmarks;
 pub mod media;
 pub mod models;
 pub mod patients;
+pub mod scan_measurements;
+pub mod scan_review;
 pub mod schema;
 mod sql;
 pub mod steps;

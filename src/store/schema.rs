@@ -40,6 +40,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0003_step_reviews.sql",
         sql: include_str!("../../migrations/0003_step_reviews.sql"),
     },
+    Migration {
+        version: 10,
+        name: "0010_scan_measurements.sql",
+        sql: include_str!("../../migrations/0010_scan_measurements.sql"),
+    },
 ];
 
 /// The schema version this build writes.
@@ -119,10 +124,15 @@ pub(crate) fn apply(
 mod tests {
     use super::*;
 
+    /// Versions increase and each file is named by its version. (Numbers are assigned to the
+    /// session's branches up front, so a branch can hold e.g. 1–3 and 10 until all merge.)
     #[test]
-    fn migrations_are_numbered_consecutively_from_one() {
-        for (index, migration) in MIGRATIONS.iter().enumerate() {
-            assert_eq!(migration.version, index as i64 + 1);
+    fn migrations_are_numbered_in_order_from_one() {
+        assert_eq!(MIGRATIONS[0].version, 1);
+        for pair in MIGRATIONS.windows(2) {
+            assert!(pair[0].version < pair[1].version, "{}", pair[1].name);
+        }
+        for migration in MIGRATIONS {
             assert!(
                 migration
                     .name

@@ -6,7 +6,9 @@ pub mod consultation;
 mod models;
 mod patients;
 pub mod prediction_panel;
+mod scans;
 mod settings;
+pub mod viewer;
 
 use crate::booth::settings::SettingsFile;
 use crate::booth::{BoothRunner, BoothSettings};
@@ -15,6 +17,7 @@ use capture::CaptureScreen;
 use consultation::ConsultationScreen;
 use models::ModelsScreen;
 use patients::PatientsScreen;
+use scans::ScansScreen;
 use settings::SettingsScreen;
 
 /// Starts the GUI on `data_dir`, opening (and migrating) its database first so that a refused
@@ -29,25 +32,32 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
         Some(settings) => settings,
         None => BoothSettings::demo()?,
     };
-    let options = eframe::NativeOptions {
+    eframe::run_native(
+        "airway-booth",
+        native_options(),
+        Box::new(move |cc| {
+            let app = BoothApp::new(store, operator_from_environment(), settings);
+            Ok(Box::new(match cc.wgpu_render_state.as_ref() {
+                Some(render_state) => app.with_viewer_gpu(render_state, &native_options()),
+                None => app,
+            }))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
+}
+
+/// The window's options: the wgpu renderer, which the scan viewer's paint callbacks need
+/// (`ui::viewer::gpu`); egui's pass keeps eframe's defaults (no depth buffer, no MSAA), the
+/// viewer renders its 3D scene into its own targets.
+pub fn native_options() -> eframe::NativeOptions {
+    eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("airway-booth")
             .with_inner_size([1280.0, 800.0])
             .with_min_inner_size([800.0, 500.0]),
+        renderer: eframe::Renderer::Wgpu,
         ..Default::default()
-    };
-    eframe::run_native(
-        "airway-booth",
-        options,
-        Box::new(move |_cc| {
-            Ok(Box::new(BoothApp::new(
-                store,
-                operator_from_environment(),
-                settings,
-            )))
-        }),
-    )
-    .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
+    }
 }
 
 /// The acting user written to the audit log: the login name until sign-in exists.
@@ -67,6 +77,7 @@ pub struct BoothApp {
     settings: BoothSettings,
     settings_screen: SettingsScreen,
     models: ModelsScreen,
+    scans: ScansScreen,
     screen: Screen,
     error: Option<String>,
 }
@@ -78,6 +89,7 @@ enum Screen {
     Consultation,
     Capture,
     Models,
+    Scans,
     Settings,
 }
 
@@ -98,6 +110,7 @@ impl BoothApp {
                 SettingsFile::load(&data_root).unwrap_or_default(),
             ),
             models: ModelsScreen::default(),
+            scans: ScansScreen::new(false),
             screen: Screen::Patients,
             error: None,
         }
@@ -118,6 +131,7 @@ impl BoothApp {
                     ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
                 }
                 ui.selectable_value(&mut self.screen, Screen::Models, "Models");
+                ui.selectable_value(&mut self.screen, Screen::Scans, "Scans");
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     ui.label(format!("operator: {}", self.operator));
@@ -142,6 +156,7 @@ impl BoothApp {
                     }
                 }
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
+                (Screen::Scans, _, _) => self.scans.ui(ui, &mut self.store, &self.operator),
                 (Screen::Capture, _, Some(capture)) => capture.ui(
                     ui,
                     &mut self.store,
@@ -203,6 +218,28 @@ impl BoothApp {
         protocol: crate::predict::protocol::ProtocolConfig,
     ) -> Self {
         self.models.set_protocol(protocol);
+        self
+    }
+
+    /// Installs the scan viewer's renderer in `render_state`, whose egui pass is built from
+    /// `options` (eframe) — or, for tests, [`BoothApp::with_viewer_pass`].
+    pub fn with_viewer_gpu(
+        self,
+        render_state: &egui_wgpu::RenderState,
+        options: &eframe::NativeOptions,
+    ) -> Self {
+        let pass = viewer::gpu::PassFormat::of_native(render_state.target_format, options);
+        self.with_viewer_pass(render_state, pass)
+    }
+
+    /// Installs the scan viewer's renderer for an egui pass of format `pass`.
+    pub fn with_viewer_pass(
+        mut self,
+        render_state: &egui_wgpu::RenderState,
+        pass: viewer::gpu::PassFormat,
+    ) -> Self {
+        viewer::gpu::ViewerGpu::install(render_state, pass);
+        self.scans = ScansScreen::new(true);
         self
     }
 

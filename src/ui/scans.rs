@@ -1,0 +1,395 @@
+//! Scans screen (issue 15): the reviewer's list of stored scans (pseudonymous study id,
+//! consultation date, method, size; filtered by text), one or two opened side by side in the
+//! 3D viewer with optionally linked cameras, and the import of PLY/OBJ files made elsewhere as
+//! scans of a consultation. Reading, parsing and indexing a mesh, and importing one, run on
+//! background threads with their own store connection; this screen only starts them and shows
+//! what they return.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use crate::recon::import::{import_scan, is_demo};
+use crate::recon::mesh_io::{read_mesh_bytes, MeshFormat};
+use crate::store::scan_review::{ConsultationChoice, ScanSummary};
+use crate::store::{DataDir, RowId, Store};
+use crate::ui::viewer::{LoadedScan, Measurement, ScanView, Taken};
+
+/// At most this many scans are open at once (side by side).
+const MAX_OPEN: usize = 2;
+
+/// A scan being read and indexed on a background thread.
+struct LoadJob {
+    scan: RowId,
+    thread: JoinHandle<Result<LoadedScan, String>>,
+}
+
+/// An import running on a background thread.
+struct ImportJob {
+    thread: JoinHandle<Result<RowId, String>>,
+}
+
+pub struct ScansScreen {
+    scans: Result<Vec<ScanSummary>, String>,
+    choices: Vec<ConsultationChoice>,
+    loaded: bool,
+    filter: String,
+    views: Vec<ScanView>,
+    link_cameras: bool,
+    loading: Option<LoadJob>,
+    importing: Option<ImportJob>,
+    import_consultation: Option<RowId>,
+    import_path: String,
+    import_demo: bool,
+    message: Option<Result<String, String>>,
+    /// Whether the window renders with wgpu (the 3D view needs it).
+    gpu: bool,
+}
+
+impl ScansScreen {
+    /// `gpu`: whether the viewer's renderer is installed (`ViewerGpu::install`).
+    pub fn new(gpu: bool) -> ScansScreen {
+        ScansScreen {
+            scans: Ok(Vec::new()),
+            choices: Vec::new(),
+            loaded: false,
+            filter: String::new(),
+            views: Vec::new(),
+            link_cameras: false,
+            loading: None,
+            importing: None,
+            import_consultation: None,
+            import_path: String::new(),
+            import_demo: false,
+            message: None,
+            gpu,
+        }
+    }
+
+    /// Re-reads the list of scans and of consultations.
+    pub fn reload(&mut self, store: &Store) {
+        self.scans = store.list_scans().map_err(|e| e.to_string());
+        self.choices = store.consultation_choices().unwrap_or_default();
+        if self.import_consultation.is_none() {
+            self.import_consultation = self.choices.first().map(|c| c.id);
+        }
+        self.loaded = true;
+    }
+
+    fn poll(&mut self, ctx: &egui::Context, store: &Store) {
+        if self.loading.as_ref().is_some_and(|job| job.thread.is_finished()) {
+            if let Some(job) = self.loading.take() {
+                match job.thread.join() {
+                    Ok(Ok(scan)) => {
+                        if self.views.len() >= MAX_OPEN {
+                            self.views.remove(0);
+                        }
+                        self.views.push(ScanView::new(Arc::new(scan)));
+                        self.message = None;
+                    }
+                    Ok(Err(e)) => self.message = Some(Err(e)),
+                    Err(_) => {
+                        self.message = Some(Err(format!("reading scan {} failed unexpectedly", job.scan)))
+                    }
+                }
+            }
+        }
+        if self.importing.as_ref().is_some_and(|job| job.thread.is_finished()) {
+            if let Some(job) = self.importing.take() {
+                self.message = Some(match job.thread.join() {
+                    Ok(Ok(id)) => Ok(format!("Imported as scan {id}.")),
+                    Ok(Err(e)) => Err(e),
+                    Err(_) => Err("the import failed unexpectedly".into()),
+                });
+                self.reload(store);
+            }
+        }
+        if self.loading.is_some() || self.importing.is_some() {
+            ctx.request_repaint_after(std::time::Duration::from_millis(50));
+        }
+    }
+
+    fn open(&mut self, store: &Store, summary: &ScanSummary) {
+        let data_dir: DataDir = store.data_dir().clone();
+        let scan = summary.record.id;
+        let media = summary.record.scan.media;
+        let mime = summary.media.mime.clone();
+        let title = format!("{} · {}", summary.study_id, summary.visit_date);
+        let thread = std::thread::spawn(move || {
+            let format = MeshFormat::from_mime(&mime)
+                .ok_or_else(|| format!("scan {scan} is stored as {mime}, not a mesh format"))?;
+            let store = Store::open(&data_dir).map_err(|e| e.to_string())?;
+            let bytes = store.read_media(&media).map_err(|e| e.to_string())?;
+            let name = PathBuf::from(format!("scan {scan} ({media}.{})", format.extension()));
+            let mesh = read_mesh_bytes(&bytes, format, &name).map_err(|e| e.to_string())?;
+            let stored = store
+                .measurements_of(scan)
+                .map_err(|e| e.to_string())?
+                .iter()
+                .filter_map(|record| {
+                    Measurement::from_record(record).map(|measurement| Taken {
+                        measurement,
+                        stored: Some(record.id),
+                    })
+                })
+                .collect();
+            Ok(LoadedScan {
+                scan_id: Some(scan),
+                stored,
+                ..LoadedScan::new(title, mesh)
+            })
+        });
+        self.loading = Some(LoadJob { scan, thread });
+    }
+
+    fn start_import(&mut self, store: &Store, operator: &str) {
+        let Some(consultation) = self.import_consultation else {
+            self.message = Some(Err("Choose the consultation the scan belongs to.".into()));
+            return;
+        };
+        let path = PathBuf::from(self.import_path.trim());
+        if path.as_os_str().is_empty() {
+            self.message = Some(Err("Choose a PLY or OBJ file to import.".into()));
+            return;
+        }
+        let data_dir = store.data_dir().clone();
+        let operator = operator.to_owned();
+        let demo = self.import_demo;
+        let thread = std::thread::spawn(move || {
+            let mut store = Store::open(&data_dir).map_err(|e| e.to_string())?;
+            import_scan(&mut store, &operator, consultation, &path, demo)
+                .map(|imported| imported.scan)
+                .map_err(|e| e.to_string())
+        });
+        self.importing = Some(ImportJob { thread });
+    }
+
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+        if !self.loaded {
+            self.reload(store);
+        }
+        self.poll(ui.ctx(), store);
+        egui::Panel::left("scans_list")
+            .resizable(true)
+            .default_size(380.0)
+            .show(ui, |ui| self.list_ui(ui, store, operator));
+        egui::CentralPanel::default().show(ui, |ui| self.views_ui(ui));
+        self.save_measurements(store, operator);
+    }
+
+    /// Stores the measurements made this frame with their scan, and retracts the cleared ones.
+    fn save_measurements(&mut self, store: &mut Store, operator: &str) {
+        for view in &mut self.views {
+            let Some(scan_id) = view.scan.scan_id else {
+                continue;
+            };
+            for id in std::mem::take(&mut view.retracted) {
+                if let Err(e) = store.write(operator, |w| w.retract_measurement(id)) {
+                    self.message = Some(Err(format!("Cannot remove the measurement: {e}")));
+                }
+            }
+            for taken in view.measurements.iter_mut().filter(|t| t.stored.is_none()) {
+                let row = taken.measurement.to_new(scan_id);
+                match store.write(operator, |w| w.add_measurement(&row)) {
+                    Ok(id) => taken.stored = Some(id),
+                    Err(e) => {
+                        self.message = Some(Err(format!("Cannot save the measurement: {e}")));
+                        break;
+                    }
+                }
+            }
+        }
+    }
+
+    fn list_ui(&mut self, ui: &mut egui::Ui, store: &Store, operator: &str) {
+        ui.heading("Stored scans");
+        ui.horizontal(|ui| {
+            let label = ui.label("Filter:");
+            ui.text_edit_singleline(&mut self.filter)
+                .labelled_by(label.id);
+            if ui.button("Refresh").clicked() {
+                self.reload(store);
+            }
+        });
+        match &self.message {
+            Some(Ok(text)) => {
+                ui.label(text);
+            }
+            Some(Err(text)) => {
+                ui.colored_label(ui.visuals().error_fg_color, text);
+            }
+            None => {}
+        }
+        if self.loading.is_some() {
+            ui.horizontal(|ui| {
+                ui.spinner();
+                ui.label("Reading the scan…");
+            });
+        }
+        let filter = self.filter.to_lowercase();
+        let mut open = None;
+        match &self.scans {
+            Err(e) => {
+                ui.colored_label(ui.visuals().error_fg_color, format!("Cannot list the scans: {e}"));
+            }
+            Ok(scans) => {
+                let shown: Vec<&ScanSummary> = scans
+                    .iter()
+                    .filter(|s| {
+                        filter.is_empty()
+                            || format!("{} {} {}", s.study_id, s.visit_date, s.record.scan.method)
+                                .to_lowercase()
+                                .contains(&filter)
+                    })
+                    .collect();
+                ui.label(format!("{} of {} scans", shown.len(), scans.len()));
+                egui::ScrollArea::vertical()
+                    .max_height(ui.available_height() - 220.0)
+                    .show(ui, |ui| {
+                        egui::Grid::new("scan_rows").striped(true).show(ui, |ui| {
+                            for summary in shown {
+                                ui.label(&summary.study_id);
+                                ui.label(&summary.visit_date);
+                                let mut method = summary.record.scan.method.clone();
+                                if is_demo(&summary.record.scan.parameters) {
+                                    method.push_str(" · DEMO");
+                                }
+                                ui.label(method);
+                                ui.label(format!("{:.1} MB", summary.media.size_bytes as f64 / 1e6));
+                                let busy = self.loading.is_some();
+                                if ui
+                                    .add_enabled(!busy, egui::Button::new("Open"))
+                                    .on_hover_text(format!("scan {}", summary.record.id))
+                                    .clicked()
+                                {
+                                    open = Some(summary.clone());
+                                }
+                                ui.end_row();
+                            }
+                        });
+                    });
+            }
+        }
+        if let Some(summary) = open {
+            self.open(store, &summary);
+        }
+        ui.separator();
+        ui.heading("Import a mesh");
+        egui::ComboBox::from_label("Consultation")
+            .selected_text(
+                self.choices
+                    .iter()
+                    .find(|c| Some(c.id) == self.import_consultation)
+                    .map_or("—".to_string(), |c| format!("{} · {}", c.study_id, c.visit_date)),
+            )
+            .show_ui(ui, |ui| {
+                for choice in &self.choices {
+                    ui.selectable_value(
+                        &mut self.import_consultation,
+                        Some(choice.id),
+                        format!("{} · {}", choice.study_id, choice.visit_date),
+                    );
+                }
+            });
+        ui.horizontal(|ui| {
+            let label = ui.label("File:");
+            ui.text_edit_singleline(&mut self.import_path)
+                .labelled_by(label.id);
+            if ui.button("Browse…").clicked() {
+                if let Some(path) = rfd::FileDialog::new()
+                    .add_filter("Meshes", &["ply", "obj", "PLY", "OBJ"])
+                    .pick_file()
+                {
+                    self.import_path = path.display().to_string();
+                }
+            }
+        });
+        ui.checkbox(&mut self.import_demo, "Demo or synthetic mesh (marked DEMO)");
+        ui.horizontal(|ui| {
+            let busy = self.importing.is_some();
+            if ui.add_enabled(!busy, egui::Button::new("Import")).clicked() {
+                self.start_import(store, operator);
+            }
+            if busy {
+                ui.spinner();
+                ui.label("Importing…");
+            }
+        });
+    }
+
+    fn views_ui(&mut self, ui: &mut egui::Ui) {
+        if self.views.is_empty() {
+            ui.label("Open a scan from the list to view it.");
+            return;
+        }
+        if !self.gpu {
+            ui.colored_label(
+                ui.visuals().warn_fg_color,
+                "The 3D view needs the wgpu renderer; measurements still work.",
+            );
+        }
+        ui.horizontal(|ui| {
+            if self.views.len() == 2 {
+                ui.checkbox(&mut self.link_cameras, "Link cameras");
+            }
+            if ui.button("Close all").clicked() {
+                self.views.clear();
+            }
+        });
+        let count = self.views.len();
+        let width = (ui.available_width() - 8.0 * (count as f32 - 1.0)) / count as f32;
+        let mut moved: Option<usize> = None;
+        ui.horizontal_top(|ui| {
+            for (index, view) in self.views.iter_mut().enumerate() {
+                ui.allocate_ui(egui::vec2(width, ui.available_height()), |ui| {
+                    ui.vertical(|ui| {
+                        ui.strong(&view.scan.title);
+                        view.toolbar(ui);
+                        let list_height = 24.0 + 18.0 * view.measurements.len().min(6) as f32;
+                        let height = (ui.available_height() - list_height).max(120.0);
+                        view.show(ui, egui::vec2(width, height));
+                        if view.camera_moved {
+                            moved = Some(index);
+                        }
+                        measurement_list(ui, view);
+                    });
+                });
+            }
+        });
+        if let (true, Some(source)) = (self.link_cameras && count == 2, moved) {
+            let (from, to) = if source == 0 { (0, 1) } else { (1, 0) };
+            let camera = self.views[from].camera;
+            let offset = camera.target - camera.bounds.centre;
+            let other = &mut self.views[to];
+            other.camera.rotation = camera.rotation;
+            other.camera.half_height = camera.half_height;
+            other.camera.target = other.camera.bounds.centre + offset;
+        }
+    }
+}
+
+fn measurement_list(ui: &mut egui::Ui, view: &mut ScanView) {
+    ui.horizontal(|ui| {
+        ui.label(match view.pending.len() {
+            0 => "Click the surface to measure.".to_string(),
+            n => format!("{n} point(s) picked"),
+        });
+        if !view.measurements.is_empty() && ui.button("Clear measurements").clicked() {
+            let stored = view.measurements.drain(..).filter_map(|t| t.stored);
+            view.retracted.extend(stored);
+            view.pending.clear();
+        }
+    });
+    egui::ScrollArea::vertical()
+        .id_salt("measurements")
+        .max_height(18.0 * 6.0)
+        .show(ui, |ui| {
+            for (index, taken) in view.measurements.iter().enumerate() {
+                let mut label = taken.measurement.label(index + 1);
+                if taken.stored.is_none() {
+                    label.push_str(" (not saved)");
+                }
+                ui.label(label);
+            }
+        });
+}

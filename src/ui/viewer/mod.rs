@@ -1,0 +1,415 @@
+//! The 3D scan viewer widget: the wgpu render of a mesh ([`gpu`]) under an orthographic
+//! trackball camera ([`camera`]), with picking on the surface (ray against the mesh's BVH),
+//! straight distances and angles between picked points, and a scale bar in millimetres.
+//! egui draws the overlays (points, lines, labels, scale bar) over the GPU image.
+
+pub mod camera;
+pub mod gpu;
+
+use std::sync::Arc;
+
+use egui::{Color32, PointerButton, Pos2, Rect, Sense, Stroke, Vec2};
+use glam::{DVec2, DVec3};
+
+use crate::recon::bvh::Bvh;
+use crate::recon::mesh::Mesh;
+use crate::store::scan_measurements::{MeasurementKind, MeasurementRecord, NewMeasurement};
+use crate::store::RowId;
+use camera::{Bounds, Camera, StandardView};
+use gpu::{BackFaces, GpuMesh, Scene, Shading, ViewCallback};
+
+/// A mesh ready to view: its BVH and GPU layout are built once, off the UI thread.
+pub struct LoadedScan {
+    pub title: String,
+    /// The stored scan it is, if any (measurements are saved with it).
+    pub scan_id: Option<RowId>,
+    /// Measurements stored with the scan when it was opened.
+    pub stored: Vec<Taken>,
+    pub mesh: Arc<Mesh>,
+    pub bvh: Arc<Bvh>,
+    pub gpu: Arc<GpuMesh>,
+    pub bounds: Bounds,
+}
+
+impl LoadedScan {
+    /// Builds the BVH and the GPU layout of `mesh` (which passed `Mesh::validate`).
+    pub fn new(title: String, mesh: Mesh) -> LoadedScan {
+        let bvh = Bvh::build(&mesh);
+        let gpu = GpuMesh::new(&mesh, None);
+        let bounds = Bounds::of(&mesh.positions);
+        LoadedScan {
+            title,
+            scan_id: None,
+            stored: Vec::new(),
+            mesh: Arc::new(mesh),
+            bvh: Arc::new(bvh),
+            gpu: Arc::new(gpu),
+            bounds,
+        }
+    }
+}
+
+/// What a click on the surface does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tool {
+    /// Clicks do nothing; drags orbit and pan.
+    Navigate,
+    /// Two picked points make a straight distance.
+    Distance,
+    /// Three picked points make the angle at the second.
+    Angle,
+}
+
+/// One measurement between picked surface points (scan frame, millimetres).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Measurement {
+    Distance { points: [DVec3; 2] },
+    Angle { points: [DVec3; 3] },
+}
+
+impl Measurement {
+    /// Straight distance in millimetres, or the angle at the middle point in degrees.
+    pub fn value(&self) -> f64 {
+        match self {
+            Measurement::Distance { points: [a, b] } => a.distance(*b),
+            Measurement::Angle { points: [a, b, c] } => (*a - *b).angle_between(*c - *b).to_degrees(),
+        }
+    }
+
+    /// The label the measurement list shows, numbered from 1.
+    pub fn label(&self, number: usize) -> String {
+        match self {
+            Measurement::Distance { .. } => format!("Distance {number}: {:.2} mm", self.value()),
+            Measurement::Angle { .. } => format!("Angle {number}: {:.1}°", self.value()),
+        }
+    }
+
+    /// The row to store for scan `scan_id`.
+    pub fn to_new(&self, scan_id: RowId) -> NewMeasurement {
+        NewMeasurement {
+            scan_id,
+            kind: match self {
+                Measurement::Distance { .. } => MeasurementKind::Distance,
+                Measurement::Angle { .. } => MeasurementKind::Angle,
+            },
+            points: self.points().iter().map(|p| p.to_array()).collect(),
+            value: self.value(),
+        }
+    }
+
+    /// A stored distance or angle (other kinds are not drawn by this viewer).
+    pub fn from_record(record: &MeasurementRecord) -> Option<Measurement> {
+        let p: Vec<DVec3> = record.measurement.points.iter().map(|p| DVec3::from_array(*p)).collect();
+        match (record.measurement.kind, p.as_slice()) {
+            (MeasurementKind::Distance, &[a, b]) => Some(Measurement::Distance { points: [a, b] }),
+            (MeasurementKind::Angle, &[a, b, c]) => Some(Measurement::Angle { points: [a, b, c] }),
+            _ => None,
+        }
+    }
+
+    fn points(&self) -> &[DVec3] {
+        match self {
+            Measurement::Distance { points } => points,
+            Measurement::Angle { points } => points,
+        }
+    }
+}
+
+/// A measurement in the list, with its row once stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Taken {
+    pub measurement: Measurement,
+    pub stored: Option<RowId>,
+}
+
+/// Wheel points per factor e of zoom.
+const WHEEL_POINTS_PER_E: f64 = 400.0;
+
+/// One viewer: a loaded scan, its camera, display choices and measurements.
+pub struct ScanView {
+    id: u64,
+    pub scan: Arc<LoadedScan>,
+    pub camera: Camera,
+    pub shading: Shading,
+    pub tool: Tool,
+    /// Points picked for the measurement being made.
+    pub pending: Vec<DVec3>,
+    pub measurements: Vec<Taken>,
+    /// Stored measurements the reviewer removed, to retract.
+    pub retracted: Vec<RowId>,
+    /// Whether the last frame's interaction moved the camera (for linked views).
+    pub camera_moved: bool,
+}
+
+impl ScanView {
+    pub fn new(scan: Arc<LoadedScan>) -> ScanView {
+        static NEXT_VIEW: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        ScanView {
+            id: NEXT_VIEW.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            camera: Camera::framing(scan.bounds, StandardView::Front),
+            measurements: scan.stored.clone(),
+            shading: Shading {
+                vertex_colors: scan.mesh.colors.is_some(),
+                ..Shading::default()
+            },
+            scan,
+            tool: Tool::Distance,
+            pending: Vec::new(),
+            retracted: Vec::new(),
+            camera_moved: false,
+        }
+    }
+
+    /// The buttons and toggles above the view.
+    pub fn toolbar(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal_wrapped(|ui| {
+            if ui.button("Reset").clicked() {
+                self.camera = Camera::framing(self.scan.bounds, StandardView::Front);
+                self.camera_moved = true;
+            }
+            for view in StandardView::ALL {
+                if ui.button(view.label()).clicked() {
+                    let bounds = self.scan.bounds;
+                    self.camera = Camera {
+                        rotation: view.rotation(),
+                        target: bounds.centre,
+                        ..self.camera
+                    };
+                    self.camera_moved = true;
+                }
+            }
+        });
+        ui.horizontal_wrapped(|ui| {
+            ui.add_enabled(
+                self.scan.mesh.colors.is_some(),
+                egui::Checkbox::new(&mut self.shading.vertex_colors, "Vertex colours"),
+            );
+            ui.checkbox(&mut self.shading.flat, "Flat shading");
+            ui.checkbox(&mut self.shading.wireframe, "Wireframe");
+            let mut cull = self.shading.back_faces == BackFaces::Cull;
+            if ui.checkbox(&mut cull, "Hide back faces").changed() {
+                self.shading.back_faces = if cull { BackFaces::Cull } else { BackFaces::Tint };
+            }
+            ui.separator();
+            ui.label("Click:");
+            ui.selectable_value(&mut self.tool, Tool::Navigate, "Navigate");
+            ui.selectable_value(&mut self.tool, Tool::Distance, "Distance");
+            ui.selectable_value(&mut self.tool, Tool::Angle, "Angle");
+        });
+    }
+
+    /// The surface point under `pixel` (points from the view's top-left corner).
+    pub fn pick(&self, pixel: DVec2, size: DVec2) -> Option<DVec3> {
+        let (origin, direction) = self.camera.ray(pixel, size);
+        self.scan
+            .bvh
+            .intersect_ray(&self.scan.mesh, origin.to_array(), direction.to_array())
+            .map(|hit| DVec3::from_array(hit.point))
+    }
+
+    /// Whether `point` is the first surface point seen along its ray (not hidden).
+    fn visible(&self, point: DVec3, size: DVec2) -> bool {
+        let (pixel, depth) = self.camera.project(point, size);
+        let (origin, direction) = self.camera.ray(pixel, size);
+        match self
+            .scan
+            .bvh
+            .intersect_ray(&self.scan.mesh, origin.to_array(), direction.to_array())
+        {
+            Some(hit) => hit.t >= depth - self.scan.bounds.radius * 1e-3,
+            None => true,
+        }
+    }
+
+    /// Draws the view filling `size` and handles the pointer: primary drag orbits, secondary
+    /// or middle drag (or shift + primary) pans, the wheel zooms about the cursor, a click
+    /// picks a point for the current tool.
+    pub fn show(&mut self, ui: &mut egui::Ui, size: Vec2) -> egui::Response {
+        let (rect, response) = ui.allocate_exact_size(size, Sense::click_and_drag());
+        response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
+        let view_size = DVec2::new(f64::from(rect.width()), f64::from(rect.height()));
+        let to_view = |p: Pos2| DVec2::new(f64::from(p.x - rect.min.x), f64::from(p.y - rect.min.y));
+        self.camera_moved = false;
+        let shift = ui.input(|i| i.modifiers.shift);
+        let delta = response.drag_delta();
+        let delta = DVec2::new(f64::from(delta.x), f64::from(delta.y));
+        if response.dragged_by(PointerButton::Primary) && !shift {
+            self.camera.orbit(delta, view_size);
+            self.camera_moved = true;
+        } else if response.dragged_by(PointerButton::Secondary)
+            || response.dragged_by(PointerButton::Middle)
+            || (response.dragged_by(PointerButton::Primary) && shift)
+        {
+            self.camera.pan(delta, view_size);
+            self.camera_moved = true;
+        }
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                if let Some(cursor) = response.hover_pos() {
+                    let factor = (-f64::from(scroll) / WHEEL_POINTS_PER_E).exp();
+                    self.camera.zoom_at(factor, to_view(cursor), view_size);
+                    self.camera_moved = true;
+                }
+            }
+        }
+        if response.clicked() && self.tool != Tool::Navigate {
+            if let Some(position) = response.interact_pointer_pos() {
+                if let Some(point) = self.pick(to_view(position), view_size) {
+                    self.add_pick(point);
+                }
+            }
+        }
+
+        let painter = ui.painter_at(rect);
+        painter.rect_filled(rect, 0.0, Color32::from_rgb(28, 31, 36));
+        let ppp = ui.ctx().pixels_per_point();
+        let size_px = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
+        painter.add(egui_wgpu::Callback::new_paint_callback(
+            rect,
+            ViewCallback {
+                view: self.id,
+                scene: Scene {
+                    mesh: self.scan.gpu.clone(),
+                    camera: self.camera,
+                    shading: self.shading,
+                },
+                size: size_px,
+            },
+        ));
+        self.paint_overlays(&painter, rect, view_size);
+        response
+    }
+
+    fn add_pick(&mut self, point: DVec3) {
+        self.pending.push(point);
+        let measurement = match (self.tool, self.pending.as_slice()) {
+            (Tool::Distance, &[a, b]) => Some(Measurement::Distance { points: [a, b] }),
+            (Tool::Angle, &[a, b, c]) => Some(Measurement::Angle { points: [a, b, c] }),
+            _ => None,
+        };
+        if let Some(measurement) = measurement {
+            self.measurements.push(Taken {
+                measurement,
+                stored: None,
+            });
+            self.pending.clear();
+        }
+    }
+
+    fn paint_overlays(&self, painter: &egui::Painter, rect: Rect, view_size: DVec2) {
+        let screen = |p: DVec3| {
+            let (pixel, _) = self.camera.project(p, view_size);
+            rect.min + Vec2::new(pixel.x as f32, pixel.y as f32)
+        };
+        let line = Stroke::new(2.0, Color32::from_rgb(255, 210, 60));
+        for (index, taken) in self.measurements.iter().enumerate() {
+            let measurement = &taken.measurement;
+            let points = measurement.points();
+            for pair in points.windows(2) {
+                painter.line_segment([screen(pair[0]), screen(pair[1])], line);
+            }
+            let anchor = match measurement {
+                Measurement::Distance { points: [a, b] } => screen((*a + *b) / 2.0),
+                Measurement::Angle { points: [_, b, _] } => screen(*b),
+            };
+            painter.text(
+                anchor + Vec2::new(6.0, -6.0),
+                egui::Align2::LEFT_BOTTOM,
+                format!("{}", index + 1),
+                egui::FontId::proportional(14.0),
+                Color32::from_rgb(255, 230, 140),
+            );
+        }
+        let all_points = self
+            .measurements
+            .iter()
+            .flat_map(|m| m.measurement.points().iter().copied())
+            .chain(self.pending.iter().copied());
+        for point in all_points {
+            let centre = screen(point);
+            if self.visible(point, view_size) {
+                painter.circle_filled(centre, 4.0, Color32::from_rgb(255, 210, 60));
+            } else {
+                // Behind the surface from this side: hollow.
+                painter.circle_stroke(centre, 4.0, Stroke::new(1.5, Color32::from_rgb(255, 210, 60)));
+            }
+        }
+        self.paint_scale_bar(painter, rect);
+    }
+
+    /// A bar of a round length (1, 2 or 5 × 10ⁿ mm) close to 120 points, bottom left.
+    fn paint_scale_bar(&self, painter: &egui::Painter, rect: Rect) {
+        let mm_per_point = self.camera.mm_per_pixel(f64::from(rect.height()));
+        let length = round_length(120.0 * mm_per_point);
+        let points = (length / mm_per_point) as f32;
+        let start = rect.left_bottom() + Vec2::new(16.0, -16.0);
+        let end = start + Vec2::new(points, 0.0);
+        let stroke = Stroke::new(2.0, Color32::WHITE);
+        painter.line_segment([start, end], stroke);
+        for x in [start, end] {
+            painter.line_segment([x - Vec2::new(0.0, 5.0), x + Vec2::new(0.0, 1.0)], stroke);
+        }
+        painter.text(
+            start + Vec2::new(0.0, -8.0),
+            egui::Align2::LEFT_BOTTOM,
+            scale_label(length),
+            egui::FontId::proportional(13.0),
+            Color32::WHITE,
+        );
+    }
+}
+
+/// The largest 1, 2 or 5 × 10ⁿ not above `mm` (for the scale bar).
+pub fn round_length(mm: f64) -> f64 {
+    if !(mm.is_finite() && mm > 0.0) {
+        return 1.0;
+    }
+    let decade = 10f64.powf(mm.log10().floor());
+    [5.0, 2.0, 1.0]
+        .into_iter()
+        .map(|m| m * decade)
+        .find(|&l| l <= mm * (1.0 + 1e-9))
+        .unwrap_or(decade)
+}
+
+/// "50 mm", "0.5 mm", "200 mm".
+pub fn scale_label(mm: f64) -> String {
+    if mm >= 1.0 {
+        format!("{mm:.0} mm")
+    } else {
+        format!("{} mm", (mm * 1e6).round() / 1e6)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scale_bar_lengths_are_round() {
+        assert_eq!(round_length(73.0), 50.0);
+        assert_eq!(round_length(20.0), 20.0);
+        assert_eq!(round_length(0.34), 0.2);
+        assert_eq!(round_length(999.0), 500.0);
+        assert_eq!(scale_label(50.0), "50 mm");
+        assert_eq!(scale_label(0.2), "0.2 mm");
+    }
+
+    #[test]
+    fn measurements_by_hand() {
+        let d = Measurement::Distance {
+            points: [DVec3::new(0.0, 0.0, 0.0), DVec3::new(30.0, 40.0, 0.0)],
+        };
+        assert_eq!(d.value(), 50.0);
+        assert_eq!(d.label(1), "Distance 1: 50.00 mm");
+        let a = Measurement::Angle {
+            points: [DVec3::X * 5.0, DVec3::ZERO, DVec3::new(1.0, 1.0, 0.0)],
+        };
+        assert!((a.value() - 45.0).abs() < 1e-12);
+        assert_eq!(a.label(2), "Angle 2: 45.0°");
+    }
+}

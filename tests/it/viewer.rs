@@ -1,0 +1,309 @@
+//! The scan viewer under Mesa's lavapipe (software Vulkan): its copy into egui's pass for the
+//! pass formats eframe and kittest build (and a mismatch caught as the validation error wgpu
+//! would raise at draw time), the offscreen render against geometry known in closed form and
+//! a snapshot, and the Scans screen driven with the mouse through kittest.
+
+use std::sync::Arc;
+use std::task::{Context, Poll, Waker};
+
+use airway_booth::recon::mesh_io::{write_mesh, MeshFormat, WriteOptions};
+use airway_booth::recon::shapes::{synthetic_head, uv_sphere};
+use airway_booth::store::{DataDir, Store};
+use airway_booth::ui::viewer::camera::{Bounds, Camera, StandardView};
+use airway_booth::ui::viewer::gpu::{GpuMesh, PassFormat, Scene, Shading, ViewerGpu};
+use airway_booth::ui::BoothApp;
+use egui_kittest::kittest::{NodeT, Queryable};
+use egui_kittest::Harness;
+use egui_wgpu::wgpu;
+
+fn render_state(options: egui_wgpu::RendererOptions) -> egui_wgpu::RenderState {
+    egui_kittest::wgpu::create_render_state(egui_kittest::wgpu::default_wgpu_setup(), options)
+}
+
+/// Polls a future that wgpu resolves immediately on native backends.
+fn ready<T>(future: impl std::future::Future<Output = T>) -> T {
+    let mut future = std::pin::pin!(future);
+    let mut context = Context::from_waker(Waker::noop());
+    loop {
+        if let Poll::Ready(value) = future.as_mut().poll(&mut context) {
+            return value;
+        }
+        std::thread::yield_now();
+    }
+}
+
+fn sphere_scene(radius: f64) -> Scene {
+    let mesh = uv_sphere(radius, 48, 72);
+    Scene {
+        camera: Camera::framing(Bounds::of(&mesh.positions), StandardView::Front),
+        mesh: Arc::new(GpuMesh::new(&mesh, None)),
+        shading: Shading::default(),
+    }
+}
+
+/// Renders a scene and copies it into a pass with the attachments egui creates for `pass`
+/// (colour of its format and sample count, resolved when multisampled; a depth buffer when it
+/// has one), with the copy pipeline built for `built_for`. Returns wgpu's validation error.
+fn copy_error(render_state: &egui_wgpu::RenderState, built_for: PassFormat, pass: PassFormat) -> Option<String> {
+    let device = &render_state.device;
+    let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let mut gpu = ViewerGpu::new(device, built_for);
+    let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
+    gpu.encode(device, &render_state.queue, &mut encoder, 1, &sphere_scene(40.0), [64, 48]);
+    let texture = |format, samples| {
+        device
+            .create_texture(&wgpu::TextureDescriptor {
+                label: Some("egui-like target"),
+                size: wgpu::Extent3d {
+                    width: 64,
+                    height: 48,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: samples,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+                view_formats: &[],
+            })
+            .create_view(&wgpu::TextureViewDescriptor::default())
+    };
+    let color = texture(pass.color, pass.samples);
+    let resolve = (pass.samples > 1).then(|| texture(pass.color, 1));
+    let depth = pass.depth.map(|format| texture(format, pass.samples));
+    {
+        let mut render_pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("egui-like pass"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &color,
+                resolve_target: resolve.as_ref(),
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                    store: wgpu::StoreOp::Store,
+                },
+                depth_slice: None,
+            })],
+            depth_stencil_attachment: depth.as_ref().map(|view| wgpu::RenderPassDepthStencilAttachment {
+                view,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Store,
+                }),
+                stencil_ops: None,
+            }),
+            ..Default::default()
+        });
+        gpu.paint(&mut render_pass, 1);
+    }
+    render_state.queue.submit([encoder.finish()]);
+    ready(scope.pop()).map(|error| error.to_string())
+}
+
+/// The copy pipeline matches the pass of the real window (eframe builds its renderer from
+/// `NativeOptions` as in `eframe::native::wgpu_integration`: `multisampling`, `depth_buffer`,
+/// `stencil_buffer`), of kittest, and of a multisampled pass with depth; a pipeline built for
+/// another pass fails validation, so this test would catch a mismatch.
+#[test]
+fn the_copy_into_egui_matches_its_pass_and_a_mismatch_is_caught() {
+    let native = airway_booth::ui::native_options();
+    let window = egui_wgpu::RendererOptions {
+        msaa_samples: u32::from(native.multisampling),
+        depth_stencil_format: egui_wgpu::depth_format_from_bits(native.depth_buffer, native.stencil_buffer),
+        ..Default::default()
+    };
+    let multisampled = egui_wgpu::RendererOptions {
+        msaa_samples: 4,
+        depth_stencil_format: Some(wgpu::TextureFormat::Depth32Float),
+        ..Default::default()
+    };
+    for (name, options) in [
+        ("window", window),
+        ("kittest", egui_wgpu::RendererOptions::PREDICTABLE),
+        ("multisampled with depth", multisampled),
+    ] {
+        let render_state = render_state(options);
+        let pass = PassFormat::of_renderer(render_state.target_format, &options);
+        if name == "window" {
+            assert_eq!(pass, PassFormat::of_native(render_state.target_format, &native));
+        }
+        assert_eq!(copy_error(&render_state, pass, pass), None, "{name}");
+        let wrong_samples = PassFormat {
+            samples: if pass.samples == 1 { 4 } else { 1 },
+            ..pass
+        };
+        assert!(copy_error(&render_state, wrong_samples, pass).is_some(), "{name}: sample count");
+        let wrong_depth = PassFormat {
+            depth: match pass.depth {
+                Some(_) => None,
+                None => Some(wgpu::TextureFormat::Depth32Float),
+            },
+            ..pass
+        };
+        assert!(copy_error(&render_state, wrong_depth, pass).is_some(), "{name}: depth format");
+    }
+}
+
+fn offscreen(scene: &Scene, size: [u32; 2]) -> image::RgbaImage {
+    let render_state = render_state(egui_wgpu::RendererOptions::PREDICTABLE);
+    let pass = PassFormat::of_renderer(render_state.target_format, &egui_wgpu::RendererOptions::PREDICTABLE);
+    let mut gpu = ViewerGpu::new(&render_state.device, pass);
+    gpu.render_image(&render_state.device, &render_state.queue, scene, size)
+        .unwrap()
+}
+
+/// The orthographic render of a sphere is a disc of radius r / (mm per pixel): its area in
+/// pixels, counted against the background colour, is π r² / mm², less the inscribed
+/// polyhedron's deficit (under 0.5 % at 48 × 72) and the antialiased rim.
+#[test]
+fn a_sphere_renders_as_a_disc_of_its_radius() {
+    let scene = sphere_scene(50.0);
+    let size = [240, 200];
+    let image = offscreen(&scene, size);
+    let background = image.get_pixel(0, 0).0;
+    let covered = image.pixels().filter(|p| p.0 != background).count() as f64;
+    let mm_per_pixel = scene.camera.mm_per_pixel(f64::from(size[1]));
+    let expected = std::f64::consts::PI * (50.0 / mm_per_pixel).powi(2);
+    assert!((covered / expected - 1.0).abs() < 0.01, "{covered} px vs {expected:.0} px");
+    // The headlight makes the centre, facing the viewer, brighter than the rim.
+    let centre = image.get_pixel(120, 100).0;
+    let rim = image.get_pixel(120, 100 - (48.0 / mm_per_pixel) as u32).0;
+    assert!(centre[0] > rim[0] + 30, "{centre:?} vs {rim:?}");
+}
+
+/// The synthetic head from the front and in profile, with vertex colours, wireframe and flat
+/// shading: snapshots under lavapipe with a tight tolerance (egui_kittest's default colour
+/// threshold, no failed pixel).
+#[test]
+fn head_render_snapshots() {
+    let head = synthetic_head(&Default::default()).unwrap();
+    let mesh = Arc::new(GpuMesh::new(&head, None));
+    let bounds = Bounds::of(&head.positions);
+    let front = Scene {
+        mesh: mesh.clone(),
+        camera: Camera::framing(bounds, StandardView::Front),
+        shading: Shading::default(),
+    };
+    egui_kittest::image_snapshot(&offscreen(&front, [320, 320]), "viewer_head_front");
+    let profile = Scene {
+        mesh,
+        camera: Camera::framing(bounds, StandardView::Left),
+        shading: Shading {
+            wireframe: true,
+            flat: true,
+            vertex_colors: false,
+            ..Shading::default()
+        },
+    };
+    egui_kittest::image_snapshot(&offscreen(&profile, [320, 320]), "viewer_head_profile_wireframe");
+}
+
+fn step_until(harness: &mut Harness<'_>, seconds: f64, what: &str, done: impl Fn(&Harness<'_>) -> bool) {
+    let start = std::time::Instant::now();
+    while !done(harness) {
+        if start.elapsed().as_secs_f64() > seconds {
+            // What the screen showed instead, for the person reading the failure.
+            let tree = format!("{:#?}", harness.root());
+            let shown: Vec<&str> = tree.lines().filter(|l| l.contains("label: ") || l.contains("value: ")).take(80).collect();
+            panic!("{what} did not happen within {seconds} s; the screen shows:\n{}", shown.join("\n"));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        harness.step();
+    }
+}
+
+/// A reviewer imports a sphere of radius 50 mm as a scan, opens it, orbits it with the mouse
+/// and picks two points 60 points apart on the screen: the distance listed is the chord the
+/// sphere's equation gives for those two pixels (the view is orthographic and the sphere
+/// centred on the orbit target, so the orbit does not change it).
+#[test]
+fn scans_screen_import_open_orbit_and_measure() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path().join("data"));
+    crate::booth::consultation_fixture(&data_dir);
+    let radius = 50.0;
+    let file = dir.path().join("sphere.ply");
+    write_mesh(&uv_sphere(radius, 90, 120), &file, MeshFormat::Ply, WriteOptions::default()).unwrap();
+
+    let options = egui_wgpu::RendererOptions::PREDICTABLE;
+    let render_state = render_state(options);
+    let pass = PassFormat::of_renderer(render_state.target_format, &options);
+    let store = Store::open(&data_dir).unwrap();
+    let mut app = BoothApp::new(store, "reviewer".into(), airway_booth::booth::BoothSettings::demo().unwrap())
+        .with_viewer_pass(&render_state, pass);
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(render_state))
+        .build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("Scans").click();
+    harness.run();
+    harness.get_by_label("0 of 0 scans");
+    harness.get_by_label("File:");
+    let field = harness.get_by_label("File:");
+    field.focus();
+    harness.run();
+    harness.get_by_label("File:").type_text(&file.display().to_string());
+    harness.run();
+    harness.get_by_label("Import").click();
+    step_until(&mut harness, 20.0, "the import", |h| h.query_by_label("1 of 1 scans").is_some());
+    assert!(harness.query_by_label_contains("Imported as scan").is_some());
+    // The list's grid lays a new row out in a sizing pass first: click once it is placed.
+    harness.run();
+    harness.get_by_label("Open").click();
+    step_until(&mut harness, 60.0, "opening the scan", |h| h.query_by_label("3D view").is_some());
+    harness.run();
+
+    let view = harness.get_by_label("3D view").rect();
+    let centre = view.center();
+    // Orbit: a drag from the centre.
+    harness.drag_at(centre);
+    harness.run();
+    for step in 1..=10 {
+        harness.hover_at(centre + egui::vec2(8.0 * step as f32, 3.0 * step as f32));
+        harness.run();
+    }
+    harness.drop_at(centre + egui::vec2(80.0, 30.0));
+    harness.run();
+    // Two clicks 60 points apart.
+    let click = |harness: &mut Harness<'_>, at: egui::Pos2| {
+        harness.hover_at(at);
+        harness.run();
+        harness.drag_at(at);
+        harness.run();
+        harness.drop_at(at);
+        harness.run();
+    };
+    click(&mut harness, centre);
+    click(&mut harness, centre + egui::vec2(60.0, 0.0));
+    let node = harness
+        .query_by_label_contains("Distance 1:")
+        .expect("a distance is listed");
+    let label = node.value().or_else(|| node.accesskit_node().label()).unwrap_or_default();
+    let measured: f64 = label
+        .trim_start_matches("Distance 1:")
+        .trim_end_matches(" (not saved)")
+        .trim_end_matches("mm")
+        .trim()
+        .parse()
+        .unwrap();
+    // The camera frames the sphere with 1.1 × its radius from the centre to the top edge.
+    let mm_per_point = 2.0 * 1.1 * radius / f64::from(view.height());
+    let x = 60.0 * mm_per_point;
+    let expected = (x * x + (radius - (radius * radius - x * x).sqrt()).powi(2)).sqrt();
+    // Tolerance: the tessellation's sagitta, 50 × (1 − cos(π/90)) = 0.03 mm, and the label's
+    // rounding to 0.01 mm.
+    assert!((measured - expected).abs() < 0.05, "{measured} vs {expected}");
+    // Saved with the scan, by the reviewer.
+    let reader = Store::open(&data_dir).unwrap();
+    let scan = reader.list_scans().unwrap()[0].record.id;
+    let saved = reader.measurements_of(scan).unwrap();
+    assert_eq!(saved.len(), 1);
+    assert_eq!(saved[0].recorded_by, "reviewer");
+    assert!((saved[0].measurement.value - measured).abs() < 0.006);
+    harness.snapshot_options(
+        "scans_view",
+        // The study id (list row, consultation choice, view title) and the temporary data
+        // directory (top bar, file field) differ between runs: five text fields.
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(6 * 200 * 18),
+    );
+}
