@@ -19,6 +19,7 @@ pub mod output;
 pub mod patients;
 pub mod predict;
 pub mod recon_bench;
+pub mod scan;
 pub mod scores;
 pub mod train;
 pub mod ui_bench;

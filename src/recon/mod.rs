@@ -1,4 +1,6 @@
-//! 3D reconstruction: triangle meshes and the KinectFusion-style fusion of the booth's
+//! 3D reconstruction: triangle meshes and their files ([`mesh_io`]), the geometric queries the
+//! scan review needs ([`bvh`] for picking and closest points, [`compare`] for signed distances
+//! between scans, [`import`] of meshes made elsewhere as scans), and the KinectFusion-style fusion of the booth's
 //! depth-scan clips into a face scan (thesis 5.3, fig. 5.1), one operator per file:
 //!
 //! - [`depth_image`]: depth maps in mm and the calibration matrix K per pyramid level;
@@ -14,7 +16,9 @@
 
 pub mod bench;
 pub mod bilateral;
+pub mod bvh;
 pub mod clip;
+pub mod compare;
 pub mod components;
 pub mod depth_image;
 pub mod distance;
@@ -22,12 +26,15 @@ pub mod error;
 pub mod fusion;
 pub mod head_cut;
 pub mod icp;
+pub mod import;
 pub mod maps;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod mesh_io;
 pub mod pyramid;
 pub mod raycast;
 pub mod sequence;
+pub mod shapes;
 pub mod trajectory;
 pub mod tsdf;
 

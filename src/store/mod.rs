@@ -54,6 +54,8 @@ pub mod media;
 pub mod models;
 pub mod patients;
 pub mod roles;
+pub mod scan_measurements;
+pub mod scan_review;
 pub mod schema;
 pub mod sealed;
 mod sql;

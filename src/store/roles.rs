@@ -66,6 +66,7 @@ impl Role {
                 self == Clinician
             }
             Annotate => self == Annotator,
+            MeasureScans => matches!(self, Reviewer | Clinician),
             ManageModels | ExportCohort | ManageAccounts | ReadAudit | Backup | CheckStore
             | Erase | ChangePassphrase => self == Administrator,
         }
@@ -120,10 +121,12 @@ pub enum Action {
     /// Erase a patient's identity and media.
     Erase,
     ChangePassphrase,
+    /// Measurements and 3D landmarks on a scan (the reviewer's work, issue 15).
+    MeasureScans,
 }
 
 impl Action {
-    pub const ALL: [Action; 23] = [
+    pub const ALL: [Action; 24] = [
         Action::ReadPatients,
         Action::ReadIdentity,
         Action::EditPatients,
@@ -147,6 +150,7 @@ impl Action {
         Action::CheckStore,
         Action::Erase,
         Action::ChangePassphrase,
+        Action::MeasureScans,
     ];
 
     /// A verb phrase for messages: "… may not {phrase}".
@@ -175,6 +179,7 @@ impl Action {
             Action::CheckStore => "check the store",
             Action::Erase => "erase patient data",
             Action::ChangePassphrase => "change the site passphrase",
+            Action::MeasureScans => "measure scans",
         }
     }
 }
@@ -248,6 +253,7 @@ mod tests {
                     ReadModels,
                     Predict,
                     ReadPredictions,
+                    MeasureScans,
                 ],
             ),
             (
@@ -269,6 +275,7 @@ mod tests {
                     ReadCaptures,
                     ReadLandmarks,
                     ReadModels,
+                    MeasureScans,
                 ],
             ),
             (

@@ -55,6 +55,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0006_accounts.sql",
         sql: include_str!("../../migrations/0006_accounts.sql"),
     },
+    Migration {
+        version: 10,
+        name: "0010_scan_measurements.sql",
+        sql: include_str!("../../migrations/0010_scan_measurements.sql"),
+    },
 ];
 
 /// The schema version this build writes.
@@ -134,6 +139,8 @@ pub(crate) fn apply(
 mod tests {
     use super::*;
 
+    /// Versions increase and each file is named by its version. (Numbers are assigned to the
+    /// session's branches up front, so a branch can hold e.g. 1–3 and 10 until all merge.)
     #[test]
     fn migrations_are_numbered_increasingly_from_one() {
         // Numbers are handed out to parallel branches, so a branch may lack another's number

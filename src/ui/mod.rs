@@ -11,8 +11,10 @@ mod models;
 mod patients;
 pub mod prediction_panel;
 mod review;
+mod scans;
 mod settings;
 pub mod sign_in;
+pub mod viewer;
 
 use crate::booth::settings::SettingsFile;
 use crate::booth::{BoothRunner, BoothSettings};
@@ -22,6 +24,7 @@ use consultation::ConsultationScreen;
 use ground_truth::GroundTruthScreen;
 use models::ModelsScreen;
 use patients::PatientsScreen;
+use scans::ScansScreen;
 use settings::SettingsScreen;
 
 /// Starts the GUI on `data_dir`: the sign-in screen (or the first start of a new site),
@@ -33,19 +36,43 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     // start until they are fixed: no silent fallback to the demo.
     let settings = crate::booth::settings::load_booth_settings(data_dir.root())
         .map_err(|e| e.to_string());
-    let options = eframe::NativeOptions {
+    eframe::run_native(
+        "airway-booth",
+        native_options(),
+        Box::new(move |cc| {
+            // The scan viewer's renderer lives in the render state from the start; the
+            // screens that use it exist once an account has signed in.
+            let viewer_gpu = match cc.wgpu_render_state.as_ref() {
+                Some(render_state) => {
+                    let pass = viewer::gpu::PassFormat::of_native(
+                        render_state.target_format,
+                        &native_options(),
+                    );
+                    viewer::gpu::ViewerGpu::install(render_state, pass);
+                    true
+                }
+                None => false,
+            };
+            Ok(Box::new(
+                Application::new(data_dir, settings).with_viewer_gpu(viewer_gpu),
+            ))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
+}
+
+/// The window's options: the wgpu renderer, which the scan viewer's paint callbacks need
+/// (`ui::viewer::gpu`); egui's pass keeps eframe's defaults (no depth buffer, no MSAA), the
+/// viewer renders its 3D scene into its own targets.
+pub fn native_options() -> eframe::NativeOptions {
+    eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("airway-booth")
             .with_inner_size([1280.0, 800.0])
             .with_min_inner_size([800.0, 500.0]),
+        renderer: eframe::Renderer::Wgpu,
         ..Default::default()
-    };
-    eframe::run_native(
-        "airway-booth",
-        options,
-        Box::new(move |_cc| Ok(Box::new(Application::new(data_dir, settings)))),
-    )
-    .map_err(|e| anyhow::anyhow!("cannot open the application window: {e}"))
+    }
 }
 
 /// Environment variable that sets the idle time before the window locks, in minutes
@@ -68,6 +95,8 @@ pub struct Application {
     /// The booth settings, or why the saved ones cannot be used (file and field).
     settings: Result<BoothSettings, String>,
     phase: Phase,
+    /// The scan viewer's renderer is installed in the window's wgpu render state.
+    viewer_gpu: bool,
 }
 
 enum Phase {
@@ -80,7 +109,15 @@ impl Application {
         Application {
             settings,
             phase: Phase::SignIn(sign_in::SignInScreen::new(data_dir)),
+            viewer_gpu: false,
         }
+    }
+
+    /// Tells the application that [`viewer::gpu::ViewerGpu`] is installed in the window's
+    /// render state, so the signed-in Scans screen can draw meshes.
+    pub fn with_viewer_gpu(mut self, installed: bool) -> Self {
+        self.viewer_gpu = installed;
+        self
     }
 
     /// The signed-in application, once there is one.
@@ -104,7 +141,10 @@ impl Application {
                         .account_name()
                         .unwrap_or_default()
                         .to_owned();
-                    let app = BoothApp::with_settings(store, account, self.settings.clone());
+                    let mut app = BoothApp::with_settings(store, account, self.settings.clone());
+                    if self.viewer_gpu {
+                        app = app.with_installed_viewer();
+                    }
                     self.phase = Phase::Running(Box::new(app));
                 }
             }
@@ -138,6 +178,7 @@ pub struct BoothApp {
     settings_screen: SettingsScreen,
     models: ModelsScreen,
     ground_truth: GroundTruthScreen,
+    scans: ScansScreen,
     screen: Screen,
     error: Option<String>,
     lock: sign_in::Lock,
@@ -152,6 +193,7 @@ enum Screen {
     Capture,
     Models,
     GroundTruth,
+    Scans,
     Settings,
     Audit,
 }
@@ -186,6 +228,7 @@ impl BoothApp {
             settings_screen: SettingsScreen::new(SettingsFile::load(&data_root)),
             models: ModelsScreen::default(),
             ground_truth,
+            scans: ScansScreen::new(false),
             screen: Screen::Patients,
             error: None,
             lock: sign_in::Lock::new(idle_lock_from_environment()),
@@ -240,6 +283,7 @@ impl BoothApp {
                     format!("Ground truth{awaiting}"),
                 );
                 ui.selectable_value(&mut self.screen, Screen::Models, "Models");
+                ui.selectable_value(&mut self.screen, Screen::Scans, "Scans");
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 if self.store.session().role().is_some()
                     && may(&self.store, crate::store::Action::ReadAudit)
@@ -310,6 +354,7 @@ impl BoothApp {
                 (Screen::GroundTruth, _, _) => {
                     self.ground_truth.ui(ui, &mut self.store, &self.operator)
                 }
+                (Screen::Scans, _, _) => self.scans.ui(ui, &mut self.store, &self.operator),
                 (Screen::Capture, _, Some(capture)) => capture.ui(
                     ui,
                     &mut self.store,
@@ -448,6 +493,33 @@ impl BoothApp {
     pub fn open_ground_truth(&mut self) {
         self.ground_truth.refresh(&self.store);
         self.screen = Screen::GroundTruth;
+    }
+
+    /// Installs the scan viewer's renderer in `render_state`, whose egui pass is built from
+    /// `options` (eframe) — or, for tests, [`BoothApp::with_viewer_pass`].
+    pub fn with_viewer_gpu(
+        self,
+        render_state: &egui_wgpu::RenderState,
+        options: &eframe::NativeOptions,
+    ) -> Self {
+        let pass = viewer::gpu::PassFormat::of_native(render_state.target_format, options);
+        self.with_viewer_pass(render_state, pass)
+    }
+
+    /// Installs the scan viewer's renderer for an egui pass of format `pass`.
+    pub fn with_viewer_pass(
+        self,
+        render_state: &egui_wgpu::RenderState,
+        pass: viewer::gpu::PassFormat,
+    ) -> Self {
+        viewer::gpu::ViewerGpu::install(render_state, pass);
+        self.with_installed_viewer()
+    }
+
+    /// The Scans screen with the 3D view, once the viewer's renderer is in the render state.
+    fn with_installed_viewer(mut self) -> Self {
+        self.scans = ScansScreen::new(true);
+        self
     }
 
     /// The running booth's state, when the capture screen is open.
