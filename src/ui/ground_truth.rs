@@ -430,28 +430,43 @@ impl GroundTruthScreen {
     }
 
     pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
-        if let Some(error) = &self.error {
-            ui.add(
-                egui::Label::new(egui::RichText::new(error).color(ui.visuals().error_fg_color))
-                    .wrap(),
-            );
-        }
         let mut chosen = None;
         egui::Panel::left("ground_truth_list")
             .resizable(true)
-            .default_size(460.0)
+            .default_size(340.0)
+            .max_size(460.0)
             .show(ui, |ui| chosen = self.list_ui(ui, store));
         if let Some(row) = chosen {
             self.select(store, row);
         }
-        egui::CentralPanel::default().show(ui, |ui| {
-            if self.open.is_some() {
-                self.form_ui(ui, store, operator);
-            } else {
+        if self.open.is_none() {
+            egui::CentralPanel::default().show(ui, |ui| {
+                self.error_ui(ui);
                 ui.heading("Intubation record");
                 ui.label("Choose a consultation in the worklist or the search results.");
-            }
+            });
+            return;
+        }
+        let mut save = false;
+        egui::Panel::right("ground_truth_result")
+            .resizable(true)
+            .default_size(330.0)
+            .max_size(460.0)
+            .show(ui, |ui| save = self.result_ui(ui));
+        egui::CentralPanel::default().show(ui, |ui| {
+            self.error_ui(ui);
+            self.form_ui(ui);
         });
+        if save {
+            self.save(store, operator);
+        }
+    }
+
+    fn error_ui(&self, ui: &mut egui::Ui) {
+        if let Some(error) = &self.error {
+            let color = ui.visuals().error_fg_color;
+            ui.add(egui::Label::new(egui::RichText::new(error).color(color)).wrap());
+        }
     }
 
     /// The worklist and the search; returns the consultation the user opened.
@@ -463,7 +478,7 @@ impl GroundTruthScreen {
             ui.add(
                 egui::TextEdit::singleline(&mut self.search)
                     .hint_text("study id, name, record number or visit date")
-                    .desired_width(300.0),
+                    .desired_width(240.0),
             )
             .labelled_by(label.id);
         });
@@ -491,12 +506,15 @@ impl GroundTruthScreen {
                 });
             ui.separator();
         }
-        match self.count {
-            Some(count) => ui.strong(format!(
-                "Worklist: {count} consultation(s) with captures await their intubation record"
-            )),
-            None => ui.strong("Worklist"),
+        let title = match self.count {
+            Some(count) => {
+                format!(
+                    "Worklist: {count} consultation(s) with captures await their intubation record"
+                )
+            }
+            None => "Worklist".to_string(),
         };
+        ui.add(egui::Label::new(egui::RichText::new(title).strong()).wrap());
         ui.horizontal(|ui| {
             let label = ui.label("From");
             ui.add(
@@ -512,6 +530,8 @@ impl GroundTruthScreen {
                     .desired_width(90.0),
             )
             .labelled_by(label.id);
+        });
+        ui.horizontal(|ui| {
             egui::ComboBox::from_label("Operator")
                 .selected_text(self.operator.as_deref().unwrap_or("all operators"))
                 .show_ui(ui, |ui| {
@@ -540,7 +560,10 @@ impl GroundTruthScreen {
         } else {
             ui.label("oldest visit first");
         }
-        let row_height = ui.spacing().interact_size.y;
+        // Two lines per consultation (see `row_ui`).
+        let row_height = ui.spacing().interact_size.y
+            + ui.text_style_height(&egui::TextStyle::Body)
+            + ui.spacing().item_spacing.y;
         egui::ScrollArea::vertical().id_salt("worklist").show_rows(
             ui,
             row_height,
@@ -556,81 +579,87 @@ impl GroundTruthScreen {
         chosen
     }
 
-    fn form_ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+    /// The form's fields (Table 2.1's rule beside each IDS item).
+    fn form_ui(&mut self, ui: &mut egui::Ui) {
         let Some(open) = self.open.as_mut() else {
             return;
         };
-        let (record, parse_problems) = open.form.parse();
-        let truth = record.ground_truth();
-        let next_version = open.history.last().map_or(1, |v| v.version + 1);
         ui.heading(format!(
             "Intubation record \u{2014} {} {}, visit {}",
             open.row.study_id, open.row.full_name, open.row.visit_date
         ));
-        if let Some(status) = &self.status {
-            ui.add(egui::Label::new(status.as_str()).wrap());
-        }
-        let mut save = false;
+        let (before, _) = open.form.parse();
         egui::ScrollArea::vertical()
             .id_salt("intubation_form")
             .show(ui, |ui| {
-                ui.columns(2, |columns| {
-                    fields_ui(&mut columns[0], &mut open.form, &open.problems, &record);
-                    truth_ui(&mut columns[1], &truth);
-                    columns[1].separator();
-                    if next_version > 1 {
-                        let label = columns[1].label(format!(
-                            "Reason for the correction (version {next_version})"
-                        ));
-                        columns[1]
-                            .add(
-                                egui::TextEdit::multiline(&mut open.reason)
-                                    .hint_text("required: what was wrong in the previous version")
-                                    .desired_rows(2)
-                                    .desired_width(f32::INFINITY),
-                            )
-                            .labelled_by(label.id);
-                    }
-                    let text = if next_version > 1 {
-                        format!("Save correction (version {next_version})")
-                    } else {
-                        "Save intubation record".to_string()
-                    };
-                    if columns[1]
-                        .add(egui::Button::new(text).min_size(egui::vec2(220.0, 32.0)))
-                        .clicked()
-                    {
-                        save = true;
-                    }
-                    if !open.problems.is_empty() {
-                        let summary = clinical_summary(&open.problems);
-                        let color = columns[1].visuals().error_fg_color;
-                        columns[1].add(
-                            egui::Label::new(
-                                egui::RichText::new(format!("Not saved: {summary}")).color(color),
-                            )
-                            .wrap(),
-                        );
-                    }
-                    columns[1].separator();
-                    history_ui(&mut columns[1], &open.history);
-                });
+                fields_ui(ui, &mut open.form, &open.problems, &before)
             });
-        if save {
-            self.save(store, operator, record, parse_problems);
+        // The result panel was drawn before this one: show an edit there on the next frame.
+        if open.form.parse().0 != before {
+            ui.ctx().request_repaint();
         }
     }
 
-    fn save(
-        &mut self,
-        store: &mut Store,
-        operator: &str,
-        record: IntubationRecord,
-        parse_problems: ValidationErrors,
-    ) {
+    /// IDS, degree, label, the save button and the versions; returns whether to save.
+    fn result_ui(&mut self, ui: &mut egui::Ui) -> bool {
+        let Some(open) = self.open.as_mut() else {
+            return false;
+        };
+        let (record, _) = open.form.parse();
+        let next_version = open.history.last().map_or(1, |v| v.version + 1);
+        let mut save = false;
+        egui::ScrollArea::vertical()
+            .id_salt("intubation_result")
+            .show(ui, |ui| {
+                truth_ui(ui, &record.ground_truth());
+                ui.separator();
+                if let Some(status) = &self.status {
+                    ui.add(egui::Label::new(status.as_str()).wrap());
+                }
+                if next_version > 1 {
+                    let label = ui.label(format!(
+                        "Reason for the correction (version {next_version})"
+                    ));
+                    ui.add(
+                        egui::TextEdit::multiline(&mut open.reason)
+                            .hint_text("required: what was wrong in the previous version")
+                            .desired_rows(2)
+                            .desired_width(f32::INFINITY),
+                    )
+                    .labelled_by(label.id);
+                }
+                let text = if next_version > 1 {
+                    format!("Save correction (version {next_version})")
+                } else {
+                    "Save intubation record".to_string()
+                };
+                if ui
+                    .add(egui::Button::new(text).min_size(egui::vec2(220.0, 32.0)))
+                    .clicked()
+                {
+                    save = true;
+                }
+                if !open.problems.is_empty() {
+                    let summary = clinical_summary(&open.problems);
+                    let color = ui.visuals().error_fg_color;
+                    ui.add(
+                        egui::Label::new(
+                            egui::RichText::new(format!("Not saved: {summary}")).color(color),
+                        )
+                        .wrap(),
+                    );
+                }
+                ui.separator();
+                history_ui(ui, &open.history);
+            });
+        save
+    }
+
+    fn save(&mut self, store: &mut Store, operator: &str) {
         let Some(open) = self.open.as_mut() else {
             return;
         };
+        let (record, parse_problems) = open.form.parse();
         let mut problems = parse_problems;
         if let Err(errors) = record.validate_after_visit(open.row.visit_date) {
             problems.problems.extend(errors.problems);
@@ -684,23 +713,28 @@ impl GroundTruthScreen {
 /// One consultation line; returns whether it was clicked.
 fn row_ui(ui: &mut egui::Ui, row: &GroundTruthRow, open: Option<RowId>, with_status: bool) -> bool {
     let mut clicked = false;
-    ui.horizontal(|ui| {
-        clicked = ui
-            .selectable_label(open == Some(row.consultation_id), row.study_id.as_str())
-            .clicked();
-        ui.label(row.visit_date.to_string());
-        ui.label(&row.full_name);
-        if let Some(number) = &row.hospital_record_number {
-            ui.weak(number);
-        }
-        ui.weak(&row.operator);
-        ui.weak(format!("{} frames", row.captures));
-        if with_status {
-            match row.intubation_version {
-                Some(version) => ui.label(format!("record v{version}")),
-                None => ui.colored_label(egui::Color32::from_rgb(230, 120, 60), "awaiting"),
-            };
-        }
+    ui.vertical(|ui| {
+        ui.horizontal(|ui| {
+            clicked = ui
+                .selectable_label(open == Some(row.consultation_id), row.study_id.as_str())
+                .clicked();
+            ui.label(row.visit_date.to_string());
+            ui.label(&row.full_name);
+            if with_status {
+                match row.intubation_version {
+                    Some(version) => ui.label(format!("record v{version}")),
+                    None => ui.colored_label(egui::Color32::from_rgb(230, 120, 60), "awaiting"),
+                };
+            }
+        });
+        ui.horizontal(|ui| {
+            ui.add_space(12.0);
+            if let Some(number) = &row.hospital_record_number {
+                ui.weak(format!("record {number}"));
+            }
+            ui.weak(&row.operator);
+            ui.weak(format!("{} frame(s)", row.captures));
+        });
     });
     clicked
 }
@@ -746,8 +780,19 @@ fn text_field(ui: &mut egui::Ui, label: &str, value: &mut String, hint: &str, wi
     .labelled_by(label.id);
 }
 
+/// Width of the form's input column, so that Table 2.1's rules keep a column beside it.
+const INPUT_WIDTH: f32 = 290.0;
+
+/// Widgets laid out left to right, wrapping within the input column.
+fn wrapped(ui: &mut egui::Ui, add: impl FnOnce(&mut egui::Ui)) {
+    ui.vertical(|ui| {
+        ui.set_max_width(INPUT_WIDTH);
+        ui.horizontal_wrapped(add);
+    });
+}
+
 fn radios<T: Copy + PartialEq>(ui: &mut egui::Ui, value: &mut Option<T>, options: &[(T, &str)]) {
-    ui.horizontal_wrapped(|ui| {
+    wrapped(ui, |ui| {
         ui.radio_value(value, None, "not recorded");
         for (option, text) in options {
             ui.radio_value(value, Some(*option), *text);
@@ -804,6 +849,7 @@ fn fields_ui(
             note(ui, problems, field::TRAINING_YEARS, "");
             ui.label("Blade");
             ui.vertical(|ui| {
+                ui.set_max_width(INPUT_WIDTH);
                 radios(ui, &mut f.blade_kind, &BLADES);
                 ui.horizontal(|ui| {
                     let label = ui.label("Blade size");
@@ -820,7 +866,7 @@ fn fields_ui(
                 None => note(ui, problems, field::BLADE_SIZE, ""),
             }
             ui.label("Accessories");
-            ui.horizontal_wrapped(|ui| {
+            wrapped(ui, |ui| {
                 for (on, (_, text)) in f.accessories.iter_mut().zip(ACCESSORIES) {
                     ui.checkbox(on, text);
                 }
@@ -858,6 +904,7 @@ fn fields_ui(
             item_note(ui, problems, 1, &points);
             ui.label("Alternative techniques");
             ui.vertical(|ui| {
+                ui.set_max_width(INPUT_WIDTH);
                 ui.horizontal(|ui| {
                     ui.radio_value(
                         &mut f.techniques_entry,
@@ -872,7 +919,7 @@ fn fields_ui(
                     ui.radio_value(&mut f.techniques_entry, TechniquesEntry::Used, "used:");
                 });
                 if f.techniques_entry == TechniquesEntry::Used {
-                    ui.horizontal_wrapped(|ui| {
+                    wrapped(ui, |ui| {
                         for (on, (_, text)) in f.techniques.iter_mut().zip(TECHNIQUES) {
                             ui.checkbox(on, text);
                         }
@@ -880,7 +927,7 @@ fn fields_ui(
                 }
             });
             item_note(ui, problems, 2, &points);
-            ui.label("Cormack\u{2013}Lehane grade (first oral attempt)");
+            ui.label("Cormack\u{2013}Lehane grade\n(first oral attempt)");
             radios(
                 ui,
                 &mut f.grade,
@@ -940,7 +987,7 @@ fn fields_ui(
             ui.strong("After the intubation");
             ui.end_row();
             ui.label("Injuries");
-            ui.horizontal_wrapped(|ui| {
+            wrapped(ui, |ui| {
                 for (on, (_, text)) in f.injuries.iter_mut().zip(INJURIES) {
                     ui.checkbox(on, text);
                 }
@@ -982,7 +1029,7 @@ fn truth_ui(ui: &mut egui::Ui, truth: &GroundTruth) {
             ] {
                 let text = format!("{score}: {}", degree.title());
                 if truth.degree == Some(degree) {
-                    ui.strong("\u{25b6}");
+                    ui.strong("\u{2022}");
                     ui.strong(text);
                 } else {
                     ui.label("");

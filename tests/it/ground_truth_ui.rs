@@ -29,7 +29,11 @@ fn type_into(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.run();
 }
 
+/// Scrolls the widget labelled `label` into view (the form is taller than the window) and
+/// clicks it.
 fn click(harness: &mut Harness<'_>, label: &str) {
+    harness.get_by_label(label).scroll_to_me();
+    harness.run();
     harness.get_by_label(label).click();
     harness.run();
 }
