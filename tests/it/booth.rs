@@ -90,7 +90,7 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
         .position(|s| s.id == "upper_lip_bite")
         .unwrap();
     for index in 1..steps {
-        wait_until(&runner, "the next step", 10.0, |v| v.current == Some(index));
+        wait_until(&runner, "the next step", 60.0, |v| v.current == Some(index));
         if index == lip_bite {
             // No gate sees the bite: the demo's still, frontal face satisfies every gate of
             // the step, which then waits for the operator instead of capturing by itself.

@@ -199,7 +199,8 @@ fn consultation_form_validates_inline_and_scores_live() {
 }
 
 /// Steps the UI for `seconds` of real time (the booth runs on its own thread in real time)
-/// until `done` holds.
+/// until `done` holds. The bounds are generous (a loaded machine lands the demo's frames
+/// slowly): they catch a hang, they are no speed target.
 fn step_until(
     harness: &mut Harness<'_>,
     seconds: f64,
@@ -259,7 +260,7 @@ fn whole_booth_protocol_through_the_window() {
     // frontal_neutral captures itself on the demo portrait.
     step_until(
         &mut harness,
-        40.0,
+        120.0,
         "automatic capture of the neutral pose",
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
@@ -345,7 +346,7 @@ fn capture_the_other_steps_by_hand(harness: &mut Harness<'_>, data_dir: &DataDir
         );
         harness.get_by_label("Capture now (Space)").click();
         harness.step();
-        step_until(harness, 10.0, "the next step", |h| {
+        step_until(harness, 60.0, "the next step", |h| {
             if index + 1 < steps {
                 Store::open(data_dir)
                     .unwrap()
@@ -660,7 +661,7 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
     // Capture what the demo recording cannot pose by hand, as in the protocol test.
     step_until(
         &mut harness,
-        40.0,
+        120.0,
         "automatic capture of the neutral pose",
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
