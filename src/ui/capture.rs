@@ -428,15 +428,12 @@ fn steps_ui(ui: &mut egui::Ui, view: &BoothView) {
 /// because the writer's queue is full (the booth waits on its step; nothing is dropped).
 fn saving_ui(ui: &mut egui::Ui, saving: &crate::booth::SaveStatus) {
     if saving.jobs > 0 {
-        ui.horizontal(|ui| {
-            ui.spinner();
-            ui.label(format!(
-                "Saving {} capture{} ({} frames)…",
-                saving.jobs,
-                if saving.jobs == 1 { "" } else { "s" },
-                saving.frames
-            ));
-        });
+        ui.label(format!(
+            "Saving {} capture{} ({} frames)…",
+            saving.jobs,
+            if saving.jobs == 1 { "" } else { "s" },
+            saving.frames
+        ));
     }
     if let Some(step) = &saving.held_back {
         ui.colored_label(

@@ -223,11 +223,12 @@ impl PredictionPanel {
                 .request_repaint_after(std::time::Duration::from_millis(50));
         }
         match &self.availability {
+            // Words, not a spinner: a spinner repaints every frame for as long as it shows.
+            // The panel keeps its width meanwhile: a side panel shrinks to narrow content, and
+            // the prediction's wrapped lines would then stay that narrow.
             None => {
-                ui.horizontal(|ui| {
-                    ui.spinner();
-                    ui.label(COMPUTING_TEXT);
-                });
+                ui.set_min_width(ui.available_width());
+                ui.weak(COMPUTING_TEXT);
             }
             Some(Err(e)) => {
                 ui.colored_label(ui.visuals().error_fg_color, format!("No prediction: {e}"));

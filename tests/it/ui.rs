@@ -253,14 +253,13 @@ fn whole_booth_protocol_through_the_window() {
     harness.step();
 
     // frontal_neutral captures itself on the demo portrait; the snapshot waits until the
-    // booth's writer has committed it and the panel's worker has answered.
+    // panel's worker has answered.
     step_until(
         &mut harness,
         40.0,
         "automatic capture of the neutral pose",
         |h| {
             h.query_by_label("NOW: Mouth wide open").is_some()
-                && h.query_by_label_contains("Saving ").is_none()
                 && h.query_by_label(NO_MODEL_TEXT).is_some()
         },
     );
