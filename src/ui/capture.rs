@@ -201,7 +201,11 @@ impl CaptureScreen {
             width,
             width * preview.height() as f32 / preview.width().max(1) as f32,
         );
-        let response = ui.add(egui::Image::new((texture.id(), size)));
+        // Named for screen readers, and so that tests can find (and mask) the live image.
+        let response = ui.add(
+            egui::Image::new((texture.id(), size))
+                .alt_text(format!("{} camera live image", stream.role.name())),
+        );
         let scale = size.x / preview.width().max(1) as f32;
         let painter = ui.painter_at(response.rect);
         for [x, y] in &stream.landmarks {

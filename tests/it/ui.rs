@@ -259,15 +259,12 @@ fn whole_booth_protocol_through_the_window() {
         "automatic capture of the neutral pose",
         |h| h.query_by_label("NOW: Mouth wide open").is_some(),
     );
-    harness
-        .try_snapshot_options(
-            "capture",
-            // The live frame and the fps figures differ between runs; the 1400×900 layout
-            // (panels, instruction, gates, controls) must not. The stream area is at most
-            // 3 × 390 × 390 px.
-            &egui_kittest::SnapshotOptions::new().max_failed_pixels(3 * 390 * 390),
-        )
-        .unwrap();
+    // The gates of the new step show once its first frames have been landmarked.
+    step_until(&mut harness, 20.0, "the mouth-open gates", |h| {
+        h.query_by_label("Open your mouth wider").is_some()
+    });
+    harness.run_steps(3);
+    capture_snapshot(&mut harness);
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
     harness.run_steps(3);
@@ -312,6 +309,69 @@ fn whole_booth_protocol_through_the_window() {
             airway_booth::store::steps::StepVerdict::Accepted
         )]
     );
+}
+
+/// The capture screen compared strictly except where it shows live data: the camera images
+/// (the demo recording plays in real time, so which frame is on screen differs between runs),
+/// the frame-rate line above each, and the temporary data folder in the top bar. Those
+/// rectangles, read from the accessibility tree (text lines widened to the space their
+/// changing text can take), are painted one flat colour in the rendered
+/// window before it is compared with `tests/snapshots/capture.png`, pixel for pixel (the
+/// default per-pixel colour threshold, no differing pixel allowed).
+fn capture_snapshot(harness: &mut Harness<'_>) {
+    let mut live: Vec<egui::Rect> = Vec::new();
+    live.extend(
+        harness
+            .get_all_by_label_contains(" camera live image")
+            .map(|n| n.rect()),
+    );
+    assert!(
+        !live.is_empty(),
+        "no live camera image on the capture screen"
+    );
+    // The live figures' text changes length: each line is masked across its whole column
+    // (to the right edge of the image below it), the data folder across the free space of
+    // the top bar between the last tab and the operator's name.
+    let images = live.clone();
+    for line in harness
+        .get_all_by_label_contains(" fps, ")
+        .map(|n| n.rect())
+    {
+        let column = images
+            .iter()
+            .find(|image| image.x_range().contains(line.min.x))
+            .expect("a frame-rate line above every live image");
+        live.push(egui::Rect::from_min_max(
+            line.min,
+            egui::pos2(column.max.x, line.max.y),
+        ));
+    }
+    let folder = harness.get_by_label_contains("data: /").rect();
+    let (tabs_end, operator_start) = (
+        harness.get_by_label("Settings").rect().max.x,
+        harness.get_by_label_contains("operator: ").rect().min.x,
+    );
+    live.push(egui::Rect::from_min_max(
+        egui::pos2(tabs_end, folder.min.y),
+        egui::pos2(operator_start, folder.max.y),
+    ));
+    let mut image = harness.render().unwrap();
+    let (width, height) = (image.width() as f32, image.height() as f32);
+    for rect in &live {
+        let (x0, y0) = (rect.min.x.floor().max(0.0), rect.min.y.floor().max(0.0));
+        let (x1, y1) = (rect.max.x.ceil().min(width), rect.max.y.ceil().min(height));
+        for y in y0 as u32..y1 as u32 {
+            for x in x0 as u32..x1 as u32 {
+                image.put_pixel(x, y, image::Rgba([255, 0, 255, 255]));
+            }
+        }
+    }
+    egui_kittest::try_image_snapshot_options(
+        &image,
+        "capture",
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(0),
+    )
+    .unwrap();
 }
 
 /// The study id is random and the visit is dated today: their text (two short labels of
@@ -661,15 +721,25 @@ fn the_prediction_panel_shows_no_model_then_a_framed_demo_prediction() {
                 "P(difficult) = {:.2}",
                 prediction.prediction.probability_difficult
             ));
-            let top = &prediction.contributions[0];
-            harness.get_by_label(&top.feature);
-            // Forest probabilities are multiples of 1/trees: several effects may be equal.
-            assert!(
-                harness
-                    .get_all_by_label(&format!("{:+.3}", top.effect))
-                    .count()
-                    >= 1
-            );
+            // The five largest effects, each beside its feature; forest probabilities are
+            // multiples of 1/trees, so several rows may show the same effect (and a negative
+            // effect the same text as some row's value): each text appears exactly as often
+            // as the rows give it.
+            let shown = &prediction.contributions[..prediction.contributions.len().min(5)];
+            let texts: Vec<String> = shown
+                .iter()
+                .flat_map(|c| [format!("{:+.3}", c.effect), format!("{:.3}", c.value)])
+                .collect();
+            for contribution in shown {
+                harness.get_by_label(&contribution.feature);
+                let effect = format!("{:+.3}", contribution.effect);
+                assert_eq!(
+                    harness.get_all_by_label(&effect).count(),
+                    texts.iter().filter(|t| **t == effect).count(),
+                    "{effect} of {}",
+                    contribution.feature
+                );
+            }
         }
         other => panic!("expected a demo prediction, got {other:?}"),
     }
