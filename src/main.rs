@@ -79,8 +79,6 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
-    /// Ground-truth worklist count and Ground truth screen opening time on a large store.
-    GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
 }
 
 fn main() -> ExitCode {
@@ -137,9 +135,6 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
-        }
-        Some(Command::Bench(BenchCommand::GroundTruth(bench))) => {
-            cli::ground_truth_bench::run(&bench, &mut std::io::stdout().lock())?
         }
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

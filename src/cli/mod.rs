@@ -6,7 +6,6 @@ pub mod consultations;
 pub mod db;
 pub mod detect;
 pub mod export;
-pub mod ground_truth_bench;
 pub mod intubation;
 pub mod morphometry;
 pub mod output;
