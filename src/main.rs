@@ -96,8 +96,6 @@ enum BenchCommand {
     Ui(cli::ui_bench::BenchUiArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
-    /// Ground-truth worklist count and Ground truth screen opening time on a large store.
-    GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
     /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
     Landmarks(cli::landmarks_bench::BenchLandmarksArgs),
     /// Depth fusion on a synthetic head turn against Open3D's ScalableTSDFVolume.
@@ -189,9 +187,6 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
-        }
-        Some(Command::Bench(BenchCommand::GroundTruth(bench))) => {
-            cli::ground_truth_bench::run(&bench, &mut std::io::stdout().lock())?
         }
         Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
         Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,

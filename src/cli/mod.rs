@@ -9,7 +9,6 @@ pub mod db;
 pub mod detect;
 pub mod ert_vs_dlib;
 pub mod export;
-pub mod ground_truth_bench;
 pub mod intubation;
 pub mod landmarks;
 pub mod landmarks_bench;
