@@ -51,6 +51,8 @@ enum Command {
     /// rests on and the bedside scores beside it.
     #[command(name = "predict")]
     PredictConsultation(cli::train::PredictArgs),
+    /// Fuse a recording's depth stream into a 3D face scan (KinectFusion, thesis 5.3).
+    Fuse(cli::fuse::FuseArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -118,6 +120,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
         }
+        Some(Command::Fuse(args)) => cli::fuse::run(&args)?,
         Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

@@ -10,7 +10,8 @@
 //! - [`head_cut`]: the head cut from background and shoulders;
 //! - [`fusion`]: the loop over frames with tracking-loss rejection;
 //! - [`clip`], [`trajectory`]: fusing a recording, TUM trajectories;
-//! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth.
+//! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth;
+//! - [`mesh_io`]: PLY, OBJ and STL files.
 
 pub mod bench;
 pub mod bilateral;
@@ -25,6 +26,7 @@ pub mod icp;
 pub mod maps;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod mesh_io;
 pub mod pyramid;
 pub mod raycast;
 pub mod sequence;

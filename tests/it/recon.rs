@@ -417,3 +417,41 @@ fn mesh_distance_agrees_with_the_head_rendering() {
     assert!(worst <= 0.5 + 1e-6, "worst {worst}");
     assert!(MeshDistance::new(&[], &[], 1.0).distance(&Vector3::zeros()).is_none());
 }
+
+#[test]
+fn fuse_command_writes_a_ply_scan_and_reports_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("take");
+    write_depth_recording(&take, 6);
+    let out = dir.path().join("scan.ply");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_airway-booth"))
+        .arg("fuse")
+        .arg(&take)
+        .args(["--voxel-mm", "2", "--truncation-mm", "8", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(json["frames_used"], 5, "frame 4 has no readings");
+    assert!(json["median_integration_ms"].as_f64().unwrap() > 0.0);
+    assert_eq!(json["report"]["intrinsics_source"], "nominal");
+    let mesh = airway_booth::recon::mesh_io::read_mesh(&out).unwrap();
+    assert_eq!(mesh.positions.len() as u64, json["mesh_vertices"].as_u64().unwrap());
+    assert_eq!(mesh.triangles.len() as u64, json["mesh_triangles"].as_u64().unwrap());
+    // A bad trajectory is refused naming its line.
+    let poses = dir.path().join("poses.txt");
+    std::fs::write(&poses, "1.0 0 0 0 0 0 0 1\n2.0 0 0\n").unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_airway-booth"))
+        .arg("fuse")
+        .arg(&take)
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--out")
+        .arg(dir.path().join("other.ply"))
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("poses.txt, line 2"), "{stderr}");
+}
