@@ -9,6 +9,7 @@ pub mod db;
 pub mod detect;
 pub mod ert_vs_dlib;
 pub mod export;
+pub mod fuse;
 pub mod intubation;
 pub mod landmarks;
 pub mod landmarks_bench;

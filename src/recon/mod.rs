@@ -12,7 +12,8 @@
 //! - [`head_cut`]: the head cut from background and shoulders;
 //! - [`fusion`]: the loop over frames with tracking-loss rejection;
 //! - [`clip`], [`trajectory`]: fusing a recording, TUM trajectories;
-//! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth.
+//! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth;
+//! - [`mesh_io`]: PLY, OBJ and STL files.
 
 pub mod bench;
 pub mod bilateral;
