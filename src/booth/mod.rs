@@ -462,7 +462,10 @@ impl BoothCore {
         // A capture still held back is written, not dropped; then the writer drains its queue.
         if let Some((job, _)) = self.held_back.take() {
             if let Err(job) = self.writer.submit_waiting(job) {
-                log::error!("the capture of {} could not be written: the writer stopped", job.step_title());
+                log::error!(
+                    "the capture of {} could not be written: the writer stopped",
+                    job.step_title()
+                );
             }
         }
         self.writer.finish();
@@ -491,7 +494,12 @@ impl BoothCore {
         }
         if self.held_back.is_none() {
             for step_id in std::mem::take(&mut self.reopen) {
-                let index = self.session.protocol().steps.iter().position(|s| s.id == step_id);
+                let index = self
+                    .session
+                    .protocol()
+                    .steps
+                    .iter()
+                    .position(|s| s.id == step_id);
                 // A step retaken meanwhile is open already; its new capture will supersede.
                 if index.is_some_and(|i| self.session.outcome(i).is_some()) {
                     let _ = self.session.retake(&step_id);
@@ -518,7 +526,11 @@ impl BoothCore {
                 };
                 if let Err(e) = moved {
                     self.message = Some(e.to_string());
-                } else if self.message.as_deref().is_some_and(|m| m.starts_with(SAVING_BEHIND)) {
+                } else if self
+                    .message
+                    .as_deref()
+                    .is_some_and(|m| m.starts_with(SAVING_BEHIND))
+                {
                     self.message = None;
                 }
             }

@@ -155,8 +155,8 @@ impl SettingsFile {
         let path = data_dir.join(SETTINGS_FILE);
         match std::fs::read_to_string(&path) {
             Ok(text) => {
-                let value: serde_json::Value = serde_json::from_str(&text)
-                    .map_err(|source| SettingsError::Json {
+                let value: serde_json::Value =
+                    serde_json::from_str(&text).map_err(|source| SettingsError::Json {
                         path: path.clone(),
                         source,
                     })?;
@@ -255,7 +255,10 @@ mod tests {
         std::fs::write(dir.path().join(SETTINGS_FILE), "{ \"frontal\": 3 }").unwrap();
         let err = SettingsFile::load(dir.path()).unwrap_err().to_string();
         assert!(err.contains(SETTINGS_FILE), "{err}");
-        assert!(err.contains("field frontal: must be text, found 3"), "{err}");
+        assert!(
+            err.contains("field frontal: must be text, found 3"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -264,15 +267,24 @@ mod tests {
         let file = dir.path().join(SETTINGS_FILE);
         let write = |json: &str| std::fs::write(&file, json).unwrap();
         let problem = || load_booth_settings(dir.path()).unwrap_err().to_string();
-        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "protocl_file": null}"#);
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "protocl_file": null}"#,
+        );
         let err = problem();
         assert!(
-            err.contains(&file.display().to_string()) && err.contains("field protocl_file: unknown field"),
+            err.contains(&file.display().to_string())
+                && err.contains("field protocl_file: unknown field"),
             "{err}"
         );
         write(r#"{"frontal": "demo", "profile": "demo", "landmark_model": "/x.dat"}"#);
-        assert!(problem().contains("field depth: is missing"), "{}", problem());
-        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/nonexistent/model.dat"}"#);
+        assert!(
+            problem().contains("field depth: is missing"),
+            "{}",
+            problem()
+        );
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/nonexistent/model.dat"}"#,
+        );
         let err = problem();
         assert!(
             err.starts_with(&format!("{}: landmark_model:", file.display()))
@@ -280,6 +292,10 @@ mod tests {
             "{err}"
         );
         write("{ not json");
-        assert!(problem().contains(&file.display().to_string()), "{}", problem());
+        assert!(
+            problem().contains(&file.display().to_string()),
+            "{}",
+            problem()
+        );
     }
 }

@@ -246,7 +246,9 @@ fn write_job(store: &mut Store, operator: &str, job: &WriteJob) -> Result<usize,
             outcome,
             ..
         } => store
-            .write(operator, |w| w.record_step_outcome(*consultation, step_id, outcome))
+            .write(operator, |w| {
+                w.record_step_outcome(*consultation, step_id, outcome)
+            })
             .map(|_| 0),
     }
 }
@@ -281,10 +283,9 @@ fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<
             if job.confirmed_by_operator {
                 quality.insert("operator_confirmed".into(), true.into());
             }
-            let observation = job
-                .best_frontal
-                .as_ref()
-                .filter(|o| planned.role == CaptureRole::Frontal && o.timestamp_ns == frame.timestamp_ns);
+            let observation = job.best_frontal.as_ref().filter(|o| {
+                planned.role == CaptureRole::Frontal && o.timestamp_ns == frame.timestamp_ns
+            });
             if let Some(o) = observation {
                 quality.insert(
                     "gate_metrics".into(),

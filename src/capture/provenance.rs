@@ -170,7 +170,8 @@ mod tests {
         let typed = describe_device(&demo.display().to_string(), "whatever").unwrap();
         assert!(matches!(typed, CaptureSource::Demo { .. }), "{typed:?}");
         assert_eq!(typed, demo_source().unwrap());
-        let camera = describe_device("/dev/video0", "HD Pro Webcam C920 (usb-0000:00:14.0-2)").unwrap();
+        let camera =
+            describe_device("/dev/video0", "HD Pro Webcam C920 (usb-0000:00:14.0-2)").unwrap();
         assert_eq!(
             camera,
             CaptureSource::Device {

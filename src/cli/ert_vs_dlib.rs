@@ -221,7 +221,10 @@ pub fn compare(
         setup.image_path,
         rects,
     ) {
-        Ok(peer) => (Some(peer), "measured in the same run, interleaved".to_string()),
+        Ok(peer) => (
+            Some(peer),
+            "measured in the same run, interleaved".to_string(),
+        ),
         Err(status) => (None, status),
     };
     // Warm-up: page the model in and fill the caches on both sides.
@@ -260,7 +263,11 @@ pub fn compare(
         ours.extend(ours_samples);
     }
     let dlib_version = peer.as_ref().map(|p| p.version.clone());
-    let dlib_ms = if peer.is_some() { Spread::of(&dlib) } else { None };
+    let dlib_ms = if peer.is_some() {
+        Spread::of(&dlib)
+    } else {
+        None
+    };
     Some(ErtComparison {
         rounds: setup.rounds,
         iterations_per_round: setup.iterations_per_round,
@@ -280,7 +287,10 @@ mod tests {
     #[test]
     fn spread_quantiles_by_hand() {
         let s = Spread::of(&[5.0, 1.0, 3.0, 2.0, 4.0, f64::NAN]).unwrap();
-        assert_eq!((s.min, s.p25, s.median, s.p75, s.max), (1.0, 2.0, 3.0, 4.0, 5.0));
+        assert_eq!(
+            (s.min, s.p25, s.median, s.p75, s.max),
+            (1.0, 2.0, 3.0, 4.0, 5.0)
+        );
         assert_eq!(s.samples, 5);
         assert!(Spread::of(&[]).is_none());
     }

@@ -1,5 +1,6 @@
 //! `airway-booth fuse`: a recording's depth stream fused into a face scan (thesis 5.3).
 
+use std::io::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -51,11 +52,8 @@ struct FuseOutput<'a> {
 }
 
 pub fn run(args: &FuseArgs) -> anyhow::Result<()> {
-    let poses = args
-        .poses
-        .as_deref()
-        .map(Trajectory::read)
-        .transpose()?;
+    let mut stdout = std::io::stdout().lock();
+    let poses = args.poses.as_deref().map(Trajectory::read).transpose()?;
     let settings = FusionSettings {
         voxel_mm: args.voxel_mm,
         truncation_mm: args.truncation_mm,
@@ -96,9 +94,10 @@ pub fn run(args: &FuseArgs) -> anyhow::Result<()> {
             mesh_triangles: r.mesh_triangles,
             report: r,
         };
-        println!("{}", serde_json::to_string_pretty(&output)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&output)?)?;
     } else {
-        println!(
+        writeln!(
+            stdout,
             "{}: {} of {} depth frames fused ({}), {} vertices, {} triangles -> {}",
             r.recording,
             r.frames_used,
@@ -107,25 +106,27 @@ pub fn run(args: &FuseArgs) -> anyhow::Result<()> {
             r.mesh_vertices,
             r.mesh_triangles,
             args.out.display()
-        );
-        println!(
+        )?;
+        writeln!(stdout, 
             "intrinsics: nominal (the recording has no booth calibration): fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
             r.intrinsics.fx, r.intrinsics.fy, r.intrinsics.cx, r.intrinsics.cy
-        );
+        )?;
         if !r.icp_rms_mm.is_empty() {
-            println!(
+            writeln!(
+                stdout,
                 "ICP residual: median {:.2} mm RMS, worst {:.2} mm",
                 crate::recon::clip::median(r.icp_rms_mm.clone()),
                 r.icp_rms_mm.iter().copied().fold(0.0, f64::max)
-            );
+            )?;
         }
         for s in &r.frames_skipped {
-            println!("skipped frame {}: {}", s.index, s.reason);
+            writeln!(stdout, "skipped frame {}: {}", s.index, s.reason)?;
         }
-        println!(
+        writeln!(
+            stdout,
             "median integration {:.2} ms/frame, median frame {:.2} ms, total {:.0} ms",
             r.median_integration_ms, r.median_frame_ms, r.total_ms
-        );
+        )?;
     }
     Ok(())
 }

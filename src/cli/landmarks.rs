@@ -2,6 +2,7 @@
 //! on dlib imglab XML data sets, with dlib's option names as flags, so the same files and
 //! options can be given to dlib's `train_shape_predictor` / `test_shape_predictor`.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -239,6 +240,7 @@ struct TrainSummary {
 }
 
 fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let set = load_set(&args.xml)?;
     let options = args.options.options();
     let cross_validation = if args.cv_folds > 0 {
@@ -300,18 +302,19 @@ fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         cross_validation,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&summary)?)?;
     } else {
-        println!(
+        writeln!(
+            stdout,
             "trained {} trees on {} objects ({} images) in {:.2} s → {}",
             summary.trees, summary.objects, summary.images, training_seconds, summary.model
-        );
-        print_error("training error", &summary.training_error);
+        )?;
+        print_error("training error", &summary.training_error)?;
         if let Some(cv) = &summary.cross_validation {
             print_error(
                 &format!("{}-fold cross-validation by subject", cv.folds.len()),
                 &cv.pooled,
-            );
+            )?;
         }
     }
     Ok(())
@@ -348,17 +351,20 @@ fn rounded(fit: &FittedShape) -> Vec<[f64; 2]> {
         .collect()
 }
 
-fn print_error(what: &str, r: &ErrorReport) {
+fn print_error(what: &str, r: &ErrorReport) -> std::io::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let norm = r
         .mean_error_interocular
         .map_or("n/a".to_string(), |e| format!("{e:.4}"));
-    println!(
+    writeln!(
+        stdout,
         "{what}: {:.3} px mean over {} points of {} objects; inter-ocular-normalised {norm}",
         r.mean_error_px, r.points, r.objects
-    );
+    )
 }
 
 fn run_test(args: &TestArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let model = ShapePredictor::load(&args.model)?;
     let set = load_set(&args.xml)?;
     if set.part_names.len() != model.num_parts() {
@@ -373,9 +379,9 @@ fn run_test(args: &TestArgs) -> anyhow::Result<()> {
     let eyes = args.eye_parts.or(default_eyes(model.num_parts()));
     let report = evaluate(&model, &set, eyes);
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print_error("test error", &report);
+        print_error("test error", &report)?;
     }
     Ok(())
 }

@@ -12,6 +12,7 @@
 //! pixel), and the exported `.dat` of ours is run through dlib's `shape_predictor` to count the
 //! points that differ from our fitter's.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -187,6 +188,7 @@ fn python_options(o: &TrainOptions) -> serde_json::Value {
 }
 
 pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     if !args.data_only && !args.dlib_script.is_file() {
         bail!("dlib script {} not found", args.dlib_script.display());
     }
@@ -201,7 +203,7 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
     let small_xml = write_set(&dir, "small", args.small_train_images, 2)?;
     let test_xml = write_set(&dir, "test", args.test_images, 3)?;
     if args.data_only {
-        println!("data sets written to {}", dir.display());
+        writeln!(stdout, "data sets written to {}", dir.display())?;
         return Ok(());
     }
     let test_set = load_set(&test_xml)?;
@@ -314,14 +316,15 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
         });
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&results)?)?;
     } else {
-        println!(
+        writeln!(
+            stdout,
             "data set: {} (perturbed copies of one public-domain portrait)",
             dir.display()
-        );
+        )?;
         for r in &results {
-            println!(
+            writeln!(stdout, 
                 "{} ({} train / {} test images, {} threads, dlib {}):\n  training  ours {:.2} s  dlib {:.2} s  ratio {:.3}\n  \
                  test error (dlib's test_shape_predictor)  ours {:.3} px  dlib {:.3} px  ratio {:.3}\n  \
                  test error (landmarks test)  ours {:.3} px / {:.4} IOD  dlib {:.3} px / {:.4} IOD\n  \
@@ -343,7 +346,7 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
                 r.dlib_test_error_interocular.unwrap_or(f64::NAN),
                 r.exported_points_differing,
                 r.exported_points_total
-            );
+            )?;
         }
     }
     Ok(())

@@ -4,6 +4,7 @@
 //! stays a set of files: nothing enters the database, so public faces never become patients,
 //! and every image keeps its own path.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
@@ -73,6 +74,7 @@ struct Item {
 }
 
 pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let scheme = args.scheme.builtin().load()?;
     let source = args.input.display().to_string();
     let items = match args.format {
@@ -151,11 +153,12 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
         });
     }
     dataset.write(&args.out)?;
-    println!(
+    writeln!(
+        stdout,
         "{} annotated images → {}",
         dataset.images.len(),
         args.out.display()
-    );
+    )?;
     Ok(())
 }
 
@@ -276,6 +279,7 @@ pub struct ExportArgs {
 /// Parts missing from a box are null in `.ljson`, `v = 0` in COCO, and refused for `.pts`
 /// (which cannot express them).
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let dataset = Dataset::read(&args.xml)?;
     let names = dataset.part_names();
     let base = args.xml.parent().unwrap_or(Path::new("."));
@@ -363,6 +367,11 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("cannot write {}", args.out.display()))?;
         }
     }
-    println!("{} annotated boxes → {}", boxes.len(), args.out.display());
+    writeln!(
+        stdout,
+        "{} annotated boxes → {}",
+        boxes.len(),
+        args.out.display()
+    )?;
     Ok(())
 }

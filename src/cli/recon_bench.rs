@@ -1,6 +1,7 @@
 //! `airway-booth bench recon`: fusion against Open3D's ScalableTSDFVolume on the synthetic
 //! head turn (`recon::bench`).
 
+use std::io::Write as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -34,6 +35,7 @@ pub struct BenchReconArgs {
 }
 
 pub fn run_bench(args: &BenchReconArgs) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
     if !(2..=600).contains(&args.frames) {
         anyhow::bail!("--frames must be between 2 and 600");
     }
@@ -50,9 +52,9 @@ pub fn run_bench(args: &BenchReconArgs) -> anyhow::Result<()> {
     };
     let report = bench::run(&options).context("recon benchmark failed")?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        println!("{report}");
+        writeln!(stdout, "{report}")?;
     }
     Ok(())
 }

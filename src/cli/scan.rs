@@ -89,8 +89,18 @@ fn compare(args: &CompareArgs, out: &mut dyn Write) -> anyhow::Result<()> {
     if let Some(path) = &args.output {
         let range = args.range.unwrap_or(stats.p95).max(1e-6);
         let mut colored = aligned.clone();
-        colored.colors = Some(distances.iter().map(|&d| diverging_color(d, range)).collect());
-        write_mesh(&colored, path, MeshFormat::from_path(path)?, WriteOptions::default())?;
+        colored.colors = Some(
+            distances
+                .iter()
+                .map(|&d| diverging_color(d, range))
+                .collect(),
+        );
+        write_mesh(
+            &colored,
+            path,
+            MeshFormat::from_path(path)?,
+            WriteOptions::default(),
+        )?;
     }
     if args.json {
         let value = serde_json::json!({
@@ -106,16 +116,28 @@ fn compare(args: &CompareArgs, out: &mut dyn Write) -> anyhow::Result<()> {
         });
         writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
     } else {
-        writeln!(out, "{} → {} ({} vertices)", args.a.display(), args.b.display(), a.positions.len())?;
+        writeln!(
+            out,
+            "{} → {} ({} vertices)",
+            args.a.display(),
+            args.b.display(),
+            a.positions.len()
+        )?;
         if let Some(residual) = residual {
-            writeln!(out, "ICP: {iterations} iterations, point-to-plane RMS residual {residual:.3} mm")?;
+            writeln!(
+                out,
+                "ICP: {iterations} iterations, point-to-plane RMS residual {residual:.3} mm"
+            )?;
             writeln!(
                 out,
                 "translation {:.3} {:.3} {:.3} mm, rotation {:.3}°",
                 transform.translation.x,
                 transform.translation.y,
                 transform.translation.z,
-                glam::DQuat::from_mat3(&transform.rotation).to_axis_angle().1.to_degrees()
+                glam::DQuat::from_mat3(&transform.rotation)
+                    .to_axis_angle()
+                    .1
+                    .to_degrees()
             )?;
         }
         writeln!(
@@ -162,7 +184,11 @@ pub fn run_bench(args: &BenchViewerArgs, out: &mut dyn Write) -> anyhow::Result<
         ..HeadShape::default()
     })?;
     let (device, queue, adapter) = headless_device().map_err(anyhow::Error::msg)?;
-    writeln!(out, "GPU: {} ({:?}, {:?})", adapter.name, adapter.device_type, adapter.backend)?;
+    writeln!(
+        out,
+        "GPU: {} ({:?}, {:?})",
+        adapter.name, adapter.device_type, adapter.backend
+    )?;
     let bounds = Bounds::of(&head.positions);
     let mut camera = Camera::framing(bounds, StandardView::Front);
     let mut scene = Scene {
@@ -179,13 +205,15 @@ pub fn run_bench(args: &BenchViewerArgs, out: &mut dyn Write) -> anyhow::Result<
     let size = [args.width, args.height];
     let view = DVec2::new(f64::from(args.width), f64::from(args.height));
     // The first frame uploads the mesh and builds the targets.
-    gpu.render_frame(&device, &queue, &scene, size).map_err(anyhow::Error::msg)?;
+    gpu.render_frame(&device, &queue, &scene, size)
+        .map_err(anyhow::Error::msg)?;
     let mut frame_ms = Vec::with_capacity(args.frames);
     for _ in 0..args.frames {
         camera.orbit(DVec2::new(6.0, 1.5), view);
         scene.camera = camera;
         let start = Instant::now();
-        gpu.render_frame(&device, &queue, &scene, size).map_err(anyhow::Error::msg)?;
+        gpu.render_frame(&device, &queue, &scene, size)
+            .map_err(anyhow::Error::msg)?;
         frame_ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
     frame_ms.sort_by(f64::total_cmp);
@@ -214,7 +242,10 @@ pub fn run_bench(args: &BenchViewerArgs, out: &mut dyn Write) -> anyhow::Result<
         );
         let (origin, direction) = camera.ray(pixel, view);
         let start = Instant::now();
-        hits += usize::from(bvh.intersect_ray(&head, origin.to_array(), direction.to_array()).is_some());
+        hits += usize::from(
+            bvh.intersect_ray(&head, origin.to_array(), direction.to_array())
+                .is_some(),
+        );
         pick_ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
     pick_ms.sort_by(f64::total_cmp);
@@ -250,9 +281,16 @@ pub fn run_bench(args: &BenchViewerArgs, out: &mut dyn Write) -> anyhow::Result<
 
     // 4. trimesh on the same pair, read from the same files.
     if let Some(python) = &args.trimesh_python {
-        let dir = std::env::temp_dir().join(format!("airway-booth-bench-viewer-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let (pa, pb, csv, script) = (dir.join("a.ply"), dir.join("b.ply"), dir.join("trimesh.csv"), dir.join("peer.py"));
+        let dir =
+            std::env::temp_dir().join(format!("airway-booth-bench-viewer-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let (pa, pb, csv, script) = (
+            dir.join("a.ply"),
+            dir.join("b.ply"),
+            dir.join("trimesh.csv"),
+            dir.join("peer.py"),
+        );
         write_mesh(&a, &pa, MeshFormat::Ply, WriteOptions::default())?;
         write_mesh(&b, &pb, MeshFormat::Ply, WriteOptions::default())?;
         std::fs::write(&script, TRIMESH_SCRIPT)?;
@@ -277,7 +315,12 @@ pub fn run_bench(args: &BenchViewerArgs, out: &mut dyn Write) -> anyhow::Result<
         let text = std::fs::read_to_string(&csv)?;
         let mut worst: f64 = 0.0;
         for (line, ours) in text.lines().skip(1).zip(&ours_files) {
-            let theirs: f64 = line.split(',').nth(1).unwrap_or("nan").parse().unwrap_or(f64::NAN);
+            let theirs: f64 = line
+                .split(',')
+                .nth(1)
+                .unwrap_or("nan")
+                .parse()
+                .unwrap_or(f64::NAN);
             worst = worst.max((theirs - ours.abs()).abs());
         }
         writeln!(

@@ -135,9 +135,7 @@ fn summary(samples: &[f64]) -> serde_json::Value {
 }
 
 fn ms(v: &serde_json::Value, key: &str) -> String {
-    v[key]
-        .as_f64()
-        .map_or("–".into(), |x| format!("{x:.2} ms"))
+    v[key].as_f64().map_or("–".into(), |x| format!("{x:.2} ms"))
 }
 
 fn streams_json(view: &crate::booth::BoothView) -> Vec<serde_json::Value> {
@@ -157,7 +155,8 @@ fn streams_json(view: &crate::booth::BoothView) -> Vec<serde_json::Value> {
 
 fn print_streams(out: &mut dyn Write, view: &crate::booth::BoothView) -> std::io::Result<()> {
     for s in &view.streams {
-        writeln!(out, 
+        writeln!(
+            out,
             "  {}: {:.1} fps received, {} dropped, landmarks {} after capture",
             s.role.name(),
             s.fps,
@@ -175,7 +174,11 @@ fn two_cameras(
 ) -> anyhow::Result<serde_json::Value> {
     let recording = work.join("two-cameras-30fps");
     let count = ((args.seconds + 2.0) * 30.0).ceil() as usize;
-    write_recording(&recording, &[StreamRole::Frontal, StreamRole::Profile], count)?;
+    write_recording(
+        &recording,
+        &[StreamRole::Frontal, StreamRole::Profile],
+        count,
+    )?;
     let (store, consultation) = bench_store(&work.join("data-two-cameras"))?;
     let mut settings = BoothSettings::demo()?;
     let source = StreamSource::Device(recording.display().to_string());
@@ -189,10 +192,7 @@ fn two_cameras(
     while start.elapsed().as_secs_f64() < args.seconds {
         driver.frame();
     }
-    let view = driver
-        .app
-        .booth_view()
-        .context("the booth did not start")?;
+    let view = driver.app.booth_view().context("the booth did not start")?;
     let frames: Vec<f64> = driver.frame_ms.iter().map(|f| f.1).collect();
     let mut report = summary(&frames);
     report["target_ms"] = 33.0.into();
@@ -281,9 +281,7 @@ fn depth_save(
         if v.gate_updates > 0 && analysing_since.is_none() {
             analysing_since = Some(Instant::now());
         }
-        if analysing_since
-            .is_some_and(|t| t.elapsed().as_secs_f64() > clip_seconds + 0.5)
-        {
+        if analysing_since.is_some_and(|t| t.elapsed().as_secs_f64() > clip_seconds + 0.5) {
             break;
         }
         anyhow::ensure!(

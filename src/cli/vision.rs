@@ -483,7 +483,8 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         report.model, report.model_load_ms
     )?;
     let c = &report.ert_vs_dlib;
-    writeln!(stdout, 
+    writeln!(
+        stdout,
         "image {}, {} boxes, {} rounds × {} fits per box per side, interleaved",
         report.image, report.boxes, c.rounds, c.iterations_per_round
     )?;

@@ -188,7 +188,10 @@ mod tests {
     fn summary_marks_the_strongest_kind_and_excludes_non_patient_data() {
         let mut summary = SourceSummary::default();
         assert!(summary.is_empty() && summary.is_patient_data());
-        assert_eq!((summary.column_text(), summary.mark()), (String::new(), None));
+        assert_eq!(
+            (summary.column_text(), summary.mark()),
+            (String::new(), None)
+        );
         summary.add(SourceKind::Device, 3);
         assert!(summary.is_patient_data());
         assert_eq!(summary.mark(), None);
@@ -213,7 +216,10 @@ mod tests {
         };
         let json = serde_json::to_string(&source).unwrap();
         assert!(json.starts_with("{\"kind\":\"recording\""), "{json}");
-        assert_eq!(serde_json::from_str::<CaptureSource>(&json).unwrap(), source);
+        assert_eq!(
+            serde_json::from_str::<CaptureSource>(&json).unwrap(),
+            source
+        );
         for kind in SourceKind::ALL {
             assert_eq!(SourceKind::parse(kind.as_str()), Some(kind));
             assert_eq!(

@@ -581,7 +581,10 @@ mod tests {
             ..
         } = s.confirm(25.2).unwrap();
         assert_eq!(step_id, "upper_lip_bite");
-        assert_eq!((best_time, manual_reason, confirmed_by_operator), (25.2, None, true));
+        assert_eq!(
+            (best_time, manual_reason, confirmed_by_operator),
+            (25.2, None, true)
+        );
         s.capture_stored().unwrap();
         assert_eq!(s.outcome(7), Some(&StepOutcome::Captured));
         // A gate-verified step refuses a confirmation.

@@ -193,7 +193,10 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
     for (frame, pose) in sequence.frames.iter().zip(&sequence.poses_mm) {
         let (outcome, times) = fusion.process(frame, None, None);
         match outcome {
-            FrameOutcome::Integrated { pose: estimated, icp } => {
+            FrameOutcome::Integrated {
+                pose: estimated,
+                icp,
+            } => {
                 estimate.push(estimated);
                 truth_poses.push(*pose);
                 stage.push(times);
@@ -285,7 +288,8 @@ fn run_open3d(
     }
     let peer: PeerOutput = serde_json::from_slice(&output.stdout)
         .map_err(|e| format!("peer output is not the expected JSON: {e}"))?;
-    let bytes = std::fs::read(&vertices_path).map_err(|e| format!("{}: {e}", vertices_path.display()))?;
+    let bytes =
+        std::fs::read(&vertices_path).map_err(|e| format!("{}: {e}", vertices_path.display()))?;
     if bytes.len() != peer.vertices * 24 {
         return Err(format!(
             "{}: {} bytes for {} vertices",
@@ -344,12 +348,13 @@ fn write_sequence(dir: &Path, sequence: &SyntheticSequence) -> Result<(), ReconE
     let camera = &sequence.camera;
     for (i, frame) in sequence.frames.iter().enumerate() {
         let values: Vec<u16> = frame.mm.iter().map(|&d| d as u16).collect();
-        let png = encode_depth_png(&values, camera.width, camera.height, RECORDING_PNG).map_err(
-            |e| ReconError::Setting {
-                name: "benchmark depth PNG",
-                reason: e.to_string(),
-            },
-        )?;
+        let png =
+            encode_depth_png(&values, camera.width, camera.height, RECORDING_PNG).map_err(|e| {
+                ReconError::Setting {
+                    name: "benchmark depth PNG",
+                    reason: e.to_string(),
+                }
+            })?;
         let path = depth_dir.join(format!("{i:06}.png"));
         std::fs::write(&path, png).map_err(|e| ReconError::io(&path, e))?;
     }
@@ -370,6 +375,8 @@ fn write_sequence(dir: &Path, sequence: &SyntheticSequence) -> Result<(), ReconE
     };
     let path = dir.join("poses.txt");
     let mut file = std::fs::File::create(&path).map_err(|e| ReconError::io(&path, e))?;
-    trajectory.write(&mut file).map_err(|e| ReconError::io(&path, e))?;
+    trajectory
+        .write(&mut file)
+        .map_err(|e| ReconError::io(&path, e))?;
     Ok(())
 }

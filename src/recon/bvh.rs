@@ -172,7 +172,12 @@ impl Bvh {
 
     /// The nearest intersection of the ray `origin + t·direction`, t ≥ 0, with the mesh, from
     /// either side of the triangles (a reviewer may point through a hole at the inside).
-    pub fn intersect_ray(&self, mesh: &Mesh, origin: [f64; 3], direction: [f64; 3]) -> Option<RayHit> {
+    pub fn intersect_ray(
+        &self,
+        mesh: &Mesh,
+        origin: [f64; 3],
+        direction: [f64; 3],
+    ) -> Option<RayHit> {
         let origin = DVec3::from_array(origin);
         let direction = DVec3::from_array(direction);
         if mesh.triangles.is_empty() || direction.length_squared() == 0.0 {
@@ -347,14 +352,28 @@ mod tests {
         let bvh = Bvh::build(&mesh);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         for _ in 0..300 {
-            let origin = [rng.random_range(-80.0..80.0), rng.random_range(-80.0..80.0), -200.0];
-            let direction = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), 1.0];
+            let origin = [
+                rng.random_range(-80.0..80.0),
+                rng.random_range(-80.0..80.0),
+                -200.0,
+            ];
+            let direction = [
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                1.0,
+            ];
             let fast = bvh.intersect_ray(&mesh, origin, direction);
             let brute = (0..mesh.triangles.len() as u32)
                 .filter_map(|t| {
                     let [a, b, c] = corners(&mesh, t);
-                    moller_trumbore(DVec3::from_array(origin), DVec3::from_array(direction), a, b, c)
-                        .map(|(t_hit, _, _)| (t_hit, t))
+                    moller_trumbore(
+                        DVec3::from_array(origin),
+                        DVec3::from_array(direction),
+                        a,
+                        b,
+                        c,
+                    )
+                    .map(|(t_hit, _, _)| (t_hit, t))
                 })
                 .min_by(|x, y| x.0.total_cmp(&y.0));
             assert_eq!(fast.map(|h| (h.t, h.triangle)), brute);
@@ -377,10 +396,15 @@ mod tests {
             let brute = (0..mesh.triangles.len() as u32)
                 .map(|t| {
                     let [a, b, c] = corners(&mesh, t);
-                    (closest_on_triangle(DVec3::from_array(q), a, b, c).0 - DVec3::from_array(q)).length()
+                    (closest_on_triangle(DVec3::from_array(q), a, b, c).0 - DVec3::from_array(q))
+                        .length()
                 })
                 .fold(f64::INFINITY, f64::min);
-            assert!((fast.distance - brute).abs() < 1e-12, "{} vs {brute}", fast.distance);
+            assert!(
+                (fast.distance - brute).abs() < 1e-12,
+                "{} vs {brute}",
+                fast.distance
+            );
         }
     }
 
@@ -403,9 +427,15 @@ mod tests {
     fn a_ray_parallel_to_a_face_or_pointing_away_misses() {
         let mesh = uv_sphere(10.0, 8, 8);
         let bvh = Bvh::build(&mesh);
-        assert!(bvh.intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, -1.0]).is_none());
-        assert!(bvh.intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, 0.0]).is_none());
-        let hit = bvh.intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, 1.0]).unwrap();
+        assert!(bvh
+            .intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, -1.0])
+            .is_none());
+        assert!(bvh
+            .intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, 0.0])
+            .is_none());
+        let hit = bvh
+            .intersect_ray(&mesh, [0.0, 0.0, -50.0], [0.0, 0.0, 1.0])
+            .unwrap();
         assert!((hit.t - 40.0).abs() < 1e-9, "{}", hit.t);
     }
 }

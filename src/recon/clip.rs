@@ -133,7 +133,14 @@ pub fn fuse_recording(
             depth,
         }
     });
-    fuse_frames(&source, stream.frames.len(), frames, poses, settings, progress)
+    fuse_frames(
+        &source,
+        stream.frames.len(),
+        frames,
+        poses,
+        settings,
+        progress,
+    )
 }
 
 /// Fuses `total` frames of a depth clip; the frames that cannot be read, have no pose in
@@ -147,8 +154,12 @@ pub fn fuse_frames(
     progress: &mut dyn FnMut(usize, usize) -> bool,
 ) -> Result<ClipFusion, ReconError> {
     let started = Instant::now();
-    let mut fusion =
-        KinectFusion::new(settings.clone(), &source.intrinsics, source.width, source.height)?;
+    let mut fusion = KinectFusion::new(
+        settings.clone(),
+        &source.intrinsics,
+        source.width,
+        source.height,
+    )?;
     let mut skipped = Vec::new();
     let mut icp_rms = Vec::new();
     let mut times: Vec<StageTimes> = Vec::new();
@@ -196,7 +207,12 @@ pub fn fuse_frames(
         intrinsics_source: IntrinsicsSource::Nominal,
         voxel_mm: settings.voxel_mm,
         truncation_mm: settings.truncation_mm,
-        pose_source: if poses.is_some() { "given poses" } else { "icp" }.into(),
+        pose_source: if poses.is_some() {
+            "given poses"
+        } else {
+            "icp"
+        }
+        .into(),
         frames_listed: listed,
         frames_missing: if listed == 0 {
             0

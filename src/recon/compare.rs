@@ -83,15 +83,25 @@ fn to_na(m: DMat3) -> Matrix3<f64> {
 
 fn from_na(m: &Matrix3<f64>) -> DMat3 {
     DMat3::from_cols_array(&[
-        m[(0, 0)], m[(1, 0)], m[(2, 0)],
-        m[(0, 1)], m[(1, 1)], m[(2, 1)],
-        m[(0, 2)], m[(1, 2)], m[(2, 2)],
+        m[(0, 0)],
+        m[(1, 0)],
+        m[(2, 0)],
+        m[(0, 1)],
+        m[(1, 1)],
+        m[(2, 1)],
+        m[(0, 2)],
+        m[(1, 2)],
+        m[(2, 2)],
     ])
 }
 
 /// The similarity (rigid when `with_scale` is false) minimising Σ‖target − T(source)‖²,
 /// Umeyama 1991.
-pub fn umeyama(source: &[DVec3], target: &[DVec3], with_scale: bool) -> Result<Similarity, CompareError> {
+pub fn umeyama(
+    source: &[DVec3],
+    target: &[DVec3],
+    with_scale: bool,
+) -> Result<Similarity, CompareError> {
     if source.len() != target.len() {
         return Err(CompareError::PointCountMismatch(source.len(), target.len()));
     }
@@ -165,7 +175,8 @@ impl<'m> Surface<'m> {
         let bvh = Bvh::build(mesh);
         let mut face_normals = Vec::with_capacity(mesh.triangles.len());
         let mut vertex_normals = vec![DVec3::ZERO; mesh.positions.len()];
-        let mut edge_normals: HashMap<(u32, u32), DVec3> = HashMap::with_capacity(mesh.triangles.len() * 3 / 2);
+        let mut edge_normals: HashMap<(u32, u32), DVec3> =
+            HashMap::with_capacity(mesh.triangles.len() * 3 / 2);
         for triangle in &mesh.triangles {
             let p = triangle.map(|v| DVec3::from_array(mesh.positions[v as usize]));
             let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or_zero();
@@ -177,7 +188,9 @@ impl<'m> Surface<'m> {
                     vertex_normals[triangle[corner] as usize] += n * angle;
                 }
                 let (i, j) = (triangle[corner], triangle[(corner + 1) % 3]);
-                *edge_normals.entry((i.min(j), i.max(j))).or_insert(DVec3::ZERO) += n;
+                *edge_normals
+                    .entry((i.min(j), i.max(j)))
+                    .or_insert(DVec3::ZERO) += n;
             }
         }
         Ok(Surface {
@@ -218,7 +231,11 @@ impl<'m> Surface<'m> {
             _ => self.face_normals[closest.triangle as usize],
         };
         let closest_point = DVec3::from_array(closest.point);
-        let sign = if (p - closest_point).dot(normal) < 0.0 { -1.0 } else { 1.0 };
+        let sign = if (p - closest_point).dot(normal) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
         SignedDistance {
             distance: sign * closest.distance,
             closest: closest_point,
@@ -264,7 +281,11 @@ pub struct DistanceStats {
 
 impl DistanceStats {
     pub fn of(distances: &[f64]) -> DistanceStats {
-        let finite: Vec<f64> = distances.iter().copied().filter(|d| d.is_finite()).collect();
+        let finite: Vec<f64> = distances
+            .iter()
+            .copied()
+            .filter(|d| d.is_finite())
+            .collect();
         let n = finite.len().max(1) as f64;
         let mut absolute: Vec<f64> = finite.iter().map(|d| d.abs()).collect();
         absolute.sort_by(f64::total_cmp);
@@ -330,7 +351,12 @@ pub fn icp_point_to_plane(
             .map(|&s| {
                 let p = transform.apply(s);
                 let hit = target.signed_distance(p);
-                (p, hit.closest, target.triangle_normal(hit.triangle), hit.distance.abs())
+                (
+                    p,
+                    hit.closest,
+                    target.triangle_normal(hit.triangle),
+                    hit.distance.abs(),
+                )
             })
             .collect();
         let mut distances: Vec<f64> = pairs.iter().map(|pair| pair.3).collect();
@@ -388,7 +414,11 @@ pub fn diverging_color(distance: f64, range: f64) -> [u8; 3] {
         0.0
     };
     let white = [247.0, 247.0, 247.0];
-    let end = if t < 0.0 { [33.0, 102.0, 172.0] } else { [178.0, 24.0, 43.0] };
+    let end = if t < 0.0 {
+        [33.0, 102.0, 172.0]
+    } else {
+        [178.0, 24.0, 43.0]
+    };
     let s = t.abs();
     [0, 1, 2].map(|i| (white[i] + (end[i] - white[i]) * s).round() as u8)
 }
@@ -404,10 +434,16 @@ mod tests {
 
     #[test]
     fn umeyama_recovers_a_known_similarity() {
-        let source: Vec<DVec3> = [[0.0, 0.0, 0.0], [30.0, 0.0, 5.0], [0.0, 40.0, -3.0], [10.0, 10.0, 20.0], [-15.0, 5.0, 8.0]]
-            .iter()
-            .map(|p| DVec3::from_array(*p))
-            .collect();
+        let source: Vec<DVec3> = [
+            [0.0, 0.0, 0.0],
+            [30.0, 0.0, 5.0],
+            [0.0, 40.0, -3.0],
+            [10.0, 10.0, 20.0],
+            [-15.0, 5.0, 8.0],
+        ]
+        .iter()
+        .map(|p| DVec3::from_array(*p))
+        .collect();
         let truth = Similarity {
             rotation: rotation(),
             translation: DVec3::new(5.0, -7.0, 120.0),
@@ -416,14 +452,30 @@ mod tests {
         let target: Vec<DVec3> = source.iter().map(|&p| truth.apply(p)).collect();
         let found = umeyama(&source, &target, true).unwrap();
         assert!((found.scale - 1.3).abs() < 1e-12);
-        assert!((found.rotation - truth.rotation).abs().to_cols_array().iter().all(|d| *d < 1e-12));
+        assert!((found.rotation - truth.rotation)
+            .abs()
+            .to_cols_array()
+            .iter()
+            .all(|d| *d < 1e-12));
         assert!((found.translation - truth.translation).length() < 1e-9);
-        let rigid = umeyama(&source, &source.iter().map(|&p| rotation() * p).collect::<Vec<_>>(), false).unwrap();
+        let rigid = umeyama(
+            &source,
+            &source.iter().map(|&p| rotation() * p).collect::<Vec<_>>(),
+            false,
+        )
+        .unwrap();
         assert_eq!(rigid.scale, 1.0);
-        assert!((rigid.rotation - rotation()).abs().to_cols_array().iter().all(|d| *d < 1e-12));
+        assert!((rigid.rotation - rotation())
+            .abs()
+            .to_cols_array()
+            .iter()
+            .all(|d| *d < 1e-12));
         let line: Vec<DVec3> = (0..4).map(|i| DVec3::X * i as f64).collect();
         assert_eq!(umeyama(&line, &line, false), Err(CompareError::Degenerate));
-        assert_eq!(umeyama(&source[..2], &target[..2], false), Err(CompareError::TooFewPoints(2)));
+        assert_eq!(
+            umeyama(&source[..2], &target[..2], false),
+            Err(CompareError::TooFewPoints(2))
+        );
     }
 
     #[test]
@@ -434,12 +486,22 @@ mod tests {
         // 50 (1 − cos(π/60)) < 0.07 mm of the distance to the sphere.
         for (p, expected) in [
             (DVec3::new(0.0, 0.0, 80.0), 30.0),
-            (DVec3::new(10.0, -20.0, 5.0), 50.0 - DVec3::new(10.0, -20.0, 5.0).length()),
-            (DVec3::new(-70.0, 10.0, 30.0), DVec3::new(-70.0, 10.0, 30.0).length() - 50.0),
+            (
+                DVec3::new(10.0, -20.0, 5.0),
+                50.0 - DVec3::new(10.0, -20.0, 5.0).length(),
+            ),
+            (
+                DVec3::new(-70.0, 10.0, 30.0),
+                DVec3::new(-70.0, 10.0, 30.0).length() - 50.0,
+            ),
             (DVec3::ZERO, -50.0),
         ] {
             let d = surface.signed_distance(p).distance;
-            let expected = if p == DVec3::new(10.0, -20.0, 5.0) { -expected } else { expected };
+            let expected = if p == DVec3::new(10.0, -20.0, 5.0) {
+                -expected
+            } else {
+                expected
+            };
             assert!((d - expected).abs() < 0.07, "{p}: {d} vs {expected}");
         }
         // Exactly at a vertex and on an edge (pseudo-normals) the sign stays right.
@@ -465,7 +527,9 @@ mod tests {
         };
         // The moved copy keeps only its front half, as a single-view scan.
         let mut moved = truth.transform(&reference);
-        moved.triangles.retain(|t| t.iter().all(|&v| reference.positions[v as usize][2] < 0.0));
+        moved
+            .triangles
+            .retain(|t| t.iter().all(|&v| reference.positions[v as usize][2] < 0.0));
         let surface = Surface::new(&reference).unwrap();
         let result = icp_point_to_plane(&moved, &surface, Similarity::IDENTITY, 50);
         // Undoing the motion maps every moved vertex back to its original place.
@@ -474,11 +538,17 @@ mod tests {
             .iter()
             .flatten()
             .map(|&v| {
-                let back = result.transform.apply(DVec3::from_array(moved.positions[v as usize]));
+                let back = result
+                    .transform
+                    .apply(DVec3::from_array(moved.positions[v as usize]));
                 (back - DVec3::from_array(reference.positions[v as usize])).length()
             })
             .fold(0.0, f64::max);
-        assert!(worst < 0.05, "worst vertex error {worst} mm after {} iterations", result.iterations);
+        assert!(
+            worst < 0.05,
+            "worst vertex error {worst} mm after {} iterations",
+            result.iterations
+        );
         assert!(result.residual < 0.05, "{}", result.residual);
     }
 

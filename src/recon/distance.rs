@@ -35,7 +35,11 @@ impl MeshDistance {
                 }
             }
         }
-        MeshDistance { corners, cell, grid }
+        MeshDistance {
+            corners,
+            cell,
+            grid,
+        }
     }
 
     /// Unsigned distance from `p` to the nearest triangle; `None` for an empty mesh.
@@ -152,7 +156,9 @@ mod tests {
             let p = Vector3::from(q);
             let brute = triangles
                 .iter()
-                .map(|t| point_triangle_distance(&p, &t.map(|i| Vector3::from(positions[i as usize]))))
+                .map(|t| {
+                    point_triangle_distance(&p, &t.map(|i| Vector3::from(positions[i as usize])))
+                })
                 .fold(f64::INFINITY, f64::min);
             assert!((index.distance(&p).unwrap() - brute).abs() < 1e-12);
         }

@@ -94,7 +94,10 @@ impl FusionSettings {
             return bad("volume_side_mm", "must be positive");
         }
         if self.volume_side_mm / self.voxel_mm > super::tsdf::MAX_VOXELS_PER_SIDE as f32 {
-            return bad("volume_side_mm", "too many voxels per side for this voxel size");
+            return bad(
+                "volume_side_mm",
+                "too many voxels per side for this voxel size",
+            );
         }
         Ok(())
     }
@@ -104,10 +107,20 @@ impl FusionSettings {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "reason", rename_all = "snake_case")]
 pub enum Rejection {
-    WrongSize { width: usize, height: usize },
-    TooFewReadings { readings: usize },
-    TrackingLost { detail: String },
-    Jump { translation_mm: f64, rotation_deg: f64 },
+    WrongSize {
+        width: usize,
+        height: usize,
+    },
+    TooFewReadings {
+        readings: usize,
+    },
+    TrackingLost {
+        detail: String,
+    },
+    Jump {
+        translation_mm: f64,
+        rotation_deg: f64,
+    },
 }
 
 impl std::fmt::Display for Rejection {
@@ -246,7 +259,11 @@ impl KinectFusion {
             );
         }
         let filtered = bilateral_filter(&raw, &self.settings.bilateral);
-        let pyramid = depth_pyramid(filtered, self.cameras[0], 3.0 * self.settings.bilateral.sigma_depth_mm);
+        let pyramid = depth_pyramid(
+            filtered,
+            self.cameras[0],
+            3.0 * self.settings.bilateral.sigma_depth_mm,
+        );
         let frame: Vec<PointMaps> = pyramid
             .iter()
             .map(|(depth, camera)| PointMaps::from_depth(depth, camera))
@@ -276,14 +293,24 @@ impl KinectFusion {
                         times,
                     );
                 };
-                match align(&frame, model, &self.cameras, &last, &predicted, &self.settings.icp) {
+                match align(
+                    &frame,
+                    model,
+                    &self.cameras,
+                    &last,
+                    &predicted,
+                    &self.settings.icp,
+                ) {
                     Ok(result) => {
                         // How far the correction moves the face itself (the centroid of the
                         // frame's points), not the camera: a head turning about its centre
                         // 0.7 m from the sensor moves the camera by 12 mm per degree.
                         let face = nalgebra::Point3::from(surface_centroid(&frame[0]));
                         let dt = (result.pose * face - predicted * face).norm();
-                        let dr = (predicted.inverse() * result.pose).rotation.angle().to_degrees();
+                        let dr = (predicted.inverse() * result.pose)
+                            .rotation
+                            .angle()
+                            .to_degrees();
                         if dt > self.settings.max_jump_mm || dr > self.settings.max_jump_deg {
                             times.icp_ms = ms(started);
                             self.previous_pose = None;
@@ -345,7 +372,13 @@ impl KinectFusion {
     /// The model's vertex and normal maps seen from `pose`, for every pyramid level.
     fn predict_surface(&self, pose: &Isometry3<f64>) -> Option<Vec<PointMaps>> {
         let volume = self.volume.as_ref()?;
-        let mut levels = vec![raycast(volume, &self.cameras[0], self.width, self.height, &pose.cast())];
+        let mut levels = vec![raycast(
+            volume,
+            &self.cameras[0],
+            self.width,
+            self.height,
+            &pose.cast(),
+        )];
         for _ in 1..LEVELS {
             let next = levels[levels.len() - 1].half();
             levels.push(next);
@@ -385,7 +418,9 @@ fn surface_centroid(maps: &PointMaps) -> Vector3<f64> {
         .vertices
         .iter()
         .filter(|v| is_valid(v))
-        .fold((Vector3::<f64>::zeros(), 0.0), |(s, n), v| (s + v.cast::<f64>(), n + 1.0));
+        .fold((Vector3::<f64>::zeros(), 0.0), |(s, n), v| {
+            (s + v.cast::<f64>(), n + 1.0)
+        });
     if n > 0.0 {
         sum / n
     } else {

@@ -75,10 +75,17 @@ impl std::fmt::Display for IcpFailure {
                 write!(f, "only {found} correspondences at pyramid level {level}")
             }
             IcpFailure::Degenerate { level } => {
-                write!(f, "the normal equations are singular at pyramid level {level}")
+                write!(
+                    f,
+                    "the normal equations are singular at pyramid level {level}"
+                )
             }
             IcpFailure::LowOverlap { fraction } => {
-                write!(f, "only {:.0} % of the frame overlaps the model", fraction * 100.0)
+                write!(
+                    f,
+                    "only {:.0} % of the frame overlaps the model",
+                    fraction * 100.0
+                )
             }
             IcpFailure::LargeResidual { rms_mm } => {
                 write!(f, "point-to-plane residual {rms_mm:.2} mm RMS")
@@ -168,10 +175,8 @@ pub fn align(
             let translation = Vector3::new(x[3], x[4], x[5]);
             let c = c.coords.cast::<f64>();
             let rotation = UnitQuaternion::from_scaled_axis(omega);
-            let increment = Isometry3::from_parts(
-                Translation3::from(c + translation - rotation * c),
-                rotation,
-            );
+            let increment =
+                Isometry3::from_parts(Translation3::from(c + translation - rotation * c), rotation);
             pose = increment * pose;
             if omega.norm() < 1e-6 && translation.norm() < 1e-4 {
                 break;

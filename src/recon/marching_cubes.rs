@@ -73,8 +73,9 @@ fn polygons_for_case(case: usize) -> Vec<Vec<u8>> {
                 .iter()
                 .map(|&(p, q)| (side << axis) | (p << a1) | (q << a2))
                 .collect();
-            let face_edges: Vec<usize> =
-                (0..4).map(|k| edge_between(corners[k], corners[(k + 1) % 4])).collect();
+            let face_edges: Vec<usize> = (0..4)
+                .map(|k| edge_between(corners[k], corners[(k + 1) % 4]))
+                .collect();
             let crossing: Vec<usize> = (0..4)
                 .filter(|&k| inside(corners[k]) != inside(corners[(k + 1) % 4]))
                 .collect();
@@ -102,8 +103,8 @@ fn polygons_for_case(case: usize) -> Vec<Vec<u8>> {
         let mut current = segments[start][1];
         while current != polygon[0] {
             polygon.push(current);
-            let Some(next) = (0..segments.len())
-                .find(|&s| !used[s] && segments[s].contains(&current))
+            let Some(next) =
+                (0..segments.len()).find(|&s| !used[s] && segments[s].contains(&current))
             else {
                 break;
             };
@@ -205,9 +206,9 @@ pub fn marching_cubes<F: Field>(field: &F, iso: f32) -> Mesh {
                         let (p0, p1) = (field.position(low), field.position(high));
                         positions.push([0, 1, 2].map(|i| p0[i] + t * (p1[i] - p0[i])));
                         let blend = match (cols[c], cols[c_hi]) {
-                            (Some(a), Some(b)) => {
-                                Some([0, 1, 2].map(|i| f64::from(a[i]) + t * f64::from(b[i] - a[i])))
-                            }
+                            (Some(a), Some(b)) => Some(
+                                [0, 1, 2].map(|i| f64::from(a[i]) + t * f64::from(b[i] - a[i])),
+                            ),
                             (Some(a), None) | (None, Some(a)) => Some(a.map(f64::from)),
                             (None, None) => None,
                         };
@@ -258,7 +259,10 @@ mod tests {
             out
         }
         fn at(&self, g: [i64; 3]) -> Option<(f32, Option<[f32; 3]>)> {
-            Some(((self.f)(self.position(g)) as f32, Some([200.0, 100.0, 50.0])))
+            Some((
+                (self.f)(self.position(g)) as f32,
+                Some([200.0, 100.0, 50.0]),
+            ))
         }
         fn position(&self, g: [i64; 3]) -> [f64; 3] {
             g.map(|c| c as f64)
@@ -275,8 +279,15 @@ mod tests {
             }
         }
         for (&(a, b), &count) in &directed {
-            assert_eq!(count, 1, "edge {a}->{b} used {count} times in one direction");
-            assert_eq!(directed.get(&(b, a)), Some(&1), "edge {a}-{b} is a boundary");
+            assert_eq!(
+                count, 1,
+                "edge {a}->{b} used {count} times in one direction"
+            );
+            assert_eq!(
+                directed.get(&(b, a)),
+                Some(&1),
+                "edge {a}-{b} is a boundary"
+            );
         }
         let edges = directed.len() as i64 / 2;
         mesh.positions.len() as i64 - edges + mesh.triangles.len() as i64
@@ -288,9 +299,7 @@ mod tests {
             let polygons = polygons_for_case(case);
             let crossing = edges()
                 .iter()
-                .filter(|&&(c, axis)| {
-                    ((case >> c) & 1) != ((case >> (c | (1 << axis))) & 1)
-                })
+                .filter(|&&(c, axis)| ((case >> c) & 1) != ((case >> (c | (1 << axis))) & 1))
                 .count();
             let used: usize = polygons.iter().map(|p| p.len()).sum();
             assert_eq!(used, crossing, "case {case}: every crossing edge once");
@@ -358,9 +367,8 @@ mod tests {
                 let s = |v: f64| (v * 1.7).sin();
                 let inner = s(p[0]) * s(p[1]) * s(p[2]) + 0.05 * (p[0] - 11.5);
                 // Close the surface inside the grid: outside a ball everything is positive.
-                let ball = ((p[0] - 11.5).powi(2) + (p[1] - 11.5).powi(2)
-                    + (p[2] - 11.5).powi(2))
-                .sqrt()
+                let ball = ((p[0] - 11.5).powi(2) + (p[1] - 11.5).powi(2) + (p[2] - 11.5).powi(2))
+                    .sqrt()
                     - 9.0;
                 if ball > 0.0 {
                     ball.max(0.3)

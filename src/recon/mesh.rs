@@ -86,13 +86,23 @@ mod tests {
         m.triangles.push([0, 1, 3]);
         assert_eq!(
             m.validate(),
-            Err(MeshError::IndexOutOfRange { triangle: 1, vertex: 3, count: 3 })
+            Err(MeshError::IndexOutOfRange {
+                triangle: 1,
+                vertex: 3,
+                count: 3
+            })
         );
         let mut m = triangle();
         m.positions[2][1] = f64::NAN;
         assert_eq!(m.validate(), Err(MeshError::NonFiniteVertex { index: 2 }));
         let mut m = triangle();
         m.colors = Some(vec![[0, 0, 0]]);
-        assert_eq!(m.validate(), Err(MeshError::ColorCount { positions: 3, colors: 1 }));
+        assert_eq!(
+            m.validate(),
+            Err(MeshError::ColorCount {
+                positions: 3,
+                colors: 1
+            })
+        );
     }
 }

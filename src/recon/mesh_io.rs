@@ -197,7 +197,9 @@ pub fn write_mesh(
     let written = write_mesh_to(mesh, &mut out, format, options, path)
         .and_then(|()| {
             out.flush().map_err(io_error("write"))?;
-            let file = out.into_inner().map_err(|e| io_error("write")(e.into_error()))?;
+            let file = out
+                .into_inner()
+                .map_err(|e| io_error("write")(e.into_error()))?;
             file.sync_all().map_err(io_error("write"))
         })
         .and_then(|()| std::fs::rename(&partial, path).map_err(io_error("rename onto")));
@@ -561,12 +563,17 @@ fn write_ply<W: Write>(
         PlyEncoding::BinaryLittleEndian => Encoding::BinaryLittleEndian,
         PlyEncoding::BinaryBigEndian => Encoding::BinaryBigEndian,
     };
-    header
-        .comments
-        .push(format!("written by airway-booth {}; millimetres", env!("CARGO_PKG_VERSION")));
+    header.comments.push(format!(
+        "written by airway-booth {}; millimetres",
+        env!("CARGO_PKG_VERSION")
+    ));
     let mut vertex = ElementDef::new("vertex".into());
     vertex.count = mesh.positions.len();
-    let mut properties = vec![("x", ScalarType::Float), ("y", ScalarType::Float), ("z", ScalarType::Float)];
+    let mut properties = vec![
+        ("x", ScalarType::Float),
+        ("y", ScalarType::Float),
+        ("z", ScalarType::Float),
+    ];
     if colors.is_some() {
         properties.extend(COLOR_NAMES[0].map(|name| (name, ScalarType::UChar)));
     }
@@ -661,13 +668,19 @@ fn read_obj<R: BufRead>(mut reader: R, name: &Path) -> Result<Mesh, MeshIoError>
             Some("v") => {
                 let values = words
                     .map(|word| {
-                        word.parse::<f64>()
-                            .map_err(|_| fail(line_number, format!("vertex value {word:?} is not a number")))
+                        word.parse::<f64>().map_err(|_| {
+                            fail(
+                                line_number,
+                                format!("vertex value {word:?} is not a number"),
+                            )
+                        })
                     })
                     .collect::<Result<Vec<f64>, MeshIoError>>()?;
                 let position = match values.len() {
                     3 | 6 => [values[0], values[1], values[2]],
-                    4 if values[3] != 0.0 => [values[0], values[1], values[2]].map(|c| c / values[3]),
+                    4 if values[3] != 0.0 => {
+                        [values[0], values[1], values[2]].map(|c| c / values[3])
+                    }
                     4 => return Err(fail(line_number, "vertex weight w is 0".into())),
                     n => {
                         return Err(fail(
@@ -719,7 +732,10 @@ fn read_obj<R: BufRead>(mut reader: R, name: &Path) -> Result<Mesh, MeshIoError>
                         }
                     };
                     let zero_based = u32::try_from(zero_based).map_err(|_| {
-                        fail(line_number, format!("vertex index {index} cannot be indexed with 32 bits"))
+                        fail(
+                            line_number,
+                            format!("vertex index {index} cannot be indexed with 32 bits"),
+                        )
                     })?;
                     corners.push(zero_based);
                 }
@@ -740,7 +756,10 @@ fn read_obj<R: BufRead>(mut reader: R, name: &Path) -> Result<Mesh, MeshIoError>
         if index > positions.len() as u64 {
             return Err(fail(
                 line,
-                format!("vertex index {index}, but the file has {} vertices", positions.len()),
+                format!(
+                    "vertex index {index}, but the file has {} vertices",
+                    positions.len()
+                ),
             ));
         }
     }
@@ -787,7 +806,10 @@ fn write_stl<W: Write>(mesh: &Mesh, out: &mut W) -> io::Result<()> {
     let count = u32::try_from(mesh.triangles.len()).map_err(|_| {
         io::Error::new(
             io::ErrorKind::InvalidInput,
-            format!("{} triangles do not fit in STL's 32-bit count", mesh.triangles.len()),
+            format!(
+                "{} triangles do not fit in STL's 32-bit count",
+                mesh.triangles.len()
+            ),
         )
     })?;
     out.write_all(&count.to_le_bytes())?;
@@ -801,8 +823,17 @@ fn write_stl<W: Write>(mesh: &Mesh, out: &mut W) -> io::Result<()> {
             u[0] * v[1] - u[1] * v[0],
         ];
         let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-        let normal = if norm > 0.0 { n.map(|c| c / norm) } else { [0.0; 3] };
-        for value in normal.iter().chain(a.iter()).chain(b.iter()).chain(c.iter()) {
+        let normal = if norm > 0.0 {
+            n.map(|c| c / norm)
+        } else {
+            [0.0; 3]
+        };
+        for value in normal
+            .iter()
+            .chain(a.iter())
+            .chain(b.iter())
+            .chain(c.iter())
+        {
             out.write_all(&(*value as f32).to_le_bytes())?;
         }
         out.write_all(&[0, 0])?;
@@ -822,11 +853,27 @@ mod tests {
     /// A unit cube of 8 vertices and 12 triangles with a colour per vertex.
     fn cube() -> Mesh {
         let positions: Vec<[f64; 3]> = (0..8)
-            .map(|i| [(i & 1) as f64 * 10.0, ((i >> 1) & 1) as f64 * 10.0, (i >> 2) as f64 * 10.0])
+            .map(|i| {
+                [
+                    (i & 1) as f64 * 10.0,
+                    ((i >> 1) & 1) as f64 * 10.0,
+                    (i >> 2) as f64 * 10.0,
+                ]
+            })
             .collect();
         let triangles = vec![
-            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-            [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
         ];
         let colors = (0..8u8).map(|i| [i * 30, 255 - i * 30, i]).collect();
         Mesh {
@@ -953,24 +1000,51 @@ mod tests {
                  end_header\n0 0 0\n1 0 0\n0 1 0\n{face}\n"
             )
         };
-        let read = |face: &str| message(read_mesh_bytes(ply(face).as_bytes(), MeshFormat::Ply, name()));
+        let read = |face: &str| {
+            message(read_mesh_bytes(
+                ply(face).as_bytes(),
+                MeshFormat::Ply,
+                name(),
+            ))
+        };
         let error = read("3 0 1 7");
-        assert!(error.contains("face 0 refers to vertex 7") && error.contains("3 vertices"), "{error}");
+        assert!(
+            error.contains("face 0 refers to vertex 7") && error.contains("3 vertices"),
+            "{error}"
+        );
         let error = read("3 0 -1 2");
         assert!(error.contains("vertex -1"), "{error}");
         let error = read("2 0 1");
         assert!(error.contains("face 0 has 2 vertices"), "{error}");
-        let obj = |text: &str| message(read_mesh_bytes(text.as_bytes(), MeshFormat::Obj, Path::new("bad.obj")));
+        let obj = |text: &str| {
+            message(read_mesh_bytes(
+                text.as_bytes(),
+                MeshFormat::Obj,
+                Path::new("bad.obj"),
+            ))
+        };
         let error = obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n");
-        assert!(error.contains("bad.obj") && error.contains("line 5") && error.contains("index 9"), "{error}");
+        assert!(
+            error.contains("bad.obj") && error.contains("line 5") && error.contains("index 9"),
+            "{error}"
+        );
         let error = obj("v 0 0 0\nv 1 0 0\nf 1 2 -3\n");
         assert!(error.contains("line 3") && error.contains("-3"), "{error}");
         let error = obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n");
-        assert!(error.contains("line 4") && error.contains("index 0"), "{error}");
+        assert!(
+            error.contains("line 4") && error.contains("index 0"),
+            "{error}"
+        );
         let error = obj("v 0 0 0 1 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n");
-        assert!(error.contains("line 2") && error.contains("colour"), "{error}");
+        assert!(
+            error.contains("line 2") && error.contains("colour"),
+            "{error}"
+        );
         let error = obj("v 0 0 0\nv 1 x 0\n");
-        assert!(error.contains("line 2") && error.contains("\"x\" is not a number"), "{error}");
+        assert!(
+            error.contains("line 2") && error.contains("\"x\" is not a number"),
+            "{error}"
+        );
     }
 
     #[test]
@@ -984,19 +1058,28 @@ mod tests {
             let at = header + 15 + 4;
             bytes[at..at + 4].copy_from_slice(&value.to_le_bytes());
             let error = message(read_mesh_bytes(&bytes, MeshFormat::Ply, name()));
-            assert!(error.contains("scan-42.ply: vertex 1 has a non-finite coordinate"), "{error}");
+            assert!(
+                error.contains("scan-42.ply: vertex 1 has a non-finite coordinate"),
+                "{error}"
+            );
         }
         // ASCII: ply-rs-bw's grammar refuses the word itself, naming the line.
         let text = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
                     property float z\nend_header\n0 0 0\n1 nan 0\n0 1 0\n";
         let error = message(read_mesh_bytes(text.as_bytes(), MeshFormat::Ply, name()));
-        assert!(error.contains("scan-42.ply") && error.contains("1 nan 0"), "{error}");
+        assert!(
+            error.contains("scan-42.ply") && error.contains("1 nan 0"),
+            "{error}"
+        );
         let error = message(read_mesh_bytes(
             b"v 0 0 0\nv NaN 0 0\nv 0 1 0\nf 1 2 3\n",
             MeshFormat::Obj,
             Path::new("n.obj"),
         ));
-        assert!(error.contains("n.obj: vertex 1 has a non-finite coordinate"), "{error}");
+        assert!(
+            error.contains("n.obj: vertex 1 has a non-finite coordinate"),
+            "{error}"
+        );
     }
 
     #[test]
@@ -1012,7 +1095,10 @@ mod tests {
             let keep = if encoding == PlyEncoding::Ascii { 1 } else { 0 };
             for cut in 0..bytes.len() - keep {
                 let error = message(read_mesh_bytes(&bytes[..cut], MeshFormat::Ply, name()));
-                assert!(error.contains("scan-42.ply"), "{encoding:?} cut at {cut}: {error}");
+                assert!(
+                    error.contains("scan-42.ply"),
+                    "{encoding:?} cut at {cut}: {error}"
+                );
             }
         }
     }
@@ -1022,9 +1108,15 @@ mod tests {
         let mut mesh = cube();
         mesh.triangles.push([0, 1, 8]);
         let mut out = Vec::new();
-        let error = write_mesh_to(&mesh, &mut out, MeshFormat::Ply, WriteOptions::default(), name())
-            .unwrap_err()
-            .to_string();
+        let error = write_mesh_to(
+            &mesh,
+            &mut out,
+            MeshFormat::Ply,
+            WriteOptions::default(),
+            name(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(error.contains("triangle 12 refers to vertex 8"), "{error}");
         assert!(out.is_empty());
     }
@@ -1039,11 +1131,20 @@ mod tests {
             write_mesh(&mesh, &path, format, WriteOptions::default()).unwrap();
             assert_eq!(read_mesh(&path).unwrap(), mesh);
         }
-        let error = read_mesh(&dir.path().join("cube.stl")).unwrap_err().to_string();
+        let error = read_mesh(&dir.path().join("cube.stl"))
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("cube.stl"), "{error}");
-        let error = read_mesh(&dir.path().join("missing.ply")).unwrap_err().to_string();
-        assert!(error.contains("cannot open") && error.contains("missing.ply"), "{error}");
-        let error = MeshFormat::from_path(Path::new("scan.vtk")).unwrap_err().to_string();
+        let error = read_mesh(&dir.path().join("missing.ply"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.contains("cannot open") && error.contains("missing.ply"),
+            "{error}"
+        );
+        let error = MeshFormat::from_path(Path::new("scan.vtk"))
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("scan.vtk"), "{error}");
     }
 
@@ -1060,10 +1161,14 @@ mod tests {
                 (MeshFormat::Ply, encoded(&mesh, MeshFormat::Ply, options))
             })
             .collect();
-        seeds.push((MeshFormat::Obj, encoded(&mesh, MeshFormat::Obj, WriteOptions::default())));
         seeds.push((
             MeshFormat::Obj,
-            b"v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvn 0 0 1\ng a\nf 1/1/1 2/1/1 3/1/1\nf -1 -2 -3\n".to_vec(),
+            encoded(&mesh, MeshFormat::Obj, WriteOptions::default()),
+        ));
+        seeds.push((
+            MeshFormat::Obj,
+            b"v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvn 0 0 1\ng a\nf 1/1/1 2/1/1 3/1/1\nf -1 -2 -3\n"
+                .to_vec(),
         ));
         seeds
     }
@@ -1080,7 +1185,10 @@ mod tests {
     fn damage() -> impl Strategy<Value = Damage> {
         prop_oneof![
             (any::<usize>(), any::<u8>()).prop_map(|(at, byte)| Damage::Overwrite(at, byte)),
-            (any::<usize>(), prop::collection::vec(prop::sample::select(b"0123456789-/ \n.e".to_vec()), 1..12))
+            (
+                any::<usize>(),
+                prop::collection::vec(prop::sample::select(b"0123456789-/ \n.e".to_vec()), 1..12)
+            )
                 .prop_map(|(at, bytes)| Damage::Insert(at, bytes)),
             any::<usize>().prop_map(Damage::Truncate),
         ]

@@ -55,8 +55,7 @@ pub fn raycast(
                 };
                 if !volume.is_allocated(b) {
                     // Jump to where the ray leaves this block.
-                    let block_lo = volume.origin()
-                        + Vector3::from(b.map(|c| c as f32)) * block_mm;
+                    let block_lo = volume.origin() + Vector3::from(b.map(|c| c as f32)) * block_mm;
                     let block_hi = block_lo + Vector3::repeat(block_mm);
                     let exit = slab(&origin, &dir, &block_lo, &block_hi).map_or(t, |(_, e)| e);
                     t = exit.max(t) + 1e-3;

@@ -33,7 +33,13 @@ pub fn render_frame(
     pose_m: &Isometry3<f64>,
     rng: &mut ChaCha8Rng,
 ) -> DepthImage {
-    let render = render_depth(mesh, &camera.intrinsics, camera.width, camera.height, pose_m);
+    let render = render_depth(
+        mesh,
+        &camera.intrinsics,
+        camera.width,
+        camera.height,
+        pose_m,
+    );
     let values = sensor_depth_mm(&render, camera.noise.as_ref(), rng);
     DepthImage {
         width: camera.width as usize,
@@ -83,7 +89,8 @@ impl SyntheticSequence {
         for k in 0..frames {
             let t = k as f64 / camera.fps;
             let pose = scene.camera_pose_at(t);
-            out.frames.push(render_frame(&mesh, &camera, &pose, &mut rng));
+            out.frames
+                .push(render_frame(&mesh, &camera, &pose, &mut rng));
             out.timestamps_s.push(t);
             out.poses_mm.push(pose_to_mm(&pose));
         }
@@ -120,7 +127,11 @@ pub fn ate_rms_mm(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> f64 
 
 /// Mean distance of the mesh vertices (in the fusion world frame, brought to the truth's
 /// frame by `world_to_truth`) to the true surface, millimetres.
-pub fn mean_vertex_error_mm(mesh: &Mesh, world_to_truth: &Isometry3<f64>, truth: &MeshDistance) -> f64 {
+pub fn mean_vertex_error_mm(
+    mesh: &Mesh,
+    world_to_truth: &Isometry3<f64>,
+    truth: &MeshDistance,
+) -> f64 {
     if mesh.positions.is_empty() {
         return f64::NAN;
     }

@@ -99,7 +99,11 @@ mod tests {
     fn the_head_is_in_millimetres_and_faces_the_sensor() {
         let head = synthetic_head(&HeadShape::default()).unwrap();
         head.validate().unwrap();
-        let min_z = head.positions.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min);
+        let min_z = head
+            .positions
+            .iter()
+            .map(|p| p[2])
+            .fold(f64::INFINITY, f64::min);
         // Nose tip: 95 mm semi-axis plus the 22 mm nose bump, towards −z.
         assert!((-120.0..-100.0).contains(&min_z), "{min_z}");
         assert!(volume(&head) > 0.0);

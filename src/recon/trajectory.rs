@@ -58,7 +58,10 @@ impl Trajectory {
             if fields.len() != 8 {
                 return Err((
                     line_no,
-                    format!("expected 8 fields 'timestamp tx ty tz qx qy qz qw', found {}", fields.len()),
+                    format!(
+                        "expected 8 fields 'timestamp tx ty tz qx qy qz qw', found {}",
+                        fields.len()
+                    ),
                 ));
             }
             let mut v = [0f64; 8];
@@ -67,7 +70,12 @@ impl Trajectory {
                     .parse::<f64>()
                     .ok()
                     .filter(|x| x.is_finite())
-                    .ok_or_else(|| (line_no, format!("field {} ('{field}') is not a finite number", k + 1)))?;
+                    .ok_or_else(|| {
+                        (
+                            line_no,
+                            format!("field {} ('{field}') is not a finite number", k + 1),
+                        )
+                    })?;
             }
             let q = Quaternion::new(v[7], v[4], v[5], v[6]);
             let norm = q.norm();
@@ -90,7 +98,10 @@ impl Trajectory {
 
     /// Writes the trajectory in TUM format (metres).
     pub fn write(&self, out: &mut impl Write) -> std::io::Result<()> {
-        writeln!(out, "# timestamp tx ty tz qx qy qz qw (camera to world, metres)")?;
+        writeln!(
+            out,
+            "# timestamp tx ty tz qx qy qz qw (camera to world, metres)"
+        )?;
         for (t, pose) in &self.poses {
             let p = pose.translation.vector / 1000.0;
             let q = pose.rotation;

@@ -190,7 +190,8 @@ impl TsdfVolume {
 
     /// World coordinates of the centre of voxel `g`.
     pub fn voxel_centre(&self, g: [i64; 3]) -> Vector3<f32> {
-        self.origin + Vector3::new(g[0] as f32 + 0.5, g[1] as f32 + 0.5, g[2] as f32 + 0.5) * self.voxel_mm
+        self.origin
+            + Vector3::new(g[0] as f32 + 0.5, g[1] as f32 + 0.5, g[2] as f32 + 0.5) * self.voxel_mm
     }
 
     fn block_slot(&self, b: [usize; 3]) -> usize {
@@ -270,7 +271,9 @@ impl TsdfVolume {
         let mut corner = [0f32; 8];
         let side = BLOCK_SIDE as i64;
         let n = self.voxels_per_side() as i64;
-        let inner = b.iter().all(|&c| c >= 0 && c + 1 < n && c % side != side - 1);
+        let inner = b
+            .iter()
+            .all(|&c| c >= 0 && c + 1 < n && c % side != side - 1);
         if inner {
             // All eight voxels in one block: one block lookup instead of eight.
             let slot = self.block_index[self.block_slot(b.map(|c| (c / side) as usize))];
@@ -314,11 +317,7 @@ impl TsdfVolume {
     ///
     /// Colour, when given, is averaged with the same weight into the voxels of the truncation
     /// band (the colour integration the thesis contributed to kinfu_remake, 5.3).
-    pub fn integrate(
-        &mut self,
-        view: &DepthView,
-        colour: Option<&ColourView>,
-    ) -> IntegrationStats {
+    pub fn integrate(&mut self, view: &DepthView, colour: Option<&ColourView>) -> IntegrationStats {
         let mut stats = IntegrationStats::default();
         self.stamp = self.stamp.wrapping_add(1);
         if self.stamp == 0 {
@@ -423,8 +422,8 @@ impl TsdfVolume {
                         stats.voxels_updated += 1;
                         if let (Some(c), Some(cpose)) = (colour, colour_pose) {
                             if eta.abs() < mu {
-                                let p = corner
-                                    + Vector3::new(i as f32, j as f32, k as f32) * voxel_mm;
+                                let p =
+                                    corner + Vector3::new(i as f32, j as f32, k as f32) * voxel_mm;
                                 let qc = cpose * nalgebra::Point3::from(p);
                                 if qc.z > 0.0 {
                                     let (cu, cv) = c.camera.project(&qc.coords);

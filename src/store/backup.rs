@@ -203,14 +203,15 @@ mod tests {
         std::fs::create_dir(&out).unwrap();
         let target = out.join("nightly.sqlite");
         std::fs::write(&target, b"someone else's file").unwrap();
-        let error =
-            backup_connection(&store.conn, &store.path, &target, Existing::Refuse, None).unwrap_err();
+        let error = backup_connection(&store.conn, &store.path, &target, Existing::Refuse, None)
+            .unwrap_err();
         assert!(error.to_string().contains("already exists"), "{error}");
         assert_eq!(std::fs::read(&target).unwrap(), b"someone else's file");
         let left: Vec<_> = std::fs::read_dir(&out).unwrap().collect();
         assert_eq!(left.len(), 1);
         let fresh = out.join("fresh.sqlite");
-        let report = backup_connection(&store.conn, &store.path, &fresh, Existing::Refuse, None).unwrap();
+        let report =
+            backup_connection(&store.conn, &store.path, &fresh, Existing::Refuse, None).unwrap();
         assert_eq!(report.path, fresh);
         assert!(report.bytes > 0);
     }

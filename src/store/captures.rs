@@ -497,7 +497,11 @@ impl Store {
     pub fn consultation_source(&self, consultation_id: RowId) -> Result<SourceSummary, StoreError> {
         self.authorize(Action::ReadCaptures)?;
         Ok(self
-            .sources_where("c.consultation_id", "c.consultation_id = ?1", [consultation_id])?
+            .sources_where(
+                "c.consultation_id",
+                "c.consultation_id = ?1",
+                [consultation_id],
+            )?
             .remove(&consultation_id)
             .unwrap_or_default())
     }
@@ -536,7 +540,9 @@ impl Store {
                 None => SourceKind::Unknown,
                 Some(text) => SourceKind::parse(text).ok_or_else(|| StoreError::Invalid {
                     field: format!("captures.source_kind ({consultation})"),
-                    reason: format!("unknown source kind {text:?} (written by a newer airway-booth?)"),
+                    reason: format!(
+                        "unknown source kind {text:?} (written by a newer airway-booth?)"
+                    ),
                 })?,
             };
             sources

@@ -12,9 +12,9 @@ use rusqlite::{params, Connection};
 use crate::domain::intubation_csv::{column_of, CsvErrors, CsvProblem, CsvRow};
 use crate::domain::StudyId;
 
-use super::roles::Action;
 use super::ids::RowId;
 use super::intubations::latest_version;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError};
 

@@ -5,8 +5,8 @@
 use rusqlite::params;
 use serde::{Deserialize, Serialize};
 
-use super::roles::Action;
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
 
@@ -32,9 +32,13 @@ impl MeasurementKind {
     }
 
     fn from_text(text: &str) -> Option<MeasurementKind> {
-        [MeasurementKind::Distance, MeasurementKind::Geodesic, MeasurementKind::Angle]
-            .into_iter()
-            .find(|k| k.text() == text)
+        [
+            MeasurementKind::Distance,
+            MeasurementKind::Geodesic,
+            MeasurementKind::Angle,
+        ]
+        .into_iter()
+        .find(|k| k.text() == text)
     }
 
     /// Points the kind needs.
@@ -95,7 +99,11 @@ impl Writer<'_> {
         }
         let exists: bool = self
             .connection()
-            .query_row("SELECT EXISTS (SELECT 1 FROM scans WHERE id = ?1)", params![measurement.scan_id], |row| row.get(0))
+            .query_row(
+                "SELECT EXISTS (SELECT 1 FROM scans WHERE id = ?1)",
+                params![measurement.scan_id],
+                |row| row.get(0),
+            )
             .map_err(self.sqlite_error("read scan"))?;
         if !exists {
             return Err(StoreError::NotFound {
@@ -247,13 +255,19 @@ mod tests {
             points: vec![[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
             value: 90.0,
         };
-        let first = store.write("reviewer", |w| w.add_measurement(&distance)).unwrap();
-        store.write("reviewer", |w| w.add_measurement(&angle)).unwrap();
+        let first = store
+            .write("reviewer", |w| w.add_measurement(&distance))
+            .unwrap();
+        store
+            .write("reviewer", |w| w.add_measurement(&angle))
+            .unwrap();
         let listed = store.measurements_of(scan_id).unwrap();
         assert_eq!(listed.len(), 2);
         assert_eq!(listed[0].measurement, distance);
         assert_eq!(listed[1].recorded_by, "reviewer");
-        store.write("senior", |w| w.retract_measurement(first)).unwrap();
+        store
+            .write("senior", |w| w.retract_measurement(first))
+            .unwrap();
         let listed = store.measurements_of(scan_id).unwrap();
         assert_eq!(listed.len(), 1);
         assert_eq!(listed[0].measurement, angle);
@@ -264,13 +278,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(error.contains("append-only"), "{error}");
-        let error = store.write("senior", |w| w.retract_measurement(first)).unwrap_err();
+        let error = store
+            .write("senior", |w| w.retract_measurement(first))
+            .unwrap_err();
         assert!(matches!(error, StoreError::NotFound { .. }), "{error}");
         let bad = NewMeasurement {
             points: vec![[0.0; 3]],
             ..distance
         };
-        let error = store.write("reviewer", |w| w.add_measurement(&bad)).unwrap_err().to_string();
+        let error = store
+            .write("reviewer", |w| w.add_measurement(&bad))
+            .unwrap_err()
+            .to_string();
         assert!(error.contains("needs 2 points"), "{error}");
     }
 }

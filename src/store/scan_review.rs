@@ -4,10 +4,10 @@
 
 use rusqlite::params;
 
-use super::roles::Action;
 use super::captures::{MediaInfo, NewScan, ScanRecord};
 use super::ids::RowId;
 use super::media::MediaHash;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError};
 

@@ -147,7 +147,12 @@ mod tests {
         // until they are merged; the order and the file names must still agree.
         assert_eq!(MIGRATIONS[0].version, 1);
         for pair in MIGRATIONS.windows(2) {
-            assert!(pair[0].version < pair[1].version, "{} then {}", pair[0].name, pair[1].name);
+            assert!(
+                pair[0].version < pair[1].version,
+                "{} then {}",
+                pair[0].name,
+                pair[1].name
+            );
         }
         for migration in MIGRATIONS {
             assert!(

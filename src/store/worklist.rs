@@ -11,8 +11,8 @@ use serde::Serialize;
 
 use crate::domain::StudyId;
 
-use super::roles::Action;
 use super::ids::RowId;
+use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError};
 

@@ -8,8 +8,8 @@ use std::sync::Arc;
 use super::prediction_panel::{PredictionPanel, RefreshKey};
 use super::review::ReviewPanel;
 use crate::booth::{BoothCommand, BoothRunner, BoothView, StreamView};
-use crate::protocol::{Phase, StepOutcome};
 use crate::domain::{CaptureSource, SourceKind};
+use crate::protocol::{Phase, StepOutcome};
 use crate::store::{RowId, Store};
 
 /// A texture cached per stream, re-uploaded only when the booth publishes a new frame.
@@ -449,9 +449,11 @@ fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {
     match (&view.phase, view.countdown_remaining, hint) {
         (Some(Phase::AwaitingConfirmation), _, _) => {
             ui.label(
-                egui::RichText::new("Checks hold: look at the patient, then press Enter to confirm the pose")
-                    .size(26.0)
-                    .color(egui::Color32::from_rgb(80, 200, 110)),
+                egui::RichText::new(
+                    "Checks hold: look at the patient, then press Enter to confirm the pose",
+                )
+                .size(26.0)
+                .color(egui::Color32::from_rgb(80, 200, 110)),
             );
         }
         (Some(Phase::Holding { .. }), Some(left), _) => {

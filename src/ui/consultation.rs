@@ -566,9 +566,7 @@ fn scores_ui(ui: &mut egui::Ui, form: &ConsultationForm) {
                     ),
                     Some(false) => ui.label(format!("{text} — does not predict difficult")),
                     // "incomplete: needs …" can list a dozen fields: wrap it.
-                    None => ui.add(
-                        egui::Label::new(egui::RichText::new(text).weak()).wrap(),
-                    ),
+                    None => ui.add(egui::Label::new(egui::RichText::new(text).weak()).wrap()),
                 };
                 ui.end_row();
             }

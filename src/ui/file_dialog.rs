@@ -59,7 +59,9 @@ impl FileDialogs {
     /// Records a choice: its folder is where the next dialog opens.
     fn chosen(&mut self, path: &Path) {
         self.last_folder = if path.is_dir() {
-            path.parent().map(Path::to_path_buf).or(Some(path.to_path_buf()))
+            path.parent()
+                .map(Path::to_path_buf)
+                .or(Some(path.to_path_buf()))
         } else {
             path.parent().map(Path::to_path_buf)
         };
@@ -159,7 +161,10 @@ mod tests {
             dialogs.start_folder(&file.display().to_string()),
             Some(dir.path().to_path_buf())
         );
-        assert_eq!(dialogs.start_folder(&sub.display().to_string()), Some(sub.clone()));
+        assert_eq!(
+            dialogs.start_folder(&sub.display().to_string()),
+            Some(sub.clone())
+        );
         assert_eq!(dialogs.start_folder("demo"), None);
         assert_eq!(dialogs.start_folder(""), None);
         assert_eq!(dialogs.start_folder("/no/such/dir/file.dat"), None);

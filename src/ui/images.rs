@@ -195,9 +195,7 @@ fn decode(
     } else {
         rgb
     };
-    let color = egui::ColorImage::from_rgb(
-        [rgb.width() as usize, rgb.height() as usize],
-        rgb.as_raw(),
-    );
+    let color =
+        egui::ColorImage::from_rgb([rgb.width() as usize, rgb.height() as usize], rgb.as_raw());
     Ok((color, original))
 }

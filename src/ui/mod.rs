@@ -4,9 +4,9 @@
 mod audit;
 mod capture;
 pub mod consultation;
+mod file_dialog;
 mod ground_truth;
 mod images;
-mod file_dialog;
 mod models;
 mod patients;
 pub mod prediction_panel;
@@ -34,8 +34,8 @@ pub fn run(data_dir: DataDir) -> anyhow::Result<()> {
     // Settings that cannot be used (unreadable file, bad field, a model or protocol file
     // moved) are shown on every screen, naming the file and field, and the booth refuses to
     // start until they are fixed: no silent fallback to the demo.
-    let settings = crate::booth::settings::load_booth_settings(data_dir.root())
-        .map_err(|e| e.to_string());
+    let settings =
+        crate::booth::settings::load_booth_settings(data_dir.root()).map_err(|e| e.to_string());
     eframe::run_native(
         "airway-booth",
         native_options(),
@@ -332,10 +332,8 @@ impl BoothApp {
         egui::CentralPanel::default().show(ui, |ui| {
             if let Some(error) = &self.error {
                 ui.add(
-                    egui::Label::new(
-                        egui::RichText::new(error).color(ui.visuals().error_fg_color),
-                    )
-                    .wrap(),
+                    egui::Label::new(egui::RichText::new(error).color(ui.visuals().error_fg_color))
+                        .wrap(),
                 );
             }
             match (

@@ -448,10 +448,17 @@ mod tests {
         refresh: RefreshKey,
     }
 
-    fn step_until(harness: &mut Harness<'_, State>, what: &str, done: impl Fn(&Harness<'_, State>) -> bool) {
+    fn step_until(
+        harness: &mut Harness<'_, State>,
+        what: &str,
+        done: impl Fn(&Harness<'_, State>) -> bool,
+    ) {
         let start = std::time::Instant::now();
         while !done(harness) {
-            assert!(start.elapsed().as_secs() < 20, "{what} did not happen within 20 s");
+            assert!(
+                start.elapsed().as_secs() < 20,
+                "{what} did not happen within 20 s"
+            );
             std::thread::sleep(std::time::Duration::from_millis(10));
             harness.step();
         }

@@ -114,7 +114,10 @@ impl ReviewPanel {
             return None;
         };
         if let Some(warning) = data.source.warning() {
-            ui.colored_label(ui.visuals().warn_fg_color, egui::RichText::new(warning).strong());
+            ui.colored_label(
+                ui.visuals().warn_fg_color,
+                egui::RichText::new(warning).strong(),
+            );
         }
         let show_landmarks = self.show_landmarks;
         let images = &mut self.images;
@@ -137,8 +140,15 @@ impl ReviewPanel {
                                     for (index, frame) in step.frames.iter().enumerate() {
                                         let side = if frame.best { BEST_SIDE } else { CLIP_SIDE };
                                         let label = frame_label(step, frame, index);
-                                        if thumbnail_ui(ui, images, frame, side, show_landmarks, &label)
-                                            .clicked()
+                                        if thumbnail_ui(
+                                            ui,
+                                            images,
+                                            frame,
+                                            side,
+                                            show_landmarks,
+                                            &label,
+                                        )
+                                        .clicked()
                                         {
                                             enlarge = Some(Enlarged {
                                                 step_title: step.title.clone(),
@@ -211,34 +221,36 @@ impl ReviewPanel {
             ));
             egui::ScrollArea::both()
                 .id_salt("review_enlarged_image")
-                .show(ui, |ui| match images.get(&enlarged.frame.media, FULL_SIDE) {
-                    Some(Picture::Ready { texture, original }) => {
-                        let size = egui::vec2(original[0] as f32, original[1] as f32)
-                            * enlarged.zoom;
-                        let response = ui.add(
-                            egui::Image::new((texture.id(), size)).sense(egui::Sense::hover()),
-                        );
-                        if response.hovered() {
-                            let zoom = ui.input(|i| i.zoom_delta());
-                            if zoom != 1.0 {
-                                enlarged.zoom = (enlarged.zoom * zoom).clamp(0.25, 8.0);
+                .show(ui, |ui| {
+                    match images.get(&enlarged.frame.media, FULL_SIDE) {
+                        Some(Picture::Ready { texture, original }) => {
+                            let size =
+                                egui::vec2(original[0] as f32, original[1] as f32) * enlarged.zoom;
+                            let response = ui.add(
+                                egui::Image::new((texture.id(), size)).sense(egui::Sense::hover()),
+                            );
+                            if response.hovered() {
+                                let zoom = ui.input(|i| i.zoom_delta());
+                                if zoom != 1.0 {
+                                    enlarged.zoom = (enlarged.zoom * zoom).clamp(0.25, 8.0);
+                                }
+                            }
+                            if *show_landmarks {
+                                paint_landmarks(
+                                    ui.painter_at(response.rect),
+                                    response.rect,
+                                    &enlarged.frame.landmarks,
+                                    size.x / original[0].max(1) as f32,
+                                    3.0,
+                                );
                             }
                         }
-                        if *show_landmarks {
-                            paint_landmarks(
-                                ui.painter_at(response.rect),
-                                response.rect,
-                                &enlarged.frame.landmarks,
-                                size.x / original[0].max(1) as f32,
-                                3.0,
-                            );
+                        Some(Picture::Failed(problem)) => {
+                            ui.colored_label(ui.visuals().error_fg_color, problem.as_str());
                         }
-                    }
-                    Some(Picture::Failed(problem)) => {
-                        ui.colored_label(ui.visuals().error_fg_color, problem.as_str());
-                    }
-                    None => {
-                        ui.spinner();
+                        None => {
+                            ui.spinner();
+                        }
                     }
                 });
         });
@@ -267,7 +279,10 @@ fn step_header_ui(
             None => {}
         }
         let captured = !step.frames.is_empty();
-        if ui.add_enabled(captured, egui::Button::new("Accept")).clicked() {
+        if ui
+            .add_enabled(captured, egui::Button::new("Accept"))
+            .clicked()
+        {
             *verdict = Some((step.id.clone(), StepVerdict::Accepted));
         }
         if ui.button("Retake").clicked() {
@@ -438,7 +453,10 @@ fn load(store: &Store, consultation: RowId, view: &BoothView) -> Result<ReviewDa
             gate_metrics: None,
             frames: Vec::new(),
         };
-        for capture in captures.iter().filter(|c| c.capture.protocol_step == step.id) {
+        for capture in captures
+            .iter()
+            .filter(|c| c.capture.protocol_step == step.id)
+        {
             let quality = &capture.capture.quality;
             let best = quality.get("best_frame") == Some(&serde_json::Value::Bool(true));
             if quality.get("operator_confirmed") == Some(&serde_json::Value::Bool(true)) {

@@ -77,7 +77,11 @@ impl ScansScreen {
     }
 
     fn poll(&mut self, ctx: &egui::Context, store: &Store) {
-        if self.loading.as_ref().is_some_and(|job| job.thread.is_finished()) {
+        if self
+            .loading
+            .as_ref()
+            .is_some_and(|job| job.thread.is_finished())
+        {
             if let Some(job) = self.loading.take() {
                 match job.thread.join() {
                     Ok(Ok(scan)) => {
@@ -89,12 +93,19 @@ impl ScansScreen {
                     }
                     Ok(Err(e)) => self.message = Some(Err(e)),
                     Err(_) => {
-                        self.message = Some(Err(format!("reading scan {} failed unexpectedly", job.scan)))
+                        self.message = Some(Err(format!(
+                            "reading scan {} failed unexpectedly",
+                            job.scan
+                        )))
                     }
                 }
             }
         }
-        if self.importing.as_ref().is_some_and(|job| job.thread.is_finished()) {
+        if self
+            .importing
+            .as_ref()
+            .is_some_and(|job| job.thread.is_finished())
+        {
             if let Some(job) = self.importing.take() {
                 self.message = Some(match job.thread.join() {
                     Ok(Ok(id)) => Ok(format!("Imported as scan {id}.")),
@@ -230,7 +241,10 @@ impl ScansScreen {
         let mut open = None;
         match &self.scans {
             Err(e) => {
-                ui.colored_label(ui.visuals().error_fg_color, format!("Cannot list the scans: {e}"));
+                ui.colored_label(
+                    ui.visuals().error_fg_color,
+                    format!("Cannot list the scans: {e}"),
+                );
             }
             Ok(scans) => {
                 let shown: Vec<&ScanSummary> = scans
@@ -255,7 +269,10 @@ impl ScansScreen {
                                     method.push_str(" · DEMO");
                                 }
                                 ui.label(method);
-                                ui.label(format!("{:.1} MB", summary.media.size_bytes as f64 / 1e6));
+                                ui.label(format!(
+                                    "{:.1} MB",
+                                    summary.media.size_bytes as f64 / 1e6
+                                ));
                                 let busy = self.loading.is_some();
                                 if ui
                                     .add_enabled(!busy, egui::Button::new("Open"))
@@ -280,7 +297,9 @@ impl ScansScreen {
                 self.choices
                     .iter()
                     .find(|c| Some(c.id) == self.import_consultation)
-                    .map_or("—".to_string(), |c| format!("{} · {}", c.study_id, c.visit_date)),
+                    .map_or("—".to_string(), |c| {
+                        format!("{} · {}", c.study_id, c.visit_date)
+                    }),
             )
             .show_ui(ui, |ui| {
                 for choice in &self.choices {
@@ -304,7 +323,10 @@ impl ScansScreen {
                 }
             }
         });
-        ui.checkbox(&mut self.import_demo, "Demo or synthetic mesh (marked DEMO)");
+        ui.checkbox(
+            &mut self.import_demo,
+            "Demo or synthetic mesh (marked DEMO)",
+        );
         ui.horizontal(|ui| {
             let busy = self.importing.is_some();
             if ui.add_enabled(!busy, egui::Button::new("Import")).clicked() {

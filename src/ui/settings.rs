@@ -28,7 +28,9 @@ const PROTOCOL_FILTERS: &[(&str, &[&str])] = &[("Protocol (JSON)", &["json"])];
 impl SettingsScreen {
     /// The form on the saved settings; when they cannot be read, the form shows the defaults
     /// and says why (file and field), and saving replaces the file.
-    pub fn new(loaded: Result<SettingsFile, crate::booth::settings::SettingsError>) -> SettingsScreen {
+    pub fn new(
+        loaded: Result<SettingsFile, crate::booth::settings::SettingsError>,
+    ) -> SettingsScreen {
         let (current, unreadable) = match loaded {
             Ok(current) => (current, None),
             Err(e) => (SettingsFile::default(), Some(e)),

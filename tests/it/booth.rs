@@ -4,8 +4,8 @@
 use std::time::{Duration, Instant};
 
 use airway_booth::booth::{BoothCommand, BoothRunner, BoothSettings};
-use airway_booth::domain::{BedsideAssessment, Consent, Consultation, Identity, Patient};
 use airway_booth::domain::CaptureSource;
+use airway_booth::domain::{BedsideAssessment, Consent, Consultation, Identity, Patient};
 use airway_booth::protocol::{Phase, StepOutcome};
 use airway_booth::store::{DataDir, RowId, Store};
 
@@ -101,7 +101,10 @@ fn demo_protocol_captures_neutral_automatically_and_the_rest_manually() {
             // Three more seconds of a face that holds every gate (the step's countdown is 1 s).
             std::thread::sleep(Duration::from_secs(3));
             let view = runner.view();
-            assert_eq!(view.steps[index].outcome, None, "captured without the operator");
+            assert_eq!(
+                view.steps[index].outcome, None,
+                "captured without the operator"
+            );
             assert_eq!(view.current, Some(index));
             runner.send(BoothCommand::ConfirmPose);
         } else if index == steps - 1 {
@@ -192,9 +195,13 @@ fn gates_keep_moving_and_captures_wait_in_order_while_the_store_is_locked() {
     let dir = tempfile::tempdir().unwrap();
     let data_dir = DataDir::at(dir.path());
     let consultation = consultation_fixture(&data_dir);
-    let runner =
-        BoothRunner::start(&data_dir, consultation, "nurse", BoothSettings::demo().unwrap())
-            .unwrap();
+    let runner = BoothRunner::start(
+        &data_dir,
+        consultation,
+        "nurse",
+        BoothSettings::demo().unwrap(),
+    )
+    .unwrap();
     wait_until(&runner, "gate updates on the demo", 30.0, |v| {
         v.gate_updates > 0 && v.streams.iter().all(|s| s.frames_received > 0)
     });
@@ -260,7 +267,9 @@ fn gates_keep_moving_and_captures_wait_in_order_while_the_store_is_locked() {
         Some(full.steps[held_step].title.as_str())
     );
     assert!(
-        full.message.as_deref().is_some_and(|m| m.contains("Saving is behind")),
+        full.message
+            .as_deref()
+            .is_some_and(|m| m.contains("Saving is behind")),
         "{:?}",
         full.message
     );
@@ -273,7 +282,9 @@ fn gates_keep_moving_and_captures_wait_in_order_while_the_store_is_locked() {
     });
     let done = runner.view();
     assert!(done.message.is_none(), "{:?}", done.message);
-    assert!(done.steps[..=held_step].iter().all(|s| s.outcome.is_some() && !s.saving));
+    assert!(done.steps[..=held_step]
+        .iter()
+        .all(|s| s.outcome.is_some() && !s.saving));
     drop(runner);
     let store = Store::open(&data_dir).unwrap();
     let outcomes = store.current_step_outcomes(consultation).unwrap();

@@ -127,7 +127,13 @@ fn out_of_bag_error_agrees_with_test_error_above_the_bayes_error() {
         };
         let tree = RandomForest::fit(&x_train, &y_train, 2, &params).unwrap();
         let oob = tree
-            .permutation_importance(&x_train, &y_train, ImportanceMeasure::Misclassification, 7, 1)
+            .permutation_importance(
+                &x_train,
+                &y_train,
+                ImportanceMeasure::Misclassification,
+                7,
+                1,
+            )
             .unwrap()
             .oob_error;
         oob_sum += oob;
@@ -144,7 +150,10 @@ fn out_of_bag_error_agrees_with_test_error_above_the_bayes_error() {
     );
     // The test set's binomial standard error at the Bayes error is ≈ 0.007.
     let margin = 3.0 * (bayes_error * (1.0 - bayes_error) / y_test.len() as f64).sqrt();
-    assert!(test_mean > bayes_error - margin, "{test_mean:.4} < {bayes_error:.4}");
+    assert!(
+        test_mean > bayes_error - margin,
+        "{test_mean:.4} < {bayes_error:.4}"
+    );
     let forest = RandomForest::fit(
         &x_train,
         &y_train,

@@ -120,12 +120,19 @@ fn device_recording_and_demo_sources_are_stored_and_read_back() {
         .collect();
     assert_eq!(
         kinds,
-        [("device", "device"), ("recording", "recording"), ("demo", "demo")]
-            .map(|(a, b)| (a.to_string(), b.to_string()))
+        [
+            ("device", "device"),
+            ("recording", "recording"),
+            ("demo", "demo")
+        ]
+        .map(|(a, b)| (a.to_string(), b.to_string()))
     );
     let error = store
         .connection()
-        .execute("UPDATE captures SET source_kind = 'device' WHERE source_kind = 'demo'", [])
+        .execute(
+            "UPDATE captures SET source_kind = 'device' WHERE source_kind = 'demo'",
+            [],
+        )
         .unwrap_err()
         .to_string();
     assert!(error.contains("CHECK constraint failed"), "{error}");
@@ -145,8 +152,13 @@ fn device_recording_and_demo_sources_are_stored_and_read_back() {
     assert_eq!(store.captures_of(consultation).unwrap().len(), 4);
 
     // A new capture must name its source.
-    let error = capture(&mut store, consultation, "upper_lip_bite", &CaptureSource::Unknown)
-        .unwrap_err();
+    let error = capture(
+        &mut store,
+        consultation,
+        "upper_lip_bite",
+        &CaptureSource::Unknown,
+    )
+    .unwrap_err();
     assert!(
         matches!(error, StoreError::Invalid { ref field, .. } if field == "capture.source"),
         "{error}"
@@ -165,27 +177,49 @@ fn a_demo_sourced_consultation_is_marked_in_the_export_source_column() {
     capture(&mut store, replayed, "frontal_mouth_open", &webcam()).unwrap();
     let _no_captures = consenting_consultation(&mut store, "Not Yet Captured");
     let study_of = |store: &Store, consultation: RowId| {
-        let patient = store.consultation(consultation).unwrap().unwrap().patient_id;
-        store.patient(patient).unwrap().unwrap().patient.study_id.to_string()
+        let patient = store
+            .consultation(consultation)
+            .unwrap()
+            .unwrap()
+            .patient_id;
+        store
+            .patient(patient)
+            .unwrap()
+            .unwrap()
+            .patient
+            .study_id
+            .to_string()
     };
     let (real_id, replayed_id) = (study_of(&store, real), study_of(&store, replayed));
     assert_eq!(
-        store.patient_sources().unwrap()[&store.consultation(replayed).unwrap().unwrap().patient_id]
+        store.patient_sources().unwrap()
+            [&store.consultation(replayed).unwrap().unwrap().patient_id]
             .mark(),
         Some("DEMO")
     );
 
     let out = dir.path().join("cohort.csv");
     let mut message = Vec::new();
-    export_cli::run(&ExportCommand::Cohort { out: Some(out.clone()) }, &data, &mut message)
-        .unwrap();
+    export_cli::run(
+        &ExportCommand::Cohort {
+            out: Some(out.clone()),
+        },
+        &data,
+        &mut message,
+    )
+    .unwrap();
     let mut reader = csv::Reader::from_path(&out).unwrap();
     let header = reader.headers().unwrap().clone();
     let column = |name: &str| header.iter().position(|h| h == name).unwrap();
     let rows: Vec<(String, String)> = reader
         .records()
         .map(Result::unwrap)
-        .map(|r| (r[column("study_id")].to_string(), r[column("source")].to_string()))
+        .map(|r| {
+            (
+                r[column("study_id")].to_string(),
+                r[column("source")].to_string(),
+            )
+        })
         .collect();
     assert_eq!(rows.len(), 3);
     let source_of = |study: &str| {

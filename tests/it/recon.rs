@@ -3,7 +3,9 @@
 //! cut from its background, colour comes from a registered camera, and recordings with
 //! corrupt or missing depth frames are fused with those frames skipped and counted.
 
-use airway_booth::capture::recording::{create_recording, frame_file_name, stream_dir, FrameEncoding};
+use airway_booth::capture::recording::{
+    create_recording, frame_file_name, stream_dir, FrameEncoding,
+};
 use airway_booth::capture::synthetic::{
     head_mesh, orbit_pose, render_depth, HeadShape, KinectNoise, SyntheticCamera, TriangleMesh,
 };
@@ -43,7 +45,10 @@ fn look_at(eye: Vector3<f64>, target: Vector3<f64>) -> Isometry3<f64> {
 fn pose_error(estimate: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f64) {
     let error = estimate * truth.inverse();
     let face = Point3::new(0.0, 0.0, -100.0);
-    ((error * face - face).norm(), error.rotation.angle().to_degrees())
+    (
+        (error * face - face).norm(),
+        error.rotation.angle().to_degrees(),
+    )
 }
 
 fn sphere_mesh(radius_m: f64) -> TriangleMesh {
@@ -86,9 +91,18 @@ fn icp_recovers_known_motions_against_the_model() {
     // Known head motions since the last pose (turns about the head's centre, the world
     // origin, plus a shift), up to 4° and 7 mm: a brisk movement between two frames at 30 Hz.
     let motions = [
-        (Vector3::new(0.0, 4f64.to_radians(), 0.0), Vector3::new(3.0, 0.0, 0.0)),
-        (Vector3::new(3f64.to_radians(), 0.0, 0.0), Vector3::new(0.0, -2.0, 4.0)),
-        (Vector3::new(0.0, 0.0, 2f64.to_radians()), Vector3::new(-3.0, 3.0, -6.0)),
+        (
+            Vector3::new(0.0, 4f64.to_radians(), 0.0),
+            Vector3::new(3.0, 0.0, 0.0),
+        ),
+        (
+            Vector3::new(3f64.to_radians(), 0.0, 0.0),
+            Vector3::new(0.0, -2.0, 4.0),
+        ),
+        (
+            Vector3::new(0.0, 0.0, 2f64.to_radians()),
+            Vector3::new(-3.0, 3.0, -6.0),
+        ),
     ];
     for (axis_angle, t) in motions {
         let delta = Isometry3::from_parts(
@@ -107,7 +121,10 @@ fn icp_recovers_known_motions_against_the_model() {
             panic!("motion {axis_angle:?} {t:?} lost: {outcome:?}");
         };
         let (mm, deg) = pose_error(&pose, &truth);
-        assert!(mm < 0.1 && deg < 0.1, "motion {t:?}: error {mm:.3} mm, {deg:.4}°");
+        assert!(
+            mm < 0.1 && deg < 0.1,
+            "motion {t:?}: error {mm:.3} mm, {deg:.4}°"
+        );
         let icp = icp.unwrap();
         // Exact depth quantised to 1 mm: residuals of a uniform ±0.5 mm error (0.29 mm RMS)
         // between frame and model.
@@ -136,16 +153,24 @@ fn tsdf_of_a_sphere_lies_on_the_sphere() {
         for k in 0..8 {
             let azimuth = (k as f64 * 45.0 + elevation).to_radians();
             let e = elevation.to_radians();
-            let eye = Vector3::new(azimuth.sin() * e.cos(), -e.sin(), -azimuth.cos() * e.cos()) * 0.5;
+            let eye =
+                Vector3::new(azimuth.sin() * e.cos(), -e.sin(), -azimuth.cos() * e.cos()) * 0.5;
             let pose = look_at(eye, Vector3::zeros());
             let frame = render_frame(&mesh, &camera, &pose, &mut rng);
             let (outcome, _) = fusion.process(&frame, None, Some(&pose_to_mm(&pose)));
-            assert!(matches!(outcome, FrameOutcome::Integrated { .. }), "{outcome:?}");
+            assert!(
+                matches!(outcome, FrameOutcome::Integrated { .. }),
+                "{outcome:?}"
+            );
         }
     }
     let fused = fusion.mesh();
     fused.validate().unwrap();
-    assert!(fused.positions.len() > 10_000, "{} vertices", fused.positions.len());
+    assert!(
+        fused.positions.len() > 10_000,
+        "{} vertices",
+        fused.positions.len()
+    );
     let radii: Vec<f64> = fused
         .positions
         .iter()
@@ -208,9 +233,11 @@ fn the_head_is_cut_from_a_wall_and_a_neighbouring_object() {
     scene.triangles.push([base, base + 3, base + 2]);
     let ball = sphere_mesh(0.05);
     let base = scene.vertices.len() as u32;
-    scene
-        .vertices
-        .extend(ball.vertices.iter().map(|v| v + Vector3::new(0.22, 0.0, -0.05)));
+    scene.vertices.extend(
+        ball.vertices
+            .iter()
+            .map(|v| v + Vector3::new(0.22, 0.0, -0.05)),
+    );
     scene
         .triangles
         .extend(ball.triangles.iter().map(|t| t.map(|i| i + base)));
@@ -232,8 +259,16 @@ fn the_head_is_cut_from_a_wall_and_a_neighbouring_object() {
     }
     // Nothing of the head is lost but pixels on its silhouette, where the renderer's
     // head-only frame and the full scene can differ.
-    assert!(stats.kept * 100 >= head_pixels * 99, "kept {} of {head_pixels}", stats.kept);
-    assert!(stats.dropped > 50_000, "wall and ball: {} dropped", stats.dropped);
+    assert!(
+        stats.kept * 100 >= head_pixels * 99,
+        "kept {} of {head_pixels}",
+        stats.kept
+    );
+    assert!(
+        stats.dropped > 50_000,
+        "wall and ball: {} dropped",
+        stats.dropped
+    );
 }
 
 #[test]
@@ -261,7 +296,11 @@ fn colour_comes_from_the_registered_camera() {
             }
             let p = colour_pose * Point3::from(colour_k.ray(u as f64, v as f64) * z);
             let at = 3 * (v * 640 + u);
-            rgb[at..at + 3].copy_from_slice(if p.x < 0.0 { &[220, 20, 20] } else { &[20, 20, 220] });
+            rgb[at..at + 3].copy_from_slice(if p.x < 0.0 {
+                &[220, 20, 20]
+            } else {
+                &[20, 20, 220]
+            });
         }
     }
     let world_to_colour = pose_to_mm(&colour_pose).inverse().cast::<f32>();
@@ -274,7 +313,12 @@ fn colour_comes_from_the_registered_camera() {
     };
     let mut fusion =
         KinectFusion::new(FusionSettings::default(), &camera.intrinsics, 640, 480).unwrap();
-    let frame = render_frame(&mesh, &camera, &depth_pose, &mut ChaCha8Rng::seed_from_u64(5));
+    let frame = render_frame(
+        &mesh,
+        &camera,
+        &depth_pose,
+        &mut ChaCha8Rng::seed_from_u64(5),
+    );
     fusion.process(&frame, Some(&view), Some(&pose_to_mm(&depth_pose)));
     let fused = fusion.mesh();
     let colours = fused.colors.as_ref().expect("vertex colours");
@@ -290,7 +334,10 @@ fn colour_comes_from_the_registered_camera() {
         }
     }
     assert!(checked > 2000);
-    assert!(right * 100 >= checked * 98, "{right} of {checked} vertices have their side's colour");
+    assert!(
+        right * 100 >= checked * 98,
+        "{right} of {checked} vertices have their side's colour"
+    );
 }
 
 /// A depth recording of the synthetic head turning, written like the booth writes one.
@@ -335,22 +382,35 @@ fn corrupt_and_missing_depth_frames_are_skipped_and_counted() {
     let take = dir.path().join("take");
     let (sequence, _) = write_depth_recording(&take, 10);
     let depth_dir = stream_dir(&take, StreamRole::Depth);
-    std::fs::write(depth_dir.join(frame_file_name(2, FrameEncoding::Png)), b"not a png").unwrap();
+    std::fs::write(
+        depth_dir.join(frame_file_name(2, FrameEncoding::Png)),
+        b"not a png",
+    )
+    .unwrap();
     std::fs::remove_file(depth_dir.join(frame_file_name(7, FrameEncoding::Png))).unwrap();
     let mut calls = 0;
-    let fused = fuse_recording(&take, None, FusionSettings::default(), &mut |done, total| {
-        calls += 1;
-        assert_eq!(total, 10);
-        assert_eq!(done, calls);
-        true
-    })
+    let fused = fuse_recording(
+        &take,
+        None,
+        FusionSettings::default(),
+        &mut |done, total| {
+            calls += 1;
+            assert_eq!(total, 10);
+            assert_eq!(done, calls);
+            true
+        },
+    )
     .unwrap();
     let report = &fused.report;
     assert_eq!(report.frames_listed, 10);
     assert_eq!(report.frames_used, 7);
     let skipped: Vec<u64> = report.frames_skipped.iter().map(|s| s.index).collect();
     assert_eq!(skipped, vec![2, 4, 7]);
-    assert!(report.frames_skipped[0].reason.contains("000002.png"), "{:?}", report.frames_skipped[0]);
+    assert!(
+        report.frames_skipped[0].reason.contains("000002.png"),
+        "{:?}",
+        report.frames_skipped[0]
+    );
     assert!(report.frames_skipped[1].reason.contains("readings"));
     assert!(report.frames_skipped[2].reason.contains("000007.png"));
     // No booth calibration exists for the recording: fused with the manifest's intrinsics,
@@ -384,15 +444,26 @@ fn given_poses_replace_tracking_and_cancel_stops_fusion() {
     trajectory.write(&mut file).unwrap();
     drop(file);
     let read = Trajectory::read(&path).unwrap();
-    let fused = fuse_recording(&take, Some(&read), FusionSettings::default(), &mut |_, _| true).unwrap();
+    let fused = fuse_recording(
+        &take,
+        Some(&read),
+        FusionSettings::default(),
+        &mut |_, _| true,
+    )
+    .unwrap();
     assert_eq!(fused.report.pose_source, "given poses");
     assert_eq!(fused.report.frames_used, 5, "frame 4 has no readings");
     assert!(fused.report.icp_rms_mm.is_empty());
     // With the true poses the world frame is the head's: vertices lie on the head mesh.
     let error = mean_vertex_error_mm(&fused.mesh, &Isometry3::identity(), &sequence.truth());
     assert!(error < 1.0, "mean vertex-to-truth {error:.3} mm");
-    let cancelled = fuse_recording(&take, None, FusionSettings::default(), &mut |done, _| done < 2);
-    assert!(matches!(cancelled, Err(airway_booth::recon::ReconError::Cancelled { frames: 2 })));
+    let cancelled = fuse_recording(&take, None, FusionSettings::default(), &mut |done, _| {
+        done < 2
+    });
+    assert!(matches!(
+        cancelled,
+        Err(airway_booth::recon::ReconError::Cancelled { frames: 2 })
+    ));
 }
 
 #[test]
@@ -415,7 +486,9 @@ fn mesh_distance_agrees_with_the_head_rendering() {
     }
     // 1 mm quantisation along the ray: at most 0.5 mm off the surface.
     assert!(worst <= 0.5 + 1e-6, "worst {worst}");
-    assert!(MeshDistance::new(&[], &[], 1.0).distance(&Vector3::zeros()).is_none());
+    assert!(MeshDistance::new(&[], &[], 1.0)
+        .distance(&Vector3::zeros())
+        .is_none());
 }
 
 #[test]
@@ -431,14 +504,24 @@ fn fuse_command_writes_a_ply_scan_and_reports_json() {
         .arg(&out)
         .output()
         .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     assert_eq!(json["frames_used"], 5, "frame 4 has no readings");
     assert!(json["median_integration_ms"].as_f64().unwrap() > 0.0);
     assert_eq!(json["report"]["intrinsics_source"], "nominal");
     let mesh = airway_booth::recon::mesh_io::read_mesh(&out).unwrap();
-    assert_eq!(mesh.positions.len() as u64, json["mesh_vertices"].as_u64().unwrap());
-    assert_eq!(mesh.triangles.len() as u64, json["mesh_triangles"].as_u64().unwrap());
+    assert_eq!(
+        mesh.positions.len() as u64,
+        json["mesh_vertices"].as_u64().unwrap()
+    );
+    assert_eq!(
+        mesh.triangles.len() as u64,
+        json["mesh_triangles"].as_u64().unwrap()
+    );
     // A bad trajectory is refused naming its line.
     let poses = dir.path().join("poses.txt");
     std::fs::write(&poses, "1.0 0 0 0 0 0 0 1\n2.0 0 0\n").unwrap();

@@ -8,7 +8,9 @@ use airway_booth::recon::compare::{DistanceStats, Surface};
 use airway_booth::recon::mesh_io::read_mesh;
 
 fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/scan_compare").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/scan_compare")
+        .join(name)
 }
 
 /// (distance, trimesh signed distance) per vertex of a.ply.
@@ -32,14 +34,20 @@ fn per_vertex_distances_match_trimesh_within_a_nanometre() {
     let ours = Surface::new(&b).unwrap().signed_distances(&a);
     let mut inside = 0;
     for (vertex, (d, (unsigned, trimesh_signed))) in ours.iter().zip(&reference).enumerate() {
-        assert!((d.abs() - unsigned).abs() < 1e-6, "vertex {vertex}: {d} vs {unsigned}");
+        assert!(
+            (d.abs() - unsigned).abs() < 1e-6,
+            "vertex {vertex}: {d} vs {unsigned}"
+        );
         // B is closed: trimesh's inside-positive sign is the opposite of ours.
         if unsigned.abs() > 1e-6 {
             assert_eq!(d.signum(), -trimesh_signed.signum(), "vertex {vertex}");
             inside += usize::from(*d < 0.0);
         }
     }
-    assert!(inside > 100 && inside < a.positions.len() - 100, "both sides are exercised: {inside}");
+    assert!(
+        inside > 100 && inside < a.positions.len() - 100,
+        "both sides are exercised: {inside}"
+    );
     let stats = DistanceStats::of(&ours);
     let peer_max = reference.iter().map(|r| r.0).fold(0.0, f64::max);
     assert!((stats.max - peer_max).abs() < 1e-6);
@@ -57,11 +65,16 @@ fn scan_compare_prints_the_statistics_as_json() {
         .arg(&colored)
         .output()
         .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     let reference = trimesh_reference();
     let peer_max = reference.iter().map(|r| r.0).fold(0.0, f64::max);
-    let peer_rms = (reference.iter().map(|r| r.0 * r.0).sum::<f64>() / reference.len() as f64).sqrt();
+    let peer_rms =
+        (reference.iter().map(|r| r.0 * r.0).sum::<f64>() / reference.len() as f64).sqrt();
     let stats = &report["distances_mm"];
     assert!((stats["max"].as_f64().unwrap() - peer_max).abs() < 1e-6);
     assert!((stats["rms"].as_f64().unwrap() - peer_rms).abs() < 1e-6);

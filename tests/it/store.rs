@@ -16,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use airway_booth::cli::db::{self as db_cli, DbCommand};
 use airway_booth::cli::export::{self as export_cli, ExportCommand};
 use airway_booth::cli::patients::{self as patients_cli, PatientsCommand};
+use airway_booth::domain::CaptureSource;
 use airway_booth::domain::{
     Accessory, AlternativeTechnique, BedsideAssessment, BedsideMeasurements, Blade, BladeKind,
     Centimetres, Consent, Consultation, CormackLehane, Degrees, GroundTruthLabel, History,
@@ -25,7 +26,6 @@ use airway_booth::domain::{
 };
 use airway_booth::protocol::StepOutcome;
 use airway_booth::store::audit::{entries_for_row, AuditAction};
-use airway_booth::domain::CaptureSource;
 use airway_booth::store::captures::{NewCapture, NewScan};
 use airway_booth::store::check::{check, remove_orphans};
 use airway_booth::store::landmarks::{

@@ -384,7 +384,10 @@ fn the_stored_cohort_trains_a_clinical_model_that_predicts_a_new_consultation() 
         "{:?}",
         trained.excluded
     );
-    let registered = store.latest_model(service::DIFFICULTY_MODEL_KIND).unwrap().unwrap();
+    let registered = store
+        .latest_model(service::DIFFICULTY_MODEL_KIND)
+        .unwrap()
+        .unwrap();
     assert!(registered.model.parameters["excluded_consultations"]
         .as_array()
         .unwrap()
@@ -462,7 +465,10 @@ fn held_out_patients_do_not_shape_the_features_their_partition_trains_on() {
     let rows = service::training_cohort(&store, TrainingData::StoredCohort).unwrap();
     // The features the partition ranks include shape coefficients (eq. 4.2).
     assert!(
-        rows.features.names().iter().any(|f| f.contains(".shape_pc")),
+        rows.features
+            .names()
+            .iter()
+            .any(|f| f.contains(".shape_pc")),
         "{:?}",
         rows.features.names()
     );
@@ -477,7 +483,12 @@ fn held_out_patients_do_not_shape_the_features_their_partition_trains_on() {
             let old = store.current_landmark_sets(capture.id).unwrap().remove(0);
             // A non-rigid change of the face (its lower half stretched), not a similarity
             // the Procrustes alignment would remove.
-            let top = old.set.points.iter().map(|p| p.y).fold(f64::INFINITY, f64::min);
+            let top = old
+                .set
+                .points
+                .iter()
+                .map(|p| p.y)
+                .fold(f64::INFINITY, f64::min);
             let points = old
                 .set
                 .points
@@ -584,7 +595,14 @@ fn the_mallampati_classifier_trains_on_stored_tongue_out_photos() {
             "frontal_tongue_out".to_string(),
             tongue_out_photo(&open.points, class.number(), &mut rng),
         )]);
-        enrol_with(&mut store, &photo_shapes, None, Some(class), &photos, &camera());
+        enrol_with(
+            &mut store,
+            &photo_shapes,
+            None,
+            Some(class),
+            &photos,
+            &camera(),
+        );
     }
     let trained = service::train_mallampati(&mut store, ACTOR, 33, 0).unwrap();
     let summary = &trained.summary;

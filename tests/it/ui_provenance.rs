@@ -41,8 +41,7 @@ fn reviewed_consultation(data_dir: &DataDir) -> RowId {
     let protocol = airway_booth::protocol::Protocol::default_booth().unwrap();
     let source = CaptureSource::Demo {
         path: DEMO.into(),
-        sha256: airway_booth::capture::provenance::recording_fingerprint(Path::new(DEMO))
-            .unwrap(),
+        sha256: airway_booth::capture::provenance::recording_fingerprint(Path::new(DEMO)).unwrap(),
     };
     store
         .write("nurse", |w| {
@@ -190,7 +189,10 @@ fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
     );
     // A thumbnail for every stored frame: one best frame per captured step (8 of the 9, the
     // depth scan was skipped), and the six clip frames of the manual rotation.
-    assert_eq!(harness.get_all_by_label_contains(" frontal frame ").count(), 8 + 6);
+    assert_eq!(
+        harness.get_all_by_label_contains(" frontal frame ").count(),
+        8 + 6
+    );
     harness.get_by_label("Turn the head left frontal frame 7");
     harness.snapshot_options("review_thumbnails", &temporary_data_folder());
 
@@ -233,8 +235,13 @@ fn settings_that_fail_to_load_are_shown_with_file_and_field_and_stop_the_booth()
     harness.run();
     let named = format!("{}: field depth: must be text, found 7", file.display());
     harness.get_by_label_contains(&format!("The booth settings cannot be used, so the booth will not start until they are fixed on the Settings screen: {named}"));
-    harness.get_by_label_contains(&format!("Cannot start the booth: the settings cannot be used: {named}"));
-    assert!(harness.query_by_label("Review").is_none(), "the booth started");
+    harness.get_by_label_contains(&format!(
+        "Cannot start the booth: the settings cannot be used: {named}"
+    ));
+    assert!(
+        harness.query_by_label("Review").is_none(),
+        "the booth started"
+    );
     harness.get_by_label("Settings").click();
     harness.run();
     harness.get_by_label_contains("The saved settings cannot be read");

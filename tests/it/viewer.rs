@@ -44,12 +44,23 @@ fn sphere_scene(radius: f64) -> Scene {
 /// Renders a scene and copies it into a pass with the attachments egui creates for `pass`
 /// (colour of its format and sample count, resolved when multisampled; a depth buffer when it
 /// has one), with the copy pipeline built for `built_for`. Returns wgpu's validation error.
-fn copy_error(render_state: &egui_wgpu::RenderState, built_for: PassFormat, pass: PassFormat) -> Option<String> {
+fn copy_error(
+    render_state: &egui_wgpu::RenderState,
+    built_for: PassFormat,
+    pass: PassFormat,
+) -> Option<String> {
     let device = &render_state.device;
     let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
     let mut gpu = ViewerGpu::new(device, built_for);
     let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
-    gpu.encode(device, &render_state.queue, &mut encoder, 1, &sphere_scene(40.0), [64, 48]);
+    gpu.encode(
+        device,
+        &render_state.queue,
+        &mut encoder,
+        1,
+        &sphere_scene(40.0),
+        [64, 48],
+    );
     let texture = |format, samples| {
         device
             .create_texture(&wgpu::TextureDescriptor {
@@ -83,13 +94,15 @@ fn copy_error(render_state: &egui_wgpu::RenderState, built_for: PassFormat, pass
                 },
                 depth_slice: None,
             })],
-            depth_stencil_attachment: depth.as_ref().map(|view| wgpu::RenderPassDepthStencilAttachment {
-                view,
-                depth_ops: Some(wgpu::Operations {
-                    load: wgpu::LoadOp::Clear(1.0),
-                    store: wgpu::StoreOp::Store,
-                }),
-                stencil_ops: None,
+            depth_stencil_attachment: depth.as_ref().map(|view| {
+                wgpu::RenderPassDepthStencilAttachment {
+                    view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }
             }),
             ..Default::default()
         });
@@ -108,7 +121,10 @@ fn the_copy_into_egui_matches_its_pass_and_a_mismatch_is_caught() {
     let native = airway_booth::ui::native_options();
     let window = egui_wgpu::RendererOptions {
         msaa_samples: u32::from(native.multisampling),
-        depth_stencil_format: egui_wgpu::depth_format_from_bits(native.depth_buffer, native.stencil_buffer),
+        depth_stencil_format: egui_wgpu::depth_format_from_bits(
+            native.depth_buffer,
+            native.stencil_buffer,
+        ),
         ..Default::default()
     };
     let multisampled = egui_wgpu::RendererOptions {
@@ -124,14 +140,20 @@ fn the_copy_into_egui_matches_its_pass_and_a_mismatch_is_caught() {
         let render_state = render_state(options);
         let pass = PassFormat::of_renderer(render_state.target_format, &options);
         if name == "window" {
-            assert_eq!(pass, PassFormat::of_native(render_state.target_format, &native));
+            assert_eq!(
+                pass,
+                PassFormat::of_native(render_state.target_format, &native)
+            );
         }
         assert_eq!(copy_error(&render_state, pass, pass), None, "{name}");
         let wrong_samples = PassFormat {
             samples: if pass.samples == 1 { 4 } else { 1 },
             ..pass
         };
-        assert!(copy_error(&render_state, wrong_samples, pass).is_some(), "{name}: sample count");
+        assert!(
+            copy_error(&render_state, wrong_samples, pass).is_some(),
+            "{name}: sample count"
+        );
         let wrong_depth = PassFormat {
             depth: match pass.depth {
                 Some(_) => None,
@@ -139,13 +161,19 @@ fn the_copy_into_egui_matches_its_pass_and_a_mismatch_is_caught() {
             },
             ..pass
         };
-        assert!(copy_error(&render_state, wrong_depth, pass).is_some(), "{name}: depth format");
+        assert!(
+            copy_error(&render_state, wrong_depth, pass).is_some(),
+            "{name}: depth format"
+        );
     }
 }
 
 fn offscreen(scene: &Scene, size: [u32; 2]) -> image::RgbaImage {
     let render_state = render_state(egui_wgpu::RendererOptions::PREDICTABLE);
-    let pass = PassFormat::of_renderer(render_state.target_format, &egui_wgpu::RendererOptions::PREDICTABLE);
+    let pass = PassFormat::of_renderer(
+        render_state.target_format,
+        &egui_wgpu::RendererOptions::PREDICTABLE,
+    );
     let mut gpu = ViewerGpu::new(&render_state.device, pass);
     gpu.render_image(&render_state.device, &render_state.queue, scene, size)
         .unwrap()
@@ -163,7 +191,10 @@ fn a_sphere_renders_as_a_disc_of_its_radius() {
     let covered = image.pixels().filter(|p| p.0 != background).count() as f64;
     let mm_per_pixel = scene.camera.mm_per_pixel(f64::from(size[1]));
     let expected = std::f64::consts::PI * (50.0 / mm_per_pixel).powi(2);
-    assert!((covered / expected - 1.0).abs() < 0.01, "{covered} px vs {expected:.0} px");
+    assert!(
+        (covered / expected - 1.0).abs() < 0.01,
+        "{covered} px vs {expected:.0} px"
+    );
     // The headlight makes the centre, facing the viewer, brighter than the rim.
     let centre = image.get_pixel(120, 100).0;
     let rim = image.get_pixel(120, 100 - (48.0 / mm_per_pixel) as u32).0;
@@ -194,17 +225,32 @@ fn head_render_snapshots() {
             ..Shading::default()
         },
     };
-    egui_kittest::image_snapshot(&offscreen(&profile, [320, 320]), "viewer_head_profile_wireframe");
+    egui_kittest::image_snapshot(
+        &offscreen(&profile, [320, 320]),
+        "viewer_head_profile_wireframe",
+    );
 }
 
-fn step_until(harness: &mut Harness<'_>, seconds: f64, what: &str, done: impl Fn(&Harness<'_>) -> bool) {
+fn step_until(
+    harness: &mut Harness<'_>,
+    seconds: f64,
+    what: &str,
+    done: impl Fn(&Harness<'_>) -> bool,
+) {
     let start = std::time::Instant::now();
     while !done(harness) {
         if start.elapsed().as_secs_f64() > seconds {
             // What the screen showed instead, for the person reading the failure.
             let tree = format!("{:#?}", harness.root());
-            let shown: Vec<&str> = tree.lines().filter(|l| l.contains("label: ") || l.contains("value: ")).take(80).collect();
-            panic!("{what} did not happen within {seconds} s; the screen shows:\n{}", shown.join("\n"));
+            let shown: Vec<&str> = tree
+                .lines()
+                .filter(|l| l.contains("label: ") || l.contains("value: "))
+                .take(80)
+                .collect();
+            panic!(
+                "{what} did not happen within {seconds} s; the screen shows:\n{}",
+                shown.join("\n")
+            );
         }
         std::thread::sleep(std::time::Duration::from_millis(30));
         harness.step();
@@ -222,17 +268,29 @@ fn scans_screen_import_open_orbit_and_measure() {
     crate::booth::consultation_fixture(&data_dir);
     let radius = 50.0;
     let file = dir.path().join("sphere.ply");
-    write_mesh(&uv_sphere(radius, 90, 120), &file, MeshFormat::Ply, WriteOptions::default()).unwrap();
+    write_mesh(
+        &uv_sphere(radius, 90, 120),
+        &file,
+        MeshFormat::Ply,
+        WriteOptions::default(),
+    )
+    .unwrap();
 
     let options = egui_wgpu::RendererOptions::PREDICTABLE;
     let render_state = render_state(options);
     let pass = PassFormat::of_renderer(render_state.target_format, &options);
     let store = Store::open(&data_dir).unwrap();
-    let mut app = BoothApp::new(store, "reviewer".into(), airway_booth::booth::BoothSettings::demo().unwrap())
-        .with_viewer_pass(&render_state, pass);
+    let mut app = BoothApp::new(
+        store,
+        "reviewer".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    )
+    .with_viewer_pass(&render_state, pass);
     let mut harness = Harness::builder()
         .with_size(egui::vec2(1400.0, 900.0))
-        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(render_state))
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(
+            render_state,
+        ))
         .build_ui(move |ui| app.ui(ui));
     harness.run();
     harness.get_by_label("Scans").click();
@@ -242,15 +300,23 @@ fn scans_screen_import_open_orbit_and_measure() {
     let field = harness.get_by_label("File:");
     field.focus();
     harness.run();
-    harness.get_by_label("File:").type_text(&file.display().to_string());
+    harness
+        .get_by_label("File:")
+        .type_text(&file.display().to_string());
     harness.run();
     harness.get_by_label("Import").click();
-    step_until(&mut harness, 20.0, "the import", |h| h.query_by_label("1 of 1 scans").is_some());
-    assert!(harness.query_by_label_contains("Imported as scan").is_some());
+    step_until(&mut harness, 20.0, "the import", |h| {
+        h.query_by_label("1 of 1 scans").is_some()
+    });
+    assert!(harness
+        .query_by_label_contains("Imported as scan")
+        .is_some());
     // The list's grid lays a new row out in a sizing pass first: click once it is placed.
     harness.run();
     harness.get_by_label("Open").click();
-    step_until(&mut harness, 60.0, "opening the scan", |h| h.query_by_label("3D view").is_some());
+    step_until(&mut harness, 60.0, "opening the scan", |h| {
+        h.query_by_label("3D view").is_some()
+    });
     harness.run();
 
     let view = harness.get_by_label("3D view").rect();
@@ -278,7 +344,10 @@ fn scans_screen_import_open_orbit_and_measure() {
     let node = harness
         .query_by_label_contains("Distance 1:")
         .expect("a distance is listed");
-    let label = node.value().or_else(|| node.accesskit_node().label()).unwrap_or_default();
+    let label = node
+        .value()
+        .or_else(|| node.accesskit_node().label())
+        .unwrap_or_default();
     let measured: f64 = label
         .trim_start_matches("Distance 1:")
         .trim_end_matches(" (not saved)")
@@ -292,7 +361,10 @@ fn scans_screen_import_open_orbit_and_measure() {
     let expected = (x * x + (radius - (radius * radius - x * x).sqrt()).powi(2)).sqrt();
     // Tolerance: the tessellation's sagitta, 50 × (1 − cos(π/90)) = 0.03 mm, and the label's
     // rounding to 0.01 mm.
-    assert!((measured - expected).abs() < 0.05, "{measured} vs {expected}");
+    assert!(
+        (measured - expected).abs() < 0.05,
+        "{measured} vs {expected}"
+    );
     // Saved with the scan, by the reviewer.
     let reader = Store::open(&data_dir).unwrap();
     let scan = reader.list_scans().unwrap()[0].record.id;

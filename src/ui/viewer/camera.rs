@@ -252,7 +252,10 @@ mod tests {
         assert!(close(towards_viewer(StandardView::Bottom), DVec3::Y));
         for view in StandardView::ALL {
             let m = DMat3::from_quat(view.rotation());
-            assert!((m.determinant() - 1.0).abs() < 1e-12, "{view:?} is a proper rotation");
+            assert!(
+                (m.determinant() - 1.0).abs() < 1e-12,
+                "{view:?} is a proper rotation"
+            );
         }
         // In the left profile the nose (−z) points to the screen's left.
         let camera = Camera::framing(camera().bounds, StandardView::Left);
@@ -272,8 +275,15 @@ mod tests {
         assert!((origin + direction * depth - point).length() < 1e-9);
         let clip = camera.view_projection(SIZE.x / SIZE.y) * point.extend(1.0);
         let ndc_pixel = DVec2::new((clip.x + 1.0) / 2.0 * SIZE.x, (1.0 - clip.y) / 2.0 * SIZE.y);
-        assert!((ndc_pixel - pixel).length() < 1e-9, "{ndc_pixel} vs {pixel}");
-        assert!((0.0..=1.0).contains(&clip.z), "inside the depth range: {}", clip.z);
+        assert!(
+            (ndc_pixel - pixel).length() < 1e-9,
+            "{ndc_pixel} vs {pixel}"
+        );
+        assert!(
+            (0.0..=1.0).contains(&clip.z),
+            "inside the depth range: {}",
+            clip.z
+        );
     }
 
     #[test]

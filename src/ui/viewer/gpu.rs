@@ -499,11 +499,7 @@ impl ViewerGpu {
     /// Installs the viewer into an egui_wgpu render state whose pass is `pass`.
     pub fn install(render_state: &egui_wgpu::RenderState, pass: PassFormat) {
         let gpu = ViewerGpu::new(&render_state.device, pass);
-        render_state
-            .renderer
-            .write()
-            .callback_resources
-            .insert(gpu);
+        render_state.renderer.write().callback_resources.insert(gpu);
     }
 
     fn targets(&mut self, device: &wgpu::Device, view: u64, size: [u32; 2]) -> &mut ViewTargets {
@@ -823,7 +819,8 @@ pub fn resolve_now<T>(future: impl std::future::Future<Output = T>) -> T {
 
 /// A device without a window, for offscreen renders (benchmarks, PNG export from the CLI).
 pub fn headless_device() -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), String> {
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = resolve_now(instance.request_adapter(&wgpu::RequestAdapterOptions {
         power_preference: wgpu::PowerPreference::HighPerformance,
         ..Default::default()

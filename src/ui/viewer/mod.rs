@@ -72,7 +72,9 @@ impl Measurement {
     pub fn value(&self) -> f64 {
         match self {
             Measurement::Distance { points: [a, b] } => a.distance(*b),
-            Measurement::Angle { points: [a, b, c] } => (*a - *b).angle_between(*c - *b).to_degrees(),
+            Measurement::Angle { points: [a, b, c] } => {
+                (*a - *b).angle_between(*c - *b).to_degrees()
+            }
         }
     }
 
@@ -99,7 +101,12 @@ impl Measurement {
 
     /// A stored distance or angle (other kinds are not drawn by this viewer).
     pub fn from_record(record: &MeasurementRecord) -> Option<Measurement> {
-        let p: Vec<DVec3> = record.measurement.points.iter().map(|p| DVec3::from_array(*p)).collect();
+        let p: Vec<DVec3> = record
+            .measurement
+            .points
+            .iter()
+            .map(|p| DVec3::from_array(*p))
+            .collect();
         match (record.measurement.kind, p.as_slice()) {
             (MeasurementKind::Distance, &[a, b]) => Some(Measurement::Distance { points: [a, b] }),
             (MeasurementKind::Angle, &[a, b, c]) => Some(Measurement::Angle { points: [a, b, c] }),
@@ -188,7 +195,11 @@ impl ScanView {
             ui.checkbox(&mut self.shading.wireframe, "Wireframe");
             let mut cull = self.shading.back_faces == BackFaces::Cull;
             if ui.checkbox(&mut cull, "Hide back faces").changed() {
-                self.shading.back_faces = if cull { BackFaces::Cull } else { BackFaces::Tint };
+                self.shading.back_faces = if cull {
+                    BackFaces::Cull
+                } else {
+                    BackFaces::Tint
+                };
             }
             ui.separator();
             ui.label("Click:");
@@ -228,7 +239,8 @@ impl ScanView {
         let (rect, response) = ui.allocate_exact_size(size, Sense::click_and_drag());
         response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
         let view_size = DVec2::new(f64::from(rect.width()), f64::from(rect.height()));
-        let to_view = |p: Pos2| DVec2::new(f64::from(p.x - rect.min.x), f64::from(p.y - rect.min.y));
+        let to_view =
+            |p: Pos2| DVec2::new(f64::from(p.x - rect.min.x), f64::from(p.y - rect.min.y));
         self.camera_moved = false;
         let shift = ui.input(|i| i.modifiers.shift);
         let delta = response.drag_delta();
@@ -335,7 +347,11 @@ impl ScanView {
                 painter.circle_filled(centre, 4.0, Color32::from_rgb(255, 210, 60));
             } else {
                 // Behind the surface from this side: hollow.
-                painter.circle_stroke(centre, 4.0, Stroke::new(1.5, Color32::from_rgb(255, 210, 60)));
+                painter.circle_stroke(
+                    centre,
+                    4.0,
+                    Stroke::new(1.5, Color32::from_rgb(255, 210, 60)),
+                );
             }
         }
         self.paint_scale_bar(painter, rect);
