@@ -55,7 +55,7 @@ pub fn run(
                 }
                 None => serde_json::json!({}),
             };
-            let actor = super::intubation::actor();
+            let actor = super::actor(&store);
             let object = value
                 .as_object_mut()
                 .context("the consultation JSON must be an object")?;

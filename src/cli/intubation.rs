@@ -71,13 +71,6 @@ pub enum WorklistCommand {
     },
 }
 
-/// The acting user recorded in the audit log (the login name until sign-in exists).
-pub(crate) fn actor() -> String {
-    std::env::var("USER")
-        .or_else(|_| std::env::var("USERNAME"))
-        .unwrap_or_else(|_| "unknown-operator".into())
-}
-
 pub fn run(
     command: &IntubationCommand,
     data_dir: &DataDir,
@@ -95,7 +88,7 @@ pub fn run(
             let bytes = read_limited(from, MAX_JSON_BYTES)?;
             let record: IntubationRecord = serde_json::from_slice(&bytes)
                 .with_context(|| format!("{} is not an intubation record", from.display()))?;
-            let actor = actor();
+            let actor = super::actor(&store);
             let (id, version) = match reason {
                 Some(reason) => store.correct_intubation(&actor, consultation_id, &record, reason),
                 None => store.record_intubation(&actor, consultation_id, &record),
@@ -140,7 +133,7 @@ pub fn run(
             let rows = intubation_csv::parse(&bytes)
                 .with_context(|| format!("cannot import {}", file.display()))?;
             let imported = store
-                .import_intubations(&actor(), &rows)
+                .import_intubations(&super::actor(&store), &rows)
                 .with_context(|| format!("cannot import {}", file.display()))?;
             if *json {
                 serde_json::to_writer_pretty(&mut *out, &imported)?;

@@ -26,6 +26,15 @@ pub mod ui_bench;
 pub mod users;
 pub mod vision;
 
+/// The account the audit log names for a command: the signed-in account, or the login name
+/// on a store that has no account yet (scratch stores of tests and benchmarks).
+pub fn actor(store: &crate::store::Store) -> String {
+    match store.session().account_name() {
+        Some(name) => name.to_owned(),
+        None => std::env::var("USER").unwrap_or_else(|_| "unknown-operator".into()),
+    }
+}
+
 /// Whether a command failed only because its standard output was closed (`… --json | head`):
 /// the reader has what it wanted, so the program ends normally, as Unix tools do on SIGPIPE.
 /// Every command writes through a locked `stdout` handle and passes write errors up, so a

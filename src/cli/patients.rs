@@ -72,7 +72,7 @@ pub fn run(
             json,
         } => {
             let mut store = Store::open_existing(data_dir)?;
-            let (id, study_id) = store.write(&super::intubation::actor(), |writer| {
+            let (id, study_id) = store.write(&super::actor(&store), |writer| {
                 let patient = Patient {
                     study_id: writer.new_study_id()?,
                     identity: Identity {

@@ -84,20 +84,12 @@ fn resolve_consultation(store: &Store, given: &str) -> anyhow::Result<RowId> {
         .with_context(|| format!("patient {given} has no consultation yet"))
 }
 
-/// The signed-in account (the login name on a store without accounts).
-fn actor(store: &Store) -> String {
-    match store.session().account_name() {
-        Some(name) => name.to_owned(),
-        None => std::env::var("USER").unwrap_or_else(|_| "unknown-operator".into()),
-    }
-}
-
 pub fn run(command: &TrainCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyhow::Result<()> {
     let mut store = Store::open(data_dir)?;
     match command {
         TrainCommand::Difficulty(args) => train_difficulty(&mut store, args, out),
         TrainCommand::Mallampati(args) => {
-            let actor = actor(&store);
+            let actor = super::actor(&store);
             let trained = service::train_mallampati(&mut store, &actor, args.selected, args.seed)?;
             if args.json {
                 serde_json::to_writer_pretty(&mut *out, &trained.summary)?;
@@ -139,7 +131,7 @@ fn train_difficulty(
         threshold: args.threshold,
     };
     let mut last_reported = usize::MAX;
-    let actor = actor(store);
+    let actor = super::actor(store);
     let trained = service::train_difficulty(store, &actor, &request, &mut |p| {
         if let TrainStage::Evaluating { done, total } = p.stage {
             if done * 10 / total.max(1) != last_reported {
@@ -224,7 +216,7 @@ pub fn run_predict(
         .with_context(|| format!("cannot predict consultation {consultation}"))?;
     let recorded = match (&availability, args.record) {
         (PredictionAvailability::Ready(prediction), true) => {
-            let actor = actor(&store);
+            let actor = super::actor(&store);
             Some(service::record_prediction(&mut store, &actor, prediction)?)
         }
         _ => None,

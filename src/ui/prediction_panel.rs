@@ -446,6 +446,9 @@ mod tests {
         panel: PredictionPanel,
         store: Store,
         refresh: RefreshKey,
+        /// Whether each frame drawn so far showed "computing" (the harness runs several
+        /// frames before the test can look, and the worker may answer within them).
+        computing_frames: Vec<bool>,
     }
 
     fn step_until(
@@ -481,14 +484,18 @@ mod tests {
                 captures_stored: 0,
                 models_generation: 0,
             },
+            computing_frames: Vec::new(),
         };
         let mut harness = Harness::new_ui_state(
-            |ui, s: &mut State| s.panel.ui(ui, &s.store, s.refresh),
+            |ui, s: &mut State| {
+                s.panel.ui(ui, &s.store, s.refresh);
+                s.computing_frames.push(s.panel.is_computing());
+            },
             state,
         );
-        // The harness ran the first frame: it asked the worker and did not wait for it.
-        harness.get_by_label(COMPUTING_TEXT);
-        assert!(harness.query_by_label(NO_MODEL_TEXT).is_none());
+        // The first frame asked the worker and did not wait for it (the old panel computed
+        // inside the frame and never showed "computing").
+        assert_eq!(harness.state().computing_frames.first(), Some(&true));
         step_until(&mut harness, "the worker's answer", |h| {
             h.query_by_label(NO_MODEL_TEXT).is_some()
         });

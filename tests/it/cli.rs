@@ -69,8 +69,11 @@ fn the_data_directory_comes_from_the_flag_then_the_environment() {
             command.arg("--data-dir").arg(flag);
         }
         let output = command
-            .args(["db", "init"])
+            .args(["db", "init", "--admin", "admin"])
             .env(DATA_DIR_ENV, &from_env)
+            .env("AIRWAY_BOOTH_PASSWORD", "administrator password 1")
+            .env("AIRWAY_BOOTH_PASSPHRASE", "site passphrase for the test")
+            .stdin(std::process::Stdio::null())
             .output()
             .unwrap();
         assert!(

@@ -15,14 +15,42 @@ use airway_booth::store::captures::NewCapture;
 use airway_booth::store::worklist::WorklistFilter;
 use airway_booth::store::{DataDir, RowId, Store};
 
-fn airway_booth(data: &Path, args: &[&str]) -> Output {
+/// The site passphrase and the clinician who runs the commands (issue 11: the CLI signs in).
+const PASSPHRASE: &str = "ground truth site passphrase";
+const CLINICIAN: (&str, &str) = ("dr.cli", "clinician password 1");
+const ADMIN: (&str, &str) = ("admin", "administrator password 1");
+
+fn airway_booth_as(data: &Path, account: (&str, &str), args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_airway-booth"))
         .arg("--data-dir")
         .arg(data)
+        .args(["--user", account.0])
         .args(args)
-        .env("USER", "dr.cli")
+        .env("AIRWAY_BOOTH_PASSPHRASE", PASSPHRASE)
+        .env("AIRWAY_BOOTH_PASSWORD", account.1)
+        .stdin(Stdio::null())
         .output()
         .unwrap()
+}
+
+fn airway_booth(data: &Path, args: &[&str]) -> Output {
+    airway_booth_as(data, CLINICIAN, args)
+}
+
+/// A new encrypted site at `data` with its administrator and the clinician [`CLINICIAN`].
+fn site(data: &Path) {
+    stdout(&airway_booth_as(data, ADMIN, &["db", "init", "--admin", ADMIN.0]));
+    stdout(&airway_booth_as(
+        data,
+        ADMIN,
+        &["users", "add", CLINICIAN.0, "--role", "clinician", "--password", CLINICIAN.1],
+    ));
+}
+
+/// The store of `data`, signed in as the clinician.
+fn open(data: &Path) -> Store {
+    let unlocked = DataDir::at(data).unlock(PASSPHRASE).unwrap();
+    Store::sign_in(&unlocked, CLINICIAN.0, CLINICIAN.1).unwrap()
 }
 
 fn stdout(output: &Output) -> String {
@@ -41,13 +69,15 @@ fn stderr(output: &Output) -> String {
 
 /// One stored frame for `consultation` (what the booth does at each step).
 pub fn add_frame(store: &mut Store, consultation: RowId) {
+    // A signed-in store writes only as its account; an unclaimed one as anybody.
+    let actor = store.session().account_name().unwrap_or("booth").to_owned();
     let image = image::RgbImage::from_fn(32, 24, |x, y| image::Rgb([x as u8 * 8, y as u8 * 10, 7]));
     let mut png = Vec::new();
     image
         .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .unwrap();
     store
-        .write("booth", |w| {
+        .write(&actor, |w| {
             let media = w.put_media(&png, "image/png", None)?;
             w.add_capture(&NewCapture {
                 consultation_id: consultation,
@@ -78,7 +108,7 @@ const IDEAL_JSON: &str = r#"{
 fn the_cli_path_enrols_records_corrects_and_shows_on_a_real_database() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    stdout(&airway_booth(&data, &["db", "init"]));
+    site(&data);
     let added = stdout(&airway_booth(
         &data,
         &[
@@ -134,7 +164,7 @@ fn the_cli_path_enrols_records_corrects_and_shows_on_a_real_database() {
     .unwrap();
     assert_eq!(empty.as_array().unwrap().len(), 0);
     add_frame(
-        &mut Store::open(&DataDir::at(&data)).unwrap(),
+        &mut open(&data),
         consultation_id,
     );
     let listed: serde_json::Value = serde_json::from_str(&stdout(&airway_booth(
@@ -252,7 +282,8 @@ fn the_cli_path_enrols_records_corrects_and_shows_on_a_real_database() {
 fn missing_ids_items_are_named_in_the_forms_words() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let mut store = Store::open(&DataDir::at(&data)).unwrap();
+    site(&data);
+    let mut store = open(&data);
     let consultation = enrol_with_frame(&mut store, "2016-05-02");
     drop(store);
     let record_json = dir.path().join("partial.json");
@@ -283,7 +314,8 @@ fn missing_ids_items_are_named_in_the_forms_words() {
 fn a_closed_pipe_ends_the_worklist_quietly() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let mut store = Store::open(&DataDir::at(&data)).unwrap();
+    site(&data);
+    let mut store = open(&data);
     for day in 1..=28 {
         enrol_with_frame(&mut store, &format!("2016-02-{day:02}"));
     }
@@ -291,7 +323,10 @@ fn a_closed_pipe_ends_the_worklist_quietly() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_airway-booth"))
         .arg("--data-dir")
         .arg(&data)
-        .args(["worklist", "ground-truth"])
+        .args(["--user", CLINICIAN.0, "worklist", "ground-truth"])
+        .env("AIRWAY_BOOTH_PASSPHRASE", PASSPHRASE)
+        .env("AIRWAY_BOOTH_PASSWORD", CLINICIAN.1)
+        .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -309,7 +344,7 @@ fn a_closed_pipe_ends_the_worklist_quietly() {
 
 fn enrol_with_frame(store: &mut Store, visit: &str) -> RowId {
     let consultation = store
-        .write("dr.test", |w| {
+        .write(CLINICIAN.0, |w| {
             let patient = airway_booth::domain::Patient {
                 study_id: w.new_study_id()?,
                 identity: airway_booth::domain::Identity {
@@ -342,7 +377,7 @@ const CSV_HEADER: &str = "consultation,intubation_date,attempts,operators,altern
 
 /// Six consultations with a frame each, and their study ids.
 fn six_awaiting(data: &Path) -> Vec<String> {
-    let mut store = Store::open(&DataDir::at(data)).unwrap();
+    let mut store = open(data);
     let ids: Vec<RowId> = (1..=6)
         .map(|day| enrol_with_frame(&mut store, &format!("2016-03-0{day}")))
         .collect();
@@ -355,8 +390,7 @@ fn six_awaiting(data: &Path) -> Vec<String> {
 }
 
 fn count_records(data: &Path) -> i64 {
-    Store::open(&DataDir::at(data))
-        .unwrap()
+    open(data)
         .connection()
         .query_row("SELECT count(*) FROM intubation_records", [], |row| {
             row.get(0)
@@ -368,6 +402,7 @@ fn count_records(data: &Path) -> i64 {
 fn the_import_is_all_or_nothing_and_names_the_line_and_column() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
+    site(&data);
     let study_ids = six_awaiting(&data);
     let row = |study_id: &str, grade: &str| {
         format!("{study_id},2016-03-20,1,1,none,{grade},normal,not_applied,abducted,")
@@ -415,7 +450,7 @@ fn the_import_is_all_or_nothing_and_names_the_line_and_column() {
     ));
     assert!(done.contains("imported 6 intubation record(s)"), "{done}");
     assert_eq!(count_records(&data), 6);
-    let store = Store::open(&DataDir::at(&data)).unwrap();
+    let store = open(&data);
     assert_eq!(
         store
             .ground_truth_worklist_count(&WorklistFilter::default())
@@ -733,11 +768,12 @@ fn ids_degree_and_label_of_every_table_row_survive_the_store() {
     ];
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let mut store = Store::open(&DataDir::at(&data)).unwrap();
+    site(&data);
+    let mut store = open(&data);
     for (case, record, ids, degree, label) in cases {
         let consultation = enrol_with_frame(&mut store, "2016-06-01");
         store
-            .record_intubation("dr.test", consultation, &record)
+            .record_intubation(CLINICIAN.0, consultation, &record)
             .unwrap();
         let stored = store
             .current_intubation(consultation)
