@@ -272,6 +272,11 @@ fn whole_booth_protocol_through_the_window() {
     step_until(&mut harness, 20.0, "the mouth-open gates", |h| {
         h.query_by_label("Open your mouth wider").is_some()
     });
+    // The snapshot shows the neutral pose stored, not the writer's transient "saving".
+    step_until(&mut harness, 60.0, "the neutral capture committed", |h| {
+        h.query_by_label_contains("Saving ").is_none()
+            && h.query_by_label_contains("saving: ").is_none()
+    });
     harness.run_steps(3);
     capture_snapshot(&mut harness);
     // The other poses are not in the demo recording: capture them by hand, with the reason.
