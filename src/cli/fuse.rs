@@ -107,7 +107,7 @@ pub fn run(args: &FuseArgs) -> anyhow::Result<()> {
             r.mesh_triangles,
             args.out.display()
         )?;
-        writeln!(stdout, 
+        writeln!(stdout,
             "intrinsics: nominal (the recording has no booth calibration): fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
             r.intrinsics.fx, r.intrinsics.fy, r.intrinsics.cx, r.intrinsics.cy
         )?;

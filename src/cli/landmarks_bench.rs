@@ -324,7 +324,7 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
             dir.display()
         )?;
         for r in &results {
-            writeln!(stdout, 
+            writeln!(stdout,
                 "{} ({} train / {} test images, {} threads, dlib {}):\n  training  ours {:.2} s  dlib {:.2} s  ratio {:.3}\n  \
                  test error (dlib's test_shape_predictor)  ours {:.3} px  dlib {:.3} px  ratio {:.3}\n  \
                  test error (landmarks test)  ours {:.3} px / {:.4} IOD  dlib {:.3} px / {:.4} IOD\n  \

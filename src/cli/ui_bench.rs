@@ -198,7 +198,7 @@ fn two_cameras(
     report["target_ms"] = 33.0.into();
     report["streams"] = streams_json(&view).into();
     if !args.json {
-        writeln!(out, 
+        writeln!(out,
             "capture screen, 2 colour streams at 30 fps + landmarks: {} frames, median {}, p99 {}, max {} (target < 33 ms)",
             frames.len(),
             ms(&report, "median_ms"),
@@ -338,7 +338,7 @@ fn depth_save(
     report["gate_updates_during_save"] = gate_updates_during_save.into();
     report["streams"] = streams_json(&after).into();
     if !args.json {
-        writeln!(out, 
+        writeln!(out,
             "capture screen while the {clip_seconds} s depth-scan clip is stored ({stored} frames, {:.1} s), 2 colour + depth at 30 fps: {} UI frames, median {}, p99 {}, max {} (target p99 < 33 ms); longest gap in the gate metrics {:.0} ms (target ≤ 100 ms), {gate_updates_during_save} gate updates during the save",
             (save_end - save_start).as_secs_f64(),
             during.len(),

@@ -500,7 +500,7 @@ pub fn run_bench(args: &BenchVisionArgs) -> anyhow::Result<()> {
         _ => writeln!(stdout, "ERT per face (dlib):   {}", c.dlib_status)?,
     }
     if let Some(r) = &c.ratio_per_round {
-        writeln!(stdout, 
+        writeln!(stdout,
             "ratio ours / dlib, per round: median {:.3} (range {:.3}–{:.3} over {} rounds; goal ≤ 0.5)",
             r.median, r.min, r.max, r.samples
         )?;

@@ -39,11 +39,23 @@ fn airway_booth(data: &Path, args: &[&str]) -> Output {
 
 /// A new encrypted site at `data` with its administrator and the clinician [`CLINICIAN`].
 fn site(data: &Path) {
-    stdout(&airway_booth_as(data, ADMIN, &["db", "init", "--admin", ADMIN.0]));
     stdout(&airway_booth_as(
         data,
         ADMIN,
-        &["users", "add", CLINICIAN.0, "--role", "clinician", "--password", CLINICIAN.1],
+        &["db", "init", "--admin", ADMIN.0],
+    ));
+    stdout(&airway_booth_as(
+        data,
+        ADMIN,
+        &[
+            "users",
+            "add",
+            CLINICIAN.0,
+            "--role",
+            "clinician",
+            "--password",
+            CLINICIAN.1,
+        ],
     ));
 }
 
@@ -163,10 +175,7 @@ fn the_cli_path_enrols_records_corrects_and_shows_on_a_real_database() {
     )))
     .unwrap();
     assert_eq!(empty.as_array().unwrap().len(), 0);
-    add_frame(
-        &mut open(&data),
-        consultation_id,
-    );
+    add_frame(&mut open(&data), consultation_id);
     let listed: serde_json::Value = serde_json::from_str(&stdout(&airway_booth(
         &data,
         &["worklist", "ground-truth", "--json"],
