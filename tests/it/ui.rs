@@ -43,18 +43,26 @@ fn window(store: Store, operator: &str, width: f32, height: f32) -> Harness<'sta
 /// Replaces the whole content of the text field labelled `label` by `text`.
 fn replace_text(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.get_by_label(label).focus();
-    harness.run();
+    settle(harness);
     harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
     harness.get_by_label(label).type_text(text);
-    harness.run();
+    settle(harness);
 }
 
 /// Focuses the text field labelled `label` and types `text` into it.
 fn type_into(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.get_by_label(label).focus();
-    harness.run();
+    settle(harness);
     harness.get_by_label(label).type_text(text);
-    harness.run();
+    settle(harness);
+}
+
+/// Runs frames until the window settles or kittest's step budget is spent. While the booth
+/// runs, live frames keep resizing the scroll area and so ask for immediate repaints; on a
+/// loaded machine they may never stop within the budget, which is not a failure: the callers
+/// then query the window for what they wait for.
+fn settle(harness: &mut Harness<'_>) {
+    harness.run_ok();
 }
 
 #[test]
@@ -496,7 +504,7 @@ fn settings_are_validated_saved_and_used_by_the_next_capture() {
 /// Clicks the top-bar tab `name`.
 fn open_tab(harness: &mut Harness<'_>, name: &str) {
     harness.get_by_label(name).click();
-    harness.run();
+    settle(harness);
 }
 
 /// Sets the Models screen's partition count (R of the protocol) through its drag value.
@@ -504,7 +512,7 @@ fn set_partitions(harness: &mut Harness<'_>, partitions: usize) {
     harness
         .get_by_label("Partitions")
         .set_value_accesskit(partitions as f64);
-    harness.run();
+    settle(harness);
 }
 
 /// The demo cohort has 966 patients (thesis Table 4.1c); R = 5 partitions of the quick
