@@ -96,6 +96,9 @@ enum BenchCommand {
     Predict(cli::predict::BenchPredictArgs),
     /// Capture-screen frame time with two 30 fps colour streams and live landmarks.
     Ui(cli::ui_bench::BenchUiArgs),
+    /// The Ground truth screen on a seeded store of 10,000 consultations: worklist count and
+    /// the time to open the screen.
+    GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
     /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
@@ -186,6 +189,9 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
             cli::train::run_predict(&args, &data_dir()?, &mut std::io::stdout().lock())?
         }
         Some(Command::Bench(BenchCommand::Ui(bench))) => cli::ui_bench::run(&bench)?,
+        Some(Command::Bench(BenchCommand::GroundTruth(bench))) => {
+            cli::ground_truth_bench::run(&bench)?
+        }
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?

@@ -10,6 +10,7 @@ pub mod detect;
 pub mod ert_vs_dlib;
 pub mod export;
 pub mod fuse;
+pub mod ground_truth_bench;
 pub mod intubation;
 pub mod landmarks;
 pub mod landmarks_bench;

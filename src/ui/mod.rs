@@ -493,6 +493,11 @@ impl BoothApp {
         self.screen = Screen::GroundTruth;
     }
 
+    /// The number the Ground truth tab shows: consultations awaiting their intubation record.
+    pub fn ground_truth_count(&self) -> Option<u64> {
+        self.ground_truth.count()
+    }
+
     /// Installs the scan viewer's renderer in `render_state`, whose egui pass is built from
     /// `options` (eframe) — or, for tests, [`BoothApp::with_viewer_pass`].
     pub fn with_viewer_gpu(

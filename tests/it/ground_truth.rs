@@ -810,3 +810,24 @@ fn ids_degree_and_label_of_every_table_row_survive_the_store() {
         0
     );
 }
+
+/// `bench ground-truth` seeds its own store through the store's writer and refuses to report
+/// figures unless the worklist and the tab count exactly the visits it left without a record:
+/// 50 visits with records on k mod 100 < 30 leave k = 30..49, i.e. 20, awaiting.
+#[test]
+fn ground_truth_benchmark_counts_the_seeded_worklist() {
+    let output = Command::new(env!("CARGO_BIN_EXE_airway-booth"))
+        .args(["bench", "ground-truth", "--consultations", "50"])
+        .args(["--repeats", "1", "--json"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let text = stdout(&output);
+    let report: serde_json::Value =
+        serde_json::from_str(&text[text.find('{').expect("a JSON report")..]).unwrap();
+    assert_eq!(report["consultations"], 50);
+    assert_eq!(report["awaiting_ground_truth"], 20);
+    for key in ["startup_count_ms", "open_ms", "frame_ms", "search_ms"] {
+        assert!(report[key]["median"].as_f64().is_some(), "{key}: {report}");
+    }
+}
