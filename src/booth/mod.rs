@@ -400,7 +400,7 @@ impl BoothCore {
         let (frame_tx, frame_rx) = crossbeam_channel::bounded(2);
         let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx)
             .map_err(BoothError::Thread)?;
-        let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
+        let model_id = store.note_booth_landmark_model(operator, &settings.landmark_model)?;
         let writer = StoreWriter::spawn(store, operator.to_string()).map_err(BoothError::Thread)?;
         Ok(BoothCore {
             session: Session::resume(settings.protocol, &done),
@@ -889,35 +889,6 @@ fn booth_face_detector() -> Result<Box<dyn FaceDetector>, BoothError> {
             Ok(Box::new(seeta))
         }
     }
-}
-
-/// The landmark model's row in `models`, registered on first use (the file is Debian's or the
-/// site's; it is referenced, not copied, since dlib's model may not be redistributed).
-fn register_landmark_model(
-    store: &mut Store,
-    operator: &str,
-    path: &std::path::Path,
-) -> Result<RowId, StoreError> {
-    use crate::store::models::{ModelFile, NewModel};
-    let file = ModelFile::External(path.to_path_buf());
-    if let Some(existing) = store.latest_model("landmarks_ert")? {
-        if existing.model.file == file {
-            return Ok(existing.id);
-        }
-    }
-    let mut parameters = serde_json::Map::new();
-    parameters.insert("scheme".into(), "ibug68".into());
-    parameters.insert("format".into(), "dlib shape_predictor".into());
-    let (id, _) = store.register_model(
-        operator,
-        &NewModel {
-            kind: "landmarks_ert".into(),
-            parameters,
-            metrics: serde_json::Map::new(),
-            file,
-        },
-    )?;
-    Ok(id)
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 //! "landmarks v3" names one exact file. Predictions name the model that made them and the
 //! captures they were computed from, so every prediction can be traced and reproduced.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use rusqlite::{params, Connection};
 use serde::{Deserialize, Serialize};
@@ -20,6 +20,9 @@ use super::media::MediaHash;
 use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
+
+/// The kind of the booth's 68-point landmark model rows.
+pub const BOOTH_LANDMARK_MODEL_KIND: &str = "landmarks_ert";
 
 /// Where a model's file is.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -83,6 +86,40 @@ impl Writer<'_> {
     /// Registers a model as the next version of its kind; returns its id and version.
     pub fn register_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         self.authorize(Action::ManageModels)?;
+        self.insert_model(model)
+    }
+
+    /// The 68-point landmark model file the booth fits with, registered on first use so that
+    /// every automatic landmark set names its model version (provenance). Capturing, not
+    /// managing models, is what this needs: a clinician starting the booth records which
+    /// installed file it used, and can neither register a trained model nor replace one.
+    /// Returns the id of the latest `landmarks_ert` row if it already references `path`.
+    pub fn note_booth_landmark_model(&mut self, path: &Path) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
+        let file = ModelFile::External(path.to_path_buf());
+        let latest = sql::optional(self.tx.query_row(
+            &format!("{SELECT_MODEL} WHERE kind = ?1 ORDER BY version DESC LIMIT 1"),
+            params![BOOTH_LANDMARK_MODEL_KIND],
+            read_model,
+        ))
+        .map_err(self.sqlite_error("read model"))?;
+        if let Some(existing) = latest.filter(|existing| existing.model.file == file) {
+            return Ok(existing.id);
+        }
+        let mut parameters = serde_json::Map::new();
+        parameters.insert("scheme".into(), "ibug68".into());
+        parameters.insert("format".into(), "dlib shape_predictor".into());
+        let (id, _) = self.insert_model(&NewModel {
+            kind: BOOTH_LANDMARK_MODEL_KIND.into(),
+            parameters,
+            metrics: serde_json::Map::new(),
+            file,
+        })?;
+        Ok(id)
+    }
+
+    /// Inserts `model` as the next version of its kind (the caller has authorised it).
+    fn insert_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         check_identifier("model.kind", &model.kind)?;
         let (file_sha256, external_path) = match &model.file {
             ModelFile::None => (None, None),
@@ -212,6 +249,15 @@ impl Store {
         model: &NewModel,
     ) -> Result<(RowId, u32), StoreError> {
         self.write(actor, |writer| writer.register_model(model))
+    }
+
+    /// See [`Writer::note_booth_landmark_model`].
+    pub fn note_booth_landmark_model(
+        &mut self,
+        actor: &str,
+        path: &Path,
+    ) -> Result<RowId, StoreError> {
+        self.write(actor, |writer| writer.note_booth_landmark_model(path))
     }
 
     pub fn model(&self, id: RowId) -> Result<Option<ModelRecord>, StoreError> {

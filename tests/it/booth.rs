@@ -294,3 +294,91 @@ fn gates_keep_moving_and_captures_wait_in_order_while_the_store_is_locked() {
     let report = airway_booth::store::check::check(&store).unwrap();
     assert!(report.is_ok(), "{report:?}");
 }
+
+/// A clinician on an encrypted site (the only kind `db init` and the first start make) starts
+/// the booth: it records which landmark model file it fits with under the clinician's right to
+/// capture, captures the neutral pose, and names that model on the stored row — while the
+/// same clinician still may not register a trained model.
+#[test]
+fn a_clinician_on_an_encrypted_site_starts_the_booth_and_its_model_is_recorded() {
+    use airway_booth::store::models::{ModelFile, NewModel};
+    use airway_booth::store::Role;
+    assert!(
+        dlib_model_available(),
+        "install libdlib-data (make test does)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let data = DataDir::at(dir.path())
+        .create_encrypted("booth site passphrase")
+        .unwrap();
+    let mut store = Store::open(&data).unwrap();
+    store
+        .create_first_administrator("admin", "admin password")
+        .unwrap();
+    drop(store);
+    let mut admin = Store::sign_in(&data, "admin", "admin password").unwrap();
+    admin
+        .create_account("admin", "dr.booth", Role::Clinician, "clinician password")
+        .unwrap();
+    drop(admin);
+    let mut clinician = Store::sign_in(&data, "dr.booth", "clinician password").unwrap();
+    let consultation = clinician
+        .write("dr.booth", |w| {
+            let patient = w.create_patient(&Patient {
+                study_id: w.new_study_id()?,
+                identity: Identity {
+                    full_name: "Booth Patient".into(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
+                sex: None,
+                consent: Consent::not_given(),
+            })?;
+            w.add_consultation(
+                patient,
+                &Consultation {
+                    visit_date: chrono::NaiveDate::from_ymd_opt(2026, 12, 17).unwrap(),
+                    operator: "dr.booth".into(),
+                    stated_age_years: Some(50),
+                    dentures: None,
+                    beard: None,
+                    assessment: BedsideAssessment::default(),
+                },
+            )
+        })
+        .unwrap();
+    let settings = BoothSettings::demo().unwrap();
+    let model_path = settings.landmark_model.clone();
+    let runner =
+        BoothRunner::start(clinician.data_dir(), consultation, "dr.booth", settings).unwrap();
+    wait_until(&runner, "automatic capture of frontal_neutral", 60.0, |v| {
+        v.steps[0].outcome.is_some()
+    });
+    drop(runner);
+    let model = clinician.latest_model("landmarks_ert").unwrap().unwrap();
+    assert_eq!(model.model.file, ModelFile::External(model_path.clone()));
+    assert_eq!(model.created_by, "dr.booth");
+    // A second start finds the same file and adds no version.
+    let again = clinician
+        .note_booth_landmark_model("dr.booth", &model_path)
+        .unwrap();
+    assert_eq!(again, model.id);
+    assert_eq!(clinician.list_models().unwrap().len(), 1);
+    let refused = clinician
+        .register_model(
+            "dr.booth",
+            &NewModel {
+                kind: "difficulty_forest".into(),
+                parameters: serde_json::Map::new(),
+                metrics: serde_json::Map::new(),
+                file: ModelFile::None,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        refused.contains("clinician") && refused.contains("register models"),
+        "{refused}"
+    );
+    assert!(!clinician.captures_of(consultation).unwrap().is_empty());
+}
