@@ -175,7 +175,11 @@ fn seed(dir: &Path, args: &BenchGroundTruthArgs) -> anyhow::Result<usize> {
                             study_id: w.new_study_id()?,
                             identity: Identity {
                                 full_name: format!("Patient {k:06}"),
-                                date_of_birth: NaiveDate::from_ymd_opt(1940 + (k % 60) as i32, 3, 1),
+                                date_of_birth: NaiveDate::from_ymd_opt(
+                                    1940 + (k % 60) as i32,
+                                    3,
+                                    1,
+                                ),
                                 hospital_record_number: Some(format!("HRN{k:07}")),
                             },
                             sex: Some(if k % 2 == 0 { Sex::Female } else { Sex::Male }),
@@ -232,7 +236,10 @@ fn seed(dir: &Path, args: &BenchGroundTruthArgs) -> anyhow::Result<usize> {
 fn tiny_png() -> anyhow::Result<Vec<u8>> {
     let mut bytes = Vec::new();
     image::GrayImage::from_pixel(4, 4, image::Luma([128]))
-        .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
         .context("cannot encode the seed frame")?;
     Ok(bytes)
 }

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use super::file_dialog::{Choice, FileDialogs};
 use crate::domain::StudyId;
 use crate::store::audit::{action_text, write_audit_csv, AuditAction, AuditEntry, AuditFilter};
 use crate::store::Store;
@@ -25,6 +26,8 @@ pub struct AuditScreen {
     from: String,
     to: String,
     export_path: String,
+    /// The CSV file chooser (off the UI thread; remembers its last folder).
+    dialogs: FileDialogs,
     entries: Vec<AuditEntry>,
     message: Option<(bool, String)>,
     loaded: bool,
@@ -74,6 +77,16 @@ impl AuditScreen {
                     .desired_width(320.0),
             )
             .labelled_by(label.id);
+            self.dialogs.browse_button(
+                ui,
+                "audit_export",
+                "Export the audit log as CSV",
+                Choice::Save {
+                    filters: &[("CSV", &["csv"])],
+                    file_name: "audit.csv",
+                },
+                &mut self.export_path,
+            );
             if ui.button("Export").clicked() {
                 self.export();
             }

@@ -20,6 +20,12 @@ pub enum Choice {
     File(&'static [(&'static str, &'static [&'static str])]),
     /// An existing folder (a recording).
     Folder,
+    /// A file to write, offered with these filters and this default name; the dialog asks
+    /// before replacing an existing file.
+    Save {
+        filters: &'static [(&'static str, &'static [&'static str])],
+        file_name: &'static str,
+    },
 }
 
 /// Said when a dialog returned nothing.
@@ -122,6 +128,12 @@ impl FileDialogs {
                             dialog.pick_file()
                         }
                         Choice::Folder => dialog.pick_folder(),
+                        Choice::Save { filters, file_name } => {
+                            for (name, extensions) in filters {
+                                dialog = dialog.add_filter(*name, extensions);
+                            }
+                            dialog.set_file_name(file_name).save_file()
+                        }
                     };
                     let _ = tx.send(picked);
                 });

@@ -6,6 +6,8 @@
 //! what they return.
 
 use std::path::PathBuf;
+
+use super::file_dialog::{Choice, FileDialogs};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
@@ -40,6 +42,8 @@ pub struct ScansScreen {
     importing: Option<ImportJob>,
     import_consultation: Option<RowId>,
     import_path: String,
+    /// The mesh file chooser (off the UI thread; remembers its last folder).
+    dialogs: FileDialogs,
     import_demo: bool,
     message: Option<Result<String, String>>,
     /// Whether the window renders with wgpu (the 3D view needs it).
@@ -60,6 +64,7 @@ impl ScansScreen {
             importing: None,
             import_consultation: None,
             import_path: String::new(),
+            dialogs: FileDialogs::default(),
             import_demo: false,
             message: None,
             gpu,
@@ -314,14 +319,13 @@ impl ScansScreen {
             let label = ui.label("File:");
             ui.text_edit_singleline(&mut self.import_path)
                 .labelled_by(label.id);
-            if ui.button("Browse…").clicked() {
-                if let Some(path) = rfd::FileDialog::new()
-                    .add_filter("Meshes", &["ply", "obj", "PLY", "OBJ"])
-                    .pick_file()
-                {
-                    self.import_path = path.display().to_string();
-                }
-            }
+            self.dialogs.browse_button(
+                ui,
+                "scan_import",
+                "Mesh to import (PLY or OBJ)",
+                Choice::File(&[("Meshes", &["ply", "obj", "PLY", "OBJ"])]),
+                &mut self.import_path,
+            );
         });
         ui.checkbox(
             &mut self.import_demo,
