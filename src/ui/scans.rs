@@ -371,13 +371,16 @@ impl ScansScreen {
                     ui.vertical(|ui| {
                         ui.strong(&view.scan.title);
                         view.toolbar(ui);
-                        let list_height = 24.0 + 18.0 * view.measurements.len().min(6) as f32;
+                        // The measurement list and the export strip below the view.
+                        let list_height =
+                            24.0 + 18.0 * view.measurements.len().min(6) as f32 + 56.0;
                         let height = (ui.available_height() - list_height).max(120.0);
                         view.show(ui, egui::vec2(width, height));
                         if view.camera_moved {
                             moved = Some(index);
                         }
                         measurement_list(ui, view);
+                        view.export_ui(ui);
                     });
                 });
             }

@@ -378,4 +378,46 @@ fn scans_screen_import_open_orbit_and_measure() {
         // directory (top bar, file field) differ between runs: five text fields.
         &egui_kittest::SnapshotOptions::new().max_failed_pixels(6 * 200 * 18),
     );
+
+    // Exports: the mesh read back has the imported sphere's vertices and triangles; the CSV
+    // row holds the listed distance and the two picked points, whose distance it is.
+    let sphere = airway_booth::recon::mesh_io::read_mesh(&file).unwrap();
+    let exported = dir.path().join("exported.obj");
+    let export_to = |harness: &mut Harness<'_>, path: &std::path::Path, button: &str| {
+        harness.get_by_label("Export to").focus();
+        harness.run();
+        harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+        harness
+            .get_by_label("Export to")
+            .type_text(&path.display().to_string());
+        harness.run();
+        harness.get_by_label(button).click();
+        step_until(harness, 30.0, "the export", |h| {
+            h.query_by_label_contains(&format!("Wrote {}", path.display()))
+                .is_some()
+        });
+    };
+    export_to(&mut harness, &exported, "Export mesh");
+    let back = airway_booth::recon::mesh_io::read_mesh(&exported).unwrap();
+    assert_eq!(back.positions.len(), sphere.positions.len());
+    assert_eq!(back.triangles, sphere.triangles);
+    let csv_path = dir.path().join("measurements.csv");
+    export_to(&mut harness, &csv_path, "Export measurements (CSV)");
+    let text = std::fs::read_to_string(&csv_path).unwrap();
+    let row: Vec<f64> = text
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .skip(4)
+        .take(6)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let from_points =
+        ((row[0] - row[3]).powi(2) + (row[1] - row[4]).powi(2) + (row[2] - row[5]).powi(2)).sqrt();
+    assert!((from_points - measured).abs() < 0.006, "{text}");
+    assert!(
+        text.lines().nth(1).unwrap().starts_with("1,distance,"),
+        "{text}"
+    );
 }

@@ -4,6 +4,7 @@
 //! egui draws the overlays (points, lines, labels, scale bar) over the GPU image.
 
 pub mod camera;
+pub mod export;
 pub mod gpu;
 
 use std::sync::Arc;
@@ -146,6 +147,8 @@ pub struct ScanView {
     pub retracted: Vec<RowId>,
     /// Whether the last frame's interaction moved the camera (for linked views).
     pub camera_moved: bool,
+    /// The mesh and measurement exports.
+    exports: export::Exports,
 }
 
 impl ScanView {
@@ -164,7 +167,14 @@ impl ScanView {
             pending: Vec::new(),
             retracted: Vec::new(),
             camera_moved: false,
+            exports: export::Exports::default(),
         }
+    }
+
+    /// The export strip: the mesh as PLY/OBJ/STL, the measurements as CSV.
+    pub fn export_ui(&mut self, ui: &mut egui::Ui) {
+        self.exports
+            .ui(ui, self.id, &self.scan.mesh, &self.measurements);
     }
 
     /// The buttons and toggles above the view.
