@@ -15,6 +15,7 @@ use crate::recon::import::{import_scan, is_demo};
 use crate::recon::mesh_io::{read_mesh_bytes, MeshFormat};
 use crate::store::scan_review::{ConsultationChoice, ScanSummary};
 use crate::store::{DataDir, RowId, Store};
+use crate::ui::viewer::heat_map::Alignment;
 use crate::ui::viewer::{LoadedScan, Measurement, ScanView, Taken};
 
 /// At most this many scans are open at once (side by side).
@@ -38,6 +39,8 @@ pub struct ScansScreen {
     filter: String,
     views: Vec<ScanView>,
     link_cameras: bool,
+    /// How "Compare" places the left scan on the right one.
+    alignment: Alignment,
     loading: Option<LoadJob>,
     importing: Option<ImportJob>,
     import_consultation: Option<RowId>,
@@ -60,6 +63,7 @@ impl ScansScreen {
             filter: String::new(),
             views: Vec::new(),
             link_cameras: false,
+            alignment: Alignment::Icp,
             loading: None,
             importing: None,
             import_consultation: None,
@@ -357,6 +361,28 @@ impl ScansScreen {
         ui.horizontal(|ui| {
             if self.views.len() == 2 {
                 ui.checkbox(&mut self.link_cameras, "Link cameras");
+                ui.separator();
+                ui.selectable_value(&mut self.alignment, Alignment::Icp, "Align by ICP");
+                ui.selectable_value(&mut self.alignment, Alignment::None, "As stored");
+                let busy = self.views[0].heat.busy();
+                if ui
+                    .add_enabled(!busy, egui::Button::new("Compare left to right"))
+                    .on_hover_text(
+                        "Signed distance from every vertex of the left scan to the right scan's \
+                         surface, as a heat map on the left scan",
+                    )
+                    .clicked()
+                {
+                    let (a, b) = (
+                        Arc::clone(&self.views[0].scan.mesh),
+                        Arc::clone(&self.views[1].scan.mesh),
+                    );
+                    let reference = self.views[1].scan.title.clone();
+                    if let Err(e) = self.views[0].heat.start(a, b, self.alignment, reference) {
+                        self.message = Some(Err(e));
+                    }
+                    self.views[0].show_heat = true;
+                }
             }
             if ui.button("Close all").clicked() {
                 self.views.clear();
@@ -368,18 +394,30 @@ impl ScansScreen {
         ui.horizontal_top(|ui| {
             for (index, view) in self.views.iter_mut().enumerate() {
                 ui.allocate_ui(egui::vec2(width, ui.available_height()), |ui| {
-                    ui.vertical(|ui| {
+                    // Each view's scroll areas, fields and plots get ids of their own.
+                    let column = egui::UiBuilder::new()
+                        .id_salt(("scan_view", index))
+                        .layout(egui::Layout::top_down(egui::Align::Min));
+                    ui.scope_builder(column, |ui| {
                         ui.strong(&view.scan.title);
                         view.toolbar(ui);
                         // The measurement list and the export strip below the view.
-                        let list_height =
-                            24.0 + 18.0 * view.measurements.len().min(6) as f32 + 56.0;
+                        let heat_height = if view.heat.shown.is_some() {
+                            230.0
+                        } else {
+                            0.0
+                        };
+                        let list_height = 24.0
+                            + 18.0 * view.measurements.len().min(6) as f32
+                            + 56.0
+                            + heat_height;
                         let height = (ui.available_height() - list_height).max(120.0);
                         view.show(ui, egui::vec2(width, height));
                         if view.camera_moved {
                             moved = Some(index);
                         }
                         measurement_list(ui, view);
+                        view.heat_map_ui(ui);
                         view.export_ui(ui);
                     });
                 });

@@ -276,43 +276,9 @@ fn scans_screen_import_open_orbit_and_measure() {
     )
     .unwrap();
 
-    let options = egui_wgpu::RendererOptions::PREDICTABLE;
-    let render_state = render_state(options);
-    let pass = PassFormat::of_renderer(render_state.target_format, &options);
-    let store = Store::open(&data_dir).unwrap();
-    let mut app = BoothApp::new(
-        store,
-        "reviewer".into(),
-        airway_booth::booth::BoothSettings::demo().unwrap(),
-    )
-    .with_viewer_pass(&render_state, pass);
-    let mut harness = Harness::builder()
-        .with_size(egui::vec2(1400.0, 900.0))
-        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(
-            render_state,
-        ))
-        .build_ui(move |ui| app.ui(ui));
-    harness.run();
-    harness.get_by_label("Scans").click();
-    harness.run();
+    let mut harness = scans_window(&data_dir);
     harness.get_by_label("0 of 0 scans");
-    harness.get_by_label("File:");
-    let field = harness.get_by_label("File:");
-    field.focus();
-    harness.run();
-    harness
-        .get_by_label("File:")
-        .type_text(&file.display().to_string());
-    harness.run();
-    harness.get_by_label("Import").click();
-    step_until(&mut harness, 20.0, "the import", |h| {
-        h.query_by_label("1 of 1 scans").is_some()
-    });
-    assert!(harness
-        .query_by_label_contains("Imported as scan")
-        .is_some());
-    // The list's grid lays a new row out in a sizing pass first: click once it is placed.
-    harness.run();
+    import_through_the_window(&mut harness, &file, 1);
     harness.get_by_label("Open").click();
     step_until(&mut harness, 60.0, "opening the scan", |h| {
         h.query_by_label("3D view").is_some()
@@ -419,5 +385,108 @@ fn scans_screen_import_open_orbit_and_measure() {
     assert!(
         text.lines().nth(1).unwrap().starts_with("1,distance,"),
         "{text}"
+    );
+}
+
+/// The application on `data_dir` as the reviewer, with the viewer's renderer, on the Scans
+/// screen.
+fn scans_window(data_dir: &DataDir) -> Harness<'static> {
+    let options = egui_wgpu::RendererOptions::PREDICTABLE;
+    let render_state = render_state(options);
+    let pass = PassFormat::of_renderer(render_state.target_format, &options);
+    let store = Store::open(data_dir).unwrap();
+    let mut app = BoothApp::new(
+        store,
+        "reviewer".into(),
+        airway_booth::booth::BoothSettings::demo().unwrap(),
+    )
+    .with_viewer_pass(&render_state, pass);
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(
+            render_state,
+        ))
+        .build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("Scans").click();
+    harness.run();
+    harness
+}
+
+/// Imports `file` through the Scans screen's form; `count` scans are then listed.
+fn import_through_the_window(harness: &mut Harness<'_>, file: &std::path::Path, count: usize) {
+    harness.get_by_label("File:").focus();
+    harness.run();
+    harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+    harness
+        .get_by_label("File:")
+        .type_text(&file.display().to_string());
+    harness.run();
+    harness.get_by_label("Import").click();
+    let listed = format!("{count} of {count} scans");
+    step_until(harness, 20.0, "the import", |h| {
+        h.query_by_label(&listed).is_some()
+    });
+    assert!(harness
+        .query_by_label_contains("Imported as scan")
+        .is_some());
+    // The list's grid lays a new row out in a sizing pass first: click once it is placed.
+    harness.run();
+}
+
+/// Two concentric spheres (radii 50 and 48 mm) opened side by side and compared as stored:
+/// every vertex of the left one is 2 mm outside the right one's surface, up to the 48 mm
+/// sphere's facet sagitta 48·(1 − cos 1.5°) = 0.016 mm, so the window reports a mean and a
+/// Hausdorff distance of +2.00 mm (rounded to 0.01 mm) and draws the heat map.
+#[test]
+fn two_scans_compared_in_the_window_show_their_distance_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = DataDir::at(dir.path().join("data"));
+    crate::booth::consultation_fixture(&data_dir);
+    let mut harness = scans_window(&data_dir);
+    for (index, radius) in [50.0, 48.0].into_iter().enumerate() {
+        let file = dir.path().join(format!("sphere{index}.ply"));
+        write_mesh(
+            &uv_sphere(radius, 60, 120),
+            &file,
+            MeshFormat::Ply,
+            WriteOptions::default(),
+        )
+        .unwrap();
+        import_through_the_window(&mut harness, &file, index + 1);
+    }
+    // Open both: the first opened is on the left.
+    for index in 0..2 {
+        harness.get_all_by_label("Open").nth(index).unwrap().click();
+        step_until(&mut harness, 60.0, "opening the scan", |h| {
+            h.query_all_by_label("3D view").count() == index + 1
+        });
+        harness.run();
+    }
+    harness.get_by_label("As stored").click();
+    harness.run();
+    harness.get_by_label("Compare left to right").click();
+    step_until(&mut harness, 60.0, "the comparison", |h| {
+        h.query_by_label_contains("Distance to ").is_some()
+    });
+    harness.run();
+    let node = harness.get_by_label_contains("Distance to ");
+    let text = node
+        .value()
+        .or_else(|| node.accesskit_node().label())
+        .unwrap_or_default();
+    // Which sphere is on the left depends on the list order: ±2 mm either way.
+    assert!(
+        (text.contains("mean +2.00 mm") || text.contains("mean -2.00 mm"))
+            && text.contains("Hausdorff 2.00 mm"),
+        "{text}"
+    );
+    harness.get_by_label("Heat map");
+    harness.get_by_label("Range ± (mm)");
+    harness.snapshot_options(
+        "scans_compare",
+        // The study ids (list rows, consultation choice, view titles) and the temporary data
+        // directory (top bar, file field, reference name) differ between runs.
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(10 * 200 * 18),
     );
 }

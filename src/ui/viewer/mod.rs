@@ -6,6 +6,7 @@
 pub mod camera;
 pub mod export;
 pub mod gpu;
+pub mod heat_map;
 
 use std::sync::Arc;
 
@@ -149,6 +150,9 @@ pub struct ScanView {
     pub camera_moved: bool,
     /// The mesh and measurement exports.
     exports: export::Exports,
+    /// The comparison with the other open scan, drawn as a heat map when `show_heat`.
+    pub heat: heat_map::HeatMap,
+    pub show_heat: bool,
 }
 
 impl ScanView {
@@ -168,7 +172,18 @@ impl ScanView {
             retracted: Vec::new(),
             camera_moved: false,
             exports: export::Exports::default(),
+            heat: heat_map::HeatMap::default(),
+            show_heat: true,
         }
+    }
+
+    /// The comparison panel (statistics, colour bar, histogram) once one was asked for.
+    pub fn heat_map_ui(&mut self, ui: &mut egui::Ui) {
+        self.heat.poll(ui.ctx());
+        if self.heat.shown.is_some() {
+            ui.checkbox(&mut self.show_heat, "Heat map");
+        }
+        self.heat.ui(ui, self.id, &self.scan.mesh);
     }
 
     /// The export strip: the mesh as PLY/OBJ/STL, the measurements as CSV.
@@ -294,10 +309,20 @@ impl ScanView {
             rect,
             ViewCallback {
                 view: self.id,
-                scene: Scene {
-                    mesh: self.scan.gpu.clone(),
-                    camera: self.camera,
-                    shading: self.shading,
+                scene: match (&self.heat.shown, self.show_heat) {
+                    (Some(comparison), true) => Scene {
+                        mesh: comparison.gpu.clone(),
+                        camera: self.camera,
+                        shading: Shading {
+                            vertex_colors: true,
+                            ..self.shading
+                        },
+                    },
+                    _ => Scene {
+                        mesh: self.scan.gpu.clone(),
+                        camera: self.camera,
+                        shading: self.shading,
+                    },
                 },
                 size: size_px,
             },
