@@ -116,7 +116,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(error) if cli::is_broken_pipe(&error) => ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("airway-booth: {error:#}");
+            eprintln!("airway-booth: {}", cli::error_message(&error));
             ExitCode::FAILURE
         }
     }
