@@ -25,6 +25,31 @@ pub struct SettingsFile {
     pub landmark_model: PathBuf,
     /// A protocol file; the thesis protocol shipped with the application when absent.
     pub protocol_file: Option<PathBuf>,
+    /// Minutes without input after which the window locks (issue 11); files written before
+    /// this setting existed get the default.
+    #[serde(default = "default_idle_lock_minutes")]
+    pub idle_lock_minutes: u32,
+}
+
+/// The idle lock time of a new site: 5 minutes (issue 11).
+pub const DEFAULT_IDLE_LOCK_MINUTES: u32 = 5;
+
+/// The longest idle lock time the settings accept: an unattended booth on a ward must not
+/// stay open for long.
+pub const MAX_IDLE_LOCK_MINUTES: u32 = 60;
+
+fn default_idle_lock_minutes() -> u32 {
+    DEFAULT_IDLE_LOCK_MINUTES
+}
+
+/// Why `minutes` is not an idle lock time, or `None` when it is one.
+fn idle_lock_problem(minutes: Option<u64>) -> Option<String> {
+    match minutes {
+        Some(m) if (1..=u64::from(MAX_IDLE_LOCK_MINUTES)).contains(&m) => None,
+        _ => Some(format!(
+            "must be a whole number of minutes from 1 to {MAX_IDLE_LOCK_MINUTES}"
+        )),
+    }
 }
 
 impl Default for SettingsFile {
@@ -35,6 +60,7 @@ impl Default for SettingsFile {
             depth: "demo".into(),
             landmark_model: PathBuf::from(DEFAULT_DLIB_MODEL_PATH),
             protocol_file: None,
+            idle_lock_minutes: DEFAULT_IDLE_LOCK_MINUTES,
         }
     }
 }
@@ -89,13 +115,23 @@ fn source_of(field: &'static str, text: &str) -> Result<StreamSource, SettingsEr
     }
 }
 
-/// The fields of `settings.json`, and whether each may be `null`.
-const FIELDS: [(&str, bool); 5] = [
-    ("frontal", false),
-    ("profile", false),
-    ("depth", false),
-    ("landmark_model", false),
-    ("protocol_file", true),
+/// What a field of `settings.json` holds.
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Text,
+    TextOrNull,
+    /// A whole number of minutes; may be absent (older files).
+    IdleMinutes,
+}
+
+/// The fields of `settings.json` and what each holds.
+const FIELDS: [(&str, Kind); 6] = [
+    ("frontal", Kind::Text),
+    ("profile", Kind::Text),
+    ("depth", Kind::Text),
+    ("landmark_model", Kind::Text),
+    ("protocol_file", Kind::TextOrNull),
+    ("idle_lock_minutes", Kind::IdleMinutes),
 ];
 
 /// Checks the JSON field by field, so that an error names the field at fault (serde alone
@@ -119,17 +155,27 @@ fn check_fields(value: &serde_json::Value, path: &Path) -> Result<(), SettingsEr
             format!("unknown field (the fields are {})", known.join(", ")),
         ));
     }
-    for (name, nullable) in FIELDS {
-        match object.get(name) {
-            Some(serde_json::Value::String(_)) => {}
-            Some(serde_json::Value::Null) | None if nullable => {}
-            None => return Err(field_error(name, "is missing".into())),
-            Some(other) => {
+    for (name, kind) in FIELDS {
+        match (kind, object.get(name)) {
+            (Kind::Text | Kind::TextOrNull, Some(serde_json::Value::String(_))) => {}
+            (Kind::TextOrNull, Some(serde_json::Value::Null) | None) => {}
+            (Kind::IdleMinutes, None) => {}
+            (Kind::IdleMinutes, Some(value)) => {
+                if let Some(problem) = idle_lock_problem(value.as_u64()) {
+                    return Err(field_error(name, format!("{problem}, found {value}")));
+                }
+            }
+            (_, None) => return Err(field_error(name, "is missing".into())),
+            (_, Some(other)) => {
                 return Err(field_error(
                     name,
                     format!(
                         "must be text{}, found {other}",
-                        if nullable { " or null" } else { "" }
+                        if kind == Kind::TextOrNull {
+                            " or null"
+                        } else {
+                            ""
+                        }
                     ),
                 ))
             }
@@ -173,6 +219,7 @@ impl SettingsFile {
     /// the new ones, never a mixture.
     pub fn save(&self, data_dir: &Path) -> Result<(), SettingsError> {
         self.to_booth()?;
+        self.idle_lock()?;
         let path = data_dir.join(SETTINGS_FILE);
         let json = serde_json::to_vec_pretty(self).map_err(|source| SettingsError::Json {
             path: path.clone(),
@@ -180,6 +227,20 @@ impl SettingsFile {
         })?;
         write_atomically(&path, &json, Existing::Replace)
             .map_err(|source| SettingsError::Write { path, source })
+    }
+
+    /// The idle time after which the window locks, checked (1 to
+    /// [`MAX_IDLE_LOCK_MINUTES`] minutes).
+    pub fn idle_lock(&self) -> Result<std::time::Duration, SettingsError> {
+        match idle_lock_problem(Some(u64::from(self.idle_lock_minutes))) {
+            None => Ok(std::time::Duration::from_secs(
+                60 * u64::from(self.idle_lock_minutes),
+            )),
+            Some(problem) => Err(SettingsError::Invalid {
+                field: "idle_lock_minutes",
+                problem: format!("{problem}, found {}", self.idle_lock_minutes),
+            }),
+        }
     }
 
     /// The booth settings these describe: the protocol file is read and validated here, the
@@ -291,6 +352,31 @@ mod tests {
                 && err.contains("/nonexistent/model.dat"),
             "{err}"
         );
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "idle_lock_minutes": 0}"#,
+        );
+        assert!(
+            problem().contains("field idle_lock_minutes: must be a whole number of minutes from 1 to 60, found 0"),
+            "{}",
+            problem()
+        );
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "idle_lock_minutes": "5"}"#,
+        );
+        assert!(
+            problem().contains("field idle_lock_minutes: must be a whole number"),
+            "{}",
+            problem()
+        );
+        // Files from before the setting get the 5 minutes of issue 11; a saved value is kept.
+        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat"}"#);
+        let older = SettingsFile::load(dir.path()).unwrap();
+        assert_eq!(older.idle_lock().unwrap(), std::time::Duration::from_secs(300));
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "idle_lock_minutes": 12}"#,
+        );
+        let chosen = SettingsFile::load(dir.path()).unwrap();
+        assert_eq!(chosen.idle_lock().unwrap(), std::time::Duration::from_secs(720));
         write("{ not json");
         assert!(
             problem().contains(&file.display().to_string()),

@@ -91,7 +91,7 @@ pub fn run(command: &DbCommand, data_dir: &DataDir, out: &mut dyn Write) -> anyh
                 "new site passphrase: ",
                 true,
             )?;
-            crate::store::keys::change_passphrase(data_dir.root(), &old, &new)?;
+            store.change_passphrase(&old, &new)?;
             writeln!(
                 out,
                 "site passphrase changed; the data key was rewrapped, no data re-encrypted"

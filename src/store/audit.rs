@@ -255,6 +255,57 @@ impl super::Store {
     }
 }
 
+impl super::Store {
+    /// Records an event of the site that has no row of its own (a backup, the site
+    /// passphrase, the settings file) in one autocommitted statement, naming the signed-in
+    /// account. Callers check the role of the event's action first.
+    pub(crate) fn audit_site_event(
+        &self,
+        table: &'static str,
+        row_id: &str,
+        action: AuditAction,
+        old: Option<&serde_json::Value>,
+        new: &serde_json::Value,
+    ) -> Result<(), StoreError> {
+        let actor = self
+            .session()
+            .account_name()
+            .unwrap_or(UNCLAIMED_ACTOR)
+            .to_owned();
+        insert_entry(
+            &self.conn,
+            &super::now_text(),
+            &actor,
+            table,
+            row_id,
+            action,
+            old.map(|value| value.to_string()),
+            Some(new.to_string()),
+        )
+        .map_err(|source| {
+            StoreError::sqlite(&self.path, format!("write audit entry for {table} {row_id}"), source)
+        })
+    }
+
+    /// Records that the site's settings file changed from `old` to `new` (administrator;
+    /// the settings hold device names and file paths, no patient data). Nothing is logged
+    /// when the two are equal.
+    pub fn record_settings_change(
+        &self,
+        old: &serde_json::Value,
+        new: &serde_json::Value,
+    ) -> Result<(), StoreError> {
+        self.authorize(super::roles::Action::ChangeSettings)?;
+        if old == new {
+            return Ok(());
+        }
+        self.audit_site_event("settings", "settings.json", AuditAction::Update, Some(old), new)
+    }
+}
+
+/// The actor recorded for site events of a store without any account yet (scratch stores).
+pub const UNCLAIMED_ACTOR: &str = "(no account yet)";
+
 /// The entries as CSV (one row each: seq, at, actor, table, row, action, old and new value
 /// as JSON text), for the audit viewer's export.
 pub fn write_audit_csv(

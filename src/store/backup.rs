@@ -57,6 +57,18 @@ impl Store {
         if self.data_dir.keys().is_some() {
             super::keys::copy_envelope(self.data_dir.root(), &envelope_path_of(target))?;
         }
+        self.audit_site_event(
+            "backups",
+            &report.path.display().to_string(),
+            super::audit::AuditAction::Insert,
+            None,
+            &serde_json::json!({
+                "schema_version": report.schema_version,
+                "pages": report.pages,
+                "bytes": report.bytes,
+                "encrypted": self.data_dir.keys().is_some(),
+            }),
+        )?;
         Ok(report)
     }
 }

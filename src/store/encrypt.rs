@@ -198,6 +198,17 @@ pub fn encrypt_in_place(
     if let Some(session) = session {
         unlocked = unlocked.with_session(session);
     }
+    Store::open(&unlocked)?.audit_site_event(
+        "site_keys",
+        "data_key",
+        super::audit::AuditAction::Insert,
+        None,
+        &serde_json::json!({
+            "event": "data directory encrypted in place",
+            "tables": copied_counts.len(),
+            "media_files": hashes.len(),
+        }),
+    )?;
     let rows = plain_counts.iter().map(|(_, rows)| rows).sum();
     Ok((
         unlocked,

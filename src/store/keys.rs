@@ -346,6 +346,30 @@ fn unhex(text: &str) -> Option<Vec<u8>> {
         .collect()
 }
 
+impl super::Store {
+    /// Changes the site passphrase of this store's encrypted directory (administrator):
+    /// [`change_passphrase`], then an audit entry naming the account (never either
+    /// passphrase). A wrong `old` changes nothing and logs nothing.
+    pub fn change_passphrase(&self, old: &str, new: &str) -> Result<(), StoreError> {
+        self.authorize(super::Action::ChangePassphrase)?;
+        let root = self.data_dir().root().to_path_buf();
+        if !self.is_encrypted() {
+            return Err(StoreError::Invalid {
+                field: "db passphrase".into(),
+                reason: format!("{} is not encrypted", root.display()),
+            });
+        }
+        change_passphrase(&root, old, new)?;
+        self.audit_site_event(
+            "site_keys",
+            "data_key",
+            super::audit::AuditAction::Update,
+            None,
+            &serde_json::json!({ "event": "site passphrase changed; data key rewrapped" }),
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -27,7 +27,7 @@ pub enum Role {
     Annotator,
     /// Read-only captures, scans, landmarks and models, pseudonymous.
     Reviewer,
-    /// Accounts, backups, models, the audit log, erasure.
+    /// Accounts, settings, backups, models, the audit log, erasure.
     Administrator,
 }
 
@@ -68,7 +68,7 @@ impl Role {
             Annotate => self == Annotator,
             MeasureScans => matches!(self, Reviewer | Clinician),
             ManageModels | ExportCohort | ManageAccounts | ReadAudit | Backup | CheckStore
-            | Erase | ChangePassphrase => self == Administrator,
+            | Erase | ChangePassphrase | ChangeSettings => self == Administrator,
         }
     }
 }
@@ -123,10 +123,12 @@ pub enum Action {
     ChangePassphrase,
     /// Measurements and 3D landmarks on a scan (the reviewer's work, issue 15).
     MeasureScans,
+    /// The site's settings: cameras, landmark model, protocol file, idle lock time.
+    ChangeSettings,
 }
 
 impl Action {
-    pub const ALL: [Action; 24] = [
+    pub const ALL: [Action; 25] = [
         Action::ReadPatients,
         Action::ReadIdentity,
         Action::EditPatients,
@@ -151,6 +153,7 @@ impl Action {
         Action::Erase,
         Action::ChangePassphrase,
         Action::MeasureScans,
+        Action::ChangeSettings,
     ];
 
     /// A verb phrase for messages: "… may not {phrase}".
@@ -180,6 +183,7 @@ impl Action {
             Action::Erase => "erase patient data",
             Action::ChangePassphrase => "change the site passphrase",
             Action::MeasureScans => "measure scans",
+            Action::ChangeSettings => "change the settings",
         }
     }
 }
@@ -298,6 +302,7 @@ mod tests {
                     CheckStore,
                     Erase,
                     ChangePassphrase,
+                    ChangeSettings,
                 ],
             ),
         ];

@@ -75,21 +75,6 @@ pub fn native_options() -> eframe::NativeOptions {
     }
 }
 
-/// Environment variable that sets the idle time before the window locks, in minutes
-/// (default [`sign_in::DEFAULT_IDLE_LOCK`]).
-pub const IDLE_LOCK_ENV: &str = "AIRWAY_BOOTH_IDLE_LOCK_MINUTES";
-
-/// The idle lock time from [`IDLE_LOCK_ENV`], or the default.
-fn idle_lock_from_environment() -> std::time::Duration {
-    std::env::var(IDLE_LOCK_ENV)
-        .ok()
-        .and_then(|text| text.trim().parse::<f64>().ok())
-        .filter(|minutes| minutes.is_finite() && *minutes > 0.0)
-        .map_or(sign_in::DEFAULT_IDLE_LOCK, |minutes| {
-            std::time::Duration::from_secs_f64(minutes * 60.0)
-        })
-}
-
 /// The window: the sign-in screen until an account has signed in, then the application.
 pub struct Application {
     /// The booth settings, or why the saved ones cannot be used (file and field).
@@ -198,6 +183,24 @@ enum Screen {
     Audit,
 }
 
+impl Screen {
+    /// What a role must be allowed to do to see the screen's tab: the store's own check
+    /// ([`may`]), so a tab is shown exactly when its main use would not be refused.
+    fn action(self) -> crate::store::Action {
+        use crate::store::Action;
+        match self {
+            Screen::Patients => Action::ReadPatients,
+            Screen::Consultation => Action::ReadConsultations,
+            Screen::Capture => Action::Capture,
+            Screen::Models => Action::ManageModels,
+            Screen::GroundTruth => Action::ReadGroundTruth,
+            Screen::Scans => Action::ReadCaptures,
+            Screen::Settings => Action::ChangeSettings,
+            Screen::Audit => Action::ReadAudit,
+        }
+    }
+}
+
 impl BoothApp {
     /// The application on `store`, acting as `operator`, capturing with `settings`.
     pub fn new(store: Store, operator: String, settings: BoothSettings) -> BoothApp {
@@ -215,8 +218,16 @@ impl BoothApp {
         let mut patients = PatientsScreen::default();
         patients.reload(&store);
         let mut ground_truth = GroundTruthScreen::default();
-        ground_truth.refresh_count(&store);
+        if may(&store, Screen::GroundTruth.action()) {
+            ground_truth.refresh_count(&store);
+        }
         let data_root = store.data_dir().root().to_path_buf();
+        let settings_file = SettingsFile::load(&data_root);
+        let idle_lock = settings_file
+            .as_ref()
+            .ok()
+            .and_then(|file| file.idle_lock().ok())
+            .unwrap_or(sign_in::DEFAULT_IDLE_LOCK);
         BoothApp {
             store,
             operator,
@@ -225,13 +236,13 @@ impl BoothApp {
             capture: None,
             settings,
             demo_confirmation: None,
-            settings_screen: SettingsScreen::new(SettingsFile::load(&data_root)),
+            settings_screen: SettingsScreen::new(settings_file),
             models: ModelsScreen::default(),
             ground_truth,
             scans: ScansScreen::new(false),
             screen: Screen::Patients,
             error: None,
-            lock: sign_in::Lock::new(idle_lock_from_environment()),
+            lock: sign_in::Lock::new(idle_lock),
             audit: audit::AuditScreen::default(),
         }
     }
@@ -266,29 +277,37 @@ impl BoothApp {
             ui.horizontal(|ui| {
                 ui.heading("airway-booth");
                 ui.separator();
-                ui.selectable_value(&mut self.screen, Screen::Patients, "Patients");
-                if self.consultation.is_some() {
-                    ui.selectable_value(&mut self.screen, Screen::Consultation, "Consultation");
-                }
-                if self.capture.is_some() {
-                    ui.selectable_value(&mut self.screen, Screen::Capture, "Capture");
-                }
                 let awaiting = self
                     .ground_truth
                     .count()
                     .map_or(String::new(), |n| format!(" ({n})"));
-                ui.selectable_value(
-                    &mut self.screen,
-                    Screen::GroundTruth,
-                    format!("Ground truth{awaiting}"),
-                );
-                ui.selectable_value(&mut self.screen, Screen::Models, "Models");
-                ui.selectable_value(&mut self.screen, Screen::Scans, "Scans");
-                ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
-                if self.store.session().role().is_some()
-                    && may(&self.store, crate::store::Action::ReadAudit)
-                {
-                    ui.selectable_value(&mut self.screen, Screen::Audit, "Audit");
+                let tabs = [
+                    (Screen::Patients, "Patients".to_owned(), true),
+                    (
+                        Screen::Consultation,
+                        "Consultation".to_owned(),
+                        self.consultation.is_some(),
+                    ),
+                    (Screen::Capture, "Capture".to_owned(), self.capture.is_some()),
+                    (
+                        Screen::GroundTruth,
+                        format!("Ground truth{awaiting}"),
+                        true,
+                    ),
+                    (Screen::Models, "Models".to_owned(), true),
+                    (Screen::Scans, "Scans".to_owned(), true),
+                    (Screen::Settings, "Settings".to_owned(), true),
+                    // A scratch store without accounts has no audit viewer to show.
+                    (
+                        Screen::Audit,
+                        "Audit".to_owned(),
+                        self.store.session().role().is_some(),
+                    ),
+                ];
+                for (screen, label, open) in tabs {
+                    if open && may(&self.store, screen.action()) {
+                        ui.selectable_value(&mut self.screen, screen, label);
+                    }
                 }
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                     if signed_in.is_some() && ui.button("Lock").clicked() {
@@ -303,7 +322,10 @@ impl BoothApp {
                 });
             });
         });
-        if self.screen != shown {
+        if !may(&self.store, self.screen.action()) {
+            self.screen = Screen::Patients;
+        }
+        if self.screen != shown && may(&self.store, Screen::GroundTruth.action()) {
             // Captures may have been stored since the count was read.
             match self.screen {
                 Screen::GroundTruth => self.ground_truth.refresh(&self.store),
@@ -342,9 +364,9 @@ impl BoothApp {
                 self.capture.as_mut(),
             ) {
                 (Screen::Settings, _, _) => {
-                    let data_dir = self.store.data_dir().clone();
-                    if let Some(settings) = self.settings_screen.ui(ui, &data_dir) {
+                    if let Some(settings) = self.settings_screen.ui(ui, &self.store) {
                         self.settings = Ok(settings);
+                        self.lock.set_idle_limit(self.settings_screen.idle_lock());
                     }
                 }
                 (Screen::Audit, _, _) => self.audit.ui(ui, &self.store),

@@ -143,7 +143,11 @@ impl PatientsScreen {
             }
             ui.separator();
         }
-        self.table_ui(ui, super::may(store, Action::ReadIdentity));
+        self.table_ui(
+            ui,
+            super::may(store, Action::ReadIdentity),
+            super::may(store, Action::EditPatients),
+        );
         open
     }
 
@@ -153,7 +157,8 @@ impl PatientsScreen {
     }
 
     /// The table; without `names` (annotators, reviewers) the name column is not drawn.
-    fn table_ui(&mut self, ui: &mut egui::Ui, names: bool) {
+    /// `enrols`: whether the role may enrol patients (the empty list says who can).
+    fn table_ui(&mut self, ui: &mut egui::Ui, names: bool, enrols: bool) {
         let needle = self.search.trim().to_lowercase();
         let visible: Vec<&Row> = self
             .rows
@@ -165,7 +170,11 @@ impl PatientsScreen {
             })
             .collect();
         if self.rows.is_empty() {
-            ui.label("No patient enrolled yet. Use \u{201c}New patient\u{201d} to enrol one.");
+            ui.label(if enrols {
+                "No patient enrolled yet. Use \u{201c}New patient\u{201d} to enrol one."
+            } else {
+                "No patient enrolled yet. Patients are enrolled by clinicians."
+            });
             return;
         }
         ui.label(format!("{} of {} patients", visible.len(), self.rows.len()));

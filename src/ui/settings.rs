@@ -1,5 +1,6 @@
-//! Settings screen: which device or recording feeds each camera role, the landmark model and
-//! the protocol file; saved in the data directory. The data directory itself is chosen at
+//! Settings screen (administrator): which device or recording feeds each camera role, the
+//! landmark model, the protocol file and the idle lock time; saved in the data directory,
+//! each change audited with the account that made it. The data directory itself is chosen at
 //! start (`--data-dir`, `AIRWAY_BOOTH_DATA`) because it holds the open database. Every path
 //! can be typed or chosen in the desktop's file dialog ([`super::file_dialog`]).
 
@@ -7,11 +8,13 @@ use std::path::PathBuf;
 
 use super::file_dialog::{Choice, FileDialogs};
 
-use crate::booth::settings::SettingsFile;
+use crate::booth::settings::{SettingsFile, MAX_IDLE_LOCK_MINUTES};
 use crate::booth::BoothSettings;
-use crate::store::DataDir;
+use crate::store::Store;
 
 pub struct SettingsScreen {
+    /// The settings as last saved (or loaded): what a change is audited against.
+    saved: SettingsFile,
     edited: SettingsFile,
     protocol_text: String,
     model_text: String,
@@ -54,13 +57,23 @@ impl SettingsScreen {
                     "The saved settings cannot be used, and the booth will not start until they are fixed: {e}"
                 ))
             }),
+            saved: current.clone(),
             edited: current,
             dialogs: FileDialogs::default(),
         }
     }
 
-    /// Draws the screen; returns the new booth settings once saved.
-    pub fn ui(&mut self, ui: &mut egui::Ui, data_dir: &DataDir) -> Option<BoothSettings> {
+    /// The idle lock time of the settings as saved (the default when they cannot be used).
+    pub fn idle_lock(&self) -> std::time::Duration {
+        self.saved
+            .idle_lock()
+            .unwrap_or(super::sign_in::DEFAULT_IDLE_LOCK)
+    }
+
+    /// Draws the screen; returns the new booth settings once saved (the settings file is
+    /// written and the change audited as the store's account).
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &Store) -> Option<BoothSettings> {
+        let data_dir = store.data_dir();
         let mut saved = None;
         ui.heading("Settings");
         ui.label(format!(
@@ -127,6 +140,13 @@ impl SettingsScreen {
                     );
                 });
                 ui.end_row();
+                let label = ui.label("Lock after idle (minutes)");
+                ui.add(
+                    egui::DragValue::new(&mut self.edited.idle_lock_minutes)
+                        .range(1..=MAX_IDLE_LOCK_MINUTES),
+                )
+                .labelled_by(label.id);
+                ui.end_row();
             });
         if ui
             .add(egui::Button::new("Save settings").min_size(egui::vec2(160.0, 34.0)))
@@ -136,14 +156,29 @@ impl SettingsScreen {
             self.edited.protocol_file = Some(self.protocol_text.trim())
                 .filter(|t| !t.is_empty())
                 .map(PathBuf::from);
-            let result = self
-                .edited
-                .to_booth()
-                .and_then(|booth| self.edited.save(data_dir.root()).map(|()| booth));
+            let result = store
+                .authorize(crate::store::Action::ChangeSettings)
+                .map_err(|e| e.to_string())
+                .and_then(|()| {
+                    let booth = self.edited.to_booth().map_err(|e| e.to_string())?;
+                    self.edited
+                        .save(data_dir.root())
+                        .map_err(|e| e.to_string())?;
+                    Ok(booth)
+                });
             self.message = Some(match result {
                 Ok(booth) => {
+                    let json = |file: &SettingsFile| {
+                        serde_json::to_value(file).unwrap_or(serde_json::Value::Null)
+                    };
+                    let audited =
+                        store.record_settings_change(&json(&self.saved), &json(&self.edited));
+                    self.saved = self.edited.clone();
                     saved = Some(booth);
-                    Ok("Saved. The next capture uses these settings.".into())
+                    match audited {
+                        Ok(()) => Ok("Saved. The next capture uses these settings.".into()),
+                        Err(e) => Err(format!("Saved, but the change could not be audited: {e}")),
+                    }
                 }
                 Err(e) => Err(format!("Not saved: {e}")),
             });
