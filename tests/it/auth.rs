@@ -8,13 +8,17 @@ use std::path::{Path, PathBuf};
 use airway_booth::domain::{Consent, StudyId};
 use airway_booth::protocol::StepOutcome;
 use airway_booth::store::audit::{AuditAction, AuditFilter};
-use airway_booth::store::captures::{NewCapture, NewScan};
+use airway_booth::store::captures::{NewCapture, NewScan, StagedMedia};
 use airway_booth::store::check::check;
 use airway_booth::store::landmarks::{
     LandmarkPoint, LandmarkSource, NewLandmarkSet, ReviewVerdict, Visibility,
 };
 use airway_booth::store::models::{ModelFile, NewModel, NewPrediction};
+use airway_booth::domain::intubation_csv::CsvRow;
+use airway_booth::store::intubation_import::ImportError;
+use airway_booth::store::scan_measurements::{MeasurementKind, NewMeasurement};
 use airway_booth::store::steps::StepVerdict;
+use airway_booth::store::worklist::WorklistFilter;
 use airway_booth::store::{Action, DataDir, MediaHash, Role, RowId, Store, StoreError};
 
 use super::store::{consultation, intubation, patient, png};
@@ -489,9 +493,10 @@ fn a_disabled_account_cannot_sign_in_and_a_reset_enables_it() {
     );
 }
 
-/// Row counts of every table plus the media files, read over a raw connection (the
-/// matrix runs on a plain store): what "writes nothing" is checked against.
-fn fingerprint(data: &DataDir) -> (Vec<(String, i64)>, usize) {
+/// Row counts of every table plus the files of the site's directory and its neighbours,
+/// read over a raw connection (the matrix runs on a plain store): what "writes nothing" is
+/// checked against.
+fn fingerprint(data: &DataDir) -> (Vec<(String, i64)>, Vec<PathBuf>) {
     let conn = rusqlite::Connection::open(data.database_path()).unwrap();
     let mut statement = conn
         .prepare("SELECT name FROM sqlite_schema WHERE type = 'table' AND name NOT LIKE 'sqlite_%' ORDER BY name")
@@ -512,7 +517,17 @@ fn fingerprint(data: &DataDir) -> (Vec<(String, i64)>, usize) {
             (table, n)
         })
         .collect();
-    (counts, files_under(&data.media_dir()).len())
+    // Every file of the test's directory (media, backups, settings, key envelopes), except
+    // SQLite's own -wal and -shm.
+    let parent = data.root().parent().unwrap();
+    let files = files_under(parent)
+        .into_keys()
+        .filter(|path| {
+            let name = path.to_string_lossy();
+            !name.ends_with("-wal") && !name.ends_with("-shm")
+        })
+        .collect();
+    (counts, files)
 }
 
 type Call = Box<dyn Fn(&mut Store, &Fixture) -> Result<(), StoreError>>;
@@ -523,6 +538,11 @@ struct Fixture {
     media: MediaHash,
     auto_set: RowId,
     model: RowId,
+    scan: RowId,
+    /// Staged by the clinician; its row is recorded by `put_staged_media`.
+    staged: StagedMedia,
+    /// A file `put_media_file` copies in.
+    loose_file: PathBuf,
     root: PathBuf,
 }
 
@@ -918,7 +938,7 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             }),
         ),
         (
-            "db check",
+            "check",
             Action::CheckStore,
             call(|s, _| check(s).map(drop)),
         ),
@@ -926,6 +946,189 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             "remove_orphans",
             Action::CheckStore,
             call(|s, _| airway_booth::store::check::remove_orphans(s).map(drop)),
+        ),
+        (
+            "new_study_id",
+            Action::EditPatients,
+            call(|s, _| s.write(&actor(s), |w| w.new_study_id()).map(drop)),
+        ),
+        (
+            "correct_intubation",
+            Action::EditGroundTruth,
+            call(|s, f| {
+                let a = actor(s);
+                s.correct_intubation(&a, f.visit.consultation_id, &intubation(), "matrix")
+                    .map(drop)
+            }),
+        ),
+        (
+            "import_intubations",
+            Action::EditGroundTruth,
+            call(|s, f| {
+                let a = actor(s);
+                let row = CsvRow {
+                    line: 2,
+                    consultation: f.visit.consultation_id.to_string(),
+                    visit_date: None,
+                    record: intubation(),
+                    correction_reason: Some("matrix import".into()),
+                };
+                match s.import_intubations(&a, &[row]) {
+                    Ok(_) => Ok(()),
+                    Err(ImportError::Store(error)) => Err(error),
+                    Err(ImportError::Rows(rows)) => Err(StoreError::Invalid {
+                        field: "import".into(),
+                        reason: rows.to_string(),
+                    }),
+                }
+            }),
+        ),
+        (
+            "find_consultation",
+            Action::ReadConsultations,
+            call(|s, f| {
+                s.find_consultation(&f.visit.consultation_id.to_string(), None)
+                    .map(drop)
+            }),
+        ),
+        (
+            "ground_truth_worklist",
+            Action::ReadGroundTruth,
+            call(|s, _| s.ground_truth_worklist(&WorklistFilter::default()).map(drop)),
+        ),
+        (
+            "ground_truth_worklist_count",
+            Action::ReadGroundTruth,
+            call(|s, _| {
+                s.ground_truth_worklist_count(&WorklistFilter::default())
+                    .map(drop)
+            }),
+        ),
+        (
+            "ground_truth_operators",
+            Action::ReadGroundTruth,
+            call(|s, _| s.ground_truth_operators().map(drop)),
+        ),
+        (
+            "ground_truth_row",
+            Action::ReadGroundTruth,
+            call(|s, f| s.ground_truth_row(f.visit.consultation_id).map(drop)),
+        ),
+        (
+            "search_consultations",
+            Action::ReadIdentity,
+            call(|s, _| s.search_consultations("Matrix", 10).map(drop)),
+        ),
+        (
+            "stage_media",
+            Action::Capture,
+            call(|s, _| {
+                s.stage_media(b"matrix staged frame", "application/octet-stream", None)
+                    .map(drop)
+            }),
+        ),
+        (
+            "put_staged_media",
+            Action::Capture,
+            call(|s, f| s.write(&actor(s), |w| w.put_staged_media(&f.staged)).map(drop)),
+        ),
+        (
+            "put_media_file",
+            Action::Capture,
+            call(|s, f| {
+                s.write(&actor(s), |w| {
+                    w.put_media_file(&f.loose_file, "application/octet-stream", None)
+                })
+                .map(drop)
+            }),
+        ),
+        (
+            "consultation_sources",
+            Action::ReadCaptures,
+            call(|s, _| s.consultation_sources().map(drop)),
+        ),
+        (
+            "patient_sources",
+            Action::ReadCaptures,
+            call(|s, _| s.patient_sources().map(drop)),
+        ),
+        (
+            "consultation_source",
+            Action::ReadCaptures,
+            call(|s, f| s.consultation_source(f.visit.consultation_id).map(drop)),
+        ),
+        (
+            "list_scans",
+            Action::ReadCaptures,
+            call(|s, _| s.list_scans().map(drop)),
+        ),
+        (
+            "consultation_choices",
+            Action::ReadConsultations,
+            call(|s, _| s.consultation_choices().map(drop)),
+        ),
+        (
+            "add_measurement",
+            Action::MeasureScans,
+            call(|s, f| {
+                let measurement = NewMeasurement {
+                    scan_id: f.scan,
+                    kind: MeasurementKind::Distance,
+                    points: vec![[0.0, 0.0, 0.0], [30.0, 40.0, 0.0]],
+                    value: 50.0,
+                };
+                s.write(&actor(s), |w| w.add_measurement(&measurement))
+                    .map(drop)
+            }),
+        ),
+        (
+            "measurements_of",
+            Action::ReadCaptures,
+            call(|s, f| s.measurements_of(f.scan).map(drop)),
+        ),
+        (
+            "retract_measurement",
+            Action::MeasureScans,
+            call(|s, f| {
+                let id = match s.measurements_of(f.scan)?.first() {
+                    Some(measurement) => measurement.id,
+                    None => RowId::new(),
+                };
+                s.write(&actor(s), |w| w.retract_measurement(id))
+            }),
+        ),
+        (
+            "disable_account",
+            Action::ManageAccounts,
+            call(|s, _| {
+                let a = actor(s);
+                s.write(&a, |w| w.disable_account(&format!("new.{a}")))
+            }),
+        ),
+        (
+            "erasure_of",
+            Action::ReadPatients,
+            call(|s, f| s.erasure_of(f.visit.patient_id).map(drop)),
+        ),
+        (
+            "record_settings_change",
+            Action::ChangeSettings,
+            call(|s, _| {
+                s.record_settings_change(
+                    &serde_json::json!({ "idle_lock_minutes": 5 }),
+                    &serde_json::json!({ "idle_lock_minutes": 7 }),
+                )
+            }),
+        ),
+        (
+            // The matrix runs on a plain store: the administrator's call passes the role
+            // check and is then refused because there is no passphrase to change.
+            "change_passphrase",
+            Action::ChangePassphrase,
+            call(|s, _| match s.change_passphrase(PASSPHRASE, "a newer passphrase") {
+                Err(StoreError::Invalid { field, .. }) if field == "db passphrase" => Ok(()),
+                other => other,
+            }),
         ),
         (
             "erase_patient",
@@ -942,7 +1145,86 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
                 }
             }),
         ),
+        (
+            // Last: the administrator (the last role) converts the matrix's site.
+            "encrypt_in_place",
+            Action::Backup,
+            call(|s, _| {
+                let own = Store::open(s.data_dir())?;
+                airway_booth::store::encrypt::encrypt_in_place(own, PASSPHRASE).map(drop)
+            }),
+        ),
     ]
+}
+
+/// Every `pub fn` under `src/store/` whose body calls `authorize(` or reaches it through
+/// `self.write(` (whose writer methods check): the store's entry points, read from the source so that a new one missing from [`entry_points`] fails the
+/// matrix. Relies on rustfmt's layout: a body ends at the first line that is a closing brace
+/// at the function's own indentation.
+fn authorizing_functions() -> std::collections::BTreeSet<String> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/store");
+    let mut found = std::collections::BTreeSet::new();
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        let mut i = 0;
+        while i < lines.len() {
+            let trimmed = lines[i].trim_start();
+            let indent = lines[i].len() - trimmed.len();
+            if let Some(rest) = trimmed.strip_prefix("pub fn ") {
+                let name: String = rest
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                let close = format!("{}}}", " ".repeat(indent));
+                let mut end = i + 1;
+                while end < lines.len() && lines[end] != close {
+                    end += 1;
+                }
+                let body = lines[i..end.min(lines.len())].join("\n");
+                let checks = body.contains("authorize(") || body.contains("self.write(");
+                if name != "authorize" && checks {
+                    found.insert(name);
+                }
+                i = end;
+            }
+            i += 1;
+        }
+    }
+    found
+}
+
+/// The matrix tries exactly the store's entry points (read from its source) and every
+/// action of the role matrix.
+#[test]
+fn the_role_matrix_lists_every_store_entry_point_and_every_action() {
+    let listed: std::collections::BTreeSet<String> = entry_points()
+        .iter()
+        .map(|(name, _, _)| name.split(" (").next().unwrap().to_owned())
+        .collect();
+    let mut in_source = authorizing_functions();
+    // Needs no role because it runs before any account exists; afterwards every role is
+    // refused it (`role_matrix_of_every_store_entry_point` checks that it writes nothing).
+    assert!(in_source.remove("create_first_administrator"));
+    assert!(
+        in_source.len() >= 70,
+        "the source scan found only {in_source:?}"
+    );
+    let missing: Vec<_> = in_source.difference(&listed).collect();
+    let unknown: Vec<_> = listed.difference(&in_source).collect();
+    assert!(
+        missing.is_empty() && unknown.is_empty(),
+        "entry points that check a role but are not in the matrix: {missing:?}; \
+         matrix names that are no such entry point: {unknown:?}"
+    );
+    let actions: Vec<Action> = entry_points().iter().map(|(_, a, _)| *a).collect();
+    for action in Action::ALL {
+        assert!(actions.contains(&action), "no entry point tries {action:?}");
+    }
 }
 
 /// Every store entry point under every role: the allowed ones pass the role check, the
@@ -992,12 +1274,31 @@ fn role_matrix_of_every_store_entry_point() {
             },
         )
         .unwrap();
+    let scan = clinician
+        .write("dr.clin", |w| {
+            w.add_scan(&NewScan {
+                consultation_id: visit.consultation_id,
+                media,
+                method: "kinect_fusion".into(),
+                parameters: serde_json::Map::new(),
+                source_captures: vec![],
+            })
+        })
+        .unwrap();
+    let staged = clinician
+        .stage_media(b"staged before the matrix", "application/octet-stream", None)
+        .unwrap();
+    let loose_file = dir.path().join("loose-recording.bin");
+    std::fs::write(&loose_file, b"a file put_media_file copies").unwrap();
     drop((clinician, admin));
     let fixture = Fixture {
         visit,
         media,
         auto_set,
         model,
+        scan,
+        staged,
+        loose_file,
         root: dir.path().to_path_buf(),
     };
     let calls = entry_points();
@@ -1033,7 +1334,23 @@ fn role_matrix_of_every_store_entry_point() {
             }
         }
     }
+    let last = calls.last().map(|(name, _, _)| *name);
+    assert_eq!(
+        (last, Role::ALL.last()),
+        (Some("encrypt_in_place"), Some(&Role::Administrator)),
+        "the conversion of the site must be the very last call"
+    );
     assert!(allowed_runs > 0 && refusals > 0);
+    // The entry point without a role check: once the site has accounts, nobody can use it.
+    let data = data.unlock(PASSPHRASE).unwrap();
+    for role in Role::ALL {
+        let mut store = Store::sign_in(&data, name_of(role), &password_of(name_of(role))).unwrap();
+        let error = store
+            .create_first_administrator("usurper", "usurper password")
+            .unwrap_err();
+        assert!(error.to_string().contains("already has accounts"), "{error}");
+    }
+    assert!(Store::sign_in(&data, "usurper", "usurper password").is_err());
     println!(
         "role matrix: {} entry points × 4 roles: {allowed_runs} allowed, {refusals} refused",
         calls.len()
