@@ -211,6 +211,10 @@ pub fn run_predict(
     out: &mut dyn Write,
 ) -> anyhow::Result<()> {
     let mut store = Store::open_existing(data_dir)?;
+    if args.record {
+        // Refused before the prediction is computed, not only when there is one to store.
+        store.authorize(crate::store::Action::Predict)?;
+    }
     let consultation = resolve_consultation(&store, &args.consultation)?;
     let availability = service::predict_consultation(&store, consultation)
         .with_context(|| format!("cannot predict consultation {consultation}"))?;

@@ -738,6 +738,9 @@ pub fn predict_consultation(
     store: &Store,
     consultation: RowId,
 ) -> Result<PredictionAvailability, ServiceError> {
+    // A prediction is clinical information, like a stored one (issue 11: predictions are
+    // the clinicians'), although every input it reads is open to annotators and reviewers.
+    store.authorize(crate::store::Action::ReadPredictions)?;
     let record = store
         .consultation(consultation)?
         .ok_or(ServiceError::UnknownConsultation(consultation))?;

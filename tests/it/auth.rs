@@ -1682,3 +1682,279 @@ fn the_cli_creates_an_encrypted_site_signs_in_and_refuses_by_role() {
         String::from_utf8_lossy(&scores.stderr)
     );
 }
+
+/// The subcommands the binary's help lists under `path` (`[]`: the top level).
+fn subcommands(path: &[&str]) -> Vec<String> {
+    let mut args: Vec<&str> = path.to_vec();
+    args.push("--help");
+    let help = airway_booth(&args, &[]);
+    assert!(help.status.success(), "{args:?}");
+    let text = String::from_utf8_lossy(&help.stdout).into_owned();
+    let Some(start) = text.find("Commands:\n") else {
+        return Vec::new();
+    };
+    text[start + "Commands:\n".len()..]
+        .lines()
+        .take_while(|line| line.starts_with("  "))
+        .filter_map(|line| line.split_whitespace().next())
+        .filter(|name| *name != "help")
+        .map(str::to_owned)
+        .collect()
+}
+
+/// Commands that read only the files on their command line and never open the store.
+const NO_SIGN_IN: [&str; 14] = [
+    "scores",
+    "record",
+    "replay",
+    "import",
+    "devices",
+    "demo-build",
+    "detect",
+    "landmarks",
+    "evaluate",
+    "demo-cohort",
+    "evaluate-mallampati",
+    "scan",
+    "fuse",
+    "bench",
+];
+
+/// Every store command of the binary (its help lists them; a new one missing here fails)
+/// under every role on a real encrypted site: the allowed ones are not refused, the
+/// forbidden ones exit non-zero with "NAME (role R) may not ACTION" naming an action the
+/// role lacks, and change no row (sign-ins aside: they are audited) and no file.
+#[test]
+fn role_matrix_of_every_cli_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("site");
+    let data = site(&root, true).unlock(PASSPHRASE).unwrap();
+    let mut clinician = sign_in(&data, Role::Clinician);
+    let visit = clinical_visit(&mut clinician, "Cli Matrix Person", 31);
+    let study_id = clinician.list_patients().unwrap()[0].study_id.to_string();
+    drop(clinician);
+    sign_in(&data, Role::Administrator)
+        .create_account(ADMIN.0, "spare", Role::Reviewer, &password_of("spare"))
+        .unwrap();
+    let file = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    std::fs::write(
+        file("visit.json"),
+        r#"{"operator": "Dr Matrix", "stated_age_years": null, "dentures": false, "beard": false,
+            "assessment": {"height_cm": 170, "weight_kg": 71}}"#,
+    )
+    .unwrap();
+    std::fs::write(
+        file("record.json"),
+        r#"{"attempts": 1, "cormack_lehane_grade": "1", "vocal_cords": "abducted"}"#,
+    )
+    .unwrap();
+    let consultation = visit.consultation_id.to_string();
+    std::fs::write(
+        file("import.csv"),
+        format!(
+            "consultation,intubation_date,attempts,operators,alternative_techniques,cormack_lehane_grade,lifting_force,laryngeal_pressure,vocal_cords,correction_reason\n\
+             {consultation},2016-03-20,1,1,none,2a,normal,not_applied,abducted,imported by the matrix\n"
+        ),
+    )
+    .unwrap();
+    use Action::*;
+    // Each command with the actions it needs, in an order in which the allowed runs build
+    // on one another (the record before its correction by import).
+    let commands: Vec<(Vec<String>, Vec<Action>)> = {
+        let owned = |args: &[&str]| args.iter().map(|a| a.to_string()).collect::<Vec<_>>();
+        vec![
+            (owned(&["db", "init"]), vec![]),
+            (owned(&["db", "migrate"]), vec![]),
+            (owned(&["db", "check"]), vec![CheckStore]),
+            (owned(&["db", "check", "--remove-orphans"]), vec![CheckStore]),
+            (owned(&["db", "backup", "{out}"]), vec![Backup]),
+            (
+                owned(&["db", "migrate", "--encrypt"]),
+                vec![Backup, ChangePassphrase],
+            ),
+            // Rewrapped under the same passphrase: the site stays usable for what follows.
+            (owned(&["db", "passphrase"]), vec![ChangePassphrase]),
+            (owned(&["audit"]), vec![ReadAudit]),
+            (owned(&["audit", "--csv", "{out}"]), vec![ReadAudit]),
+            (owned(&["users", "list"]), vec![ManageAccounts]),
+            (
+                owned(&["users", "add", "new.{role}", "--role", "reviewer", "--password", "new account password"]),
+                vec![ManageAccounts],
+            ),
+            (
+                owned(&["users", "reset-password", "spare", "--password", "spare password"]),
+                vec![ManageAccounts],
+            ),
+            (owned(&["users", "disable", "spare"]), vec![ManageAccounts]),
+            (owned(&["patients", "list"]), vec![ReadPatients]),
+            (
+                owned(&["patients", "add", "--name", "Enrolled By-Matrix", "--consent-date", "2016-04-01", "--consent-by", "Dr Matrix"]),
+                vec![EditPatients],
+            ),
+            (
+                owned(&["consultations", "add", &study_id, "--date", "2016-04-12", "--from", &file("visit.json")]),
+                vec![ReadIdentity, EditConsultations],
+            ),
+            (
+                owned(&["intubation", "record", &consultation, "--from", &file("record.json")]),
+                vec![ReadConsultations, ReadGroundTruth, EditGroundTruth],
+            ),
+            (
+                owned(&["intubation", "import", &file("import.csv")]),
+                vec![ReadConsultations, ReadGroundTruth, EditGroundTruth],
+            ),
+            (
+                owned(&["intubation", "show", &consultation]),
+                vec![ReadConsultations, ReadGroundTruth],
+            ),
+            (owned(&["worklist", "ground-truth"]), vec![ReadGroundTruth]),
+            (owned(&["export", "cohort", "--out", "{out}"]), vec![ExportCohort]),
+            (
+                owned(&["train", "difficulty", "--partitions", "2"]),
+                vec![ExportCohort, ManageModels],
+            ),
+            (owned(&["train", "mallampati"]), vec![ExportCohort, ManageModels]),
+            (
+                owned(&["predict", &consultation]),
+                vec![ReadConsultations, ReadModels, ReadPredictions],
+            ),
+            (
+                owned(&["predict", &consultation, "--record"]),
+                vec![ReadConsultations, ReadModels, ReadPredictions, Predict],
+            ),
+        ]
+    };
+
+    // The help's store commands are exactly these.
+    let mut listed = std::collections::BTreeSet::new();
+    for top in subcommands(&[]) {
+        if NO_SIGN_IN.contains(&top.as_str()) {
+            continue;
+        }
+        let nested = subcommands(&[&top]);
+        if nested.is_empty() {
+            listed.insert(top.clone());
+        }
+        for sub in nested {
+            listed.insert(format!("{top} {sub}"));
+        }
+    }
+    let tried: std::collections::BTreeSet<String> = commands
+        .iter()
+        .map(|(args, _)| {
+            let nested = !subcommands(&[&args[0]]).is_empty();
+            if nested {
+                format!("{} {}", args[0], args[1])
+            } else {
+                args[0].clone()
+            }
+        })
+        .collect();
+    assert_eq!(tried, listed, "store commands of the help vs the matrix");
+
+    // What a refusal must leave as it was: rows (audited sign-ins aside), the key envelope
+    // and the files of the test directory.
+    let state = || {
+        let admin = sign_in(&data, Role::Administrator);
+        let conn = admin.connection();
+        let mut statement = conn
+            .prepare("SELECT name FROM sqlite_schema WHERE type = 'table' AND name NOT LIKE 'sqlite_%' ORDER BY name")
+            .unwrap();
+        let tables: Vec<String> = statement
+            .query_map([], |row| row.get(0))
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        let counts: Vec<(String, i64)> = tables
+            .into_iter()
+            .map(|table| {
+                let condition = if table == "audit_log" {
+                    " WHERE action NOT IN ('sign_in', 'sign_in_failed')"
+                } else {
+                    ""
+                };
+                let n = conn
+                    .query_row(&format!("SELECT count(*) FROM {table}{condition}"), [], |r| {
+                        r.get(0)
+                    })
+                    .unwrap();
+                (table, n)
+            })
+            .collect();
+        let files: Vec<(PathBuf, usize)> = files_under(dir.path())
+            .into_iter()
+            .filter(|(path, _)| {
+                let name = path.to_string_lossy();
+                !name.contains("airway-booth.sqlite")
+            })
+            .map(|(path, bytes)| (path, bytes.len()))
+            .collect();
+        let envelope = std::fs::read(data.keys_path()).unwrap();
+        (counts, files, envelope)
+    };
+
+    let root_text = root.to_str().unwrap().to_owned();
+    let mut refusals = 0;
+    let mut allowed = 0;
+    for role in Role::ALL {
+        let name = name_of(role);
+        let password = password_of(name);
+        let env = [
+            ("AIRWAY_BOOTH_PASSPHRASE", PASSPHRASE),
+            ("AIRWAY_BOOTH_NEW_PASSPHRASE", PASSPHRASE),
+            ("AIRWAY_BOOTH_PASSWORD", password.as_str()),
+        ];
+        for (template, actions) in &commands {
+            let args: Vec<String> = template
+                .iter()
+                .map(|arg| {
+                    arg.replace("{out}", &file(&format!("out-{name}")))
+                        .replace("{role}", role.as_str())
+                })
+                .collect();
+            let mut full = vec!["--data-dir", root_text.as_str(), "--user", name];
+            full.extend(args.iter().map(String::as_str));
+            let lacking: Vec<Action> = actions.iter().copied().filter(|a| !role.may(*a)).collect();
+            let before = (!lacking.is_empty()).then(state);
+            let output = airway_booth(&full, &env);
+            let stderr = String::from_utf8_lossy(&output.stderr);
+            if lacking.is_empty() {
+                assert!(!stderr.contains("may not"), "{name} {args:?}: {stderr}");
+                allowed += 1;
+            } else {
+                assert!(!output.status.success(), "{name} {args:?} ran");
+                assert!(
+                    lacking.iter().any(|action| stderr
+                        .contains(&format!("{name} (role {role}) may not {}", action.phrase()))),
+                    "{name} {args:?}: {stderr}"
+                );
+                assert!(before.unwrap() == state(), "{name} {args:?} wrote something");
+                refusals += 1;
+            }
+        }
+    }
+    println!(
+        "CLI role matrix: {} commands × 4 roles: {allowed} allowed, {refusals} refused",
+        commands.len()
+    );
+    // The allowed administrative commands left their audit rows, naming the account.
+    let admin = sign_in(&data, Role::Administrator);
+    let entries = admin.audit_entries(&AuditFilter::default()).unwrap();
+    for (table, action) in [
+        ("site_keys", AuditAction::Update),
+        ("backups", AuditAction::Insert),
+        ("accounts", AuditAction::Insert),
+    ] {
+        assert!(
+            entries
+                .iter()
+                .any(|e| e.table_name == table && e.action == action && e.actor == ADMIN.0),
+            "no {action:?} audit row on {table} by {}",
+            ADMIN.0
+        );
+    }
+    assert!(entries
+        .iter()
+        .filter(|e| e.actor == ADMIN.0 && e.table_name == "accounts")
+        .any(|e| e.row_id != "admin" && e.action == AuditAction::Update));
+}
