@@ -898,26 +898,10 @@ fn register_landmark_model(
     operator: &str,
     path: &std::path::Path,
 ) -> Result<RowId, StoreError> {
-    use crate::store::models::{ModelFile, NewModel};
-    let file = ModelFile::External(path.to_path_buf());
-    if let Some(existing) = store.latest_model("landmarks_ert")? {
-        if existing.model.file == file {
-            return Ok(existing.id);
-        }
-    }
     let mut parameters = serde_json::Map::new();
     parameters.insert("scheme".into(), "ibug68".into());
     parameters.insert("format".into(), "dlib shape_predictor".into());
-    let (id, _) = store.register_model(
-        operator,
-        &NewModel {
-            kind: "landmarks_ert".into(),
-            parameters,
-            metrics: serde_json::Map::new(),
-            file,
-        },
-    )?;
-    Ok(id)
+    store.write(operator, |w| w.landmark_model_in_use(path, parameters))
 }
 
 #[cfg(test)]

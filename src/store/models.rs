@@ -79,10 +79,18 @@ pub struct PredictionRecord {
     pub created_by: String,
 }
 
+/// The kind of the booth's landmark models (dlib shape predictors and native ERT files).
+pub const LANDMARK_MODEL_KIND: &str = "landmarks_ert";
+
 impl Writer<'_> {
     /// Registers a model as the next version of its kind; returns its id and version.
     pub fn register_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         self.authorize(Action::ManageModels)?;
+        self.insert_model(model)
+    }
+
+    /// The row and audit entry of a model, after the caller's role check.
+    fn insert_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         check_identifier("model.kind", &model.kind)?;
         let (file_sha256, external_path) = match &model.file {
             ModelFile::None => (None, None),
@@ -139,6 +147,38 @@ impl Writer<'_> {
             .map_err(self.sqlite_error("insert model"))?;
         self.audit_insert("models", &id.to_string(), model)?;
         Ok((id, version))
+    }
+
+    /// The row of the landmark model file the booth fits with (chosen on the Settings
+    /// screen), registered as the next `landmarks_ert` version on first use: the provenance
+    /// of the automatic landmarks a capture stores, so it is part of capturing
+    /// ([`Action::Capture`]); registering trained models stays [`Action::ManageModels`].
+    pub fn landmark_model_in_use(
+        &mut self,
+        path: &std::path::Path,
+        parameters: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
+        let file = ModelFile::External(path.to_path_buf());
+        let latest: Option<(RowId, Option<String>)> = sql::optional(self.tx.query_row(
+            "SELECT id, external_path FROM models WHERE kind = 'landmarks_ert'
+             ORDER BY version DESC LIMIT 1",
+            [],
+            |row| Ok((row.get(0)?, row.get(1)?)),
+        ))
+        .map_err(self.sqlite_error("read landmark model"))?;
+        if let Some((id, Some(existing))) = latest {
+            if std::path::Path::new(&existing) == path {
+                return Ok(id);
+            }
+        }
+        let (id, _) = self.insert_model(&NewModel {
+            kind: LANDMARK_MODEL_KIND.into(),
+            parameters,
+            metrics: serde_json::Map::new(),
+            file,
+        })?;
+        Ok(id)
     }
 
     pub fn add_prediction(&mut self, prediction: &NewPrediction) -> Result<RowId, StoreError> {

@@ -247,10 +247,20 @@ impl BoothApp {
         }
     }
 
-    /// Sets the idle time after which the window locks.
+    /// Sets the idle time after which the window locks (the Settings screen's value
+    /// otherwise).
     pub fn with_idle_lock(mut self, idle: std::time::Duration) -> Self {
-        self.lock.set_idle_limit(idle);
+        self.set_idle_lock(idle);
         self
+    }
+
+    pub fn set_idle_lock(&mut self, idle: std::time::Duration) {
+        self.lock.set_idle_limit(idle);
+    }
+
+    /// The idle time after which the window locks.
+    pub fn idle_lock(&self) -> std::time::Duration {
+        self.lock.idle_limit()
     }
 
     /// Whether the window is locked.

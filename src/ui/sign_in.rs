@@ -245,6 +245,10 @@ impl Lock {
         self.idle_limit = idle_limit;
     }
 
+    pub fn idle_limit(&self) -> Duration {
+        self.idle_limit
+    }
+
     pub fn is_locked(&self) -> bool {
         self.locked
     }

@@ -871,6 +871,17 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             }),
         ),
         (
+            "landmark_model_in_use",
+            Action::Capture,
+            call(|s, f| {
+                let path = f.root.join("booth-landmarks.dat");
+                s.write(&actor(s), |w| {
+                    w.landmark_model_in_use(&path, serde_json::Map::new())
+                })
+                .map(drop)
+            }),
+        ),
+        (
             "add_prediction",
             Action::Predict,
             call(|s, f| {
