@@ -356,7 +356,9 @@ mod tests {
             r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "idle_lock_minutes": 0}"#,
         );
         assert!(
-            problem().contains("field idle_lock_minutes: must be a whole number of minutes from 1 to 60, found 0"),
+            problem().contains(
+                "field idle_lock_minutes: must be a whole number of minutes from 1 to 60, found 0"
+            ),
             "{}",
             problem()
         );
@@ -369,14 +371,22 @@ mod tests {
             problem()
         );
         // Files from before the setting get the 5 minutes of issue 11; a saved value is kept.
-        write(r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat"}"#);
+        write(
+            r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat"}"#,
+        );
         let older = SettingsFile::load(dir.path()).unwrap();
-        assert_eq!(older.idle_lock().unwrap(), std::time::Duration::from_secs(300));
+        assert_eq!(
+            older.idle_lock().unwrap(),
+            std::time::Duration::from_secs(300)
+        );
         write(
             r#"{"frontal": "demo", "profile": "demo", "depth": "demo", "landmark_model": "/x.dat", "idle_lock_minutes": 12}"#,
         );
         let chosen = SettingsFile::load(dir.path()).unwrap();
-        assert_eq!(chosen.idle_lock().unwrap(), std::time::Duration::from_secs(720));
+        assert_eq!(
+            chosen.idle_lock().unwrap(),
+            std::time::Duration::from_secs(720)
+        );
         write("{ not json");
         assert!(
             problem().contains(&file.display().to_string()),

@@ -283,7 +283,11 @@ impl super::Store {
             Some(new.to_string()),
         )
         .map_err(|source| {
-            StoreError::sqlite(&self.path, format!("write audit entry for {table} {row_id}"), source)
+            StoreError::sqlite(
+                &self.path,
+                format!("write audit entry for {table} {row_id}"),
+                source,
+            )
         })
     }
 
@@ -299,7 +303,13 @@ impl super::Store {
         if old == new {
             return Ok(());
         }
-        self.audit_site_event("settings", "settings.json", AuditAction::Update, Some(old), new)
+        self.audit_site_event(
+            "settings",
+            "settings.json",
+            AuditAction::Update,
+            Some(old),
+            new,
+        )
     }
 }
 

@@ -5,17 +5,17 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use airway_booth::domain::intubation_csv::CsvRow;
 use airway_booth::domain::{Consent, StudyId};
 use airway_booth::protocol::StepOutcome;
 use airway_booth::store::audit::{AuditAction, AuditFilter};
 use airway_booth::store::captures::{NewCapture, NewScan, StagedMedia};
 use airway_booth::store::check::check;
+use airway_booth::store::intubation_import::ImportError;
 use airway_booth::store::landmarks::{
     LandmarkPoint, LandmarkSource, NewLandmarkSet, ReviewVerdict, Visibility,
 };
 use airway_booth::store::models::{ModelFile, NewModel, NewPrediction};
-use airway_booth::domain::intubation_csv::CsvRow;
-use airway_booth::store::intubation_import::ImportError;
 use airway_booth::store::scan_measurements::{MeasurementKind, NewMeasurement};
 use airway_booth::store::steps::StepVerdict;
 use airway_booth::store::worklist::WorklistFilter;
@@ -948,11 +948,7 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
                     .map(drop)
             }),
         ),
-        (
-            "check",
-            Action::CheckStore,
-            call(|s, _| check(s).map(drop)),
-        ),
+        ("check", Action::CheckStore, call(|s, _| check(s).map(drop))),
         (
             "remove_orphans",
             Action::CheckStore,
@@ -1005,7 +1001,10 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
         (
             "ground_truth_worklist",
             Action::ReadGroundTruth,
-            call(|s, _| s.ground_truth_worklist(&WorklistFilter::default()).map(drop)),
+            call(|s, _| {
+                s.ground_truth_worklist(&WorklistFilter::default())
+                    .map(drop)
+            }),
         ),
         (
             "ground_truth_worklist_count",
@@ -1041,7 +1040,10 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
         (
             "put_staged_media",
             Action::Capture,
-            call(|s, f| s.write(&actor(s), |w| w.put_staged_media(&f.staged)).map(drop)),
+            call(|s, f| {
+                s.write(&actor(s), |w| w.put_staged_media(&f.staged))
+                    .map(drop)
+            }),
         ),
         (
             "put_media_file",
@@ -1136,10 +1138,12 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             // check and is then refused because there is no passphrase to change.
             "change_passphrase",
             Action::ChangePassphrase,
-            call(|s, _| match s.change_passphrase(PASSPHRASE, "a newer passphrase") {
-                Err(StoreError::Invalid { field, .. }) if field == "db passphrase" => Ok(()),
-                other => other,
-            }),
+            call(
+                |s, _| match s.change_passphrase(PASSPHRASE, "a newer passphrase") {
+                    Err(StoreError::Invalid { field, .. }) if field == "db passphrase" => Ok(()),
+                    other => other,
+                },
+            ),
         ),
         (
             "erase_patient",
@@ -1297,7 +1301,11 @@ fn role_matrix_of_every_store_entry_point() {
         })
         .unwrap();
     let staged = clinician
-        .stage_media(b"staged before the matrix", "application/octet-stream", None)
+        .stage_media(
+            b"staged before the matrix",
+            "application/octet-stream",
+            None,
+        )
         .unwrap();
     let loose_file = dir.path().join("loose-recording.bin");
     std::fs::write(&loose_file, b"a file put_media_file copies").unwrap();
@@ -1359,7 +1367,10 @@ fn role_matrix_of_every_store_entry_point() {
         let error = store
             .create_first_administrator("usurper", "usurper password")
             .unwrap_err();
-        assert!(error.to_string().contains("already has accounts"), "{error}");
+        assert!(
+            error.to_string().contains("already has accounts"),
+            "{error}"
+        );
     }
     assert!(Store::sign_in(&data, "usurper", "usurper password").is_err());
     println!(
@@ -1777,7 +1788,10 @@ fn role_matrix_of_every_cli_command() {
             (owned(&["db", "init"]), vec![]),
             (owned(&["db", "migrate"]), vec![]),
             (owned(&["db", "check"]), vec![CheckStore]),
-            (owned(&["db", "check", "--remove-orphans"]), vec![CheckStore]),
+            (
+                owned(&["db", "check", "--remove-orphans"]),
+                vec![CheckStore],
+            ),
             (owned(&["db", "backup", "{out}"]), vec![Backup]),
             (
                 owned(&["db", "migrate", "--encrypt"]),
@@ -1789,25 +1803,62 @@ fn role_matrix_of_every_cli_command() {
             (owned(&["audit", "--csv", "{out}"]), vec![ReadAudit]),
             (owned(&["users", "list"]), vec![ManageAccounts]),
             (
-                owned(&["users", "add", "new.{role}", "--role", "reviewer", "--password", "new account password"]),
+                owned(&[
+                    "users",
+                    "add",
+                    "new.{role}",
+                    "--role",
+                    "reviewer",
+                    "--password",
+                    "new account password",
+                ]),
                 vec![ManageAccounts],
             ),
             (
-                owned(&["users", "reset-password", "spare", "--password", "spare password"]),
+                owned(&[
+                    "users",
+                    "reset-password",
+                    "spare",
+                    "--password",
+                    "spare password",
+                ]),
                 vec![ManageAccounts],
             ),
             (owned(&["users", "disable", "spare"]), vec![ManageAccounts]),
             (owned(&["patients", "list"]), vec![ReadPatients]),
             (
-                owned(&["patients", "add", "--name", "Enrolled By-Matrix", "--consent-date", "2016-04-01", "--consent-by", "Dr Matrix"]),
+                owned(&[
+                    "patients",
+                    "add",
+                    "--name",
+                    "Enrolled By-Matrix",
+                    "--consent-date",
+                    "2016-04-01",
+                    "--consent-by",
+                    "Dr Matrix",
+                ]),
                 vec![EditPatients],
             ),
             (
-                owned(&["consultations", "add", &study_id, "--date", "2016-04-12", "--from", &file("visit.json")]),
+                owned(&[
+                    "consultations",
+                    "add",
+                    &study_id,
+                    "--date",
+                    "2016-04-12",
+                    "--from",
+                    &file("visit.json"),
+                ]),
                 vec![ReadIdentity, EditConsultations],
             ),
             (
-                owned(&["intubation", "record", &consultation, "--from", &file("record.json")]),
+                owned(&[
+                    "intubation",
+                    "record",
+                    &consultation,
+                    "--from",
+                    &file("record.json"),
+                ]),
                 vec![ReadConsultations, ReadGroundTruth, EditGroundTruth],
             ),
             (
@@ -1819,12 +1870,18 @@ fn role_matrix_of_every_cli_command() {
                 vec![ReadConsultations, ReadGroundTruth],
             ),
             (owned(&["worklist", "ground-truth"]), vec![ReadGroundTruth]),
-            (owned(&["export", "cohort", "--out", "{out}"]), vec![ExportCohort]),
+            (
+                owned(&["export", "cohort", "--out", "{out}"]),
+                vec![ExportCohort],
+            ),
             (
                 owned(&["train", "difficulty", "--partitions", "2"]),
                 vec![ExportCohort, ManageModels],
             ),
-            (owned(&["train", "mallampati"]), vec![ExportCohort, ManageModels]),
+            (
+                owned(&["train", "mallampati"]),
+                vec![ExportCohort, ManageModels],
+            ),
             (
                 owned(&["predict", &consultation]),
                 vec![ReadConsultations, ReadModels, ReadPredictions],
@@ -1885,9 +1942,11 @@ fn role_matrix_of_every_cli_command() {
                     ""
                 };
                 let n = conn
-                    .query_row(&format!("SELECT count(*) FROM {table}{condition}"), [], |r| {
-                        r.get(0)
-                    })
+                    .query_row(
+                        &format!("SELECT count(*) FROM {table}{condition}"),
+                        [],
+                        |r| r.get(0),
+                    )
                     .unwrap();
                 (table, n)
             })
@@ -1939,7 +1998,10 @@ fn role_matrix_of_every_cli_command() {
                         .contains(&format!("{name} (role {role}) may not {}", action.phrase()))),
                     "{name} {args:?}: {stderr}"
                 );
-                assert!(before.unwrap() == state(), "{name} {args:?} wrote something");
+                assert!(
+                    before.unwrap() == state(),
+                    "{name} {args:?} wrote something"
+                );
                 refusals += 1;
             }
         }

@@ -233,7 +233,14 @@ fn assert_no_identity<S>(harness: &Harness<'_, S>, role: &str, screen: &str) {
 }
 
 /// The top-bar tabs, as labelled (the ground-truth tab carries its count).
-const TABS: [&str; 6] = ["Patients", "Ground truth", "Models", "Scans", "Settings", "Audit"];
+const TABS: [&str; 6] = [
+    "Patients",
+    "Ground truth",
+    "Models",
+    "Scans",
+    "Settings",
+    "Audit",
+];
 
 fn tab_shown<S>(harness: &Harness<'_, S>, tab: &str) -> bool {
     if tab == "Ground truth" {
@@ -250,13 +257,24 @@ fn each_role_sees_only_the_tabs_it_may_use_and_annotators_and_reviewers_no_ident
     let dir = tempfile::tempdir().unwrap();
     let data = site(dir.path());
     let expected: [(&str, &str, &[&str]); 4] = [
-        ("dr.clin", "clinician", &["Patients", "Ground truth", "Scans"]),
+        (
+            "dr.clin",
+            "clinician",
+            &["Patients", "Ground truth", "Scans"],
+        ),
         ("ann", "annotator", &["Patients", "Scans"]),
         ("rev", "reviewer", &["Patients", "Scans"]),
         (
             "admin",
             "administrator",
-            &["Patients", "Ground truth", "Models", "Scans", "Settings", "Audit"],
+            &[
+                "Patients",
+                "Ground truth",
+                "Models",
+                "Scans",
+                "Settings",
+                "Audit",
+            ],
         ),
     ];
     for (account, role, tabs) in expected {
@@ -357,7 +375,10 @@ fn the_idle_lock_time_is_a_setting_and_settings_changes_are_audited() {
     assert_eq!(entries[0].actor, "admin");
     assert_eq!(entries[0].old_value.as_ref().unwrap()["frontal"], "demo");
     assert_eq!(entries[0].new_value.as_ref().unwrap()["frontal"], "off");
-    assert_eq!(entries[0].new_value.as_ref().unwrap()["idle_lock_minutes"], 12);
+    assert_eq!(
+        entries[0].new_value.as_ref().unwrap()["idle_lock_minutes"],
+        12
+    );
     // A clinician has no Settings tab, and the store refuses the change anyway.
     let clinician = Store::sign_in(&data, "dr.clin", "dr.clin password").unwrap();
     let refused = clinician
@@ -414,7 +435,10 @@ fn lock_during_a_running_capture(by_idle: bool) {
     assert!(harness.state_mut().is_locked());
     assert!(harness.query_by_label_contains("NOW: ").is_none());
     let at_lock = stored();
-    assert_eq!(at_lock, 0, "the neutral pose was stored before the lock: nothing to show");
+    assert_eq!(
+        at_lock, 0,
+        "the neutral pose was stored before the lock: nothing to show"
+    );
     let start = std::time::Instant::now();
     while stored() == at_lock {
         assert!(
