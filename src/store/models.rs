@@ -7,7 +7,7 @@
 //! "landmarks v3" names one exact file. Predictions name the model that made them and the
 //! captures they were computed from, so every prediction can be traced and reproduced.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use rusqlite::{params, Connection};
 use serde::{Deserialize, Serialize};
@@ -20,9 +20,6 @@ use super::media::MediaHash;
 use super::roles::Action;
 use super::sql;
 use super::{Store, StoreError, Writer};
-
-/// The kind of the booth's 68-point landmark model rows.
-pub const BOOTH_LANDMARK_MODEL_KIND: &str = "landmarks_ert";
 
 /// Where a model's file is.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -82,6 +79,9 @@ pub struct PredictionRecord {
     pub created_by: String,
 }
 
+/// The kind of the booth's landmark models (dlib shape predictors and native ERT files).
+pub const LANDMARK_MODEL_KIND: &str = "landmarks_ert";
+
 impl Writer<'_> {
     /// Registers a model as the next version of its kind; returns its id and version.
     pub fn register_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
@@ -89,36 +89,7 @@ impl Writer<'_> {
         self.insert_model(model)
     }
 
-    /// The 68-point landmark model file the booth fits with, registered on first use so that
-    /// every automatic landmark set names its model version (provenance). Capturing, not
-    /// managing models, is what this needs: a clinician starting the booth records which
-    /// installed file it used, and can neither register a trained model nor replace one.
-    /// Returns the id of the latest `landmarks_ert` row if it already references `path`.
-    pub fn note_booth_landmark_model(&mut self, path: &Path) -> Result<RowId, StoreError> {
-        self.authorize(Action::Capture)?;
-        let file = ModelFile::External(path.to_path_buf());
-        let latest = sql::optional(self.tx.query_row(
-            &format!("{SELECT_MODEL} WHERE kind = ?1 ORDER BY version DESC LIMIT 1"),
-            params![BOOTH_LANDMARK_MODEL_KIND],
-            read_model,
-        ))
-        .map_err(self.sqlite_error("read model"))?;
-        if let Some(existing) = latest.filter(|existing| existing.model.file == file) {
-            return Ok(existing.id);
-        }
-        let mut parameters = serde_json::Map::new();
-        parameters.insert("scheme".into(), "ibug68".into());
-        parameters.insert("format".into(), "dlib shape_predictor".into());
-        let (id, _) = self.insert_model(&NewModel {
-            kind: BOOTH_LANDMARK_MODEL_KIND.into(),
-            parameters,
-            metrics: serde_json::Map::new(),
-            file,
-        })?;
-        Ok(id)
-    }
-
-    /// Inserts `model` as the next version of its kind (the caller has authorised it).
+    /// The row and audit entry of a model, after the caller's role check.
     fn insert_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         check_identifier("model.kind", &model.kind)?;
         let (file_sha256, external_path) = match &model.file {
@@ -176,6 +147,38 @@ impl Writer<'_> {
             .map_err(self.sqlite_error("insert model"))?;
         self.audit_insert("models", &id.to_string(), model)?;
         Ok((id, version))
+    }
+
+    /// The row of the landmark model file the booth fits with (chosen on the Settings
+    /// screen), registered as the next `landmarks_ert` version on first use: the provenance
+    /// of the automatic landmarks a capture stores, so it is part of capturing
+    /// ([`Action::Capture`]); registering trained models stays [`Action::ManageModels`].
+    pub fn landmark_model_in_use(
+        &mut self,
+        path: &std::path::Path,
+        parameters: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<RowId, StoreError> {
+        self.authorize(Action::Capture)?;
+        let file = ModelFile::External(path.to_path_buf());
+        let latest: Option<(RowId, Option<String>)> = sql::optional(self.tx.query_row(
+            "SELECT id, external_path FROM models WHERE kind = 'landmarks_ert'
+             ORDER BY version DESC LIMIT 1",
+            [],
+            |row| Ok((row.get(0)?, row.get(1)?)),
+        ))
+        .map_err(self.sqlite_error("read landmark model"))?;
+        if let Some((id, Some(existing))) = latest {
+            if std::path::Path::new(&existing) == path {
+                return Ok(id);
+            }
+        }
+        let (id, _) = self.insert_model(&NewModel {
+            kind: LANDMARK_MODEL_KIND.into(),
+            parameters,
+            metrics: serde_json::Map::new(),
+            file,
+        })?;
+        Ok(id)
     }
 
     pub fn add_prediction(&mut self, prediction: &NewPrediction) -> Result<RowId, StoreError> {
@@ -249,15 +252,6 @@ impl Store {
         model: &NewModel,
     ) -> Result<(RowId, u32), StoreError> {
         self.write(actor, |writer| writer.register_model(model))
-    }
-
-    /// See [`Writer::note_booth_landmark_model`].
-    pub fn note_booth_landmark_model(
-        &mut self,
-        actor: &str,
-        path: &Path,
-    ) -> Result<RowId, StoreError> {
-        self.write(actor, |writer| writer.note_booth_landmark_model(path))
     }
 
     pub fn model(&self, id: RowId) -> Result<Option<ModelRecord>, StoreError> {

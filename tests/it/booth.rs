@@ -360,7 +360,9 @@ fn a_clinician_on_an_encrypted_site_starts_the_booth_and_its_model_is_recorded()
     assert_eq!(model.created_by, "dr.booth");
     // A second start finds the same file and adds no version.
     let again = clinician
-        .note_booth_landmark_model("dr.booth", &model_path)
+        .write("dr.booth", |w| {
+            w.landmark_model_in_use(&model_path, serde_json::Map::new())
+        })
         .unwrap();
     assert_eq!(again, model.id);
     assert_eq!(clinician.list_models().unwrap().len(), 1);
