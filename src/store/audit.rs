@@ -272,17 +272,27 @@ impl super::Store {
             .account_name()
             .unwrap_or(UNCLAIMED_ACTOR)
             .to_owned();
-        insert_entry(
-            &self.conn,
-            &super::now_text(),
-            &actor,
-            table,
-            row_id,
-            action,
-            old.map(|value| value.to_string()),
-            Some(new.to_string()),
-        )
-        .map_err(|source| {
+        // An immediate transaction waits for another writer (the busy timeout) where a bare
+        // INSERT on a connection that has read may fail at once with "database is locked".
+        let insert = || -> rusqlite::Result<()> {
+            self.conn.execute_batch("BEGIN IMMEDIATE")?;
+            let inserted = insert_entry(
+                &self.conn,
+                &super::now_text(),
+                &actor,
+                table,
+                row_id,
+                action,
+                old.map(|value| value.to_string()),
+                Some(new.to_string()),
+            )
+            .and_then(|()| self.conn.execute_batch("COMMIT"));
+            if inserted.is_err() {
+                let _ = self.conn.execute_batch("ROLLBACK");
+            }
+            inserted
+        };
+        insert().map_err(|source| {
             StoreError::sqlite(
                 &self.path,
                 format!("write audit entry for {table} {row_id}"),

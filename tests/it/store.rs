@@ -1098,8 +1098,13 @@ fn online_backup_is_consistent_while_another_thread_writes() {
         let captures: i64 = copy
             .query_row("SELECT count(*) FROM captures", [], |r| r.get(0))
             .unwrap();
+        // The earlier backups' own audit entries aside (each is logged after its copy).
         let audit: i64 = copy
-            .query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0))
+            .query_row(
+                "SELECT count(*) FROM audit_log WHERE table_name <> 'backups'",
+                [],
+                |r| r.get(0),
+            )
             .unwrap();
         let version: i64 = copy
             .query_row("PRAGMA user_version", [], |r| r.get(0))
@@ -1555,8 +1560,13 @@ fn online_backup_is_consistent_while_another_process_writes() {
         let captures: i64 = copy
             .query_row("SELECT count(*) FROM captures", [], |r| r.get(0))
             .unwrap();
+        // The earlier backups' own audit entries aside (each is logged after its copy).
         let audit: i64 = copy
-            .query_row("SELECT count(*) FROM audit_log", [], |r| r.get(0))
+            .query_row(
+                "SELECT count(*) FROM audit_log WHERE table_name <> 'backups'",
+                [],
+                |r| r.get(0),
+            )
             .unwrap();
         assert_eq!(integrity, "ok");
         assert!(
