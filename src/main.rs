@@ -79,6 +79,8 @@ enum Command {
     Scan(cli::scan::ScanCommand),
     /// Fuse a recording's depth stream into a 3D face scan (KinectFusion, thesis 5.3).
     Fuse(cli::fuse::FuseArgs),
+    /// Calibrate one camera from chessboard images: intrinsics, distortion, RMS per view.
+    Calibrate(cli::calibrate::CalibrateArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -198,6 +200,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         }
         Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
         Some(Command::Fuse(args)) => cli::fuse::run(&args)?,
+        Some(Command::Calibrate(args)) => cli::calibrate::run(&args)?,
         Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

@@ -16,6 +16,7 @@
 //! - [`demo`], [`bench`]: building the demo recording; the capture benchmark.
 
 pub mod bench;
+pub mod calibration;
 pub mod demo;
 pub mod devices;
 pub mod error;

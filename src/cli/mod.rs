@@ -3,6 +3,7 @@
 
 pub mod access;
 pub mod audit;
+pub mod calibrate;
 pub mod capture;
 pub mod consultations;
 pub mod db;

@@ -4,6 +4,7 @@ mod auth;
 mod auth_ui;
 mod booth;
 mod booth_restart;
+mod calibration;
 mod capture;
 mod cli;
 mod ground_truth;
