@@ -1725,8 +1725,9 @@ fn subcommands(path: &[&str]) -> Vec<String> {
 }
 
 /// Commands that read only the files on their command line and never open the store.
-const NO_SIGN_IN: [&str; 14] = [
+const NO_SIGN_IN: [&str; 15] = [
     "scores",
+    "calibrate",
     "record",
     "replay",
     "import",
