@@ -266,7 +266,7 @@ fn read_shapes(
             continue;
         }
         let step = capture.capture.protocol_step.clone();
-        let Some((scheme, set)) = preferred_set(store.current_landmark_sets(capture.id)?) else {
+        let Some((scheme, set)) = preferred_set(store.landmark_sets_in_force(capture.id)?) else {
             continue;
         };
         let points = set

@@ -140,6 +140,20 @@ impl Writer<'_> {
                 .execute(&sql, params![patient_id])
                 .map_err(self.sqlite_error(format!("erase {what}")))
         };
+        let items_of_patient =
+            format!("SELECT id FROM annotation_items WHERE capture_id IN ({captures_of_patient})");
+        delete(
+            format!("DELETE FROM annotation_events WHERE item_id IN ({items_of_patient})"),
+            "annotation events",
+        )?;
+        delete(
+            format!("DELETE FROM annotation_assignments WHERE item_id IN ({items_of_patient})"),
+            "annotation assignments",
+        )?;
+        delete(
+            format!("DELETE FROM annotation_items WHERE capture_id IN ({captures_of_patient})"),
+            "annotation items",
+        )?;
         delete(
             format!(
                 "DELETE FROM landmark_reviews WHERE landmark_set_id IN

@@ -177,6 +177,15 @@ impl Writer<'_> {
             LandmarkSource::Auto { .. } => Action::Capture,
             LandmarkSource::Manual { .. } => Action::Annotate,
         })?;
+        self.insert_landmark_set(set)
+    }
+
+    /// [`Writer::add_landmark_set`] after its role check (the annotation queue's saves and
+    /// adjudications authorise their own actions).
+    pub(super) fn insert_landmark_set(
+        &mut self,
+        set: &NewLandmarkSet,
+    ) -> Result<RowId, StoreError> {
         set.validate()?;
         if get_capture(&self.tx, set.capture_id)
             .map_err(self.sqlite_error("read capture"))?
@@ -302,8 +311,16 @@ impl Store {
 
     pub fn landmark_set(&self, id: RowId) -> Result<Option<LandmarkSetRecord>, StoreError> {
         self.authorize(Action::ReadLandmarks)?;
-        get_landmark_set(&self.conn, id)
-            .map_err(|source| StoreError::sqlite(&self.path, "read landmark set", source))
+        let read = |source| StoreError::sqlite(&self.path, "read landmark set", source);
+        let set = get_landmark_set(&self.conn, id).map_err(read)?;
+        let hidden = match &set {
+            Some(set) => {
+                super::annotation::hidden_sets(&self.session, &self.conn, Some(set.set.capture_id))
+                    .map_err(read)?
+            }
+            None => Default::default(),
+        };
+        Ok(set.filter(|set| !hidden.contains(&set.id)))
     }
 
     /// Every set on a capture, oldest first, including superseded ones.
@@ -366,7 +383,14 @@ impl Store {
         let rows = statement
             .query_map(params![capture_id], read_set)
             .map_err(read)?;
-        rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)
+        let sets = rows.collect::<rusqlite::Result<Vec<_>>>().map_err(read)?;
+        // Blind double annotation: an annotator never reads another's set on a double item.
+        let hidden = super::annotation::hidden_sets(&self.session, &self.conn, Some(capture_id))
+            .map_err(read)?;
+        Ok(sets
+            .into_iter()
+            .filter(|set| !hidden.contains(&set.id))
+            .collect())
     }
 }
 
@@ -419,7 +443,10 @@ fn required<T: serde::de::DeserializeOwned>(
 const SELECT_SET: &str =
     "SELECT id, capture_id, scheme, source, model_id, annotator, supersedes, created_at, points FROM landmark_sets";
 
-fn get_landmark_set(conn: &Connection, id: RowId) -> rusqlite::Result<Option<LandmarkSetRecord>> {
+pub(super) fn get_landmark_set(
+    conn: &Connection,
+    id: RowId,
+) -> rusqlite::Result<Option<LandmarkSetRecord>> {
     sql::optional(conn.query_row(
         &format!("{SELECT_SET} WHERE id = ?1"),
         params![id],

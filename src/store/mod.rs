@@ -28,12 +28,14 @@
 //! exchange drop one table) + `consents` ([`patients`]); `consultations` +
 //! `bedside_measurements` ([`consultations`]); `intubation_records`, versioned
 //! ([`intubations`]); `media`, `captures`, `scans` ([`captures`]); `protocol_step_outcomes`
-//! and `protocol_step_reviews` ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]); `models`, `predictions`
+//! and `protocol_step_reviews` ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]);
+//! the annotation queue, its assignments, events and policy ([`annotation`], migration 0008); `models`, `predictions`
 //! ([`models`]); `audit_log` ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
 //! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
 //! timestamps have millisecond resolution and two quick saves can share one.
 
 pub mod accounts;
+pub mod annotation;
 pub mod atomic;
 pub mod audit;
 pub mod backup;

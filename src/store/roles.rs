@@ -66,6 +66,8 @@ impl Role {
                 self == Clinician
             }
             Annotate => self == Annotator,
+            ReadAnnotationQueue | Adjudicate => matches!(self, Annotator | Administrator),
+            ManageAnnotation => self == Administrator,
             MeasureScans => matches!(self, Reviewer | Clinician),
             ManageModels | ExportCohort | ManageAccounts | ReadAudit | Backup | CheckStore
             | Erase | ChangePassphrase => self == Administrator,
@@ -123,10 +125,18 @@ pub enum Action {
     ChangePassphrase,
     /// Measurements and 3D landmarks on a scan (the reviewer's work, issue 15).
     MeasureScans,
+    /// The annotation queue, its policy and the agreement report (issue 13).
+    ReadAnnotationQueue,
+    /// The queue policy (quality-control sample, double annotation), adding items and
+    /// assigning annotators.
+    ManageAnnotation,
+    /// Reading both sets of a disputed double annotation and storing the set in force; never
+    /// by one of the item's two annotators (checked by the store).
+    Adjudicate,
 }
 
 impl Action {
-    pub const ALL: [Action; 24] = [
+    pub const ALL: [Action; 27] = [
         Action::ReadPatients,
         Action::ReadIdentity,
         Action::EditPatients,
@@ -151,6 +161,9 @@ impl Action {
         Action::Erase,
         Action::ChangePassphrase,
         Action::MeasureScans,
+        Action::ReadAnnotationQueue,
+        Action::ManageAnnotation,
+        Action::Adjudicate,
     ];
 
     /// A verb phrase for messages: "… may not {phrase}".
@@ -180,6 +193,9 @@ impl Action {
             Action::Erase => "erase patient data",
             Action::ChangePassphrase => "change the site passphrase",
             Action::MeasureScans => "measure scans",
+            Action::ReadAnnotationQueue => "read the annotation queue",
+            Action::ManageAnnotation => "manage the annotation queue",
+            Action::Adjudicate => "adjudicate annotations",
         }
     }
 }
@@ -265,6 +281,8 @@ mod tests {
                     ReadLandmarks,
                     Annotate,
                     ReadModels,
+                    ReadAnnotationQueue,
+                    Adjudicate,
                 ],
             ),
             (
@@ -298,6 +316,9 @@ mod tests {
                     CheckStore,
                     Erase,
                     ChangePassphrase,
+                    ReadAnnotationQueue,
+                    ManageAnnotation,
+                    Adjudicate,
                 ],
             ),
         ];

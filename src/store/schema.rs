@@ -56,6 +56,11 @@ pub const MIGRATIONS: &[Migration] = &[
         sql: include_str!("../../migrations/0006_accounts.sql"),
     },
     Migration {
+        version: 8,
+        name: "0008_annotation_queue.sql",
+        sql: include_str!("../../migrations/0008_annotation_queue.sql"),
+    },
+    Migration {
         version: 10,
         name: "0010_scan_measurements.sql",
         sql: include_str!("../../migrations/0010_scan_measurements.sql"),

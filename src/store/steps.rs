@@ -281,6 +281,10 @@ impl Store {
             )
             .map_err(w.sqlite_error("insert step review"))?;
             w.audit_insert("protocol_step_reviews", &id.to_string(), &StepReviewAudit { step_outcome_id: outcome.id, verdict, note })?;
+            if verdict == StepVerdict::FlaggedForAnnotation {
+                // The flag feeds the annotation queue (issue 13) in the same transaction.
+                super::annotation::enqueue_flagged_step(w, outcome.id)?;
+            }
             Ok(id)
         })
     }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use airway_booth::domain::{Consent, StudyId};
 use airway_booth::protocol::StepOutcome;
+use airway_booth::store::annotation::{AnnotationPolicy, QueueFilter, QueueReason};
 use airway_booth::store::audit::{AuditAction, AuditFilter};
 use airway_booth::store::captures::{NewCapture, NewScan};
 use airway_booth::store::check::check;
@@ -16,6 +17,7 @@ use airway_booth::store::landmarks::{
 use airway_booth::store::models::{ModelFile, NewModel, NewPrediction};
 use airway_booth::store::steps::StepVerdict;
 use airway_booth::store::{Action, DataDir, MediaHash, Role, RowId, Store, StoreError};
+use airway_booth::vision::scheme::BuiltinScheme;
 
 use super::store::{consultation, intubation, patient, png};
 
@@ -941,6 +943,110 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
                     None => Ok(()),
                 }
             }),
+        ),
+        (
+            "annotation_policy",
+            Action::ReadAnnotationQueue,
+            call(|s, _| s.annotation_policy().map(drop)),
+        ),
+        (
+            "set_annotation_policy",
+            Action::ManageAnnotation,
+            call(|s, _| {
+                let a = actor(s);
+                s.set_annotation_policy(&a, &AnnotationPolicy::default())
+                    .map(drop)
+            }),
+        ),
+        (
+            "enqueue_for_annotation",
+            Action::ManageAnnotation,
+            call(|s, f| {
+                let a = actor(s);
+                s.enqueue_for_annotation(
+                    &a,
+                    f.visit.capture_id,
+                    BuiltinScheme::Ibug68,
+                    QueueReason::QualitySample,
+                )
+                .map(drop)
+            }),
+        ),
+        (
+            "sample_for_quality_control",
+            Action::ManageAnnotation,
+            call(|s, _| {
+                let a = actor(s);
+                s.sample_for_quality_control(&a, 1).map(drop)
+            }),
+        ),
+        (
+            "annotators",
+            Action::ManageAnnotation,
+            call(|s, _| s.annotators().map(drop)),
+        ),
+        (
+            "assign_annotation",
+            Action::ManageAnnotation,
+            call(|s, _| {
+                let a = actor(s);
+                s.assign_annotation(&a, RowId::new(), "ann")
+            }),
+        ),
+        (
+            "annotation_queue",
+            Action::ReadAnnotationQueue,
+            call(|s, _| s.annotation_queue(&QueueFilter::default()).map(drop)),
+        ),
+        (
+            "queue_item",
+            Action::ReadAnnotationQueue,
+            call(|s, _| s.queue_item(RowId::new()).map(drop)),
+        ),
+        (
+            "start_annotation",
+            Action::Annotate,
+            call(|s, _| {
+                let a = actor(s);
+                s.start_annotation(&a, RowId::new())
+            }),
+        ),
+        (
+            "save_annotation",
+            Action::Annotate,
+            call(|s, _| {
+                let a = actor(s);
+                s.save_annotation(&a, RowId::new(), &points(), 1.0)
+                    .map(drop)
+            }),
+        ),
+        (
+            "adjudication_sets",
+            Action::Adjudicate,
+            call(|s, _| s.adjudication_sets(RowId::new()).map(drop)),
+        ),
+        (
+            "adjudicate",
+            Action::Adjudicate,
+            call(|s, _| {
+                let a = actor(s);
+                s.adjudicate(&a, RowId::new(), &points(), 1.0).map(drop)
+            }),
+        ),
+        (
+            "agreement_report",
+            Action::ReadAnnotationQueue,
+            call(|s, _| s.agreement_report(BuiltinScheme::Ibug68).map(drop)),
+        ),
+        (
+            "landmark_sets_in_force",
+            Action::ReadLandmarks,
+            call(|s, f| s.landmark_sets_in_force(f.visit.capture_id).map(drop)),
+        ),
+        (
+            "annotation_time",
+            Action::ManageAnnotation,
+            call(|s, _| s.annotation_time().map(drop)),
         ),
     ]
 }

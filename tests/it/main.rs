@@ -1,5 +1,6 @@
 //! The single integration-test binary: one module per area, so the application links once.
 
+mod annotation;
 mod auth;
 mod auth_ui;
 mod booth;
