@@ -736,8 +736,8 @@ impl Store {
     }
 
     /// The queue as the signed-in account may see it: an administrator sees every item, an
-    /// annotator the items assigned to them and those with room for them, with only their
-    /// own work on double items.
+    /// annotator the items assigned to them, those with room for them and the disputes they
+    /// may adjudicate, with only their own work on double items.
     pub fn annotation_queue(&self, filter: &QueueFilter) -> Result<Vec<QueueItem>, StoreError> {
         self.authorize(Action::ReadAnnotationQueue)?;
         let read = self.annotation_read_error();
@@ -775,6 +775,8 @@ impl Store {
                     .iter()
                     .any(|a| Some(a.as_str()) == self.actor_name())
                 && item.assignees.len() >= item.needed()
+                // Disputes of others stay visible: an annotator may adjudicate them.
+                && item.status != AnnotationStatus::Disputed
             {
                 continue;
             }

@@ -1,6 +1,8 @@
 //! The eframe application: thin screens over the store and the pipeline (rerun-style: the
 //! store holds the data, the viewer only renders it and forwards the user's intents).
 
+mod annotate;
+pub mod annotate_editor;
 mod audit;
 mod capture;
 pub mod consultation;
@@ -183,6 +185,7 @@ pub struct BoothApp {
     error: Option<String>,
     lock: sign_in::Lock,
     audit: audit::AuditScreen,
+    annotate: annotate::AnnotateScreen,
 }
 
 /// Which screen fills the window.
@@ -196,6 +199,7 @@ enum Screen {
     Scans,
     Settings,
     Audit,
+    Annotate,
 }
 
 impl BoothApp {
@@ -233,7 +237,14 @@ impl BoothApp {
             error: None,
             lock: sign_in::Lock::new(idle_lock_from_environment()),
             audit: audit::AuditScreen::default(),
+            annotate: annotate::AnnotateScreen::default(),
         }
+    }
+
+    /// The annotation editor of the Annotate tab's open item (tests drive it through the
+    /// window and read the points back).
+    pub fn annotation_editor(&self) -> Option<&annotate_editor::Editor> {
+        self.annotate.editor()
     }
 
     /// Sets the idle time after which the window locks.
@@ -284,6 +295,9 @@ impl BoothApp {
                 );
                 ui.selectable_value(&mut self.screen, Screen::Models, "Models");
                 ui.selectable_value(&mut self.screen, Screen::Scans, "Scans");
+                if may(&self.store, crate::store::Action::ReadAnnotationQueue) {
+                    ui.selectable_value(&mut self.screen, Screen::Annotate, "Annotate");
+                }
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
                 if self.store.session().role().is_some()
                     && may(&self.store, crate::store::Action::ReadAudit)
@@ -309,6 +323,10 @@ impl BoothApp {
                 Screen::GroundTruth => self.ground_truth.refresh(&self.store),
                 _ => self.ground_truth.refresh_count(&self.store),
             }
+        }
+        if self.screen == Screen::Annotate && shown != Screen::Annotate {
+            // Flags and saves elsewhere may have changed the queue.
+            self.annotate.refresh(&self.store);
         }
         if self.screen == Screen::Patients && shown != Screen::Patients {
             // Consultations and their captures' sources may have changed meanwhile.
@@ -348,6 +366,7 @@ impl BoothApp {
                     }
                 }
                 (Screen::Audit, _, _) => self.audit.ui(ui, &self.store),
+                (Screen::Annotate, _, _) => self.annotate.ui(ui, &mut self.store, &self.operator),
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
                 (Screen::GroundTruth, _, _) => {
                     self.ground_truth.ui(ui, &mut self.store, &self.operator)

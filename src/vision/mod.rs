@@ -17,5 +17,6 @@ pub mod landmark_error;
 pub mod landmark_formats;
 pub mod pipeline;
 pub mod pose;
+pub mod preannotate;
 pub mod scheme;
 pub mod seeta;

@@ -1,6 +1,7 @@
 //! The single integration-test binary: one module per area, so the application links once.
 
 mod annotation;
+mod annotation_ui;
 mod auth;
 mod auth_ui;
 mod booth;
