@@ -295,7 +295,9 @@ impl BoothApp {
                 );
                 ui.selectable_value(&mut self.screen, Screen::Models, "Models");
                 ui.selectable_value(&mut self.screen, Screen::Scans, "Scans");
-                if may(&self.store, crate::store::Action::ReadAnnotationQueue) {
+                if self.store.session().role().is_some()
+                    && may(&self.store, crate::store::Action::ReadAnnotationQueue)
+                {
                     ui.selectable_value(&mut self.screen, Screen::Annotate, "Annotate");
                 }
                 ui.selectable_value(&mut self.screen, Screen::Settings, "Settings");
