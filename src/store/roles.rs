@@ -66,6 +66,8 @@ impl Role {
                 self == Clinician
             }
             Annotate => self == Annotator,
+            ReadAnnotationQueue | Adjudicate => matches!(self, Annotator | Administrator),
+            ManageAnnotation => self == Administrator,
             MeasureScans => matches!(self, Reviewer | Clinician),
             ManageModels | ExportCohort | ManageAccounts | ReadAudit | Backup | CheckStore
             | Erase | ChangePassphrase | ChangeSettings => self == Administrator,
@@ -125,10 +127,18 @@ pub enum Action {
     MeasureScans,
     /// The site's settings: cameras, landmark model, protocol file, idle lock time.
     ChangeSettings,
+    /// The annotation queue, its policy and the agreement report (issue 13).
+    ReadAnnotationQueue,
+    /// The queue policy (quality-control sample, double annotation), adding items and
+    /// assigning annotators.
+    ManageAnnotation,
+    /// Reading both sets of a disputed double annotation and storing the set in force; never
+    /// by one of the item's two annotators (checked by the store).
+    Adjudicate,
 }
 
 impl Action {
-    pub const ALL: [Action; 25] = [
+    pub const ALL: [Action; 28] = [
         Action::ReadPatients,
         Action::ReadIdentity,
         Action::EditPatients,
@@ -154,6 +164,9 @@ impl Action {
         Action::ChangePassphrase,
         Action::MeasureScans,
         Action::ChangeSettings,
+        Action::ReadAnnotationQueue,
+        Action::ManageAnnotation,
+        Action::Adjudicate,
     ];
 
     /// A verb phrase for messages: "… may not {phrase}".
@@ -184,6 +197,9 @@ impl Action {
             Action::ChangePassphrase => "change the site passphrase",
             Action::MeasureScans => "measure scans",
             Action::ChangeSettings => "change the settings",
+            Action::ReadAnnotationQueue => "read the annotation queue",
+            Action::ManageAnnotation => "manage the annotation queue",
+            Action::Adjudicate => "adjudicate annotations",
         }
     }
 }
@@ -269,6 +285,8 @@ mod tests {
                     ReadLandmarks,
                     Annotate,
                     ReadModels,
+                    ReadAnnotationQueue,
+                    Adjudicate,
                 ],
             ),
             (
@@ -303,6 +321,9 @@ mod tests {
                     Erase,
                     ChangePassphrase,
                     ChangeSettings,
+                    ReadAnnotationQueue,
+                    ManageAnnotation,
+                    Adjudicate,
                 ],
             ),
         ];

@@ -60,6 +60,13 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0010_scan_measurements.sql",
         sql: include_str!("../../migrations/0010_scan_measurements.sql"),
     },
+    // 11 after 10: numbered after every released schema, so a site already at version 10
+    // receives it too.
+    Migration {
+        version: 11,
+        name: "0011_annotation_queue.sql",
+        sql: include_str!("../../migrations/0011_annotation_queue.sql"),
+    },
 ];
 
 /// The schema version this build writes.

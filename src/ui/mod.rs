@@ -1,6 +1,8 @@
 //! The eframe application: thin screens over the store and the pipeline (rerun-style: the
 //! store holds the data, the viewer only renders it and forwards the user's intents).
 
+mod annotate;
+pub mod annotate_editor;
 mod audit;
 mod capture;
 pub mod consultation;
@@ -168,6 +170,7 @@ pub struct BoothApp {
     error: Option<String>,
     lock: sign_in::Lock,
     audit: audit::AuditScreen,
+    annotate: annotate::AnnotateScreen,
 }
 
 /// Which screen fills the window.
@@ -181,6 +184,7 @@ enum Screen {
     Scans,
     Settings,
     Audit,
+    Annotate,
 }
 
 impl Screen {
@@ -197,6 +201,7 @@ impl Screen {
             Screen::Scans => Action::ReadCaptures,
             Screen::Settings => Action::ChangeSettings,
             Screen::Audit => Action::ReadAudit,
+            Screen::Annotate => Action::ReadAnnotationQueue,
         }
     }
 }
@@ -244,7 +249,14 @@ impl BoothApp {
             error: None,
             lock: sign_in::Lock::new(idle_lock),
             audit: audit::AuditScreen::default(),
+            annotate: annotate::AnnotateScreen::default(),
         }
+    }
+
+    /// The annotation editor of the Annotate tab's open item (tests drive it through the
+    /// window and read the points back).
+    pub fn annotation_editor(&self) -> Option<&annotate_editor::Editor> {
+        self.annotate.editor()
     }
 
     /// Sets the idle time after which the window locks (the Settings screen's value
@@ -306,6 +318,12 @@ impl BoothApp {
                     (Screen::GroundTruth, format!("Ground truth{awaiting}"), true),
                     (Screen::Models, "Models".to_owned(), true),
                     (Screen::Scans, "Scans".to_owned(), true),
+                    // Annotators' work; a scratch store without accounts has no queue.
+                    (
+                        Screen::Annotate,
+                        "Annotate".to_owned(),
+                        self.store.session().role().is_some(),
+                    ),
                     (Screen::Settings, "Settings".to_owned(), true),
                     // A scratch store without accounts has no audit viewer to show.
                     (
@@ -341,6 +359,10 @@ impl BoothApp {
                 Screen::GroundTruth => self.ground_truth.refresh(&self.store),
                 _ => self.ground_truth.refresh_count(&self.store),
             }
+        }
+        if self.screen == Screen::Annotate && shown != Screen::Annotate {
+            // Flags and saves elsewhere may have changed the queue.
+            self.annotate.refresh(&self.store);
         }
         if self.screen == Screen::Patients && shown != Screen::Patients {
             // Consultations and their captures' sources may have changed meanwhile.
@@ -380,6 +402,7 @@ impl BoothApp {
                     }
                 }
                 (Screen::Audit, _, _) => self.audit.ui(ui, &self.store),
+                (Screen::Annotate, _, _) => self.annotate.ui(ui, &mut self.store, &self.operator),
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
                 (Screen::GroundTruth, _, _) => {
                     self.ground_truth.ui(ui, &mut self.store, &self.operator)
