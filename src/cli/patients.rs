@@ -1,5 +1,8 @@
 //! `airway-booth patients list [--json]`: the enrolled patients, pseudonymously;
-//! `airway-booth patients add …`: enrol one and print its new study id.
+//! `airway-booth patients add …`: enrol one and print its new study id;
+//! `airway-booth patients withdraw-consent STUDY_ID`: stop all use for training and export;
+//! `airway-booth patients erase STUDY_ID --reason TEXT`: the administrator's erasure (identity,
+//! media and landmarks removed, the pseudonymous study id and the audit facts kept).
 
 use std::io::Write;
 
@@ -37,6 +40,33 @@ pub enum PatientsCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Record that the patient withdrew consent: training and export stop using their data
+    /// at once (clinician or administrator).
+    WithdrawConsent {
+        study_id: String,
+    },
+    /// Erase the patient's identity, photographs, depth, scans and landmarks (administrator);
+    /// the study id and the audit facts remain.
+    Erase {
+        study_id: String,
+        /// Why (recorded in the audit log).
+        #[arg(long)]
+        reason: String,
+        /// Print what was removed as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// The patient with `study_id`, found through the pseudonymous list (no identity read).
+fn patient_id(store: &Store, study_id: &str) -> anyhow::Result<crate::store::RowId> {
+    let study_id = crate::domain::StudyId::parse(study_id)?;
+    store
+        .list_patients()?
+        .into_iter()
+        .find(|p| p.study_id == study_id)
+        .map(|p| p.id)
+        .ok_or_else(|| anyhow::anyhow!("no patient has study id {study_id}"))
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -94,6 +124,45 @@ pub fn run(
                 writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
             } else {
                 writeln!(out, "{study_id}")?;
+            }
+        }
+        PatientsCommand::WithdrawConsent { study_id } => {
+            let mut store = Store::open_existing(data_dir)?;
+            let id = patient_id(&store, study_id)?;
+            if store.withdraw_consent(&super::actor(&store), id)? {
+                writeln!(
+                    out,
+                    "{study_id}: consent withdrawn; training and export no longer use this patient"
+                )?;
+            } else {
+                writeln!(out, "{study_id}: consent was not in force; nothing changed")?;
+            }
+        }
+        PatientsCommand::Erase {
+            study_id,
+            reason,
+            json,
+        } => {
+            let mut store = Store::open_existing(data_dir)?;
+            let id = patient_id(&store, study_id)?;
+            let report = store.erase_patient(&super::actor(&store), id, reason)?;
+            if *json {
+                let value = serde_json::json!({
+                    "study_id": study_id,
+                    "captures": report.captures,
+                    "scans": report.scans,
+                    "landmark_sets": report.landmark_sets,
+                    "media_files": report.media_files,
+                    "wal_truncated": report.wal_truncated,
+                });
+                writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
+            } else {
+                writeln!(
+                    out,
+                    "{study_id}: identity erased; {} capture(s), {} scan(s), {} landmark set(s) \
+                     and {} media file(s) removed",
+                    report.captures, report.scans, report.landmark_sets, report.media_files
+                )?;
             }
         }
         PatientsCommand::List { json } => {

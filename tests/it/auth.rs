@@ -1997,6 +1997,21 @@ fn role_matrix_of_every_cli_command() {
                 owned(&["predict", &consultation, "--record"]),
                 vec![ReadConsultations, ReadModels, ReadPredictions, Predict],
             ),
+            (
+                owned(&["patients", "withdraw-consent", &study_id]),
+                vec![ReadPatients, WithdrawConsent],
+            ),
+            // Last: the administrator (the last role) erases the matrix's patient.
+            (
+                owned(&[
+                    "patients",
+                    "erase",
+                    &study_id,
+                    "--reason",
+                    "consent withdrawn (matrix test)",
+                ]),
+                vec![ReadPatients, Erase],
+            ),
         ]
     };
 
@@ -2117,8 +2132,18 @@ fn role_matrix_of_every_cli_command() {
         "CLI role matrix: {} commands × 4 roles: {allowed} allowed, {refusals} refused",
         commands.len()
     );
-    // The allowed administrative commands left their audit rows, naming the account.
+    // The administrator's `patients erase` erased the patient, by name and with the reason;
+    // the clinician's `withdraw-consent` had withdrawn the consent before.
     let admin = sign_in(&data, Role::Administrator);
+    let patient = &admin.list_patients().unwrap()[0];
+    assert_eq!(patient.study_id.to_string(), study_id);
+    assert!(!patient.consent_given);
+    let (_, erased_by, reason) = admin.erasure_of(patient.id).unwrap().unwrap();
+    assert_eq!(
+        (erased_by.as_str(), reason.as_str()),
+        ("admin", "consent withdrawn (matrix test)")
+    );
+    // The allowed administrative commands left their audit rows, naming the account.
     let entries = admin.audit_entries(&AuditFilter::default()).unwrap();
     for (table, action) in [
         ("site_keys", AuditAction::Update),
