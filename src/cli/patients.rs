@@ -42,9 +42,7 @@ pub enum PatientsCommand {
     },
     /// Record that the patient withdrew consent: training and export stop using their data
     /// at once (clinician or administrator).
-    WithdrawConsent {
-        study_id: String,
-    },
+    WithdrawConsent { study_id: String },
     /// Erase the patient's identity, photographs, depth, scans and landmarks (administrator);
     /// the study id and the audit facts remain.
     Erase {

@@ -1069,6 +1069,7 @@ impl Store {
         &self,
         capture_id: RowId,
     ) -> Result<Vec<LandmarkSetRecord>, StoreError> {
+        self.authorize(Action::ReadLandmarks)?;
         let current = self.current_landmark_sets(capture_id)?;
         let read = self.annotation_read_error();
         let mut overruled = HashSet::new();

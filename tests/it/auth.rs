@@ -2135,8 +2135,11 @@ fn role_matrix_of_every_cli_command() {
     // The administrator's `patients erase` erased the patient, by name and with the reason;
     // the clinician's `withdraw-consent` had withdrawn the consent before.
     let admin = sign_in(&data, Role::Administrator);
-    let patient = &admin.list_patients().unwrap()[0];
-    assert_eq!(patient.study_id.to_string(), study_id);
+    let patients = admin.list_patients().unwrap();
+    let patient = patients
+        .iter()
+        .find(|p| p.study_id.to_string() == study_id)
+        .unwrap();
     assert!(!patient.consent_given);
     let (_, erased_by, reason) = admin.erasure_of(patient.id).unwrap().unwrap();
     assert_eq!(
