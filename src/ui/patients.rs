@@ -68,6 +68,23 @@ pub struct PatientsScreen {
     selected: Option<RowId>,
     /// Study id of the patient whose intubation records the user asked for.
     ground_truth_request: Option<String>,
+    /// A withdrawal of consent or an erasure waiting for its confirmation.
+    confirming: Option<Confirming>,
+    /// What the last withdrawal or erasure did.
+    status: Option<String>,
+}
+
+/// The two irreversible actions on a patient (issue 11), each confirmed before it runs.
+#[derive(Debug)]
+enum Confirming {
+    /// Consent withdrawn: training and export stop using the patient at once.
+    Withdraw { id: RowId, study_id: String },
+    /// Identity, media and landmarks erased, with the administrator's reason.
+    Erase {
+        id: RowId,
+        study_id: String,
+        reason: String,
+    },
 }
 
 impl PatientsScreen {
@@ -110,6 +127,25 @@ impl PatientsScreen {
                         .find(|row| row.id == id)
                         .map(|row| row.study_id.clone());
                 }
+                let consented = self
+                    .rows
+                    .iter()
+                    .any(|row| row.id == id && row.consent_given);
+                if consented
+                    && super::may(store, Action::WithdrawConsent)
+                    && ui.button("Withdraw consent…").clicked()
+                {
+                    self.confirming = self
+                        .study_id_of(id)
+                        .map(|study_id| Confirming::Withdraw { id, study_id });
+                }
+                if super::may(store, Action::Erase) && ui.button("Erase patient…").clicked() {
+                    self.confirming = self.study_id_of(id).map(|study_id| Confirming::Erase {
+                        id,
+                        study_id,
+                        reason: String::new(),
+                    });
+                }
                 if editor && ui.button("Edit patient").clicked() && self.form.is_none() {
                     match store.patient(id) {
                         Ok(Some(record)) => {
@@ -126,6 +162,10 @@ impl PatientsScreen {
         if let Some(error) = &self.error {
             ui.colored_label(ui.visuals().error_fg_color, error);
         }
+        if let Some(status) = &self.status {
+            ui.label(status);
+        }
+        self.confirm_ui(ui, store, operator);
         ui.separator();
         if let Some(form) = &mut self.form {
             match form_ui(ui, form) {
@@ -149,6 +189,92 @@ impl PatientsScreen {
             super::may(store, Action::EditPatients),
         );
         open
+    }
+
+    fn study_id_of(&self, id: RowId) -> Option<String> {
+        self.rows
+            .iter()
+            .find(|row| row.id == id)
+            .map(|row| row.study_id.clone())
+    }
+
+    /// The confirmation of a pending withdrawal or erasure, and running it.
+    fn confirm_ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) {
+        let Some(confirming) = &mut self.confirming else {
+            return;
+        };
+        let mut done = None;
+        let mut cancel = false;
+        ui.group(|ui| match confirming {
+            Confirming::Withdraw { id, study_id } => {
+                ui.label(format!(
+                    "Withdraw the consent of {study_id}? Training and exports stop using this \
+                     patient's data at once; the captures stay until the patient is erased."
+                ));
+                ui.horizontal(|ui| {
+                    if ui.button("Withdraw consent now").clicked() {
+                        done = Some(match store.withdraw_consent(operator, *id) {
+                            Ok(true) => Ok(format!("{study_id}: consent withdrawn.")),
+                            Ok(false) => Ok(format!("{study_id}: consent was not in force.")),
+                            Err(e) => Err(format!("The consent was not withdrawn: {e}")),
+                        });
+                    }
+                    cancel = ui.button("Cancel").clicked();
+                });
+            }
+            Confirming::Erase {
+                id,
+                study_id,
+                reason,
+            } => {
+                ui.label(format!(
+                    "Erase {study_id}: the name, birth date and record number, every photograph, \
+                     depth frame and scan, and the landmarks are removed for good. The study id \
+                     and the audit facts (who erased, when, why) remain."
+                ));
+                ui.horizontal(|ui| {
+                    let label = ui.label("Reason for the erasure");
+                    ui.add(egui::TextEdit::singleline(reason).desired_width(360.0))
+                        .labelled_by(label.id);
+                });
+                ui.horizontal(|ui| {
+                    let ready = !reason.trim().is_empty();
+                    if ui
+                        .add_enabled(ready, egui::Button::new("Erase identity and media"))
+                        .clicked()
+                    {
+                        done = Some(match store.erase_patient(operator, *id, reason.trim()) {
+                            Ok(report) => Ok(format!(
+                                "{study_id}: identity erased; {} capture(s), {} scan(s), {} \
+                                 landmark set(s) and {} media file(s) removed.",
+                                report.captures,
+                                report.scans,
+                                report.landmark_sets,
+                                report.media_files
+                            )),
+                            Err(e) => Err(format!("Nothing was erased: {e}")),
+                        });
+                    }
+                    if !ready {
+                        ui.weak("a reason is required");
+                    }
+                    cancel = ui.button("Cancel").clicked();
+                });
+            }
+        });
+        if cancel {
+            self.confirming = None;
+        }
+        if let Some(result) = done {
+            self.confirming = None;
+            match result {
+                Ok(status) => {
+                    self.status = Some(status);
+                    self.reload(store);
+                }
+                Err(error) => self.error = Some(error),
+            }
+        }
     }
 
     /// The study id whose consultations the user asked to see on the Ground truth screen.

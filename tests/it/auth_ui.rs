@@ -7,7 +7,7 @@ use airway_booth::booth::BoothSettings;
 use airway_booth::domain::{Consent, Identity, Patient, Sex};
 use airway_booth::store::{DataDir, Role, Store};
 use airway_booth::ui::{Application, BoothApp};
-use egui_kittest::kittest::Queryable;
+use egui_kittest::kittest::{NodeT, Queryable};
 use egui_kittest::Harness;
 
 fn type_into(harness: &mut Harness<'_, impl Sized>, label: &str, text: &str) {
@@ -474,4 +474,90 @@ fn locking_on_demand_keeps_the_booth_storing_its_captures() {
 #[test]
 fn the_idle_lock_keeps_the_booth_storing_its_captures() {
     lock_during_a_running_capture(true);
+}
+
+/// The irreversible actions from the Patients screen: a clinician withdraws a consent (after a
+/// confirmation), and the administrator erases a patient, which needs a reason; both reach
+/// the store with the signed-in account, and the erased name is gone from the screen.
+#[test]
+fn consent_is_withdrawn_and_a_patient_erased_from_the_patients_screen() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = site(dir.path());
+    let mut clinician = Store::sign_in(&data, "dr.clin", "dr.clin password").unwrap();
+    let consented = clinician
+        .write("dr.clin", |w| {
+            let patient = Patient {
+                study_id: w.new_study_id()?,
+                identity: Identity {
+                    full_name: "Consenting Person".into(),
+                    date_of_birth: None,
+                    hospital_record_number: None,
+                },
+                sex: None,
+                consent: Consent {
+                    given: true,
+                    date: chrono::NaiveDate::from_ymd_opt(2026, 12, 1),
+                    recorded_by: Some("dr.clin".into()),
+                },
+            };
+            let study_id = patient.study_id.to_string();
+            Ok((w.create_patient(&patient)?, study_id))
+        })
+        .unwrap();
+    let mut app = BoothApp::new(clinician, "dr.clin".into(), BoothSettings::demo().unwrap());
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1300.0, 700.0))
+        .build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label(&consented.1).click();
+    harness.run();
+    // A clinician may withdraw a consent, never erase.
+    assert!(harness.query_by_label("Erase patient…").is_none());
+    harness.get_by_label("Withdraw consent…").click();
+    harness.run();
+    harness.get_by_label("Withdraw consent now").click();
+    harness.run();
+    harness.get_by_label(&format!("{}: consent withdrawn.", consented.1));
+    drop(harness);
+
+    let admin = Store::sign_in(&data, "admin", "admin password").unwrap();
+    let patients = admin.list_patients().unwrap();
+    let withdrawn = patients.iter().find(|p| p.id == consented.0).unwrap();
+    assert!(!withdrawn.consent_given);
+    let erased = patients
+        .iter()
+        .find(|p| p.id != consented.0)
+        .unwrap()
+        .clone();
+    let mut app = BoothApp::new(admin, "admin".into(), BoothSettings::demo().unwrap());
+    let mut harness = Harness::builder()
+        .with_size(egui::vec2(1300.0, 700.0))
+        .build_ui(move |ui| app.ui(ui));
+    harness.run();
+    harness.get_by_label("Octavia Visible-Name");
+    harness.get_by_label(&erased.study_id.to_string()).click();
+    harness.run();
+    harness.get_by_label("Erase patient…").click();
+    harness.run();
+    // Without a reason the erasure cannot run.
+    assert!(harness
+        .get_by_label("Erase identity and media")
+        .accesskit_node()
+        .is_disabled());
+    type_into(
+        &mut harness,
+        "Reason for the erasure",
+        "consent withdrawn by letter",
+    );
+    harness.get_by_label("Erase identity and media").click();
+    harness.run();
+    harness.get_by_label_contains(&format!("{}: identity erased", erased.study_id));
+    assert!(harness.query_by_label("Octavia Visible-Name").is_none());
+    drop(harness);
+    let admin = Store::sign_in(&data, "admin", "admin password").unwrap();
+    let (_, by, reason) = admin.erasure_of(erased.id).unwrap().unwrap();
+    assert_eq!(
+        (by.as_str(), reason.as_str()),
+        ("admin", "consent withdrawn by letter")
+    );
 }
