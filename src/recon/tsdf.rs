@@ -218,21 +218,7 @@ impl TsdfVolume {
     /// (F, W, colour, colour weight) of voxel `g`, `None` outside the volume or in an
     /// unallocated block (never observed).
     pub fn voxel(&self, g: [i64; 3]) -> Option<(f32, f32, [f32; 3], f32)> {
-        let n = self.voxels_per_side() as i64;
-        if g.iter().any(|&c| c < 0 || c >= n) {
-            return None;
-        }
-        let b = g.map(|c| c as usize / BLOCK_SIDE);
-        let slot = self.block_index[self.block_slot(b)];
-        if slot == UNALLOCATED {
-            return None;
-        }
-        let block = &self.blocks[slot as usize];
-        let l = local_index(
-            g[0] as usize % BLOCK_SIDE,
-            g[1] as usize % BLOCK_SIDE,
-            g[2] as usize % BLOCK_SIDE,
-        );
+        let (block, l) = self.locate(g)?;
         Some((
             block.tsdf[l],
             block.weight[l],
@@ -243,6 +229,13 @@ impl TsdfVolume {
 
     /// F and W of voxel `g` (the fast path of [`Self::voxel`]).
     pub fn tsdf_at(&self, g: [i64; 3]) -> Option<(f32, f32)> {
+        let (block, l) = self.locate(g)?;
+        Some((block.tsdf[l], block.weight[l]))
+    }
+
+    /// The allocated block holding voxel `g` and the voxel's index in it; `None` outside the
+    /// volume or in an unallocated block.
+    fn locate(&self, g: [i64; 3]) -> Option<(&Block, usize)> {
         let n = self.voxels_per_side() as i64;
         if g.iter().any(|&c| c < 0 || c >= n) {
             return None;
@@ -252,13 +245,12 @@ impl TsdfVolume {
         if slot == UNALLOCATED {
             return None;
         }
-        let block = &self.blocks[slot as usize];
         let l = local_index(
             g[0] as usize % BLOCK_SIDE,
             g[1] as usize % BLOCK_SIDE,
             g[2] as usize % BLOCK_SIDE,
         );
-        Some((block.tsdf[l], block.weight[l]))
+        Some((&self.blocks[slot as usize], l))
     }
 
     /// Trilinear interpolation of F at a world point; `None` if any of the eight voxels was
