@@ -13,6 +13,7 @@ pub mod morphometry;
 pub mod predict;
 pub mod protocol;
 pub mod recon;
+pub mod register;
 pub mod store;
 pub mod ui;
 pub mod vision;

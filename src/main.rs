@@ -79,6 +79,10 @@ enum Command {
     Scan(cli::scan::ScanCommand),
     /// Fuse a recording's depth stream into a 3D face scan (KinectFusion, thesis 5.3).
     Fuse(cli::fuse::FuseArgs),
+    /// Manifold harmonics of a mesh (thesis eq. 6.7): eigenvalues, eigenvectors on request.
+    Harmonics(cli::harmonics::HarmonicsArgs),
+    /// Register a template to a scan: landmarks or ICP, MPU surface, spectral fit (thesis ch. 6).
+    Register(cli::register::RegisterArgs),
     /// Calibrate one camera from chessboard images: intrinsics, distortion, RMS per view.
     Calibrate(cli::calibrate::CalibrateArgs),
     /// Benchmarks that print figures.
@@ -101,6 +105,8 @@ enum BenchCommand {
     /// The Ground truth screen on a seeded store of 10,000 consultations: worklist count and
     /// the time to open the screen.
     GroundTruth(cli::ground_truth_bench::BenchGroundTruthArgs),
+    /// Demo AUC with the feature PCA refitted per training set vs fitted on the whole cohort.
+    Leakage(cli::predict::BenchLeakageArgs),
     /// Feature extraction: fit, live-panel features, full extraction.
     Morphometry(cli::morphometry::BenchMorphometryArgs),
     /// ERT training and test error vs dlib's train_shape_predictor (same XML, options, threads).
@@ -174,7 +180,7 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Export(command)) => {
             cli::export::run(&command, &data_dir()?, &mut std::io::stdout().lock())?
         }
-        Some(Command::Capture(command)) => cli::capture::run(command)?,
+        Some(Command::Capture(command)) => cli::capture::run(command, data_dir)?,
         Some(Command::Bench(BenchCommand::Viewer(bench))) => {
             cli::scan::run_bench(&bench, &mut std::io::stdout().lock())?
         }
@@ -195,12 +201,17 @@ fn run(args: Cli) -> anyhow::Result<ExitCode> {
             cli::ground_truth_bench::run(&bench)?
         }
         Some(Command::Bench(BenchCommand::Predict(bench))) => cli::predict::run_bench(bench)?,
+        Some(Command::Bench(BenchCommand::Leakage(bench))) => {
+            cli::predict::run_bench_leakage(&bench)?
+        }
         Some(Command::Bench(BenchCommand::Morphometry(bench))) => {
             cli::morphometry::run_bench(&bench)?
         }
         Some(Command::Bench(BenchCommand::Landmarks(bench))) => cli::landmarks_bench::run(&bench)?,
         Some(Command::Fuse(args)) => cli::fuse::run(&args)?,
-        Some(Command::Calibrate(args)) => cli::calibrate::run(&args)?,
+        Some(Command::Calibrate(args)) => cli::calibrate::run(&args, data_dir)?,
+        Some(Command::Harmonics(args)) => cli::harmonics::run(&args)?,
+        Some(Command::Register(args)) => cli::register::run(&args)?,
         Some(Command::Bench(BenchCommand::Recon(bench))) => cli::recon_bench::run_bench(&bench)?,
         Some(Command::Bench(BenchCommand::Store(bench))) => {
             cli::db::run_bench(&bench, &mut std::io::stdout().lock())?

@@ -13,9 +13,11 @@
 //! clip is encoded and fsynced (issue 12).
 
 mod frames;
+pub mod fuser;
 mod metrics;
 mod provenance;
 pub mod settings;
+pub mod templates;
 mod writer;
 
 use std::collections::VecDeque;
@@ -152,6 +154,9 @@ pub struct BoothView {
     /// Why the booth could not do something (a refused command, a failed store).
     pub message: Option<String>,
     pub captures_stored: u64,
+    /// Steps whose depth clip was committed this session, oldest first: each is fused into a
+    /// scan in the background ([`fuser::ScanFuser`]).
+    pub depth_clips_stored: Vec<(String, String)>,
     /// Captures on their way to the store (shown while a clip is written).
     pub saving: SaveStatus,
     /// Gate evaluations published so far: it keeps increasing while the booth analyses the
@@ -166,6 +171,13 @@ pub struct BoothView {
     /// Why the current step waits for the operator's confirmation, when it does
     /// (`StepSpec::operator_confirms`).
     pub confirmation: Option<String>,
+    /// The booth calibration the cameras' millimetres rest on (issue 14): its version, or
+    /// nominal intrinsics when the booth has none.
+    pub calibration: crate::capture::calibration::IntrinsicsOrigin,
+    /// The 68-point model row the automatic landmarks name.
+    pub landmark_model_id: Option<RowId>,
+    /// The booth-template models in use ("Use in the booth"), by scheme.
+    pub template_models: Vec<templates::TemplateModelView>,
 }
 
 /// Why the booth cannot start.
@@ -273,7 +285,15 @@ struct BoothCore {
     last_update: Option<protocol::Update>,
     message: Option<String>,
     captures_stored: u64,
+    /// (step id, title) of every committed depth clip.
+    depth_clips_stored: Vec<(String, String)>,
     gate_updates: u64,
+    calibration: crate::capture::calibration::IntrinsicsOrigin,
+    /// The booth-template models chosen for the booth, their profile fitter and its live
+    /// worker (`templates`).
+    templates: templates::BoothTemplates,
+    profile_fitter: Option<Arc<templates::ProfileFitter>>,
+    profile_worker: Option<templates::ProfileWorker>,
 }
 
 /// What the session does when a job is handed to the writer.
@@ -401,6 +421,26 @@ impl BoothCore {
         let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx)
             .map_err(BoothError::Thread)?;
         let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
+        let calibration = crate::capture::calibration::IntrinsicsOrigin::of(
+            store.calibration_in_force()?.as_ref(),
+        );
+        let (templates, problems) = templates::BoothTemplates::load(&store);
+        let mut message = (!problems.is_empty()).then(|| problems.join("; "));
+        let profile_fitter = match templates.profile.clone().map(templates::ProfileFitter::new) {
+            Some(Ok(fitter)) => Some(Arc::new(fitter)),
+            Some(Err(problem)) => {
+                message = Some(format!("the profile template cannot be fitted: {problem}"));
+                None
+            }
+            None => None,
+        };
+        let has_profile = streams.iter().any(|s| s.role == CaptureRole::Profile);
+        let profile_worker = match (&profile_fitter, has_profile) {
+            (Some(fitter), true) => Some(
+                templates::ProfileWorker::spawn(Arc::clone(fitter)).map_err(BoothError::Thread)?,
+            ),
+            _ => None,
+        };
         let writer = StoreWriter::spawn(store, operator.to_string()).map_err(BoothError::Thread)?;
         Ok(BoothCore {
             session: Session::resume(settings.protocol, &done),
@@ -415,9 +455,14 @@ impl BoothCore {
             model_id,
             origin_ns: None,
             last_update: None,
-            message: None,
+            message,
             captures_stored: 0,
+            depth_clips_stored: Vec::new(),
             gate_updates: 0,
+            calibration,
+            templates,
+            profile_fitter,
+            profile_worker,
         })
     }
 
@@ -478,6 +523,10 @@ impl BoothCore {
             match done.result {
                 Ok(frames) => {
                     self.captures_stored += frames as u64;
+                    if done.is_capture && self.records_depth_clip(&done.step_id) {
+                        self.depth_clips_stored
+                            .push((done.step_id.clone(), done.step_title.clone()));
+                    }
                     if self.held_back.is_none() {
                         self.message = None;
                     }
@@ -506,6 +555,15 @@ impl BoothCore {
                 }
             }
         }
+    }
+
+    /// Whether step `step_id` keeps a clip of the depth stream (the depth scan, thesis 5.3).
+    fn records_depth_clip(&self, step_id: &str) -> bool {
+        self.session.protocol().steps.iter().any(|s| {
+            s.id == step_id
+                && s.streams.contains(&protocol::StreamRole::Depth)
+                && matches!(s.kind, protocol::StepKind::Movement { .. })
+        })
     }
 
     /// Hands the held-back job over once the writer has room.
@@ -562,6 +620,10 @@ impl BoothCore {
                 if open.role == CaptureRole::Frontal {
                     newest_frontal = Some(frame.clone());
                 } else if let Some(preview) = frames::preview_of(&frame) {
+                    if let (CaptureRole::Profile, Some(worker)) = (open.role, &self.profile_worker)
+                    {
+                        worker.offer(&frame);
+                    }
                     open.preview = Some(Arc::new(preview));
                 }
                 open.ring.push(frame);
@@ -596,11 +658,30 @@ impl BoothCore {
             frontal.preview = Some(Arc::clone(&observed.image));
             frontal.preview_landmarks = observed.landmarks.clone();
         }
-        let observations = Observations {
-            frontal: Some(observed.metrics.clone()),
-            // No profile landmark model exists yet (ui-assets/schemes: booth_profile52 is
-            // untrained), so profile gates see a face whenever the stream delivers frames.
-            profile: self
+        let profile = match &self.profile_worker {
+            // With a profile model in use the profile gates see its real points: a face is
+            // found when the profile template was fitted on the latest profile frame.
+            Some(worker) => {
+                let latest = worker.latest();
+                let points = latest.and_then(|r| r.points);
+                if let Some(open) = self
+                    .streams
+                    .iter_mut()
+                    .find(|s| s.role == CaptureRole::Profile)
+                {
+                    open.preview_landmarks = points.clone().unwrap_or_default();
+                }
+                self.streams
+                    .iter()
+                    .any(|s| s.role == CaptureRole::Profile)
+                    .then(|| protocol::StreamMetrics {
+                        face_found: points.is_some(),
+                        ..Default::default()
+                    })
+            }
+            // Without a profile model, profile gates see a face whenever the stream delivers
+            // frames.
+            None => self
                 .streams
                 .iter()
                 .find(|s| s.role == CaptureRole::Profile)
@@ -608,6 +689,10 @@ impl BoothCore {
                     face_found: s.preview.is_some(),
                     ..Default::default()
                 }),
+        };
+        let observations = Observations {
+            frontal: Some(observed.metrics.clone()),
+            profile,
             depth: None,
         };
         if self.held_back.is_some() {
@@ -760,6 +845,13 @@ impl BoothCore {
                 .iter()
                 .map(|s| (s.role, s.source.clone()))
                 .collect(),
+            geometry: self
+                .streams
+                .iter()
+                .map(|s| (s.role, s.stream.info().clone()))
+                .collect(),
+            templates: self.templates.clone(),
+            profile_fitter: self.profile_fitter.clone(),
         });
         self.hand_over(job, OnHandOver::CaptureQueued);
     }
@@ -827,6 +919,7 @@ impl BoothCore {
                 .collect(),
             message: self.message.clone(),
             captures_stored: self.captures_stored,
+            depth_clips_stored: self.depth_clips_stored.clone(),
             saving: {
                 let (jobs, frames) = self.writer.in_flight();
                 SaveStatus {
@@ -853,6 +946,9 @@ impl BoothCore {
                 .session
                 .current_step()
                 .and_then(|s| s.operator_confirms.clone()),
+            calibration: self.calibration,
+            landmark_model_id: Some(self.model_id),
+            template_models: self.templates.views(),
         }
     }
 }

@@ -70,6 +70,12 @@ pub(super) struct CaptureJob {
     pub confirmed_by_operator: bool,
     /// Where each stream's frames come from, stored with every capture.
     pub sources: Vec<(CaptureRole, crate::domain::CaptureSource)>,
+    /// The geometry of each stream (intrinsics, depth units), stored with every depth capture
+    /// so that a clip can be fused from the store alone ([`super::fuser`]).
+    pub geometry: Vec<(CaptureRole, crate::capture::StreamInfo)>,
+    /// The booth-template models chosen for the booth ("Use in the booth").
+    pub templates: super::templates::BoothTemplates,
+    pub profile_fitter: Option<std::sync::Arc<super::templates::ProfileFitter>>,
 }
 
 /// What the writer stores, in submission order.
@@ -253,9 +259,56 @@ fn write_job(store: &mut Store, operator: &str, job: &WriteJob) -> Result<usize,
     }
 }
 
+/// A model's fit on a stored capture, every point visible (the fitter has no occlusion).
+fn automatic_set(
+    capture: RowId,
+    scheme: &str,
+    model_id: RowId,
+    points: &[[f64; 2]],
+) -> NewLandmarkSet {
+    NewLandmarkSet {
+        capture_id: capture,
+        scheme: scheme.into(),
+        source: LandmarkSource::Auto { model_id },
+        supersedes: None,
+        points: points
+            .iter()
+            .map(|[x, y]| LandmarkPoint {
+                x: *x,
+                y: *y,
+                visibility: Visibility::Visible,
+            })
+            .collect(),
+    }
+}
+
 /// Encodes and stages every frame (no lock held), then records the whole step in one
 /// transaction.
 fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<usize, StoreError> {
+    // What the frames' pixels measure in millimetres: the booth calibration in force when
+    // they are stored, or nominal intrinsics (issue 14), recorded with every capture.
+    let calibration = store.calibration_in_force()?;
+    let intrinsics = serde_json::to_value(crate::capture::calibration::IntrinsicsOrigin::of(
+        calibration.as_ref(),
+    ))
+    .unwrap_or_default();
+    // The depth camera a clip is fused with: the calibrated one when the calibration covers a
+    // depth camera of this size, else the stream's nominal intrinsics.
+    let depth_camera = job
+        .geometry
+        .iter()
+        .find(|(r, _)| *r == CaptureRole::Depth)
+        .map(|(_, info)| {
+            let calibrated = calibration.as_ref().and_then(|c| {
+                let camera = c.calibration.stream(CaptureRole::Depth)?.camera;
+                ((camera.width, camera.height) == (info.width, info.height))
+                    .then(|| camera.intrinsics())
+            });
+            (
+                calibrated.unwrap_or(info.intrinsics),
+                info.depth_scale_mm.unwrap_or(1.0),
+            )
+        });
     let staged = job
         .frames
         .iter()
@@ -265,6 +318,7 @@ fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<
             store.stage_media(&bytes, mime, Some((frame.width, frame.height)))
         })
         .collect::<Result<Vec<_>, StoreError>>()?;
+    let template_sets = fit_templates(job);
     store.write(operator, |w| {
         let outcome_id = w.record_step_outcome(job.consultation, &job.step_id, &job.outcome)?;
         for (clip_index, (planned, media)) in job.frames.iter().zip(&staged).enumerate() {
@@ -274,8 +328,16 @@ fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<
             quality.insert("best_frame".into(), planned.best.into());
             quality.insert("gate_score".into(), serde_json::json!(job.best_score));
             quality.insert("frame_index".into(), frame.index.into());
+            quality.insert("intrinsics".into(), intrinsics.clone());
             if !planned.best {
                 quality.insert("clip_index".into(), clip_index.into());
+            }
+            if let (CaptureRole::Depth, Some((camera, scale))) = (planned.role, depth_camera) {
+                quality.insert(
+                    super::fuser::DEPTH_INTRINSICS_KEY.into(),
+                    serde_json::to_value(camera).unwrap_or_default(),
+                );
+                quality.insert(super::fuser::DEPTH_SCALE_KEY.into(), scale.into());
             }
             if let Some(reason) = &job.manual_reason {
                 quality.insert("manual_reason".into(), reason.clone().into());
@@ -308,25 +370,64 @@ fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<
                     .unwrap_or(crate::domain::CaptureSource::Unknown),
             })?;
             if let (Some(o), true) = (observation, planned.best) {
-                w.add_landmark_set(&NewLandmarkSet {
-                    capture_id: capture,
-                    scheme: "ibug68".into(),
-                    source: LandmarkSource::Auto {
-                        model_id: job.model_id,
-                    },
-                    supersedes: None,
-                    points: o
-                        .landmarks
-                        .iter()
-                        .map(|[x, y]| LandmarkPoint {
-                            x: *x,
-                            y: *y,
-                            visibility: Visibility::Visible,
-                        })
-                        .collect(),
-                })?;
+                w.add_landmark_set(&automatic_set(
+                    capture,
+                    "ibug68",
+                    job.model_id,
+                    &o.landmarks,
+                ))?;
+            }
+            for (index, scheme, model_id, points) in &template_sets {
+                if *index == clip_index {
+                    w.add_landmark_set(&automatic_set(capture, scheme, *model_id, points))?;
+                }
             }
         }
         Ok(job.frames.len())
     })
+}
+
+/// The booth templates on the step's best frames, before the transaction (no lock held):
+/// (frame index in the job, scheme, model row, points). The frontal template needs the
+/// frame's 68-point fit; the profile template finds its own face. A frame that cannot be
+/// decoded or where no profile is found gets no template set.
+fn fit_templates(job: &CaptureJob) -> Vec<(usize, &'static str, RowId, Vec<[f64; 2]>)> {
+    let mut sets = Vec::new();
+    for (index, planned) in job.frames.iter().enumerate() {
+        if !planned.best {
+            continue;
+        }
+        let gray = || {
+            planned
+                .frame
+                .to_rgb()
+                .ok()
+                .map(|rgb| crate::vision::ert::dlib_gray(&rgb))
+        };
+        match planned.role {
+            CaptureRole::Frontal => {
+                let (Some(model), Some(o)) = (&job.templates.frontal, &job.best_frontal) else {
+                    continue;
+                };
+                if o.timestamp_ns != planned.frame.timestamp_ns || o.landmarks.len() != 68 {
+                    continue;
+                }
+                if let Some(points) =
+                    gray().and_then(|g| super::templates::fit_frontal(model, &g, &o.landmarks))
+                {
+                    sets.push((index, "booth_frontal99", model.model_id, points));
+                }
+            }
+            CaptureRole::Profile => {
+                let Some(fitter) = &job.profile_fitter else {
+                    continue;
+                };
+                if let Some(points) = gray().and_then(|g| fitter.fit(&g)) {
+                    sets.push((index, "booth_profile52", fitter.model().model_id, points));
+                }
+            }
+            _ => {}
+        }
+    }
+    sets
 }

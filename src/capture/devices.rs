@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use super::calibration::CalibrationInForce;
 use super::error::CaptureError;
 use super::frame::{StreamInfo, StreamRole};
-use super::recording::{create_recording, Recording, StreamWriter};
+use super::recording::{create_calibrated_recording, Recording, StreamWriter};
 use super::replay::{Pace, ReplayClock, ReplaySource};
 use super::source::{capture_clock_ns, LiveStream, StreamCounters, WhenFull};
 use super::synthetic::{
@@ -161,11 +162,13 @@ pub struct RecordedStreamSummary {
 }
 
 /// Records the given live streams into `out` for `seconds`, one writer thread per stream so
-/// that a slow disk on one stream does not hold up the others.
+/// that a slow disk on one stream does not hold up the others. The manifest carries
+/// `calibration` (the booth calibration in force; `None` for an uncalibrated booth).
 pub fn record(
     streams: Vec<LiveStream>,
     seconds: f64,
     out: &Path,
+    calibration: Option<&CalibrationInForce>,
 ) -> Result<Vec<RecordedStreamSummary>, CaptureError> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(CaptureError::InvalidParameter {
@@ -174,7 +177,7 @@ pub fn record(
         });
     }
     let infos: Vec<StreamInfo> = streams.iter().map(|s| s.info().clone()).collect();
-    let writers = create_recording(out, &infos, "airway-booth record")?;
+    let writers = create_calibrated_recording(out, &infos, "airway-booth record", calibration)?;
     let deadline = Instant::now() + Duration::from_secs_f64(seconds);
     let handles: Vec<_> = streams
         .into_iter()

@@ -15,6 +15,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use super::calibration::{CalibrationInForce, IntrinsicsOrigin};
 use super::error::CaptureError;
 use super::frame::{
     check_jpeg_markers, decode_jpeg, decode_png, encode_depth_png, encode_rgb_png, DecodedPng,
@@ -192,6 +193,11 @@ pub struct Manifest {
     /// What produced the recording ("airway-booth record", "TUM RGB-D import of ...", ...).
     pub origin: String,
     pub streams: Vec<ManifestStream>,
+    /// The booth calibration in force when the recording was made (version, date, author and
+    /// values, issue 14). Absent in recordings made before it and by uncalibrated booths: their
+    /// streams' intrinsics are the nominal ones and every millimetre derived is marked so.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationInForce>,
 }
 
 impl Manifest {
@@ -239,7 +245,26 @@ impl Manifest {
                 return Err(invalid(format!("stream '{}' listed twice", stream.role)));
             }
         }
+        if let Some(calibration) = &manifest.calibration {
+            calibration
+                .calibration
+                .validate()
+                .map_err(|reason| invalid(format!("calibration.{reason}")))?;
+        }
         Ok(manifest)
+    }
+
+    /// The intrinsics of stream `role` and what they are: the calibrated camera's when the
+    /// manifest's calibration covers the stream at the stream's image size, else the nominal
+    /// ones of the stream entry. `None` when the recording has no such stream.
+    pub fn stream_intrinsics(&self, role: StreamRole) -> Option<(Intrinsics, IntrinsicsOrigin)> {
+        let stream = self.streams.iter().find(|s| s.role == role)?;
+        let calibrated = self.calibration.as_ref().and_then(|c| {
+            let camera = c.calibration.stream(role)?.camera;
+            ((camera.width, camera.height) == (stream.width, stream.height))
+                .then(|| (camera.intrinsics(), IntrinsicsOrigin::Calibrated(c.version)))
+        });
+        Some(calibrated.unwrap_or((stream.intrinsics, IntrinsicsOrigin::Nominal)))
     }
 }
 
@@ -282,6 +307,26 @@ pub fn create_recording(
     streams: &[StreamInfo],
     origin: &str,
 ) -> Result<Vec<StreamWriter>, CaptureError> {
+    create_calibrated_recording(dir, streams, origin, None)
+}
+
+/// [`create_recording`] with the booth calibration in force written into the manifest
+/// (`None`: an uncalibrated booth, the manifest says nothing and readers use nominal
+/// intrinsics).
+pub fn create_calibrated_recording(
+    dir: &Path,
+    streams: &[StreamInfo],
+    origin: &str,
+    calibration: Option<&CalibrationInForce>,
+) -> Result<Vec<StreamWriter>, CaptureError> {
+    if let Some(c) = calibration {
+        c.calibration
+            .validate()
+            .map_err(|reason| CaptureError::InvalidParameter {
+                name: "calibration",
+                reason,
+            })?;
+    }
     if streams.is_empty() {
         return Err(CaptureError::InvalidParameter {
             name: "streams",
@@ -315,6 +360,7 @@ pub fn create_recording(
         created: chrono::Utc::now(),
         origin: origin.to_string(),
         streams: streams.iter().map(ManifestStream::from_info).collect(),
+        calibration: calibration.cloned(),
     };
     let manifest_path = dir.join(MANIFEST_FILE);
     for entry in &manifest.streams {
@@ -473,8 +519,13 @@ impl Recording {
                     path: timestamps_path,
                 });
             }
+            // Replay hands downstream the calibrated intrinsics where the manifest has them.
+            let mut info = entry.info();
+            if let Some((intrinsics, _)) = manifest.stream_intrinsics(entry.role) {
+                info.intrinsics = intrinsics;
+            }
             streams.push(Arc::new(RecordedStream {
-                info: entry.info(),
+                info,
                 encoding: entry.encoding,
                 dir: stream_dir,
                 frames,

@@ -1,6 +1,7 @@
 //! `airway-booth calibrate`: one camera's intrinsics and distortion from a folder of chessboard
 //! images (issue 14; Zhang's method as OpenCV's `calibrateCamera`, see
-//! `capture::calibration`).
+//! `capture::calibration`). With `--save` the camera becomes the given stream's in a new
+//! version of the booth calibration (`store::calibrations`; signed in, `Action::Calibrate`).
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -9,9 +10,13 @@ use anyhow::Context;
 use serde::Serialize;
 
 use crate::capture::calibration::{
-    calibrate_camera, find_chessboard_corners, Board, CalibrationOptions, CameraCalibration,
-    Coverage, CoverageReport, DetectOptions, GreyImage,
+    calibrate_camera, find_chessboard_corners, Board, BoothCalibration, CalibrationOptions,
+    CameraCalibration, Coverage, CoverageReport, DetectOptions, GreyImage, StreamCalibration,
 };
+
+use crate::capture::StreamRole;
+use crate::store::roles::Action;
+use crate::store::{DataDir, Store};
 
 /// Images larger than this are refused (a chessboard photo, not a panorama).
 const MAX_PIXELS: usize = 40_000_000;
@@ -30,6 +35,40 @@ pub struct CalibrateArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Store the result as a new version of the booth calibration (signs in; clinicians and
+    /// administrators). The other streams and the extrinsics between them are kept from the
+    /// version in force; extrinsics involving this stream are dropped (they were solved with
+    /// its old intrinsics).
+    #[arg(long)]
+    pub save: bool,
+    /// Which booth stream the images come from (with --save).
+    #[arg(long, value_name = "ROLE", default_value = "frontal", value_parser = parse_role)]
+    pub stream: StreamRole,
+    /// A note stored with the version (with --save), e.g. the board and room.
+    #[arg(long, default_value = "")]
+    pub note: String,
+}
+
+fn parse_role(text: &str) -> Result<StreamRole, String> {
+    StreamRole::ALL
+        .into_iter()
+        .find(|r| r.name() == text)
+        .ok_or_else(|| format!("'{text}': expected frontal, profile or depth"))
+}
+
+/// The calibration in force with `stream` replaced by `camera` (or added) and the extrinsics
+/// that involve `stream` dropped.
+pub fn with_stream(
+    in_force: Option<&BoothCalibration>,
+    stream: StreamCalibration,
+) -> BoothCalibration {
+    let mut next = in_force.cloned().unwrap_or_default();
+    let role = stream.role;
+    next.streams.retain(|s| s.role != role);
+    next.extrinsics.retain(|e| e.from != role && e.to != role);
+    next.streams.push(stream);
+    next.streams.sort_by_key(|s| s.role);
+    next
 }
 
 #[derive(Serialize)]
@@ -49,9 +88,23 @@ struct CalibrateOutput {
     calibration: CameraCalibration,
     coverage: CoverageReport,
     per_image: Vec<ImageOutcome>,
+    /// The booth calibration version stored (with --save).
+    saved_version: Option<u32>,
 }
 
-pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
+/// `data_dir` signs in, only for `--save`.
+pub fn run(
+    args: &CalibrateArgs,
+    data_dir: impl FnOnce() -> anyhow::Result<DataDir>,
+) -> anyhow::Result<()> {
+    // Signed in before the (slow) solve, so a refused role learns it at once.
+    let mut store = if args.save {
+        let store = Store::open_existing(&data_dir()?)?;
+        store.authorize(Action::Calibrate)?;
+        Some(store)
+    } else {
+        None
+    };
     let board = Board::parse(&args.board, args.square_mm)?;
     let mut files: Vec<PathBuf> = std::fs::read_dir(&args.images)
         .with_context(|| format!("cannot read {}", args.images.display()))?
@@ -135,12 +188,29 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
     for v in &views {
         coverage.add(v, &board, &cal.camera);
     }
+    let saved = match store.as_mut() {
+        Some(store) => {
+            let actor = store
+                .session()
+                .account_name()
+                .unwrap_or(crate::store::audit::UNCLAIMED_ACTOR)
+                .to_owned();
+            let in_force = store.calibration_in_force()?;
+            let next = with_stream(
+                in_force.as_ref().map(|c| &c.calibration),
+                StreamCalibration::from_solve(args.stream, &cal),
+            );
+            Some(store.save_calibration(&actor, &next, &args.note)?)
+        }
+        None => None,
+    };
     let output = CalibrateOutput {
         images: files.len(),
         views_found: views.len(),
         calibration: cal,
         coverage: coverage.report(),
         per_image: outcomes,
+        saved_version: saved.as_ref().map(|c| c.version),
     };
     let mut stdout = std::io::stdout().lock();
     if args.json {
@@ -179,6 +249,16 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<()> {
         output.calibration.views_used(),
         output.images
     )?;
+    if let Some(c) = &saved {
+        writeln!(
+            stdout,
+            "saved as booth calibration v{} ({} stream) by {} at {}",
+            c.version,
+            args.stream.name(),
+            c.created_by,
+            c.created_at
+        )?;
+    }
     let cov = &output.coverage;
     if cov.complete() {
         writeln!(stdout, "coverage: every image region and tilt seen")?;

@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 
 use crate::capture::bench::run_capture_bench;
+use crate::capture::calibration::IntrinsicsOrigin;
 use crate::capture::demo::{build_demo, DemoOptions};
 use crate::capture::devices::{record, start_stream, CameraMode, DeviceSpec};
 use crate::capture::recording::{summarize, Recording};
@@ -58,6 +59,11 @@ pub struct RecordArgs {
     /// Seed of the synthetic sensor's noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Sign in to the data directory and write the booth calibration in force into the
+    /// manifest (refused when the booth has none). Without it the recording is uncalibrated
+    /// and its millimetres rest on nominal intrinsics.
+    #[arg(long)]
+    pub calibrated: bool,
 }
 
 /// `replay DIR`: without flags, plays the recording at its original pace and reports timing.
@@ -113,10 +119,26 @@ pub struct BenchCaptureArgs {
 }
 
 /// Runs a capture subcommand.
-pub fn run(command: CaptureCommand) -> anyhow::Result<()> {
+/// `data_dir` signs in when a command needs the store (`record --calibrated`).
+pub fn run(
+    command: CaptureCommand,
+    data_dir: impl FnOnce() -> anyhow::Result<crate::store::DataDir>,
+) -> anyhow::Result<()> {
     let mut stdout = std::io::stdout().lock();
     match command {
-        CaptureCommand::Record(args) => run_record(&args),
+        CaptureCommand::Record(args) => {
+            let calibration = if args.calibrated {
+                let store = crate::store::Store::open_existing(&data_dir()?)?;
+                Some(store.calibration_in_force()?.ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "--calibrated: the booth has no stored calibration (airway-booth calibrate --save)"
+                    )
+                })?)
+            } else {
+                None
+            };
+            run_record(&args, calibration.as_ref())
+        }
         CaptureCommand::Replay(args) => run_replay(&args),
         CaptureCommand::Import(ImportCommand::Tum(args)) => run_import_tum(&args),
         CaptureCommand::Devices => run_devices(),
@@ -134,7 +156,10 @@ pub fn run(command: CaptureCommand) -> anyhow::Result<()> {
     }
 }
 
-fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
+fn run_record(
+    args: &RecordArgs,
+    calibration: Option<&crate::capture::calibration::CalibrationInForce>,
+) -> anyhow::Result<()> {
     let mut stdout = std::io::stdout().lock();
     let mode = CameraMode {
         width: args.width,
@@ -164,8 +189,13 @@ fn run_record(args: &RecordArgs) -> anyhow::Result<()> {
     if streams.is_empty() {
         bail!("nothing to record: give at least one of --frontal, --profile, --depth");
     }
-    let summaries = record(streams, args.seconds, &args.out)?;
-    writeln!(stdout, "recorded {}", args.out.display())?;
+    let summaries = record(streams, args.seconds, &args.out, calibration)?;
+    writeln!(
+        stdout,
+        "recorded {} ({})",
+        args.out.display(),
+        IntrinsicsOrigin::of(calibration).label()
+    )?;
     for s in summaries {
         writeln!(
             stdout,
@@ -249,6 +279,14 @@ fn print_info(recording: &Recording, json: bool) -> anyhow::Result<()> {
         manifest.created,
         manifest.origin
     )?;
+    match &manifest.calibration {
+        Some(c) => writeln!(
+            stdout,
+            "  calibration v{} of {} by {}",
+            c.version, c.created_at, c.created_by
+        )?,
+        None => writeln!(stdout, "  uncalibrated: nominal intrinsics")?,
+    }
     for s in summaries {
         writeln!(
             stdout,

@@ -107,8 +107,17 @@ pub fn run(args: &FuseArgs) -> anyhow::Result<()> {
             r.mesh_triangles,
             args.out.display()
         )?;
-        writeln!(stdout,
-            "intrinsics: nominal (the recording has no booth calibration): fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
+        let origin = match r.intrinsics_source {
+            crate::recon::clip::IntrinsicsSource::Nominal => {
+                "nominal (the recording has no booth calibration)".to_owned()
+            }
+            crate::recon::clip::IntrinsicsSource::Calibrated(v) => {
+                format!("booth calibration v{v}")
+            }
+        };
+        writeln!(
+            stdout,
+            "intrinsics: {origin}: fx {:.1} fy {:.1} cx {:.1} cy {:.1}",
             r.intrinsics.fx, r.intrinsics.fy, r.intrinsics.cx, r.intrinsics.cy
         )?;
         if !r.icp_rms_mm.is_empty() {

@@ -431,3 +431,67 @@ pub fn run_bench(args: BenchPredictArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `bench leakage`: the demo's test AUC with the feature PCA refitted per training set and with
+/// it fitted on the whole cohort (the evaluation before issue 12's fix), same partitions.
+#[derive(Debug, clap::Args)]
+pub struct BenchLeakageArgs {
+    /// Number of random partitions R.
+    #[arg(long, default_value_t = 10)]
+    pub partitions: usize,
+    /// Seed of the demo shapes and of the partitions (as `train difficulty --demo --seed`).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_bench_leakage(args: &BenchLeakageArgs) -> anyhow::Result<()> {
+    let config = ProtocolConfig {
+        partitions: args.partitions,
+        seed: args.seed,
+        n_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        ..ProtocolConfig::default()
+    };
+    let comparison =
+        crate::predict::leakage::compare_on_demo(args.seed, &config, &mut |which, done, total| {
+            let what = if which == 0 {
+                "PCA refitted per training set"
+            } else {
+                "PCA fitted on the whole cohort"
+            };
+            eprintln!("{what}: partition {done}/{total}");
+            true
+        })?;
+    let mut stdout = std::io::stdout().lock();
+    if args.json {
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&comparison)?)?;
+        return Ok(());
+    }
+    let line = |s: &crate::predict::roc::Summary| {
+        format!(
+            "AUC {:.3} (95% CI {:.3}–{:.3}, sd {:.3})",
+            s.mean, s.ci95[0], s.ci95[1], s.sd
+        )
+    };
+    writeln!(
+        stdout,
+        "{} — {} patients, {} features, {} partitions, seed {}",
+        comparison.cohort,
+        comparison.patients,
+        comparison.features,
+        comparison.partitions,
+        comparison.seed
+    )?;
+    writeln!(
+        stdout,
+        "PCA refitted per training set (evaluate, train): {}",
+        line(&comparison.refitted_auc)
+    )?;
+    writeln!(
+        stdout,
+        "PCA fitted on the whole cohort (before the fix):  {}",
+        line(&comparison.whole_cohort_auc)
+    )?;
+    Ok(())
+}

@@ -28,6 +28,7 @@ pub mod demo;
 pub mod demo_shapes;
 pub mod forest;
 pub mod histogram;
+pub mod leakage;
 pub mod mallampati;
 pub mod model;
 pub mod protocol;

@@ -531,6 +531,14 @@ pub fn training_cohort(store: &Store, data: TrainingData) -> Result<Cohort, Serv
     Ok(featurise(&mut shapes)?.0)
 }
 
+/// The demo shapes of `seed` featurised as training featurises them: the cohort (feature
+/// models fitted on every patient) and the source that refits them per training set.
+pub(super) fn demo_featurised(seed: u64) -> Result<(Cohort, RefittedFeatures), ServiceError> {
+    let mut data = demo_shapes(seed)?;
+    let (cohort, _, refitted) = featurise(&mut data)?;
+    Ok((cohort, refitted))
+}
+
 /// The protocol configuration for a request: the thesis protocol with the request's R and seed
 /// on every core.
 pub fn protocol_config(request: &TrainRequest) -> ProtocolConfig {

@@ -2,9 +2,10 @@
 //! depth stream) into a mesh, with the report that goes with it: frames used, frames skipped
 //! and why (unreadable, corrupt, untracked), ICP residuals and timings.
 //!
-//! Recordings carry no booth calibration yet (issue 14's calibration part is still to come),
-//! so the depth stream's manifest intrinsics — the device's nominal ones — are used and the
-//! report says so; every millimetre of such a scan rests on them.
+//! A recording made under a booth calibration carries it in its manifest (issue 14) and the
+//! depth stream's calibrated intrinsics are used (`Manifest::stream_intrinsics`); otherwise
+//! the manifest's nominal intrinsics are, and the report says so: every millimetre of such a
+//! scan rests on them.
 
 use std::path::Path;
 use std::time::Instant;
@@ -16,6 +17,7 @@ use super::error::ReconError;
 use super::fusion::{FrameOutcome, FusionSettings, KinectFusion, StageTimes};
 use super::mesh::Mesh;
 use super::trajectory::Trajectory;
+use crate::capture::calibration::IntrinsicsOrigin;
 use crate::capture::{Intrinsics, Recording, StreamRole};
 
 /// Where the depth intrinsics came from.
@@ -24,6 +26,8 @@ use crate::capture::{Intrinsics, Recording, StreamRole};
 pub enum IntrinsicsSource {
     /// The manifest's device intrinsics, without a booth calibration.
     Nominal,
+    /// The depth camera of the booth calibration with this version.
+    Calibrated(u32),
 }
 
 /// A frame that was not integrated.
@@ -86,6 +90,8 @@ pub struct ClipSource {
     pub intrinsics: Intrinsics,
     pub width: usize,
     pub height: usize,
+    /// Whether `intrinsics` come from a booth calibration.
+    pub intrinsics_source: IntrinsicsSource,
 }
 
 /// Fuses the depth stream of the recording in `dir`. `progress(done, total)` is called after
@@ -106,12 +112,20 @@ pub fn fuse_recording(
     let info = &stream.info;
     let scale = info.depth_scale_mm.unwrap_or(1.0) as f32;
     let (width, height) = (info.width as usize, info.height as usize);
+    let (intrinsics, origin) = recording
+        .manifest()
+        .stream_intrinsics(StreamRole::Depth)
+        .unwrap_or((info.intrinsics, IntrinsicsOrigin::Nominal));
     let source = ClipSource {
         name: dir.display().to_string(),
         device: info.device.clone(),
-        intrinsics: info.intrinsics,
+        intrinsics,
         width,
         height,
+        intrinsics_source: match origin {
+            IntrinsicsOrigin::Calibrated(version) => IntrinsicsSource::Calibrated(version),
+            IntrinsicsOrigin::Nominal => IntrinsicsSource::Nominal,
+        },
     };
     let frames = (0..stream.frames.len()).map(|position| {
         let (index, timestamp_ns) = stream.frames[position];
@@ -204,7 +218,7 @@ pub fn fuse_frames(
         recording: source.name.clone(),
         depth_device: source.device.clone(),
         intrinsics: source.intrinsics,
-        intrinsics_source: IntrinsicsSource::Nominal,
+        intrinsics_source: source.intrinsics_source,
         voxel_mm: settings.voxel_mm,
         truncation_mm: settings.truncation_mm,
         pose_source: if poses.is_some() {

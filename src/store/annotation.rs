@@ -149,6 +149,8 @@ pub struct QueueItem {
     pub double_annotation: bool,
     pub created_at: String,
     pub study_id: String,
+    /// The site the patient was enrolled at (`sites.name`).
+    pub site: String,
     pub visit_date: String,
     pub protocol_step: String,
     pub stream_role: String,
@@ -201,6 +203,8 @@ pub struct QueueFilter {
     pub from: Option<String>,
     pub to: Option<String>,
     pub status: Option<AnnotationStatus>,
+    /// The site the patient was enrolled at, by name (databases merged from several sites).
+    pub site: Option<String>,
 }
 
 /// The booth scheme a capture's stream is annotated in: frontal photos in the 99-point frontal
@@ -747,14 +751,22 @@ impl Store {
                 .prepare(
                     "SELECT i.id FROM annotation_items i JOIN captures k ON k.id = i.capture_id
                      JOIN consultations c ON c.id = k.consultation_id
+                     JOIN patients p ON p.id = c.patient_id JOIN sites s ON s.id = p.site_id
                      WHERE (?1 IS NULL OR i.scheme = ?1) AND (?2 IS NULL OR k.protocol_step = ?2)
                        AND (?3 IS NULL OR c.visit_date >= ?3) AND (?4 IS NULL OR c.visit_date <= ?4)
+                       AND (?5 IS NULL OR s.name = ?5)
                      ORDER BY c.visit_date, i.rowid",
                 )
                 .map_err(&read)?;
             let rows = statement
                 .query_map(
-                    params![filter.scheme, filter.step, filter.from, filter.to],
+                    params![
+                        filter.scheme,
+                        filter.step,
+                        filter.from,
+                        filter.to,
+                        filter.site
+                    ],
                     |row| row.get(0),
                 )
                 .and_then(|rows| rows.collect::<rusqlite::Result<Vec<_>>>())
@@ -808,12 +820,13 @@ impl Store {
                 entity: "capture",
                 id: raw.capture_id.to_string(),
             })?;
-        let (study_id, visit_date): (String, String) = self
+        let (study_id, visit_date, site): (String, String, String) = self
             .conn
             .query_row(
-                "SELECT p.study_id, c.visit_date FROM consultations c JOIN patients p ON p.id = c.patient_id WHERE c.id = ?1",
+                "SELECT p.study_id, c.visit_date, s.name FROM consultations c JOIN patients p ON p.id = c.patient_id
+                 JOIN sites s ON s.id = p.site_id WHERE c.id = ?1",
                 params![capture.capture.consultation_id],
-                |row| Ok((row.get(0)?, row.get(1)?)),
+                |row| Ok((row.get(0)?, row.get(1)?, row.get(2)?)),
             )
             .map_err(&read)?;
         let blinded = self.is_annotator() && raw.double_annotation;
@@ -833,6 +846,7 @@ impl Store {
             double_annotation: raw.double_annotation,
             created_at: raw.created_at.clone(),
             study_id,
+            site,
             visit_date,
             protocol_step: capture.capture.protocol_step.clone(),
             stream_role: capture.capture.stream_role.clone(),
@@ -1072,30 +1086,7 @@ impl Store {
         self.authorize(Action::ReadLandmarks)?;
         let current = self.current_landmark_sets(capture_id)?;
         let read = self.annotation_read_error();
-        let mut overruled = HashSet::new();
-        let items: Vec<RowId> = {
-            let mut statement = self
-                .conn
-                .prepare("SELECT id FROM annotation_items WHERE capture_id = ?1")
-                .map_err(&read)?;
-            let rows = statement
-                .query_map(params![capture_id], |row| row.get(0))
-                .and_then(|rows| rows.collect::<rusqlite::Result<Vec<_>>>())
-                .map_err(&read)?;
-            rows
-        };
-        for id in items {
-            if let Some(item) = raw_item(&self.conn, id).map_err(&read)? {
-                if item.adjudication().is_some() {
-                    overruled.extend(
-                        item.events
-                            .iter()
-                            .filter(|e| e.kind == EventKind::Saved)
-                            .filter_map(|e| e.landmark_set_id),
-                    );
-                }
-            }
-        }
+        let overruled = overruled_sets(&self.conn, capture_id).map_err(&read)?;
         Ok(current
             .into_iter()
             .filter(|set| !overruled.contains(&set.id))
@@ -1119,6 +1110,52 @@ impl Store {
             .map_err(&read);
         rows
     }
+}
+
+/// The annotations on a capture an adjudication overruled: every saved set of an adjudicated
+/// item (the adjudicator's set is stored anew).
+fn overruled_sets(conn: &Connection, capture_id: RowId) -> rusqlite::Result<HashSet<RowId>> {
+    let mut overruled = HashSet::new();
+    let items: Vec<RowId> = {
+        let mut statement =
+            conn.prepare("SELECT id FROM annotation_items WHERE capture_id = ?1")?;
+        let rows = statement
+            .query_map(params![capture_id], |row| row.get(0))?
+            .collect::<rusqlite::Result<Vec<_>>>()?;
+        rows
+    };
+    for id in items {
+        if let Some(item) = raw_item(conn, id)? {
+            if item.adjudication().is_some() {
+                overruled.extend(
+                    item.events
+                        .iter()
+                        .filter(|e| e.kind == EventKind::Saved)
+                        .filter_map(|e| e.landmark_set_id),
+                );
+            }
+        }
+    }
+    Ok(overruled)
+}
+
+/// The ids of the sets in force on a capture for anyone (before blinding): nothing supersedes
+/// them and no adjudication overruled them ([`Store::landmark_sets_in_force`] without the role
+/// check, for checks inside a transaction).
+pub(super) fn sets_in_force(conn: &Connection, capture_id: RowId) -> rusqlite::Result<Vec<RowId>> {
+    let overruled = overruled_sets(conn, capture_id)?;
+    let mut statement = conn.prepare(
+        "SELECT id FROM landmark_sets WHERE capture_id = ?1
+         AND NOT EXISTS (SELECT 1 FROM landmark_sets n WHERE n.supersedes = landmark_sets.id)
+         ORDER BY rowid",
+    )?;
+    let ids = statement
+        .query_map(params![capture_id], |row| row.get::<_, RowId>(0))?
+        .collect::<rusqlite::Result<Vec<_>>>()?;
+    Ok(ids
+        .into_iter()
+        .filter(|id| !overruled.contains(id))
+        .collect())
 }
 
 fn check_point_count(scheme: &str, points: &[LandmarkPoint]) -> Result<(), StoreError> {

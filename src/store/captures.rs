@@ -294,7 +294,7 @@ impl Writer<'_> {
         Ok(hash)
     }
 
-    fn insert_media_row(
+    pub(super) fn insert_media_row(
         &self,
         hash: MediaHash,
         mime: &str,

@@ -30,7 +30,8 @@
 //! ([`intubations`]); `media`, `captures`, `scans` ([`captures`]); `protocol_step_outcomes`
 //! and `protocol_step_reviews` ([`steps`]); `landmark_sets`, `landmark_reviews` ([`landmarks`]);
 //! the annotation queue, its assignments, events and policy ([`annotation`], migration 0011); `models`, `predictions`
-//! ([`models`]); `audit_log` ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
+//! ([`models`]); `booth_calibrations`, versioned ([`calibrations`], migration 0013); `audit_log`
+//! ([`audit`]). Keys are UUIDv7 text ([`ids`]) so sites can merge.
 //! Lists documented as "oldest first" follow the order rows were inserted here (`rowid`):
 //! timestamps have millisecond resolution and two quick saves can share one.
 
@@ -39,6 +40,7 @@ pub mod annotation;
 pub mod atomic;
 pub mod audit;
 pub mod backup;
+pub mod calibrations;
 pub mod captures;
 pub mod check;
 pub mod consultations;
@@ -51,6 +53,7 @@ pub mod ids;
 pub mod intubation_import;
 pub mod intubations;
 pub mod keys;
+pub mod landmark_models;
 pub mod landmarks;
 pub mod media;
 pub mod models;

@@ -90,7 +90,7 @@ impl Writer<'_> {
     }
 
     /// The row and audit entry of a model, after the caller's role check.
-    fn insert_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
+    pub(super) fn insert_model(&mut self, model: &NewModel) -> Result<(RowId, u32), StoreError> {
         check_identifier("model.kind", &model.kind)?;
         let (file_sha256, external_path) = match &model.file {
             ModelFile::None => (None, None),

@@ -66,9 +66,12 @@ impl Role {
                 self == Clinician
             }
             Annotate => self == Annotator,
-            ReadAnnotationQueue | Adjudicate => matches!(self, Annotator | Administrator),
+            ReadAnnotationQueue | Adjudicate | TrainLandmarks => {
+                matches!(self, Annotator | Administrator)
+            }
             ManageAnnotation => self == Administrator,
             MeasureScans => matches!(self, Reviewer | Clinician),
+            Calibrate => matches!(self, Clinician | Administrator),
             ManageModels | ExportCohort | ManageAccounts | ReadAudit | Backup | CheckStore
             | Erase | ChangePassphrase | ChangeSettings => self == Administrator,
         }
@@ -135,10 +138,16 @@ pub enum Action {
     /// Reading both sets of a disputed double annotation and storing the set in force; never
     /// by one of the item's two annotators (checked by the store).
     Adjudicate,
+    /// Saving a new booth calibration (issue 14): the clinicians who run the booth and the
+    /// administrator who maintains it; annotators and reviewers never touch the cameras.
+    Calibrate,
+    /// Train landmark models on the people's annotations, register them with their model
+    /// card, and choose the one the booth fits per booth template (issue 13).
+    TrainLandmarks,
 }
 
 impl Action {
-    pub const ALL: [Action; 28] = [
+    pub const ALL: [Action; 30] = [
         Action::ReadPatients,
         Action::ReadIdentity,
         Action::EditPatients,
@@ -167,6 +176,8 @@ impl Action {
         Action::ReadAnnotationQueue,
         Action::ManageAnnotation,
         Action::Adjudicate,
+        Action::Calibrate,
+        Action::TrainLandmarks,
     ];
 
     /// A verb phrase for messages: "… may not {phrase}".
@@ -200,6 +211,8 @@ impl Action {
             Action::ReadAnnotationQueue => "read the annotation queue",
             Action::ManageAnnotation => "manage the annotation queue",
             Action::Adjudicate => "adjudicate annotations",
+            Action::Calibrate => "calibrate the booth",
+            Action::TrainLandmarks => "train landmark models",
         }
     }
 }
@@ -274,6 +287,7 @@ mod tests {
                     Predict,
                     ReadPredictions,
                     MeasureScans,
+                    Calibrate,
                 ],
             ),
             (
@@ -287,6 +301,7 @@ mod tests {
                     ReadModels,
                     ReadAnnotationQueue,
                     Adjudicate,
+                    TrainLandmarks,
                 ],
             ),
             (
@@ -324,6 +339,8 @@ mod tests {
                     ReadAnnotationQueue,
                     ManageAnnotation,
                     Adjudicate,
+                    Calibrate,
+                    TrainLandmarks,
                 ],
             ),
         ];

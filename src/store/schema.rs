@@ -67,6 +67,16 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0011_annotation_queue.sql",
         sql: include_str!("../../migrations/0011_annotation_queue.sql"),
     },
+    Migration {
+        version: 12,
+        name: "0012_booth_landmark_models.sql",
+        sql: include_str!("../../migrations/0012_booth_landmark_models.sql"),
+    },
+    Migration {
+        version: 13,
+        name: "0013_booth_calibrations.sql",
+        sql: include_str!("../../migrations/0013_booth_calibrations.sql"),
+    },
 ];
 
 /// The schema version this build writes.

@@ -7,6 +7,7 @@
 use std::time::Instant;
 
 use super::annotate_editor::{EditPoint, Editor, ImageMessage, ImageWorker};
+use super::annotate_train::TrainingPanel;
 use super::may;
 use crate::morphometry::{builtin_scheme, scheme_from_key, scheme_key};
 use crate::store::annotation::{
@@ -63,6 +64,11 @@ pub struct AnnotateScreen {
     assign_to: String,
     agreement_scheme: Option<BuiltinScheme>,
     agreement: Option<Result<AgreementReport, String>>,
+    /// The training panel is shown instead of the queue and editor.
+    training_shown: bool,
+    training: TrainingPanel,
+    /// Sites seen in the queue, offered by the site filter.
+    sites: std::collections::BTreeSet<String>,
 }
 
 impl AnnotateScreen {
@@ -71,12 +77,19 @@ impl AnnotateScreen {
         self.open.as_ref()?.editor.as_ref()
     }
 
+    pub fn training(&self) -> &TrainingPanel {
+        &self.training
+    }
+
     pub fn refresh(&mut self, store: &Store) {
         self.items = Some(
             store
                 .annotation_queue(&self.filter)
                 .map_err(|e| e.to_string()),
         );
+        if let Some(Ok(items)) = &self.items {
+            self.sites.extend(items.iter().map(|i| i.site.clone()));
+        }
         if may(store, Action::ManageAnnotation) && store.session().role().is_some() {
             self.policy = store.annotation_policy().ok();
         }
@@ -87,6 +100,28 @@ impl AnnotateScreen {
             self.refresh(store);
         }
         self.poll(ui.ctx());
+        if may(store, Action::TrainLandmarks) {
+            egui::Panel::top("annotate_mode").show(ui, |ui| {
+                ui.horizontal(|ui| {
+                    ui.selectable_value(&mut self.training_shown, false, "Queue and editor");
+                    let label = if self.training.is_training() {
+                        "Train models (running)"
+                    } else {
+                        "Train models"
+                    };
+                    if ui
+                        .selectable_value(&mut self.training_shown, true, label)
+                        .clicked()
+                    {
+                        self.training.refresh(store);
+                    }
+                });
+            });
+        }
+        if self.training_shown {
+            egui::CentralPanel::default().show(ui, |ui| self.training.ui(ui, store, actor));
+            return;
+        }
         egui::Panel::left("annotation_queue")
             .default_size(340.0)
             .resizable(true)
@@ -134,6 +169,19 @@ impl AnnotateScreen {
                     for step in STEPS {
                         changed |= ui
                             .selectable_value(&mut self.filter.step, Some(step.to_owned()), step)
+                            .changed();
+                    }
+                });
+            let current = self.filter.site.clone().unwrap_or_else(|| "all".into());
+            egui::ComboBox::from_label("Site")
+                .selected_text(current)
+                .show_ui(ui, |ui| {
+                    changed |= ui
+                        .selectable_value(&mut self.filter.site, None, "all")
+                        .changed();
+                    for site in &self.sites {
+                        changed |= ui
+                            .selectable_value(&mut self.filter.site, Some(site.clone()), site)
                             .changed();
                     }
                 });

@@ -7,7 +7,9 @@ use std::sync::Arc;
 
 use super::prediction_panel::{PredictionPanel, RefreshKey};
 use super::review::ReviewPanel;
+use crate::booth::fuser::{FuseRequest, ScanFuser};
 use crate::booth::{BoothCommand, BoothRunner, BoothView, StreamView};
+use crate::capture::calibration::IntrinsicsOrigin;
 use crate::domain::{CaptureSource, SourceKind};
 use crate::protocol::{Phase, StepOutcome};
 use crate::store::{RowId, Store};
@@ -31,6 +33,9 @@ pub struct CaptureScreen {
     /// Streams the settings feed from the demo or a synthetic sensor (role, what), known
     /// before the booth thread has identified the sources.
     non_patient: Vec<(&'static str, &'static str)>,
+    /// Depth clips of this booth run handed to the fusion worker (a prefix of
+    /// `BoothView::depth_clips_stored`; the rest wait for room in its queue).
+    fusions_submitted: usize,
 }
 
 impl CaptureScreen {
@@ -49,6 +54,7 @@ impl CaptureScreen {
             review: None,
             prediction: PredictionPanel::new(consultation),
             non_patient,
+            fusions_submitted: 0,
         }
     }
 
@@ -70,8 +76,12 @@ impl CaptureScreen {
         store: &mut Store,
         operator: &str,
         models_generation: u64,
+        fuser: Option<&ScanFuser>,
     ) {
         let view = self.runner.view();
+        if let Some(fuser) = fuser {
+            self.submit_fusions(&view, fuser);
+        }
         // Keep the live view moving while the booth runs.
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(30));
@@ -106,7 +116,7 @@ impl CaptureScreen {
                 let review = self
                     .review
                     .get_or_insert_with(|| ReviewPanel::new(self.consultation, store));
-                if let Some(step_id) = review.ui(ui, &view, store, operator) {
+                if let Some(step_id) = review.ui(ui, &view, store, operator, fuser) {
                     self.runner.send(BoothCommand::Retake { step_id });
                 }
             } else {
@@ -117,6 +127,22 @@ impl CaptureScreen {
                 self.streams_ui(ui, &view);
             }
         });
+    }
+
+    /// Hands every newly stored depth clip to the fusion worker, in order; a clip the full
+    /// queue does not take is offered again on the next frame.
+    fn submit_fusions(&mut self, view: &BoothView, fuser: &ScanFuser) {
+        for (step_id, step_title) in view.depth_clips_stored.iter().skip(self.fusions_submitted) {
+            let request = FuseRequest {
+                consultation: self.consultation,
+                step_id: step_id.clone(),
+                step_title: step_title.clone(),
+            };
+            if fuser.submit(request).is_err() {
+                break;
+            }
+            self.fusions_submitted += 1;
+        }
     }
 
     fn controls_ui(&mut self, ui: &mut egui::Ui, view: &BoothView) {
@@ -255,6 +281,24 @@ impl CaptureScreen {
                 ))
                 .wrap(),
             );
+        }
+        calibration_ui(ui, view.calibration);
+        if !view.template_models.is_empty() {
+            let models: Vec<String> = view
+                .template_models
+                .iter()
+                .map(|m| {
+                    format!(
+                        "{} v{}",
+                        crate::morphometry::scheme_key(m.scheme),
+                        m.version
+                    )
+                })
+                .collect();
+            ui.label(format!(
+                "Booth templates fitted with: {}",
+                models.join(", ")
+            ));
         }
     }
 
@@ -473,4 +517,25 @@ fn instruction_ui(ui: &mut egui::Ui, view: &BoothView) {
         _ => {}
     }
     ui.add_space(8.0);
+}
+
+/// Which intrinsics the booth's millimetres rest on (issue 14): an uncalibrated booth says so
+/// in the warning colour, since every distance it measures comes from a nominal field of view.
+pub fn calibration_ui(ui: &mut egui::Ui, origin: IntrinsicsOrigin) {
+    match origin {
+        IntrinsicsOrigin::Nominal => {
+            ui.add(
+                egui::Label::new(
+                    egui::RichText::new(
+                        "uncalibrated: nominal intrinsics — millimetres are estimates from a nominal field of view (calibrate the booth: airway-booth calibrate --save)",
+                    )
+                    .color(ui.visuals().warn_fg_color),
+                )
+                .wrap(),
+            );
+        }
+        IntrinsicsOrigin::Calibrated(version) => {
+            ui.label(format!("Cameras: booth calibration v{version}"));
+        }
+    }
 }

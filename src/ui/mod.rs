@@ -3,6 +3,7 @@
 
 mod annotate;
 pub mod annotate_editor;
+pub mod annotate_train;
 mod audit;
 mod capture;
 pub mod consultation;
@@ -171,6 +172,9 @@ pub struct BoothApp {
     lock: sign_in::Lock,
     audit: audit::AuditScreen,
     annotate: annotate::AnnotateScreen,
+    /// Fuses the depth-scan clips into scans in the background; started with the first
+    /// capture and kept across consultations, so leaving the capture screen does not stop it.
+    fuser: Option<crate::booth::fuser::ScanFuser>,
 }
 
 /// Which screen fills the window.
@@ -250,6 +254,7 @@ impl BoothApp {
             lock: sign_in::Lock::new(idle_lock),
             audit: audit::AuditScreen::default(),
             annotate: annotate::AnnotateScreen::default(),
+            fuser: None,
         }
     }
 
@@ -257,6 +262,11 @@ impl BoothApp {
     /// window and read the points back).
     pub fn annotation_editor(&self) -> Option<&annotate_editor::Editor> {
         self.annotate.editor()
+    }
+
+    /// The Annotate tab's training panel (tests wait for its runs).
+    pub fn landmark_training(&self) -> &annotate_train::TrainingPanel {
+        self.annotate.training()
     }
 
     /// Sets the idle time after which the window locks (the Settings screen's value
@@ -413,6 +423,7 @@ impl BoothApp {
                     &mut self.store,
                     &self.operator,
                     self.models.generation(),
+                    self.fuser.as_ref(),
                 ),
                 (Screen::Consultation, Some(screen), _) => {
                     let capture = screen.ui(ui, &mut self.store, &self.operator);
@@ -520,6 +531,16 @@ impl BoothApp {
         };
         let non_patient = settings.non_patient_streams();
         let data_dir = self.store.data_dir().clone();
+        if self.fuser.is_none() {
+            match crate::booth::fuser::ScanFuser::spawn(
+                data_dir.clone(),
+                self.operator.clone(),
+                crate::recon::fusion::FusionSettings::default(),
+            ) {
+                Ok(fuser) => self.fuser = Some(fuser),
+                Err(e) => log::error!("cannot start the scan fusion worker: {e}"),
+            }
+        }
         match BoothRunner::start(&data_dir, consultation, &self.operator, settings) {
             Ok(runner) => {
                 self.capture = Some(CaptureScreen::new(runner, consultation, non_patient));

@@ -6,6 +6,7 @@
 //! The rows are read from the store when the review opens and after each verdict or capture;
 //! the pixels come from [`ImageCache`]'s worker thread, so the UI thread never decodes.
 
+use crate::booth::fuser::{FuseRequest, FusionStatus, ScanFuser, FUSION_METHOD};
 use crate::booth::BoothView;
 use crate::domain::{CaptureSource, SourceSummary};
 use crate::protocol::StepOutcome;
@@ -48,6 +49,17 @@ struct StepRow {
 struct ReviewData {
     steps: Vec<StepRow>,
     source: SourceSummary,
+    /// The fused scans of this consultation: (step, scan, vertices, frames used).
+    scans: Vec<StepScan>,
+}
+
+/// A scan fused from one step's depth clip.
+#[derive(Debug, Clone)]
+struct StepScan {
+    step_id: String,
+    scan: RowId,
+    vertices: u64,
+    frames_used: u64,
 }
 
 /// The frame shown enlarged.
@@ -65,6 +77,8 @@ pub struct ReviewPanel {
     enlarged: Option<Enlarged>,
     images: ImageCache,
     message: Option<String>,
+    /// Fusions ended when the scans were last read (they are read again when one ends).
+    fusions_seen: usize,
 }
 
 impl ReviewPanel {
@@ -77,6 +91,7 @@ impl ReviewPanel {
             enlarged: None,
             images: ImageCache::new(store.media().clone()),
             message: None,
+            fusions_seen: 0,
         }
     }
 
@@ -87,8 +102,18 @@ impl ReviewPanel {
         view: &BoothView,
         store: &mut Store,
         operator: &str,
+        fuser: Option<&ScanFuser>,
     ) -> Option<String> {
         self.images.poll(ui.ctx());
+        let fusion = fuser.map(ScanFuser::status).unwrap_or_default();
+        if fusion.current.is_some() || !fusion.queued.is_empty() {
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(200));
+        }
+        if fusion.finished.len() != self.fusions_seen {
+            self.fusions_seen = fusion.finished.len();
+            self.data = None;
+        }
         if self.loaded_for != Some(view.captures_stored) || self.data.is_none() {
             match load(store, self.consultation, view) {
                 Ok(data) => self.data = Some(data),
@@ -122,6 +147,8 @@ impl ReviewPanel {
         let show_landmarks = self.show_landmarks;
         let images = &mut self.images;
         let mut enlarge = None;
+        let mut fusion_action = None;
+        let consultation = self.consultation;
         egui::ScrollArea::vertical()
             .id_salt("review_steps")
             .show(ui, |ui| {
@@ -130,6 +157,15 @@ impl ReviewPanel {
                         ui.set_width(ui.available_width());
                         step_header_ui(ui, step, &mut retake, &mut verdict);
                         ui.label(metrics_text(step));
+                        // A depth clip (frames besides the best one) is what fuses into a
+                        // scan; still steps keep a single depth frame.
+                        if step.frames.iter().any(|f| f.role == "depth" && !f.best) {
+                            if let Some(action) =
+                                scan_ui(ui, consultation, step, &data.scans, &fusion, fuser)
+                            {
+                                fusion_action = Some(action);
+                            }
+                        }
                         egui::ScrollArea::horizontal()
                             .id_salt(("review_frames", &step.id))
                             .show(ui, |ui| {
@@ -165,6 +201,16 @@ impl ReviewPanel {
             });
         if let Some(enlarged) = enlarge {
             self.enlarged = Some(enlarged);
+        }
+        match (fusion_action, fuser) {
+            (Some(FusionAction::Cancel), Some(fuser)) => fuser.cancel_current(),
+            (Some(FusionAction::Fuse(request)), Some(fuser)) => {
+                if fuser.submit(request).is_err() {
+                    self.message =
+                        Some("The fusion queue is full; try again when a fusion ends.".into());
+                }
+            }
+            _ => {}
         }
         self.enlarged_ui(ui.ctx());
         if let Some((step, verdict)) = verdict {
@@ -258,6 +304,82 @@ impl ReviewPanel {
             self.enlarged = None;
         }
     }
+}
+
+/// What the reviewer asked of the fusion worker.
+enum FusionAction {
+    Fuse(FuseRequest),
+    Cancel,
+}
+
+/// The 3D scan of a depth-scan step: stored (vertices, frames), being fused (progress and
+/// Cancel), waiting, failed (why, and Fuse again), or not fused yet (Fuse).
+fn scan_ui(
+    ui: &mut egui::Ui,
+    consultation: RowId,
+    step: &StepRow,
+    scans: &[StepScan],
+    fusion: &FusionStatus,
+    fuser: Option<&ScanFuser>,
+) -> Option<FusionAction> {
+    let request = || FuseRequest {
+        consultation,
+        step_id: step.id.clone(),
+        step_title: step.title.clone(),
+    };
+    let mut action = None;
+    ui.horizontal(|ui| {
+        let mine = |r: &FuseRequest| r.consultation == consultation && r.step_id == step.id;
+        if let Some(current) = fusion.current.as_ref().filter(|c| mine(&c.request)) {
+            ui.spinner();
+            let fraction = current.done as f32 / current.total.max(1) as f32;
+            ui.add(
+                egui::ProgressBar::new(fraction)
+                    .desired_width(220.0)
+                    .text(format!(
+                        "fusing the 3D scan: {}/{} frames",
+                        current.done, current.total
+                    )),
+            );
+            if ui.button("Cancel fusion").clicked() {
+                action = Some(FusionAction::Cancel);
+            }
+            return;
+        }
+        if fusion.queued.iter().any(mine) {
+            ui.label("3D scan: waiting for the fusion of an earlier clip…");
+            return;
+        }
+        let stored: Vec<&StepScan> = scans.iter().filter(|s| s.step_id == step.id).collect();
+        if let Some(latest) = stored.last() {
+            ui.label(format!(
+                "3D scan stored ({} vertices from {} frames, scan {}): open it on the Scans tab.",
+                latest.vertices, latest.frames_used, latest.scan
+            ));
+            return;
+        }
+        if let Some(Err(why)) = fusion
+            .finished
+            .iter()
+            .rev()
+            .find(|f| mine(&f.request))
+            .map(|f| &f.outcome)
+        {
+            ui.colored_label(
+                ui.visuals().warn_fg_color,
+                format!("3D scan not fused: {why}"),
+            );
+        } else {
+            ui.label("3D scan: not fused yet.");
+        }
+        if ui
+            .add_enabled(fuser.is_some(), egui::Button::new("Fuse 3D scan"))
+            .clicked()
+        {
+            action = Some(FusionAction::Fuse(request()));
+        }
+    });
+    action
 }
 
 fn step_header_ui(
@@ -507,8 +629,29 @@ fn load(store: &Store, consultation: RowId, view: &BoothView) -> Result<ReviewDa
         row.frames = frames;
         steps.push(row);
     }
+    let scans = store
+        .list_scans()?
+        .into_iter()
+        .filter(|s| {
+            s.record.scan.consultation_id == consultation && s.record.scan.method == FUSION_METHOD
+        })
+        .filter_map(|s| {
+            let p = &s.record.scan.parameters;
+            Some(StepScan {
+                step_id: p.get("step")?.as_str()?.to_string(),
+                scan: s.record.id,
+                vertices: p.get("vertices").and_then(|v| v.as_u64()).unwrap_or(0),
+                frames_used: p
+                    .get("fusion")
+                    .and_then(|f| f.get("frames_used"))
+                    .and_then(|v| v.as_u64())
+                    .unwrap_or(0),
+            })
+        })
+        .collect();
     Ok(ReviewData {
         steps,
         source: store.consultation_source(consultation)?,
+        scans,
     })
 }

@@ -134,7 +134,13 @@ impl ScansScreen {
         let scan = summary.record.id;
         let media = summary.record.scan.media;
         let mime = summary.media.mime.clone();
-        let title = format!("{} · {}", summary.study_id, summary.visit_date);
+        // A demo or synthetic scan keeps its DEMO mark in the viewer, not only in the list.
+        let demo = if is_demo(&summary.record.scan.parameters) {
+            " · DEMO (demonstration or synthetic data)"
+        } else {
+            ""
+        };
+        let title = format!("{} · {}{demo}", summary.study_id, summary.visit_date);
         let thread = std::thread::spawn(move || {
             let format = MeshFormat::from_mime(&mime)
                 .ok_or_else(|| format!("scan {scan} is stored as {mime}, not a mesh format"))?;

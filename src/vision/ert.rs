@@ -32,6 +32,7 @@ use sha2::{Digest, Sha256};
 
 use super::detect::DlibRect;
 use super::dlib_format::{DlibFormatError, DlibReader, DlibWriter};
+use super::ert_leaves::LeafTable;
 
 /// Where Debian's `libdlib-data` installs dlib's 68-point iBUG model (research licence: it is
 /// loaded from here, never shipped with the application).
@@ -123,7 +124,7 @@ struct Cascade {
     num_trees: usize,
     splits: Vec<Split>,
     fit_splits: Vec<FitSplit>,
-    leaves: Vec<f32>,
+    leaves: LeafTable,
 }
 
 /// A forest as decoded, before its cascade's feature pixels are known.
@@ -169,7 +170,7 @@ impl Cascade {
             num_trees: forest.num_trees,
             splits: forest.splits,
             fit_splits,
-            leaves: forest.leaves,
+            leaves: LeafTable::new(forest.leaves),
         })
     }
 
@@ -268,7 +269,8 @@ const PREFETCH_TREES: usize = 8;
 /// model much larger than the caches, and which ones a fit needs is known only once every
 /// tree of the cascade is traversed: the cost is waiting for memory, not adding. So the leaf
 /// [`PREFETCH_TREES`] trees ahead is requested while the current one is added, and each leaf is
-/// read front to back, which the hardware prefetcher follows.
+/// read front to back, which the hardware prefetcher follows. The table itself sits on huge
+/// pages ([`LeafTable`]), so these requests are not held up by page walks.
 fn add_leaves(shape: &mut [f32], leaves: &[f32], offsets: &[usize]) {
     let n = shape.len();
     for &ahead in offsets.iter().take(PREFETCH_TREES) {
@@ -823,7 +825,7 @@ impl ShapePredictor {
                 payload.extend_from_slice(&s.idx2.to_le_bytes());
                 payload.extend_from_slice(&s.threshold.to_le_bytes());
             }
-            for v in &cascade.leaves {
+            for v in cascade.leaves.iter() {
                 payload.extend_from_slice(&v.to_le_bytes());
             }
         }

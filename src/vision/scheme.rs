@@ -190,7 +190,7 @@ pub struct Scheme {
 
 /// The schemes shipped in `ui-assets/schemes/`, embedded in the binary so that no asset path has
 /// to be configured.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum BuiltinScheme {
     Ibug68,
     BoothFrontal99,

@@ -552,6 +552,31 @@ fn actor(store: &Store) -> String {
     store.session().account_name().unwrap().to_owned()
 }
 
+/// A one-camera booth calibration for the matrix's saves.
+fn matrix_calibration() -> airway_booth::capture::calibration::BoothCalibration {
+    use airway_booth::capture::calibration::{
+        Board, BoothCalibration, CameraModel, Distortion, StreamCalibration,
+    };
+    BoothCalibration {
+        streams: vec![StreamCalibration {
+            role: airway_booth::capture::StreamRole::Frontal,
+            camera: CameraModel {
+                width: 640,
+                height: 480,
+                fx: 600.0,
+                fy: 600.0,
+                cx: 319.5,
+                cy: 239.5,
+                distortion: Distortion::default(),
+            },
+            rms_px: 0.2,
+            views_used: 10,
+            board: Board::new(9, 6, 25.0).unwrap(),
+        }],
+        extrinsics: vec![],
+    }
+}
+
 /// Every public entry point of the store with the action it must be checked against.
 fn entry_points() -> Vec<(&'static str, Action, Call)> {
     fn call(f: impl Fn(&mut Store, &Fixture) -> Result<(), StoreError> + 'static) -> Call {
@@ -1113,6 +1138,30 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             }),
         ),
         (
+            "save_calibration",
+            Action::Calibrate,
+            call(|s, _| {
+                let a = actor(s);
+                s.save_calibration(&a, &matrix_calibration(), "role matrix")
+                    .map(drop)
+            }),
+        ),
+        (
+            "calibration_in_force",
+            Action::ReadCaptures,
+            call(|s, _| s.calibration_in_force().map(drop)),
+        ),
+        (
+            "calibration_version",
+            Action::ReadCaptures,
+            call(|s, _| s.calibration_version(1).map(drop)),
+        ),
+        (
+            "calibration_history",
+            Action::ReadCaptures,
+            call(|s, _| s.calibration_history().map(drop)),
+        ),
+        (
             "disable_account",
             Action::ManageAccounts,
             call(|s, _| {
@@ -1255,6 +1304,44 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
             "agreement_report",
             Action::ReadAnnotationQueue,
             call(|s, _| s.agreement_report(BuiltinScheme::Ibug68).map(drop)),
+        ),
+        (
+            "landmark_training_corpus",
+            Action::TrainLandmarks,
+            call(|s, _| {
+                s.landmark_training_corpus(BuiltinScheme::BoothFrontal99)
+                    .map(drop)
+            }),
+        ),
+        (
+            "register_trained_landmark_model",
+            Action::TrainLandmarks,
+            call(|s, f| {
+                let a = actor(s);
+                let model = airway_booth::store::landmark_models::TrainedLandmarkModel {
+                    scheme: BuiltinScheme::BoothFrontal99,
+                    file: b"a model file".to_vec(),
+                    // A model's fit: refused after the role check, so nothing is written.
+                    training_sets: vec![f.auto_set],
+                    parameters: serde_json::Map::new(),
+                    metrics: serde_json::Map::new(),
+                };
+                s.register_trained_landmark_model(&a, &model).map(drop)
+            }),
+        ),
+        (
+            "use_landmark_model_in_booth",
+            Action::TrainLandmarks,
+            // The 68-point model row: refused after the role check (not a booth template).
+            call(|s, f| {
+                let a = actor(s);
+                s.use_landmark_model_in_booth(&a, f.model).map(drop)
+            }),
+        ),
+        (
+            "booth_landmark_models",
+            Action::ReadModels,
+            call(|s, _| s.booth_landmark_models().map(drop)),
         ),
         (
             "landmark_sets_in_force",
@@ -1831,9 +1918,8 @@ fn subcommands(path: &[&str]) -> Vec<String> {
 }
 
 /// Commands that read only the files on their command line and never open the store.
-const NO_SIGN_IN: [&str; 15] = [
+const NO_SIGN_IN: [&str; 16] = [
     "scores",
-    "calibrate",
     "record",
     "replay",
     "import",
@@ -1846,6 +1932,8 @@ const NO_SIGN_IN: [&str; 15] = [
     "evaluate-mallampati",
     "scan",
     "fuse",
+    "harmonics",
+    "register",
     "bench",
 ];
 
@@ -1977,6 +2065,22 @@ fn role_matrix_of_every_cli_command() {
                 vec![ReadConsultations, ReadGroundTruth],
             ),
             (owned(&["worklist", "ground-truth"]), vec![ReadGroundTruth]),
+            // Without --save `calibrate` reads only its image folder (tests/it/calibration.rs).
+            (
+                owned(&[
+                    "calibrate",
+                    "--images",
+                    concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/calibration/views"),
+                    "--board",
+                    "9x6",
+                    "--square-mm",
+                    "25",
+                    "--save",
+                    "--stream",
+                    "frontal",
+                ]),
+                vec![ReadCaptures, Calibrate],
+            ),
             (
                 owned(&["export", "cohort", "--out", "{out}"]),
                 vec![ExportCohort],

@@ -618,7 +618,7 @@ fn recording_from_live_streams_counts_what_it_wrote() {
         .unwrap(),
     ];
     let out = root.path().join("copy");
-    let summaries = record(streams, 2.0, &out).unwrap();
+    let summaries = record(streams, 2.0, &out, None).unwrap();
     for summary in &summaries {
         assert_eq!(summary.frames_written, 20, "{:?}", summary.info.role);
         assert_eq!(summary.counters.dropped, 0);

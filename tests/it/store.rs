@@ -826,6 +826,15 @@ const CRASH_AUDIT_ROWS: i64 = 6 + 2 * CRASH_FRAMES as i64;
 const CRASH_CHILD_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_DIR";
 /// Set for the encrypted run of the crash test: the child unlocks its directory with it.
 const CRASH_PASSPHRASE_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_PASSPHRASE";
+/// Milliseconds the writer child rests after each commit. SQLite's busy handler polls, it does
+/// not queue: a writer that begins its next transaction the instant it commits can starve
+/// another process's writer past the busy timeout on a loaded machine (seen in CI: the backup's
+/// audit entry failed with "database is locked"). The booth's writer commits at most one capture
+/// per frame, so the backup tests give the lock a gap as the booth does; the crash tests keep
+/// the tight loop, where every kill should land inside a transaction as often as possible.
+const WRITER_PAUSE_ENV: &str = "AIRWAY_BOOTH_STORE_CRASH_CHILD_PAUSE_MS";
+/// One booth frame at 30 frames/s.
+const WRITER_PAUSE: Duration = Duration::from_millis(33);
 const CRASH_PASSPHRASE: &str = "crash test passphrase";
 
 /// What the database of a crash test holds after a kill.
@@ -910,12 +919,19 @@ fn crash_writer_child() {
             };
             let mut store = Store::open(&data).unwrap();
             let mut next = count(&store, "consultations") as u32 + 1;
+            let pause = std::env::var(WRITER_PAUSE_ENV)
+                .ok()
+                .and_then(|ms| ms.parse().ok())
+                .map(Duration::from_millis);
             let stdout = std::io::stdout();
             loop {
                 writer_batch(&mut store, next, CRASH_FRAMES, CRASH_FRAME_BYTES);
                 writeln!(stdout.lock(), "COMMITTED {next}").unwrap();
                 stdout.lock().flush().unwrap();
                 next += 1;
+                if let Some(pause) = pause {
+                    std::thread::sleep(pause);
+                }
             }
         }
         None => {
@@ -1059,6 +1075,7 @@ fn online_backup_is_consistent_while_another_thread_writes() {
             while !stop.load(Ordering::Relaxed) {
                 batch += 1;
                 writer_batch(&mut writer_store, batch, 2, 1024);
+                std::thread::sleep(WRITER_PAUSE);
             }
             batch
         })
@@ -1518,6 +1535,7 @@ fn online_backup_is_consistent_while_another_process_writes() {
             "-q",
         ])
         .env(CRASH_CHILD_ENV, data.root())
+        .env(WRITER_PAUSE_ENV, WRITER_PAUSE.as_millis().to_string())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()

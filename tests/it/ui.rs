@@ -286,6 +286,8 @@ fn whole_booth_protocol_through_the_window() {
             && h.query_by_label_contains("saving: ").is_none()
     });
     harness.run_steps(3);
+    // No calibration stored: the screen says its millimetres rest on nominal intrinsics.
+    harness.get_by_label_contains("uncalibrated: nominal intrinsics");
     capture_snapshot(&mut harness);
     // The other poses are not in the demo recording: capture them by hand, with the reason.
     capture_the_other_steps_by_hand(&mut harness, &data_dir, steps);
@@ -315,6 +317,11 @@ fn whole_booth_protocol_through_the_window() {
             c.capture.protocol_step == "frontal_neutral" && c.capture.stream_role == "frontal"
         })
         .unwrap();
+    // Stored without a calibration: marked nominal.
+    assert_eq!(
+        best.capture.quality["intrinsics"],
+        serde_json::json!({ "kind": "nominal" })
+    );
     assert!(
         best.capture.quality["gate_metrics"]["inter_ocular_px"]
             .as_f64()
@@ -427,7 +434,8 @@ fn capture_the_other_steps_by_hand(harness: &mut Harness<'_>, data_dir: &DataDir
         );
         harness.get_by_label("Capture now (Space)").click();
         harness.step();
-        step_until(harness, 60.0, "the next step", |h| {
+        // A depth-scan clip is a few hundred frames to encode and fsync before the review.
+        step_until(harness, 180.0, "the next step", |h| {
             if index + 1 < steps {
                 Store::open(data_dir)
                     .unwrap()

@@ -157,6 +157,31 @@ pub fn until_frames_loaded(harness: &mut Harness<'_>) {
     }
 }
 
+/// The frontal camera of the demo recording (640×480) as a stored calibration.
+fn one_camera_calibration() -> airway_booth::capture::calibration::BoothCalibration {
+    use airway_booth::capture::calibration::{
+        Board, BoothCalibration, CameraModel, Distortion, StreamCalibration,
+    };
+    BoothCalibration {
+        streams: vec![StreamCalibration {
+            role: airway_booth::capture::StreamRole::Frontal,
+            camera: CameraModel {
+                width: 640,
+                height: 480,
+                fx: 610.0,
+                fy: 604.0,
+                cx: 327.4,
+                cy: 236.1,
+                distortion: Distortion::default(),
+            },
+            rms_px: 0.18,
+            views_used: 12,
+            board: Board::new(9, 6, 25.0).unwrap(),
+        }],
+        extrinsics: vec![],
+    }
+}
+
 #[test]
 fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
     assert!(
@@ -166,7 +191,11 @@ fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
     let dir = tempfile::tempdir().unwrap();
     let data_dir = DataDir::at(dir.path());
     let consultation = reviewed_consultation(&data_dir);
-    let store = Store::open(&data_dir).unwrap();
+    let mut store = Store::open(&data_dir).unwrap();
+    // A calibrated booth: the screen names the version its cameras' millimetres rest on.
+    store
+        .save_calibration("nurse", &one_camera_calibration(), "")
+        .unwrap();
     let mut app = BoothApp::new(store, "nurse".into(), BoothSettings::demo().unwrap());
     app.start_capture(consultation);
     let mut harness = Harness::builder()
@@ -174,6 +203,7 @@ fn the_review_shows_every_frame_with_its_landmarks_metrics_and_reasons() {
         .build_ui(move |ui| app.ui(ui));
     until_frames_loaded(&mut harness);
     harness.get_by_label("Review");
+    harness.get_by_label("Cameras: booth calibration v1");
     // The mark of demo frames, on the review itself and in the banner above it.
     harness.get_by_label_contains("DEMO — captures replayed from the demo recording");
     harness.get_by_label_contains("DEMO — these frames are not photographs of this patient");

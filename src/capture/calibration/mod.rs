@@ -16,9 +16,13 @@
 //!   rejection of bad views;
 //! - [`coverage`]: which image regions and board tilts are still missing;
 //! - [`stereo`]: extrinsics between two calibrated cameras;
-//! - [`render`]: rendered board views through a known camera (test data with ground truth).
+//! - [`render`]: rendered board views through a known camera (test data with ground truth);
+//! - [`booth`]: the booth's calibration as one value (cameras per stream, transforms between
+//!   streams), what the store versions and each recording's manifest carries;
+//! - [`reproject`]: a depth frame registered to a colour camera with it.
 
 pub mod board;
+pub mod booth;
 pub mod calibrate;
 pub mod camera_model;
 pub mod corners;
@@ -28,16 +32,21 @@ pub mod grey;
 pub mod homography;
 pub mod lm;
 pub mod render;
+pub mod reproject;
 pub mod stereo;
 pub mod subpix;
 pub mod zhang;
 
 pub use board::Board;
+pub use booth::{
+    BoothCalibration, CalibrationInForce, IntrinsicsOrigin, StreamCalibration, StreamExtrinsics,
+};
 pub use calibrate::{calibrate_camera, CalibrationOptions, CameraCalibration, ViewResult};
 pub use camera_model::{CameraModel, Distortion, Pose};
 pub use corners::{find_chessboard_corners, DetectOptions};
 pub use coverage::{Coverage, CoverageReport};
 pub use error::CalibrationError;
 pub use grey::GreyImage;
+pub use reproject::{register_depth, RegisteredDepth, ReprojectError};
 pub use stereo::{calibrate_stereo, StereoCalibration};
 pub use subpix::{corner_subpix, SubpixOptions};

@@ -1,0 +1,601 @@
+//! The Annotate tab's training panel (issue 13): pick a scheme, see how many person-saved
+//! annotations may train it, set dlib's trainer options (the names and defaults of
+//! `landmarks train`), cross-validate K-fold by patient and train on a worker with progress,
+//! the time left and Cancel; then the held-out errors, the cumulative error distribution
+//! (thesis figs. 4.4/4.5), the model card, the scheme's registered versions and "Use in the
+//! booth". Thin over [`crate::vision::landmark_service`] and [`crate::store::landmark_models`].
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use crate::morphometry::scheme_key;
+use crate::store::landmark_models::{landmark_model_kind, LeftOut};
+use crate::store::models::ModelRecord;
+use crate::store::{DataDir, Store};
+use crate::vision::ert_train::TrainOptions;
+use crate::vision::landmark_service::{
+    train_landmark_model, LandmarkServiceError, LandmarkTrainingOutcome, LandmarkTrainingProgress,
+    LandmarkTrainingRequest, Stage,
+};
+use crate::vision::landmark_training::{ced_curve, fraction_within, normaliser_name};
+use crate::vision::scheme::BuiltinScheme;
+
+type Outcome = Result<LandmarkTrainingOutcome, LandmarkServiceError>;
+
+struct Job {
+    scheme: BuiltinScheme,
+    cancel: Arc<AtomicBool>,
+    progress: Arc<Mutex<Option<LandmarkTrainingProgress>>>,
+    thread: JoinHandle<Outcome>,
+}
+
+/// What the corpus of the chosen scheme holds.
+struct CorpusSummary {
+    images: usize,
+    subjects: usize,
+    left_out: BTreeMap<LeftOut, usize>,
+}
+
+pub struct TrainingPanel {
+    scheme: BuiltinScheme,
+    options: TrainOptions,
+    folds: usize,
+    fold_seed: u64,
+    corpus: Option<Result<CorpusSummary, String>>,
+    models: Vec<ModelRecord>,
+    in_booth: BTreeMap<BuiltinScheme, ModelRecord>,
+    job: Option<Job>,
+    latest: Option<LandmarkTrainingOutcome>,
+    message: Option<Result<String, String>>,
+}
+
+impl Default for TrainingPanel {
+    fn default() -> Self {
+        TrainingPanel {
+            scheme: BuiltinScheme::BoothFrontal99,
+            options: TrainOptions::default(),
+            folds: 5,
+            fold_seed: 0,
+            corpus: None,
+            models: Vec::new(),
+            in_booth: BTreeMap::new(),
+            job: None,
+            latest: None,
+            message: None,
+        }
+    }
+}
+
+fn scheme_text(scheme: BuiltinScheme) -> &'static str {
+    match scheme {
+        BuiltinScheme::Ibug68 => "iBUG 68",
+        BuiltinScheme::BoothFrontal99 => "booth frontal 99",
+        BuiltinScheme::BoothProfile52 => "booth profile 52",
+    }
+}
+
+impl TrainingPanel {
+    /// The latest finished run (tests).
+    pub fn latest(&self) -> Option<&LandmarkTrainingOutcome> {
+        self.latest.as_ref()
+    }
+
+    pub fn is_training(&self) -> bool {
+        self.job.is_some()
+    }
+
+    /// Re-reads the corpus counts, the scheme's versions and the booth's choice.
+    pub fn refresh(&mut self, store: &Store) {
+        self.corpus = Some(
+            store
+                .landmark_training_corpus(self.scheme)
+                .map(|c| CorpusSummary {
+                    images: c.sets.len(),
+                    subjects: c.subjects(),
+                    left_out: c.left_out,
+                })
+                .map_err(|e| e.to_string()),
+        );
+        let kind = landmark_model_kind(self.scheme);
+        self.models = store
+            .list_models()
+            .map(|all| all.into_iter().filter(|m| m.model.kind == kind).collect())
+            .unwrap_or_default();
+        self.in_booth = store.booth_landmark_models().unwrap_or_default();
+    }
+
+    pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, actor: &str) {
+        self.poll(ui.ctx(), store);
+        if self.corpus.is_none() {
+            self.refresh(store);
+        }
+        egui::ScrollArea::vertical().show(ui, |ui| {
+            ui.heading("Train a landmark model");
+            ui.label(
+                "Only landmark sets a person saved on device or recording captures of consenting \
+                 patients train a model; model fits, the demo recording and synthetic frames never do.",
+            );
+            if let Some(message) = &self.message {
+                match message {
+                    Ok(text) => ui.label(text),
+                    Err(text) => ui.colored_label(ui.visuals().error_fg_color, text),
+                };
+            }
+            self.setup_ui(ui, store, actor);
+            self.progress_ui(ui);
+            if let Some(latest) = &self.latest {
+                ui.separator();
+                result_ui(ui, latest);
+            }
+            ui.separator();
+            self.versions_ui(ui, store, actor);
+        });
+    }
+
+    fn setup_ui(&mut self, ui: &mut egui::Ui, store: &mut Store, actor: &str) {
+        let running = self.job.is_some();
+        let mut changed = false;
+        ui.add_enabled_ui(!running, |ui| {
+            ui.horizontal(|ui| {
+                ui.label("Scheme");
+                for scheme in BuiltinScheme::ALL {
+                    changed |= ui
+                        .radio_value(&mut self.scheme, scheme, scheme_text(scheme))
+                        .changed();
+                }
+            });
+        });
+        if changed {
+            self.refresh(store);
+        }
+        let (images, subjects) = match &self.corpus {
+            Some(Ok(c)) => {
+                let left: Vec<String> = c
+                    .left_out
+                    .iter()
+                    .map(|(reason, n)| format!("{n} {}", reason.label()))
+                    .collect();
+                let left = if left.is_empty() {
+                    String::new()
+                } else {
+                    format!(" Not used: {}.", left.join(", "))
+                };
+                ui.label(format!(
+                    "{} person-saved annotation sets of {} patients available for {}.{left}",
+                    c.images,
+                    c.subjects,
+                    scheme_text(self.scheme)
+                ));
+                (c.images, c.subjects)
+            }
+            Some(Err(problem)) => {
+                ui.colored_label(ui.visuals().error_fg_color, problem);
+                (0, 0)
+            }
+            None => (0, 0),
+        };
+        ui.add_enabled_ui(!running, |ui| {
+            egui::CollapsingHeader::new("Trainer options (dlib names and defaults)")
+                .default_open(true)
+                .show(ui, |ui| options_ui(ui, &mut self.options));
+            ui.horizontal(|ui| {
+                let label = ui.label("Cross-validation folds (by patient)");
+                ui.add(egui::DragValue::new(&mut self.folds).range(2..=20))
+                    .labelled_by(label.id);
+                let label = ui.label("fold seed");
+                ui.add(egui::DragValue::new(&mut self.fold_seed))
+                    .labelled_by(label.id);
+            });
+            let ready = images > 0 && subjects >= self.folds;
+            if !ready && images > 0 {
+                ui.label(format!(
+                    "{}-fold cross-validation needs at least {} patients.",
+                    self.folds, self.folds
+                ));
+            }
+            if ui
+                .add_enabled(ready, egui::Button::new("Train and cross-validate"))
+                .clicked()
+            {
+                self.start(store.data_dir(), actor);
+            }
+        });
+    }
+
+    fn start(&mut self, data_dir: &DataDir, actor: &str) {
+        let request = LandmarkTrainingRequest {
+            scheme: self.scheme,
+            options: self.options.clone(),
+            folds: self.folds,
+            fold_seed: self.fold_seed,
+        };
+        if let Err(e) = request.options.validate() {
+            self.message = Some(Err(e.to_string()));
+            return;
+        }
+        let cancel = Arc::new(AtomicBool::new(false));
+        let progress = Arc::new(Mutex::new(None));
+        let thread = {
+            let data_dir = data_dir.clone();
+            let actor = actor.to_owned();
+            let cancel = Arc::clone(&cancel);
+            let progress = Arc::clone(&progress);
+            std::thread::spawn(move || -> Outcome {
+                let mut store = Store::open(&data_dir)?;
+                train_landmark_model(&mut store, &actor, &request, &cancel, &mut |p| {
+                    if let Ok(mut latest) = progress.lock() {
+                        *latest = Some(p);
+                    }
+                })
+            })
+        };
+        self.message = None;
+        self.job = Some(Job {
+            scheme: self.scheme,
+            cancel,
+            progress,
+            thread,
+        });
+    }
+
+    /// Collects a finished run; keeps the window repainting while one runs.
+    fn poll(&mut self, ctx: &egui::Context, store: &Store) {
+        let Some(job) = &self.job else {
+            return;
+        };
+        if !job.thread.is_finished() {
+            ctx.request_repaint_after(std::time::Duration::from_millis(100));
+            return;
+        }
+        let Some(job) = self.job.take() else {
+            return;
+        };
+        match job.thread.join() {
+            Ok(Ok(outcome)) => {
+                self.message = Some(Ok(format!(
+                    "Stored {} model version {} ({} images of {} patients).",
+                    scheme_text(outcome.scheme),
+                    outcome.version,
+                    outcome.images,
+                    outcome.subjects
+                )));
+                self.latest = Some(outcome);
+            }
+            Ok(Err(LandmarkServiceError::Cancelled)) => {
+                self.message = Some(Ok("Training cancelled; no model was stored.".into()));
+            }
+            Ok(Err(e)) => self.message = Some(Err(format!("Training failed: {e}"))),
+            Err(_) => {
+                self.message = Some(Err(
+                    "Training stopped unexpectedly (the training thread panicked); no model was stored."
+                        .into(),
+                ))
+            }
+        }
+        self.refresh(store);
+    }
+
+    fn progress_ui(&self, ui: &mut egui::Ui) {
+        let Some(job) = &self.job else {
+            return;
+        };
+        let progress = job.progress.lock().map(|p| *p).unwrap_or(None);
+        let stage = match progress.map(|p| p.stage) {
+            None => "starting…".to_owned(),
+            Some(Stage::Loading { done, total }) => format!("reading photos {done}/{total}"),
+            Some(Stage::Fold { fold, folds }) => {
+                format!("cross-validation fold {}/{folds}", fold + 1)
+            }
+            Some(Stage::Final) => "the model on every image".to_owned(),
+            Some(Stage::Storing) => "storing the model".to_owned(),
+        };
+        let left = progress
+            .and_then(|p| p.remaining())
+            .map(|d| format!(", about {} left", duration_text(d.as_secs_f64())))
+            .unwrap_or_default();
+        ui.label(format!(
+            "Training {}: {stage}{left}",
+            scheme_text(job.scheme)
+        ));
+        ui.horizontal(|ui| {
+            ui.add(
+                egui::ProgressBar::new(progress.map_or(0.0, |p| p.fraction()))
+                    .show_percentage()
+                    .desired_width(420.0),
+            );
+            let cancelling = job.cancel.load(Ordering::Relaxed);
+            if ui
+                .add_enabled(!cancelling, egui::Button::new("Cancel training"))
+                .clicked()
+            {
+                job.cancel.store(true, Ordering::Relaxed);
+            }
+            if cancelling {
+                ui.label("Cancelling…");
+            }
+        });
+    }
+
+    fn versions_ui(&mut self, ui: &mut egui::Ui, store: &mut Store, actor: &str) {
+        ui.strong(format!("Registered {} models", scheme_text(self.scheme)));
+        if self.models.is_empty() {
+            ui.label("None yet.");
+            return;
+        }
+        let in_booth = self.in_booth.get(&self.scheme).map(|m| m.id);
+        let deployable = matches!(
+            self.scheme,
+            BuiltinScheme::BoothFrontal99 | BuiltinScheme::BoothProfile52
+        );
+        let mut chosen = None;
+        for model in self.models.iter().rev() {
+            let metric = |key: &str| model.model.metrics.get(key).and_then(|v| v.as_f64());
+            let data = model.model.parameters.get("data");
+            let count = |key: &str| {
+                data.and_then(|d| d.get(key))
+                    .and_then(|v| v.as_u64())
+                    .unwrap_or(0)
+            };
+            ui.horizontal(|ui| {
+                ui.label(format!(
+                    "v{} · {} images, {} patients · held-out mean {} px{} · by {} {}",
+                    model.version,
+                    count("images"),
+                    count("subjects"),
+                    metric("mean_error_px").map_or("—".into(), |e| format!("{e:.2}")),
+                    metric("mean_error_normalised").map_or(String::new(), |e| format!(
+                        ", {:.2} % of the {}",
+                        e * 100.0,
+                        normaliser_name(self.scheme)
+                    )),
+                    model.created_by,
+                    model.created_at.get(..16).unwrap_or(&model.created_at),
+                ));
+                if in_booth == Some(model.id) {
+                    ui.strong("in use in the booth");
+                } else if deployable
+                    && ui
+                        .button(format!("Use v{} in the booth", model.version))
+                        .clicked()
+                {
+                    chosen = Some(model.id);
+                }
+            });
+            egui::CollapsingHeader::new(format!("Model card v{}", model.version))
+                .id_salt(("landmark_card", model.id.to_string()))
+                .show(ui, |ui| {
+                    let text = serde_json::to_string_pretty(&serde_json::json!({
+                        "kind": model.model.kind,
+                        "version": model.version,
+                        "trained_by": model.created_by,
+                        "trained_at": model.created_at,
+                        "parameters": without_sets(&model.model.parameters),
+                        "errors": {
+                            "mean_error_px": metric("mean_error_px"),
+                            "mean_error_normalised": metric("mean_error_normalised"),
+                            "normaliser": model.model.metrics.get("normaliser"),
+                            "folds": model.model.metrics.get("folds"),
+                        },
+                    }))
+                    .unwrap_or_default();
+                    ui.add(egui::Label::new(egui::RichText::new(text).monospace()).wrap());
+                });
+        }
+        if let Some(id) = chosen {
+            match store.use_landmark_model_in_booth(actor, id) {
+                Ok(scheme) => {
+                    self.message = Some(Ok(format!(
+                        "The booth now fits {} with the chosen model (from its next start).",
+                        scheme_key(scheme)
+                    )))
+                }
+                Err(e) => self.message = Some(Err(e.to_string())),
+            }
+            self.refresh(store);
+        }
+    }
+}
+
+/// The card without the list of set ids (shown as a count; the ids stay in the registry).
+fn without_sets(
+    parameters: &serde_json::Map<String, serde_json::Value>,
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut shown = parameters.clone();
+    if let Some(serde_json::Value::Array(sets)) = shown.remove("training_sets") {
+        shown.insert(
+            "training_sets".into(),
+            format!("{} landmark sets", sets.len()).into(),
+        );
+    }
+    shown
+}
+
+fn options_ui(ui: &mut egui::Ui, o: &mut TrainOptions) {
+    egui::Grid::new("ert_options")
+        .num_columns(4)
+        .spacing([12.0, 4.0])
+        .show(ui, |ui| {
+            let u32_row = |ui: &mut egui::Ui, name: &str, value: &mut u32, max: u32| {
+                let label = ui.label(name);
+                ui.add(egui::DragValue::new(value).range(1..=max))
+                    .labelled_by(label.id);
+            };
+            u32_row(ui, "cascade_depth", &mut o.cascade_depth, 100);
+            u32_row(
+                ui,
+                "tree_depth",
+                &mut o.tree_depth,
+                crate::vision::ert_train::MAX_TREE_DEPTH,
+            );
+            ui.end_row();
+            u32_row(
+                ui,
+                "num_trees_per_cascade_level",
+                &mut o.num_trees_per_cascade_level,
+                10_000,
+            );
+            u32_row(ui, "oversampling_amount", &mut o.oversampling_amount, 1000);
+            ui.end_row();
+            u32_row(
+                ui,
+                "feature_pool_size",
+                &mut o.feature_pool_size,
+                crate::vision::ert_train::MAX_FEATURE_POOL_SIZE,
+            );
+            u32_row(ui, "num_test_splits", &mut o.num_test_splits, 10_000);
+            ui.end_row();
+            let f64_row = |ui: &mut egui::Ui,
+                           name: &str,
+                           value: &mut f64,
+                           range: std::ops::RangeInclusive<f64>| {
+                let label = ui.label(name);
+                ui.add(egui::DragValue::new(value).range(range).speed(0.01))
+                    .labelled_by(label.id);
+            };
+            f64_row(ui, "nu", &mut o.nu, 0.001..=1.0);
+            f64_row(ui, "lambda_param", &mut o.lambda, 0.001..=10.0);
+            ui.end_row();
+            f64_row(
+                ui,
+                "oversampling_translation_jitter",
+                &mut o.oversampling_translation_jitter,
+                0.0..=1.0,
+            );
+            f64_row(
+                ui,
+                "feature_pool_region_padding",
+                &mut o.feature_pool_region_padding,
+                -0.49..=1.0,
+            );
+            ui.end_row();
+            let label = ui.label("random_seed");
+            ui.add(egui::TextEdit::singleline(&mut o.random_seed).desired_width(120.0))
+                .labelled_by(label.id);
+            let label = ui.label("num_threads");
+            ui.add(egui::DragValue::new(&mut o.num_threads).range(0..=64))
+                .labelled_by(label.id);
+            ui.end_row();
+            ui.checkbox(
+                &mut o.landmark_relative_padding_mode,
+                "landmark_relative padding mode",
+            );
+            ui.end_row();
+        });
+}
+
+/// The held-out errors of a finished run and its CED.
+fn result_ui(ui: &mut egui::Ui, outcome: &LandmarkTrainingOutcome) {
+    let pooled = &outcome.report.pooled;
+    let norm = normaliser_name(outcome.scheme);
+    ui.strong(format!(
+        "Version {}: {}-fold cross-validation by patient, {} held-out images",
+        outcome.version,
+        outcome.report.folds.len(),
+        pooled.objects
+    ));
+    ui.label(format!(
+        "Mean error {:.2} px; {} of the {norm}. {} profiles mirrored.",
+        pooled.mean_error_px,
+        pooled
+            .mean_error_interocular
+            .map_or("—".into(), |e| format!("{:.2} %", e * 100.0)),
+        outcome.mirrored
+    ));
+    ui.horizontal_top(|ui| {
+        ced_plot_ui(ui, &pooled.ced, norm);
+        ui.vertical(|ui| {
+            egui::Grid::new("fold_errors").striped(true).show(ui, |ui| {
+                ui.strong("fold");
+                ui.strong("patients");
+                ui.strong("images");
+                ui.strong("px");
+                ui.strong("normalised");
+                ui.end_row();
+                for (i, fold) in outcome.report.folds.iter().enumerate() {
+                    ui.label(format!("{}", i + 1));
+                    ui.label(format!("{}", fold.subjects.len()));
+                    ui.label(format!("{}", fold.test_objects));
+                    ui.label(format!("{:.2}", fold.mean_error_px));
+                    ui.label(
+                        fold.mean_error_interocular
+                            .map_or("—".into(), |e| format!("{:.2} %", e * 100.0)),
+                    );
+                    ui.end_row();
+                }
+            });
+            for threshold in [0.05, 0.08, 0.10] {
+                ui.label(format!(
+                    "{:.0} % of images within {:.0} % of the {norm}",
+                    fraction_within(&pooled.ced, threshold) * 100.0,
+                    threshold * 100.0
+                ));
+            }
+        });
+    });
+    egui::CollapsingHeader::new("Error per point").show(ui, |ui| {
+        let scheme = crate::morphometry::builtin_scheme(outcome.scheme).ok();
+        egui::Grid::new("point_errors")
+            .striped(true)
+            .show(ui, |ui| {
+                ui.strong("#");
+                ui.strong("point");
+                ui.strong("px");
+                ui.strong("normalised");
+                ui.end_row();
+                for (i, (px, n)) in pooled
+                    .per_point_px
+                    .iter()
+                    .zip(&pooled.per_point_interocular)
+                    .enumerate()
+                {
+                    ui.label(format!("{i}"));
+                    ui.label(
+                        scheme
+                            .and_then(|s| s.points().get(i))
+                            .map_or("", |p| p.id.as_str()),
+                    );
+                    ui.label(px.map_or("—".into(), |e| format!("{e:.2}")));
+                    ui.label(n.map_or("—".into(), |e| format!("{:.2} %", e * 100.0)));
+                    ui.end_row();
+                }
+            });
+    });
+}
+
+/// The cumulative error distribution (thesis figs. 4.4/4.5): fraction of images whose mean
+/// normalised error is at most x.
+fn ced_plot_ui(ui: &mut egui::Ui, ced: &[f64], norm: &str) {
+    let max = ced.last().copied().unwrap_or(0.1).max(0.1);
+    egui_plot::Plot::new("landmark_ced")
+        .width(380.0)
+        .height(300.0)
+        .default_x_bounds(0.0, max)
+        .default_y_bounds(0.0, 1.0)
+        // Normalised errors: grid every 0.01, labelled every 0.05 (the 300-W thresholds).
+        .x_grid_spacer(egui_plot::uniform_grid_spacer(|_| [0.01, 0.05, 0.1]))
+        .y_grid_spacer(egui_plot::uniform_grid_spacer(|_| [0.1, 0.2, 1.0]))
+        .x_axis_label(format!("mean error / {norm}"))
+        .y_axis_label("fraction of images")
+        .allow_drag(false)
+        .allow_zoom(false)
+        .allow_scroll(false)
+        .show(ui, |plot| {
+            plot.line(
+                egui_plot::Line::new("cumulative error distribution", ced_curve(ced))
+                    .color(egui::Color32::from_rgb(90, 140, 230))
+                    .width(2.0),
+            );
+        });
+}
+
+fn duration_text(seconds: f64) -> String {
+    if seconds < 90.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 5400.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}

@@ -1,0 +1,404 @@
+//! Training a landmark model on the store's annotations (issue 13): the one place where the
+//! store, the ERT trainer and its cross-validation meet, as `predict::service` is for the
+//! difficulty classifier. It runs on a worker thread with its own store connection (the
+//! Annotate tab's training panel starts it).
+//!
+//! 1. the corpus: the person-saved sets of the scheme that may train a clinical model
+//!    ([`Store::landmark_training_corpus`]: never a model's fit, never the demo recording or a
+//!    synthetic sensor), each photo decoded to dlib's grey, profiles of the other side
+//!    mirrored and every box placed by [`super::landmark_training`];
+//! 2. K-fold cross-validation split by patient ([`super::ert_cv`]): held-out errors in pixels
+//!    and normalised, per point, and the CED;
+//! 3. the model trained on every image, stored as media in the native format and registered
+//!    with its model card as the next version of the scheme
+//!    ([`Store::register_trained_landmark_model`], which checks the sets again).
+//!
+//! Progress counts trees over the K + 1 trainings (each tree costs about the same), so the
+//! time left is the mean time per tree so far times the trees left.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Map, Value};
+
+use super::ert::{dlib_gray, ModelFormatError, ShapePredictor};
+use super::ert_cv::{cross_validate, CvError, CvReport};
+use super::ert_train::{train_with, TrainError, TrainOptions, TrainingImage, TrainingObject};
+use super::landmark_training::{
+    box_from_points, mirror, normaliser, normaliser_name, profile_looks_right, BoxRule,
+};
+use super::scheme::BuiltinScheme;
+use crate::morphometry::{builtin_scheme, scheme_key};
+use crate::store::landmark_models::{TrainedLandmarkModel, TrainingCorpus};
+use crate::store::landmarks::Visibility;
+use crate::store::models::{ModelFile, ModelRecord};
+use crate::store::{RowId, Store, StoreError};
+
+/// Largest photo decoded for training (pixels), so a corrupt header cannot make the worker
+/// allocate without bound.
+const MAX_PIXELS: u64 = 40_000_000;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LandmarkServiceError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("the {scheme} corpus has no person-saved annotation that may train a model")]
+    NoAnnotations { scheme: &'static str },
+    #[error("photo {media} of landmark set {set}: {reason}")]
+    Photo {
+        media: String,
+        set: RowId,
+        reason: String,
+    },
+    #[error(transparent)]
+    CrossValidation(#[from] CvError),
+    #[error("final model: {0}")]
+    Train(TrainError),
+    #[error("stored model {id}: {reason}")]
+    StoredModel { id: RowId, reason: String },
+    #[error("training cancelled; no model was stored")]
+    Cancelled,
+}
+
+/// What to train.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LandmarkTrainingRequest {
+    pub scheme: BuiltinScheme,
+    pub options: TrainOptions,
+    /// K of the K-fold cross-validation by patient.
+    pub folds: usize,
+    /// Seed of the assignment of patients to folds.
+    pub fold_seed: u64,
+}
+
+/// Where a run is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Stage {
+    Loading {
+        done: usize,
+        total: usize,
+    },
+    /// Training fold `fold` (0-based) of `folds`.
+    Fold {
+        fold: usize,
+        folds: usize,
+    },
+    /// The model on every image.
+    Final,
+    Storing,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LandmarkTrainingProgress {
+    pub stage: Stage,
+    pub trees_done: u64,
+    pub trees_total: u64,
+    pub elapsed: Duration,
+}
+
+impl LandmarkTrainingProgress {
+    pub fn fraction(&self) -> f32 {
+        if self.trees_total == 0 {
+            0.0
+        } else {
+            (self.trees_done as f64 / self.trees_total as f64) as f32
+        }
+    }
+
+    /// Mean time per tree so far times the trees left; `None` before the first tree.
+    pub fn remaining(&self) -> Option<Duration> {
+        (self.trees_done > 0).then(|| {
+            let per_tree = self.elapsed.as_secs_f64() / self.trees_done as f64;
+            Duration::from_secs_f64(per_tree * (self.trees_total - self.trees_done) as f64)
+        })
+    }
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct LandmarkTrainingOutcome {
+    pub model_id: RowId,
+    pub version: u32,
+    pub scheme: BuiltinScheme,
+    pub report: CvReport,
+    pub images: usize,
+    pub subjects: usize,
+    pub mirrored: usize,
+    /// The model card as registered (parameters) and its errors (metrics).
+    pub card: Map<String, Value>,
+    pub metrics: Map<String, Value>,
+}
+
+/// Runs the whole training (module documentation); `progress` is called from the training
+/// threads, `cancel` stops it within one tree.
+pub fn train_landmark_model(
+    store: &mut Store,
+    actor: &str,
+    request: &LandmarkTrainingRequest,
+    cancel: &AtomicBool,
+    progress: &mut (dyn FnMut(LandmarkTrainingProgress) + Send),
+) -> Result<LandmarkTrainingOutcome, LandmarkServiceError> {
+    let started = Instant::now();
+    let corpus = store.landmark_training_corpus(request.scheme)?;
+    if corpus.sets.is_empty() {
+        return Err(LandmarkServiceError::NoAnnotations {
+            scheme: scheme_key(request.scheme),
+        });
+    }
+    let per_training = request.options.total_trees();
+    let trees_total = per_training * (request.folds as u64 + 1);
+    let (images, subjects, mirrored) = load_corpus(store, &corpus, cancel, &mut |done, total| {
+        progress(LandmarkTrainingProgress {
+            stage: Stage::Loading { done, total },
+            trees_done: 0,
+            trees_total,
+            elapsed: started.elapsed(),
+        })
+    })?;
+    let scheme = builtin_scheme(request.scheme).map_err(|e| StoreError::Invalid {
+        field: "scheme".into(),
+        reason: e.to_string(),
+    })?;
+    let eyes = normaliser(scheme, request.scheme);
+    let folds = request.folds;
+    let report = cross_validate(
+        &images,
+        &subjects,
+        folds,
+        request.fold_seed,
+        eyes,
+        &request.options,
+        cancel,
+        &mut |fold, p| {
+            progress(LandmarkTrainingProgress {
+                stage: Stage::Fold { fold, folds },
+                trees_done: fold as u64 * per_training + p.trees_done,
+                trees_total,
+                elapsed: started.elapsed(),
+            })
+        },
+    )
+    .map_err(|e| match e {
+        CvError::Train {
+            source: TrainError::Cancelled,
+            ..
+        } => LandmarkServiceError::Cancelled,
+        other => LandmarkServiceError::CrossValidation(other),
+    })?;
+    let model = train_with(&images, &request.options, cancel, &mut |p| {
+        progress(LandmarkTrainingProgress {
+            stage: Stage::Final,
+            trees_done: folds as u64 * per_training + p.trees_done,
+            trees_total,
+            elapsed: started.elapsed(),
+        })
+    })
+    .map_err(|e| match e {
+        TrainError::Cancelled => LandmarkServiceError::Cancelled,
+        other => LandmarkServiceError::Train(other),
+    })?;
+    if cancel.load(Ordering::Relaxed) {
+        return Err(LandmarkServiceError::Cancelled);
+    }
+    progress(LandmarkTrainingProgress {
+        stage: Stage::Storing,
+        trees_done: trees_total,
+        trees_total,
+        elapsed: started.elapsed(),
+    });
+    let subject_count = corpus.subjects();
+    let card = model_card(
+        request,
+        &corpus,
+        images.len(),
+        subject_count,
+        mirrored,
+        started.elapsed(),
+    );
+    let metrics = metrics_of(&report, request.scheme);
+    let bytes = model.to_native_bytes();
+    let training_sets: Vec<RowId> = corpus.sets.iter().map(|s| s.landmark_set_id).collect();
+    let (model_id, version) = store.write(actor, |w| {
+        w.register_trained_landmark_model(&TrainedLandmarkModel {
+            scheme: request.scheme,
+            file: bytes,
+            training_sets,
+            parameters: card.clone(),
+            metrics: metrics.clone(),
+        })
+    })?;
+    Ok(LandmarkTrainingOutcome {
+        model_id,
+        version,
+        scheme: request.scheme,
+        report,
+        images: images.len(),
+        subjects: subject_count,
+        mirrored,
+        card,
+        metrics,
+    })
+}
+
+/// Decodes every photo of the corpus into a training image with its one object; returns the
+/// images, each one's subject (patient id) and how many profiles were mirrored.
+fn load_corpus(
+    store: &Store,
+    corpus: &TrainingCorpus,
+    cancel: &AtomicBool,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<TrainingImage>, Vec<String>, usize), LandmarkServiceError> {
+    let scheme = builtin_scheme(corpus.scheme).map_err(|e| StoreError::Invalid {
+        field: "scheme".into(),
+        reason: e.to_string(),
+    })?;
+    let rule = BoxRule::of(corpus.scheme);
+    let mut images = Vec::with_capacity(corpus.sets.len());
+    let mut subjects = Vec::with_capacity(corpus.sets.len());
+    let mut mirrored = 0;
+    for (i, set) in corpus.sets.iter().enumerate() {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(LandmarkServiceError::Cancelled);
+        }
+        progress(i, corpus.sets.len());
+        let photo_error = |reason: String| LandmarkServiceError::Photo {
+            media: set.media.to_string(),
+            set: set.landmark_set_id,
+            reason,
+        };
+        let bytes = store.media().read(&set.media)?;
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+            .with_guessed_format()
+            .map_err(|e| photo_error(e.to_string()))?;
+        let mut limits = image::Limits::default();
+        limits.max_alloc = Some(MAX_PIXELS * 4);
+        reader.limits(limits);
+        let rgb = reader
+            .decode()
+            .map_err(|e| photo_error(format!("cannot be decoded: {e}")))?
+            .to_rgb8();
+        let mut gray = dlib_gray(&rgb);
+        let mut parts: Vec<Option<[f64; 2]>> = set
+            .points
+            .iter()
+            .map(|p| (p.visibility != Visibility::Absent).then_some([p.x, p.y]))
+            .collect();
+        if corpus.scheme == BuiltinScheme::BoothProfile52
+            && profile_looks_right(scheme, &parts) == Some(true)
+        {
+            let (flipped, reflected) = mirror(&gray, &parts);
+            gray = flipped;
+            parts = reflected;
+            mirrored += 1;
+        }
+        let rect = box_from_points(&parts, rule)
+            .ok_or_else(|| photo_error("fewer than two placed points: no box".into()))?;
+        images.push(TrainingImage {
+            name: format!("landmark set {} ({})", set.landmark_set_id, set.study_id),
+            image: gray,
+            objects: vec![TrainingObject { rect, parts }],
+        });
+        subjects.push(set.patient_id.to_string());
+    }
+    progress(corpus.sets.len(), corpus.sets.len());
+    Ok((images, subjects, mirrored))
+}
+
+/// The model card: what the model was trained on, how, and how the booth must fit it.
+fn model_card(
+    request: &LandmarkTrainingRequest,
+    corpus: &TrainingCorpus,
+    images: usize,
+    subjects: usize,
+    mirrored: usize,
+    took: Duration,
+) -> Map<String, Value> {
+    let annotators: std::collections::BTreeSet<&str> =
+        corpus.sets.iter().map(|s| s.annotator.as_str()).collect();
+    let left_out: Map<String, Value> = corpus
+        .left_out
+        .iter()
+        .map(|(reason, n)| (reason.label().to_owned(), json!(n)))
+        .collect();
+    let mut card = Map::new();
+    card.insert("format".into(), "airway-booth native ERT".into());
+    card.insert(
+        "trainer".into(),
+        "ERT (Kazemi & Sullivan 2014), dlib shape_predictor_trainer options".into(),
+    );
+    card.insert(
+        "options".into(),
+        serde_json::to_value(&request.options).unwrap_or_default(),
+    );
+    card.insert(
+        "data".into(),
+        json!({
+            "images": images,
+            "subjects": subjects,
+            "annotators": annotators,
+            "mirrored_profiles": mirrored,
+            "left_out": left_out,
+            "sources": "person-saved sets on device and recording captures of consenting patients",
+        }),
+    );
+    card.insert("box".into(), BoxRule::of(request.scheme).describe().into());
+    card.insert(
+        "evaluation".into(),
+        json!({
+            "method": "K-fold cross-validation split by patient",
+            "folds": request.folds,
+            "fold_seed": request.fold_seed,
+            "normaliser": normaliser_name(request.scheme),
+        }),
+    );
+    card.insert("training_seconds".into(), json!(took.as_secs_f64()));
+    card
+}
+
+fn metrics_of(report: &CvReport, scheme: BuiltinScheme) -> Map<String, Value> {
+    let mut metrics = Map::new();
+    metrics.insert("mean_error_px".into(), json!(report.pooled.mean_error_px));
+    metrics.insert(
+        "mean_error_normalised".into(),
+        json!(report.pooled.mean_error_interocular),
+    );
+    metrics.insert("normaliser".into(), normaliser_name(scheme).into());
+    metrics.insert("test_objects".into(), json!(report.pooled.objects));
+    metrics.insert("per_point_px".into(), json!(report.pooled.per_point_px));
+    metrics.insert(
+        "per_point_normalised".into(),
+        json!(report.pooled.per_point_interocular),
+    );
+    metrics.insert("ced".into(), json!(report.pooled.ced));
+    metrics.insert(
+        "folds".into(),
+        serde_json::to_value(&report.folds).unwrap_or_default(),
+    );
+    metrics
+}
+
+/// The scheme a registered landmark model fits, from its model card.
+pub fn scheme_of(model: &ModelRecord) -> Option<BuiltinScheme> {
+    model
+        .model
+        .parameters
+        .get("scheme")
+        .and_then(Value::as_str)
+        .and_then(crate::morphometry::scheme_from_key)
+}
+
+/// Loads a trained model stored as media.
+pub fn load_stored_model(
+    store: &Store,
+    model: &ModelRecord,
+) -> Result<ShapePredictor, LandmarkServiceError> {
+    let bad = |reason: String| LandmarkServiceError::StoredModel {
+        id: model.id,
+        reason,
+    };
+    let ModelFile::Media(hash) = &model.model.file else {
+        return Err(bad("has no stored file".into()));
+    };
+    let bytes = store.media().read(hash)?;
+    ShapePredictor::from_native_bytes(&bytes).map_err(|e: ModelFormatError| bad(e.to_string()))
+}
