@@ -183,8 +183,13 @@ impl CaptureScreen {
             }
             ui.vertical(|ui| {
                 let label = ui.label("Reason (needed to capture by hand or skip):");
+                // A fixed id: the Confirm button appears before this field on the steps the
+                // operator confirms, which would shift an automatic id, drop the focus while
+                // the reason is typed, and turn its letters into the shortcuts (N skips, R
+                // retakes the previous step).
                 let edit = ui.add(
                     egui::TextEdit::singleline(&mut self.reason)
+                        .id(egui::Id::new("booth-manual-capture-reason"))
                         .desired_width(360.0)
                         .hint_text("e.g. patient cannot open the mouth wider"),
                 );

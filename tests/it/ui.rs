@@ -426,28 +426,50 @@ fn review_of_live_frames(extra: usize) -> egui_kittest::SnapshotOptions {
 /// Captures steps 1.. of the protocol by hand (the demo recording has only the neutral pose),
 /// each with its reason, until the review screen shows.
 fn capture_the_other_steps_by_hand(harness: &mut Harness<'_>, data_dir: &DataDir, steps: usize) {
+    use egui_kittest::kittest::NodeT;
+    const REASON: &str = "Reason (needed to capture by hand or skip):";
+    let reason_field = harness.get_by_label(REASON).accesskit_node().id();
     for index in 1..steps {
-        type_into(
-            harness,
-            "Reason (needed to capture by hand or skip):",
-            "pose not in the demo recording",
+        // The field keeps its identity (and so its focus and text) on every step, also where
+        // the Confirm button appears before it (seen: the typed reason lost, its letters
+        // taken as shortcuts).
+        assert_eq!(
+            harness.get_by_label(REASON).accesskit_node().id(),
+            reason_field,
+            "step {index}"
         );
+        type_into(harness, REASON, "pose not in the demo recording");
         harness.get_by_label("Capture now (Space)").click();
         harness.step();
         // A depth-scan clip is a few hundred frames to encode and fsync before the review.
-        step_until(harness, 180.0, "the next step", |h| {
-            if index + 1 < steps {
-                Store::open(data_dir)
-                    .unwrap()
-                    .step_outcomes(first_consultation(data_dir))
-                    .unwrap()
-                    .len()
-                    > index
-                    && h.query_by_label_contains("NOW: ").is_some()
-            } else {
-                h.query_by_label("Review").is_some()
+        let outcomes = || {
+            Store::open(data_dir)
+                .unwrap()
+                .step_outcomes(first_consultation(data_dir))
+                .unwrap()
+                .len()
+        };
+        let start = std::time::Instant::now();
+        while !(if index + 1 < steps {
+            outcomes() > index && harness.query_by_label_contains("NOW: ").is_some()
+        } else {
+            harness.query_by_label("Review").is_some()
+        }) {
+            if start.elapsed().as_secs() >= 180 {
+                let picture = std::env::temp_dir().join(format!("stuck-step-{index}.png"));
+                let saved = harness.render().map(|image| image.save(&picture));
+                panic!(
+                    "step {index} of {steps}: the next step did not happen within 180 s \
+                     ({} outcomes stored, reason field {:?}, picture {picture:?}: {saved:?})",
+                    outcomes(),
+                    harness
+                        .query_by_label(REASON)
+                        .and_then(|n| n.accesskit_node().value())
+                );
             }
-        });
+            std::thread::sleep(std::time::Duration::from_millis(30));
+            harness.step();
+        }
     }
 }
 
