@@ -38,6 +38,7 @@ use crate::vision::detect::{FaceDetector, BOOTH_MIN_FACE};
 use crate::vision::ert::{ShapePredictor, DEFAULT_DLIB_MODEL_PATH};
 use crate::vision::haar::{HaarDetector, HaarParams};
 use crate::vision::pipeline::{FaceTracker, LivePipeline, TrackerConfig};
+use crate::vision::scheme::BuiltinScheme;
 use crate::vision::seeta::{SeetaDetector, SeetaParams};
 
 pub use frames::{depth_preview, FrameRing};
@@ -119,7 +120,22 @@ pub struct StreamView {
     pub fps: f64,
     /// Capture → landmarks published, for the frontal stream.
     pub latency_ms: Option<f64>,
+    /// The booth template's live points on this stream (frontal 99 on the frontal stream,
+    /// profile 52 on the profile stream) when a template model is in use.
+    pub template: Option<TemplateOverlay>,
 }
+
+/// A booth template's live points on a stream, with the model that fitted them; drawn apart
+/// from the 68-point fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TemplateOverlay {
+    pub model: templates::TemplateModelView,
+    pub points: Vec<[f64; 2]>,
+}
+
+/// A live template fit older than this (frame time) is not drawn: the worker dropped the
+/// frames since, or the face was lost.
+const LIVE_TEMPLATE_MAX_AGE_NS: i64 = 500_000_000;
 
 impl std::fmt::Debug for StreamView {
     /// Pixels are left out: a failing test should print the state, not megabytes of image.
@@ -135,6 +151,13 @@ impl std::fmt::Debug for StreamView {
             .field("frames_dropped", &self.frames_dropped)
             .field("fps", &self.fps)
             .field("latency_ms", &self.latency_ms)
+            .field(
+                "template",
+                &self
+                    .template
+                    .as_ref()
+                    .map(|t| (t.model.clone(), t.points.len())),
+            )
             .finish()
     }
 }
@@ -174,10 +197,44 @@ pub struct BoothView {
     /// The booth calibration the cameras' millimetres rest on (issue 14): its version, or
     /// nominal intrinsics when the booth has none.
     pub calibration: crate::capture::calibration::IntrinsicsOrigin,
-    /// The 68-point model row the automatic landmarks name.
-    pub landmark_model_id: Option<RowId>,
+    /// The 68-point model the booth tracks and fits with; its row is the one the automatic
+    /// landmarks name.
+    pub landmark_model: Option<LandmarkModelInUse>,
     /// The booth-template models in use ("Use in the booth"), by scheme.
     pub template_models: Vec<templates::TemplateModelView>,
+}
+
+/// The 68-point model the booth tracks and fits with (issue 13: "Use in the booth" for the
+/// iBUG 68 scheme replaces the settings' file).
+#[derive(Debug, Clone, PartialEq)]
+pub enum LandmarkModelInUse {
+    /// A model trained here, chosen for the booth.
+    Trained { model_id: RowId, version: u32 },
+    /// The settings' model file (dlib's or the site's), registered as a `landmarks_ert` row.
+    File { model_id: RowId, path: PathBuf },
+}
+
+impl LandmarkModelInUse {
+    /// The model row every automatic 68-point set names.
+    pub fn model_id(&self) -> RowId {
+        match self {
+            LandmarkModelInUse::Trained { model_id, .. }
+            | LandmarkModelInUse::File { model_id, .. } => *model_id,
+        }
+    }
+
+    /// What the capture screen says.
+    pub fn describe(&self) -> String {
+        match self {
+            LandmarkModelInUse::Trained { model_id, version } => {
+                format!("68-point fit: iBUG 68 model trained here, v{version} (model {model_id})")
+            }
+            // The file names the model; its row is in every stored set.
+            LandmarkModelInUse::File { path, .. } => {
+                format!("68-point fit: model file {}", path.display())
+            }
+        }
+    }
 }
 
 /// Why the booth cannot start.
@@ -281,6 +338,7 @@ struct BoothCore {
     pipeline_frames: Option<Sender<crate::vision::pipeline::Frame>>,
     pipeline: LivePipeline,
     model_id: RowId,
+    landmark_model: LandmarkModelInUse,
     origin_ns: Option<i64>,
     last_update: Option<protocol::Update>,
     message: Option<String>,
@@ -294,6 +352,7 @@ struct BoothCore {
     templates: templates::BoothTemplates,
     profile_fitter: Option<Arc<templates::ProfileFitter>>,
     profile_worker: Option<templates::ProfileWorker>,
+    frontal_worker: Option<templates::FrontalWorker>,
 }
 
 /// What the session does when a job is handed to the writer.
@@ -314,6 +373,8 @@ struct OpenStream {
     ring: FrameRing,
     preview: Option<Arc<image::RgbImage>>,
     preview_landmarks: Vec<[f64; 2]>,
+    /// The template's live points on the frame shown (frontal 99 or profile 52).
+    template_points: Option<Vec<[f64; 2]>>,
     received: u64,
     arrivals: VecDeque<Instant>,
 }
@@ -396,6 +457,7 @@ impl BoothCore {
                 ring: FrameRing::new(Duration::from_secs_f64(ring_seconds)),
                 preview: None,
                 preview_landmarks: Vec::new(),
+                template_points: None,
                 received: 0,
                 arrivals: VecDeque::new(),
             });
@@ -407,25 +469,45 @@ impl BoothCore {
         else {
             return Err(BoothError::NoFrontal);
         };
-        let predictor =
-            ShapePredictor::load(&settings.landmark_model).map_err(|e| BoothError::Model {
-                path: settings.landmark_model.clone(),
-                reason: e.to_string(),
-            })?;
-        let tracker = FaceTracker::new(
-            booth_face_detector()?,
-            Arc::new(predictor),
-            TrackerConfig::default(),
-        );
+        let (templates, problems) = templates::BoothTemplates::load(&store);
+        let mut message = (!problems.is_empty()).then(|| problems.join("; "));
+        // A trained iBUG-68 model chosen for the booth tracks and fits instead of the
+        // settings' file; the tracker's fits after the first start from the model's own
+        // tracking box, i.e. a box placed as its training boxes were.
+        let (predictor, landmark_model) = match &templates.ibug68 {
+            Some(trained) => (
+                Arc::clone(&trained.predictor),
+                LandmarkModelInUse::Trained {
+                    model_id: trained.model_id,
+                    version: trained.version,
+                },
+            ),
+            None => {
+                let predictor = ShapePredictor::load(&settings.landmark_model).map_err(|e| {
+                    BoothError::Model {
+                        path: settings.landmark_model.clone(),
+                        reason: e.to_string(),
+                    }
+                })?;
+                let model_id =
+                    register_landmark_model(&mut store, operator, &settings.landmark_model)?;
+                (
+                    Arc::new(predictor),
+                    LandmarkModelInUse::File {
+                        model_id,
+                        path: settings.landmark_model.clone(),
+                    },
+                )
+            }
+        };
+        let model_id = landmark_model.model_id();
+        let tracker = FaceTracker::new(booth_face_detector()?, predictor, TrackerConfig::default());
         let (frame_tx, frame_rx) = crossbeam_channel::bounded(2);
         let pipeline = LivePipeline::spawn("landmarks-frontal", tracker, frame_rx)
             .map_err(BoothError::Thread)?;
-        let model_id = register_landmark_model(&mut store, operator, &settings.landmark_model)?;
         let calibration = crate::capture::calibration::IntrinsicsOrigin::of(
             store.calibration_in_force()?.as_ref(),
         );
-        let (templates, problems) = templates::BoothTemplates::load(&store);
-        let mut message = (!problems.is_empty()).then(|| problems.join("; "));
         let profile_fitter = match templates.profile.clone().map(templates::ProfileFitter::new) {
             Some(Ok(fitter)) => Some(Arc::new(fitter)),
             Some(Err(problem)) => {
@@ -437,9 +519,15 @@ impl BoothCore {
         let has_profile = streams.iter().any(|s| s.role == CaptureRole::Profile);
         let profile_worker = match (&profile_fitter, has_profile) {
             (Some(fitter), true) => Some(
-                templates::ProfileWorker::spawn(Arc::clone(fitter)).map_err(BoothError::Thread)?,
+                templates::spawn_profile_worker(Arc::clone(fitter)).map_err(BoothError::Thread)?,
             ),
             _ => None,
+        };
+        let frontal_worker = match templates.frontal.clone() {
+            Some(model) => {
+                Some(templates::spawn_frontal_worker(model).map_err(BoothError::Thread)?)
+            }
+            None => None,
         };
         let writer = StoreWriter::spawn(store, operator.to_string()).map_err(BoothError::Thread)?;
         Ok(BoothCore {
@@ -453,6 +541,7 @@ impl BoothCore {
             pipeline_frames: Some(frame_tx),
             pipeline,
             model_id,
+            landmark_model,
             origin_ns: None,
             last_update: None,
             message,
@@ -463,6 +552,7 @@ impl BoothCore {
             templates,
             profile_fitter,
             profile_worker,
+            frontal_worker,
         })
     }
 
@@ -622,7 +712,7 @@ impl BoothCore {
                 } else if let Some(preview) = frames::preview_of(&frame) {
                     if let (CaptureRole::Profile, Some(worker)) = (open.role, &self.profile_worker)
                     {
-                        worker.offer(&frame);
+                        worker.offer(frame.clone());
                     }
                     open.preview = Some(Arc::new(preview));
                 }
@@ -657,6 +747,23 @@ impl BoothCore {
         {
             frontal.preview = Some(Arc::clone(&observed.image));
             frontal.preview_landmarks = observed.landmarks.clone();
+            // The frontal template is boxed from this frame's 68 points, on its worker.
+            if let Some(worker) = &self.frontal_worker {
+                if observed.landmarks.len() == 68 {
+                    worker.offer(templates::FrontalFrame {
+                        timestamp_ns: observed.timestamp_ns,
+                        image: Arc::clone(&observed.image),
+                        ibug68: observed.landmarks.clone(),
+                    });
+                }
+                frontal.template_points = worker
+                    .latest()
+                    .filter(|fit| {
+                        !observed.landmarks.is_empty()
+                            && observed.timestamp_ns - fit.timestamp_ns <= LIVE_TEMPLATE_MAX_AGE_NS
+                    })
+                    .and_then(|fit| fit.points);
+            }
         }
         let profile = match &self.profile_worker {
             // With a profile model in use the profile gates see its real points: a face is
@@ -669,7 +776,7 @@ impl BoothCore {
                     .iter_mut()
                     .find(|s| s.role == CaptureRole::Profile)
                 {
-                    open.preview_landmarks = points.clone().unwrap_or_default();
+                    open.template_points = points.clone();
                 }
                 self.streams
                     .iter()
@@ -914,6 +1021,7 @@ impl BoothCore {
                         latency_ms: (s.role == CaptureRole::Frontal)
                             .then(|| self.frontal.latency_ms())
                             .flatten(),
+                        template: self.template_overlay(s),
                     }
                 })
                 .collect(),
@@ -947,9 +1055,25 @@ impl BoothCore {
                 .current_step()
                 .and_then(|s| s.operator_confirms.clone()),
             calibration: self.calibration,
-            landmark_model_id: Some(self.model_id),
+            landmark_model: Some(self.landmark_model.clone()),
             template_models: self.templates.views(),
         }
+    }
+
+    /// The stream's live template points with the model that fitted them.
+    fn template_overlay(&self, stream: &OpenStream) -> Option<TemplateOverlay> {
+        let points = stream.template_points.clone()?;
+        let scheme = match stream.role {
+            CaptureRole::Frontal => BuiltinScheme::BoothFrontal99,
+            CaptureRole::Profile => BuiltinScheme::BoothProfile52,
+            CaptureRole::Depth => return None,
+        };
+        let model = self
+            .templates
+            .views()
+            .into_iter()
+            .find(|m| m.scheme == scheme)?;
+        Some(TemplateOverlay { model, points })
     }
 }
 

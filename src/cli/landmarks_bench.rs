@@ -80,6 +80,10 @@ struct GoldenCase {
 struct DlibOutput {
     dlib_version: String,
     train_seconds: f64,
+    /// CPU time of dlib's process over its training (all threads), seconds.
+    train_cpu_seconds: f64,
+    /// The machine's busy cores over dlib's training, from `/proc/stat`.
+    machine_busy_cores: Option<f64>,
     dlib_model_test_error_px: f64,
     our_model_test_error_px: f64,
     our_model_points: Vec<Vec<[i64; 2]>>,
@@ -95,6 +99,17 @@ struct OptionSetResult {
     our_train_seconds: f64,
     dlib_train_seconds: f64,
     time_ratio: f64,
+    /// CPU time of each trainer's threads over its training (the process's user + system
+    /// time: nothing else runs in either process meanwhile).
+    our_train_cpu_seconds: f64,
+    dlib_train_cpu_seconds: f64,
+    /// Busy cores of the whole machine during each training (`/proc/stat`), and the share of
+    /// them that was not the trainer: the load the other users put on the shared machine.
+    machine_cores: usize,
+    machine_busy_cores_ours: Option<f64>,
+    machine_busy_cores_dlib: Option<f64>,
+    other_load_cores_ours: Option<f64>,
+    other_load_cores_dlib: Option<f64>,
     /// dlib's `test_shape_predictor` (mean pixel error) on the held-out set.
     our_test_error_px_by_dlib: f64,
     dlib_test_error_px_by_dlib: f64,
@@ -168,6 +183,40 @@ fn write_set(dir: &Path, name: &str, count: usize, seed: u64) -> anyhow::Result<
     Ok(xml)
 }
 
+/// User + system CPU time of this process (all its threads), seconds.
+fn process_cpu_seconds() -> f64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return f64::NAN;
+    }
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    seconds(usage.ru_utime) + seconds(usage.ru_stime)
+}
+
+/// The machine's (busy, total) CPU time counters from the first line of `/proc/stat`; `None`
+/// where it cannot be read.
+fn machine_counters() -> Option<(u64, u64)> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let fields: Vec<u64> = text
+        .lines()
+        .next()?
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    // user nice system idle iowait irq softirq steal …: idle and iowait are not busy.
+    let total: u64 = fields.iter().take(8).sum();
+    let idle = fields.get(3)? + fields.get(4).copied().unwrap_or(0);
+    Some((total - idle, total))
+}
+
+/// Busy cores between two readings of [`machine_counters`].
+fn busy_cores(before: Option<(u64, u64)>, after: Option<(u64, u64)>, cores: usize) -> Option<f64> {
+    let ((b0, t0), (b1, t1)) = (before?, after?);
+    (t1 > t0).then(|| (b1 - b0) as f64 / (t1 - t0) as f64 * cores as f64)
+}
+
 /// dlib's Python field names for our options.
 fn python_options(o: &TrainOptions) -> serde_json::Value {
     serde_json::json!({
@@ -224,9 +273,14 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
         ("dlib example small-data settings", &small_xml, small),
     ] {
         let set = load_set(xml)?;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let counters = machine_counters();
+        let cpu = process_cpu_seconds();
         let start = Instant::now();
         let ours = ert_train::train(&set.images, &options)?;
         let our_train_seconds = start.elapsed().as_secs_f64();
+        let our_train_cpu_seconds = process_cpu_seconds() - cpu;
+        let machine_busy_cores_ours = busy_cores(counters, machine_counters(), cores);
         let tag = if name.starts_with("dlib defaults") {
             "defaults"
         } else {
@@ -304,6 +358,16 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
             our_train_seconds,
             dlib_train_seconds: dlib.train_seconds,
             time_ratio: our_train_seconds / dlib.train_seconds,
+            our_train_cpu_seconds,
+            dlib_train_cpu_seconds: dlib.train_cpu_seconds,
+            machine_cores: cores,
+            machine_busy_cores_ours,
+            machine_busy_cores_dlib: dlib.machine_busy_cores,
+            other_load_cores_ours: machine_busy_cores_ours
+                .map(|b| (b - our_train_cpu_seconds / our_train_seconds).max(0.0)),
+            other_load_cores_dlib: dlib
+                .machine_busy_cores
+                .map(|b| (b - dlib.train_cpu_seconds / dlib.train_seconds).max(0.0)),
             our_test_error_px_by_dlib: dlib.our_model_test_error_px,
             dlib_test_error_px_by_dlib: dlib.dlib_model_test_error_px,
             error_ratio_by_dlib: dlib.our_model_test_error_px / dlib.dlib_model_test_error_px,
@@ -326,6 +390,8 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
         for r in &results {
             writeln!(stdout,
                 "{} ({} train / {} test images, {} threads, dlib {}):\n  training  ours {:.2} s  dlib {:.2} s  ratio {:.3}\n  \
+                 training CPU time (all threads)  ours {:.2} s  dlib {:.2} s\n  \
+                 machine ({} cores) busy during training  ours {}  dlib {}; load of others  ours {}  dlib {}\n  \
                  test error (dlib's test_shape_predictor)  ours {:.3} px  dlib {:.3} px  ratio {:.3}\n  \
                  test error (landmarks test)  ours {:.3} px / {:.4} IOD  dlib {:.3} px / {:.4} IOD\n  \
                  exported .dat through dlib: {} of {} points differ from our fitter",
@@ -337,6 +403,13 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
                 r.our_train_seconds,
                 r.dlib_train_seconds,
                 r.time_ratio,
+                r.our_train_cpu_seconds,
+                r.dlib_train_cpu_seconds,
+                r.machine_cores,
+                cores_text(r.machine_busy_cores_ours),
+                cores_text(r.machine_busy_cores_dlib),
+                cores_text(r.other_load_cores_ours),
+                cores_text(r.other_load_cores_dlib),
                 r.our_test_error_px_by_dlib,
                 r.dlib_test_error_px_by_dlib,
                 r.error_ratio_by_dlib,
@@ -350,4 +423,8 @@ pub fn run(args: &BenchLandmarksArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn cores_text(cores: Option<f64>) -> String {
+    cores.map_or("unknown".into(), |c| format!("{c:.2} cores"))
 }

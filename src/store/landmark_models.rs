@@ -1,6 +1,7 @@
 //! Landmark models trained in the application (issue 13): the training corpus read from the
 //! people's annotations, the registration of a trained model with its model card, and the
-//! choice of the model the booth fits per booth template ("Use in the booth", migration 0012).
+//! choice of the model the booth fits per scheme ("Use in the booth", migration 0012; the iBUG
+//! 68 scheme since migration 0014).
 //!
 //! **What may train a clinical model.** Only landmark sets a person saved (never a model's
 //! fit), in force on their capture (not superseded, not overruled by an adjudication), on a
@@ -344,8 +345,9 @@ impl Writer<'_> {
         })
     }
 
-    /// Makes `model_id` the model the booth fits for its scheme (booth frontal 99 or
-    /// profile 52); returns the scheme.
+    /// Makes `model_id` the model the booth fits for its scheme (iBUG 68: the tracking and
+    /// 68-point fit in place of the settings' file, migration 0014; booth frontal 99 or
+    /// profile 52: the templates); returns the scheme.
     pub fn use_landmark_model_in_booth(
         &mut self,
         model_id: RowId,
@@ -357,14 +359,14 @@ impl Writer<'_> {
                 entity: "model",
                 id: model_id.to_string(),
             })?;
-        let scheme = [BuiltinScheme::BoothFrontal99, BuiltinScheme::BoothProfile52]
+        let scheme = BuiltinScheme::ALL
             .into_iter()
             .find(|&s| model.model.kind == landmark_model_kind(s))
             .ok_or_else(|| {
                 invalid(
                     "booth_landmark_model.model_id",
                     format!(
-                        "model {model_id} is a {} model; the booth takes trained booth frontal 99 or profile 52 models",
+                        "model {model_id} is a {} model; the booth takes models trained here for iBUG 68, booth frontal 99 or profile 52",
                         model.model.kind
                     ),
                 )

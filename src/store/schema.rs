@@ -77,6 +77,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0013_booth_calibrations.sql",
         sql: include_str!("../../migrations/0013_booth_calibrations.sql"),
     },
+    Migration {
+        version: 14,
+        name: "0014_booth_ibug68_model.sql",
+        sql: include_str!("../../migrations/0014_booth_ibug68_model.sql"),
+    },
 ];
 
 /// The schema version this build writes.
@@ -246,6 +251,56 @@ mod tests {
             .unwrap();
         assert_eq!(country, "CH");
         assert_eq!(current_version(&conn, path).unwrap(), next.version);
+    }
+
+    /// 0014 rebuilds booth_landmark_models to take the ibug68 scheme: a choice made at
+    /// version 13 survives with its rowid (the latest row per scheme is the one in force), and
+    /// the table stays append-only.
+    #[test]
+    fn migration_14_keeps_the_booth_choices_and_takes_ibug68() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        let path = Path::new(":memory:");
+        let at_13: Vec<Migration> = MIGRATIONS
+            .iter()
+            .copied()
+            .filter(|m| m.version <= 13)
+            .collect();
+        apply(&mut conn, path, &at_13).unwrap();
+        conn.execute_batch(
+            "PRAGMA foreign_keys = OFF;
+             INSERT INTO booth_landmark_models (rowid, id, scheme, model_id, chosen_at, chosen_by)
+             VALUES (7, '0190f1c2-7d3e-7abc-8def-0123456789ab', 'booth_frontal99',
+                     '0190f1c2-7d3e-7abc-8def-0123456789ac', 't', 'ann');",
+        )
+        .unwrap();
+        let ibug = "INSERT INTO booth_landmark_models (id, scheme, model_id, chosen_at, chosen_by)
+             VALUES ('0190f1c2-7d3e-7abc-8def-0123456789ad', 'ibug68',
+                     '0190f1c2-7d3e-7abc-8def-0123456789ac', 't', 'ann')";
+        assert!(conn.execute(ibug, []).is_err(), "version 13 refuses ibug68");
+        let report = migrate(&mut conn, path).unwrap();
+        assert!(report.applied.contains(&"0014_booth_ibug68_model.sql"));
+        let kept: (i64, String) = conn
+            .query_row(
+                "SELECT rowid, scheme FROM booth_landmark_models WHERE chosen_by = 'ann'",
+                [],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .unwrap();
+        assert_eq!(kept, (7, "booth_frontal99".to_owned()));
+        conn.execute(ibug, []).unwrap();
+        let error = conn
+            .execute("DELETE FROM booth_landmark_models", [])
+            .unwrap_err();
+        assert!(error.to_string().contains("append-only"), "{error}");
+        let error = conn
+            .execute(
+                "INSERT INTO booth_landmark_models (id, scheme, model_id, chosen_at, chosen_by)
+                 VALUES ('0190f1c2-7d3e-7abc-8def-0123456789ae', 'other',
+                         '0190f1c2-7d3e-7abc-8def-0123456789ac', 't', 'ann')",
+                [],
+            )
+            .unwrap_err();
+        assert!(error.to_string().contains("CHECK"), "{error}");
     }
 
     #[test]

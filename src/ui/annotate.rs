@@ -1,12 +1,16 @@
 //! The Annotate tab (issue 13): the annotation queue with its filters, the editor on the
-//! opened item (pre-annotated, [`crate::vision::preannotate`]), the guide, saving, the queue
+//! opened item (pre-annotated by the scheme's best trained model,
+//! [`crate::vision::landmark_service::best_model_for`], fitted on the photo worker; else
+//! [`crate::vision::preannotate`]'s mean shape), the guide, saving, the queue
 //! policy and quality-control sample for administrators, the agreement report, and the
 //! side-by-side adjudication of disputed double annotations. Thin over
 //! [`crate::store::annotation`]: the store decides who sees what.
 
 use std::time::Instant;
 
-use super::annotate_editor::{EditPoint, Editor, ImageMessage, ImageWorker};
+use super::annotate_editor::{
+    EditPoint, Editor, ImageMessage, ImageWorker, ModelFit, ModelRequest,
+};
 use super::annotate_train::TrainingPanel;
 use super::may;
 use crate::morphometry::{builtin_scheme, scheme_from_key, scheme_key};
@@ -16,6 +20,7 @@ use crate::store::annotation::{
 use crate::store::landmarks::{LandmarkSetRecord, LandmarkSource, Visibility};
 use crate::store::{Action, Store};
 use crate::vision::agreement::AgreementReport;
+use crate::vision::landmark_service::best_model_for;
 use crate::vision::preannotate::initial_shape;
 use crate::vision::scheme::BuiltinScheme;
 
@@ -42,11 +47,18 @@ struct Open {
     since: Instant,
     tone_sent: (f32, f32),
     problem: Option<String>,
+    /// Where the editor's initial points came from, as the screen says it.
+    preannotation: Option<String>,
 }
 
 enum Start {
-    /// Points to load as they are (the annotator's own previous set, or a fit in the scheme).
-    Set { points: Vec<EditPoint> },
+    /// The annotator's own previous set on the item, loaded as it is.
+    Own { points: Vec<EditPoint> },
+    /// A model's fit stored in the item's scheme (the booth's).
+    Fit {
+        points: Vec<EditPoint>,
+        model_id: crate::store::RowId,
+    },
     /// Points of another scheme's set (the 68-point fit) by id, extended by the template.
     Shared(Vec<(String, nalgebra::Point2<f64>)>),
     /// Nothing on the image: the template on the detected face.
@@ -397,7 +409,23 @@ impl AnnotateScreen {
             }
         };
         let detect = matches!(start, Start::Face).then_some(scheme.view);
-        let worker = ImageWorker::start(store.media().clone(), item.media, detect);
+        // "Each image opens pre-annotated by the best model for that scheme", unless the
+        // annotator already saved a set on it.
+        let model = match (&start, scheme_from_key(&item.scheme)) {
+            (Start::Own { .. }, _) | (_, None) => None,
+            (_, Some(builtin)) => match best_model_for(store, builtin) {
+                Ok(chosen) => chosen.map(|chosen| ModelRequest {
+                    chosen,
+                    scheme: builtin,
+                    ibug68: ibug68_fit(store, item.capture_id),
+                }),
+                Err(e) => {
+                    self.message = Some(format!("The trained models cannot be read: {e}"));
+                    None
+                }
+            },
+        };
+        let worker = ImageWorker::start(store.media().clone(), item.media, detect, model);
         self.open = Some(Open {
             item,
             worker,
@@ -409,6 +437,7 @@ impl AnnotateScreen {
             since: Instant::now(),
             tone_sent: (0.0, 1.0),
             problem: None,
+            preannotation: None,
         });
     }
 
@@ -436,7 +465,7 @@ impl AnnotateScreen {
         };
         if let Some(own) = item.latest_set_of(actor) {
             if let Some(set) = store.landmark_set(own)? {
-                return Ok(Start::Set {
+                return Ok(Start::Own {
                     points: as_points(&set, true),
                 });
             }
@@ -448,9 +477,12 @@ impl AnnotateScreen {
             .rev()
             .find(|s| s.set.scheme == item.scheme)
         {
-            return Ok(Start::Set {
-                points: as_points(fit, false),
-            });
+            if let LandmarkSource::Auto { model_id } = fit.set.source {
+                return Ok(Start::Fit {
+                    points: as_points(fit, false),
+                    model_id,
+                });
+            }
         }
         for other in sets.iter().filter(auto).rev() {
             let Some(scheme) =
@@ -479,7 +511,12 @@ impl AnnotateScreen {
         let mut waiting = open.texture.is_none() && open.problem.is_none();
         while let Some(message) = open.worker.poll() {
             match message {
-                ImageMessage::Loaded { image, size, face } => {
+                ImageMessage::Loaded {
+                    image,
+                    size,
+                    face,
+                    model,
+                } => {
                     open.texture = Some(ctx.load_texture(
                         format!("annotate-{}", open.item.id),
                         image,
@@ -488,11 +525,10 @@ impl AnnotateScreen {
                     if let Some(scheme) =
                         scheme_from_key(&open.item.scheme).and_then(|s| builtin_scheme(s).ok())
                     {
-                        let points = match &open.start {
-                            Start::Set { points } if points.len() == scheme.len() => points.clone(),
-                            Start::Set { .. } | Start::Face => initial(scheme, &[], face, size),
-                            Start::Shared(known) => initial(scheme, known, face, size),
-                        };
+                        let builtin = scheme_from_key(&open.item.scheme);
+                        let (points, said) =
+                            starting_points(scheme, builtin, &open.start, model, face, size);
+                        open.preannotation = Some(said);
                         open.editor = Some(Editor::new(scheme, points, size));
                     }
                     waiting = false;
@@ -545,6 +581,9 @@ impl AnnotateScreen {
                     QueueReason::QualitySample => "quality-control sample",
                 }
             ));
+            if let Some(said) = &open.preannotation {
+                ui.label(said);
+            }
             if let Some(problem) = &open.problem {
                 ui.colored_label(ui.visuals().error_fg_color, format!("The photo cannot be shown: {problem}"));
                 return;
@@ -708,6 +747,85 @@ impl AnnotateScreen {
         ui.separator();
         ui.small("Drag a point; Shift+click adds to the selection, G selects the point's group. Wheel or +/− zooms, drag the background or Ctrl+arrows pans, 0 fits. Tab/Shift+Tab next/previous, N next unconfirmed, Enter confirms, V visibility (dot visible, ring occluded, red cross outside), arrows nudge, Ctrl+Z/Ctrl+Shift+Z undo/redo, Ctrl+S saves.");
     }
+}
+
+/// The 68 points of the latest complete iBUG-68 set on the capture (the booth's fit, or a
+/// person's), which box a frontal model as its training boxes were.
+fn ibug68_fit(store: &Store, capture: crate::store::RowId) -> Option<Vec<[f64; 2]>> {
+    let sets = store.current_landmark_sets(capture).ok()?;
+    sets.iter()
+        .rev()
+        .filter(|s| s.set.scheme == scheme_key(BuiltinScheme::Ibug68) && s.set.points.len() == 68)
+        .find(|s| {
+            s.set
+                .points
+                .iter()
+                .all(|p| p.visibility != Visibility::Absent)
+        })
+        .map(|s| s.set.points.iter().map(|p| [p.x, p.y]).collect())
+}
+
+/// The editor's initial points and the sentence saying where they came from: the
+/// annotator's own set, else the trained model's fit, else the stored fit in the scheme, else
+/// the mean shape (on the shared 68-point fit, the face, or the image's middle).
+fn starting_points(
+    scheme: &'static crate::vision::scheme::Scheme,
+    builtin: Option<BuiltinScheme>,
+    start: &Start,
+    model: Option<ModelFit>,
+    face: Option<crate::vision::detect::FaceBox>,
+    size: [u32; 2],
+) -> (Vec<EditPoint>, String) {
+    if let Start::Own { points } = start {
+        if points.len() == scheme.len() {
+            return (points.clone(), "Your saved set on this image.".into());
+        }
+    }
+    let mut failed = String::new();
+    if let (Some(fit), Some(builtin)) = (model, builtin) {
+        let described = fit.chosen.describe(builtin);
+        match fit.points {
+            Ok(points) if points.len() == scheme.len() => {
+                let points = points
+                    .into_iter()
+                    .map(|[x, y]| EditPoint {
+                        x,
+                        y,
+                        visibility: Visibility::Visible,
+                        confirmed: false,
+                    })
+                    .collect();
+                return (points, format!("Pre-annotated by {described}."));
+            }
+            Ok(points) => {
+                failed = format!(
+                    " ({described} gave {} points, not {})",
+                    points.len(),
+                    scheme.len()
+                )
+            }
+            Err(reason) => failed = format!(" ({described} could not fit: {reason})"),
+        }
+    }
+    let (points, said) = match start {
+        Start::Fit { points, model_id } if points.len() == scheme.len() => (
+            points.clone(),
+            format!("Pre-annotated by the stored fit of model {model_id}"),
+        ),
+        Start::Shared(known) => (
+            initial(scheme, known, face, size),
+            "Pre-annotated from the 68-point fit, the other points from the mean shape".into(),
+        ),
+        _ if face.is_some() => (
+            initial(scheme, &[], face, size),
+            "Mean shape on the detected face".into(),
+        ),
+        _ => (
+            initial(scheme, &[], None, size),
+            "Mean shape in the middle of the image (no face found)".into(),
+        ),
+    };
+    (points, format!("{said}{failed}."))
 }
 
 fn initial(

@@ -2,8 +2,9 @@
 //! scheme, with unlimited undo and redo, a selection that moves together, the current point
 //! the guide describes, per-point visibility and confirmation, and the canvas that draws and
 //! edits them (zoom about the cursor, pan, magnifier). The photo is decoded, searched for a
-//! face and re-toned (brightness/contrast) on the editor's own worker thread ([`ImageWorker`]),
-//! never on the UI thread.
+//! face, pre-annotated by the scheme's trained model when there is one, and re-toned
+//! (brightness/contrast) on the editor's own worker thread ([`ImageWorker`]), never on the UI
+//! thread.
 //!
 //! Keys (when no text field has focus): Tab / Shift+Tab next / previous point, N the next
 //! point not yet confirmed, Enter confirms the current point and goes to the next unconfirmed
@@ -20,7 +21,10 @@ use egui::{Color32, Key, Pos2, Rect, Sense, Stroke, StrokeKind, Vec2};
 use crate::store::landmarks::{LandmarkPoint, Visibility};
 use crate::store::{MediaHash, MediaStore};
 use crate::vision::detect::{FaceBox, FaceDetector};
-use crate::vision::scheme::{Scheme, View};
+use crate::vision::ert::dlib_gray;
+use crate::vision::landmark_service::{load_model_from_media, ChosenModel};
+use crate::vision::model_fit;
+use crate::vision::scheme::{BuiltinScheme, Scheme, View};
 
 /// One point being edited.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -548,19 +552,40 @@ impl Editor {
 
 /// What the image worker sends back.
 pub enum ImageMessage {
-    /// The decoded photo (pixel size of the stored frame) and the face found on it, if asked.
+    /// The decoded photo (pixel size of the stored frame), the face found on it if asked, and
+    /// the trained model's fit if one was asked for.
     Loaded {
         image: egui::ColorImage,
         size: [u32; 2],
         face: Option<FaceBox>,
+        model: Option<ModelFit>,
     },
     /// The photo re-toned for new brightness/contrast settings.
     Toned(egui::ColorImage),
     Failed(String),
 }
 
+/// A trained model to pre-annotate the photo with (issue 13: "the best model for that
+/// scheme"), fitted on the worker as the model was trained ([`crate::vision::model_fit`]).
+#[derive(Debug, Clone)]
+pub struct ModelRequest {
+    pub chosen: ChosenModel,
+    pub scheme: BuiltinScheme,
+    /// The 68 points of a fit already on the photo (the booth's), which box a frontal
+    /// scheme's model as its training boxes were; without them the face is detected.
+    pub ibug68: Option<Vec<[f64; 2]>>,
+}
+
+/// The model's points on the photo, or why it could not fit.
+#[derive(Debug, Clone)]
+pub struct ModelFit {
+    pub chosen: ChosenModel,
+    pub points: Result<Vec<[f64; 2]>, String>,
+}
+
 /// The editor's worker: decodes the stored photo, detects the face when the scheme has no
-/// fitted points to start from, then re-tones the photo on request (latest request wins).
+/// fitted points to start from, fits the scheme's trained model when asked, then re-tones the
+/// photo on request (latest request wins).
 pub struct ImageWorker {
     tone: Option<Sender<(f32, f32)>>,
     results: Receiver<ImageMessage>,
@@ -568,7 +593,12 @@ pub struct ImageWorker {
 }
 
 impl ImageWorker {
-    pub fn start(media: MediaStore, hash: MediaHash, detect: Option<View>) -> ImageWorker {
+    pub fn start(
+        media: MediaStore,
+        hash: MediaHash,
+        detect: Option<View>,
+        model: Option<ModelRequest>,
+    ) -> ImageWorker {
         let (tone, tone_rx) = crossbeam_channel::bounded::<(f32, f32)>(1);
         let (result_tx, results) = crossbeam_channel::bounded::<ImageMessage>(2);
         let thread = std::thread::Builder::new()
@@ -581,13 +611,20 @@ impl ImageWorker {
                         return;
                     }
                 };
+                // A frontal model without a 68-point fit to box from starts from the face.
+                let frontal_model_needs_face = model.as_ref().is_some_and(|m| {
+                    m.ibug68.is_none() && m.scheme != BuiltinScheme::BoothProfile52
+                });
+                let detect = detect.or(frontal_model_needs_face.then_some(View::Frontal));
                 let face = detect.and_then(|view| detect_face(&rgb, view));
+                let model = model.map(|request| fit_model(&media, &rgb, request, face));
                 let size = [rgb.width(), rgb.height()];
                 if result_tx
                     .send(ImageMessage::Loaded {
                         image: toned(&rgb, 0.0, 1.0),
                         size,
                         face,
+                        model,
                     })
                     .is_err()
                 {
@@ -627,6 +664,50 @@ impl ImageWorker {
 
     pub fn poll(&self) -> Option<ImageMessage> {
         self.results.try_recv().ok()
+    }
+}
+
+/// Loads the chosen model and fits it on the photo as it was trained: a frontal scheme from
+/// the box of the photo's 68-point fit, else from the detected face; the profile from the
+/// profile detector on either side.
+fn fit_model(
+    media: &MediaStore,
+    rgb: &image::RgbImage,
+    request: ModelRequest,
+    face: Option<FaceBox>,
+) -> ModelFit {
+    let points = (|| {
+        let predictor =
+            load_model_from_media(media, &request.chosen.record).map_err(|e| e.to_string())?;
+        let expected = crate::morphometry::builtin_scheme(request.scheme)
+            .map_err(|e| e.to_string())?
+            .len();
+        if predictor.num_parts() != expected {
+            return Err(format!(
+                "it has {} parts, the scheme {expected}",
+                predictor.num_parts()
+            ));
+        }
+        let gray = dlib_gray(rgb);
+        match (request.scheme, &request.ibug68, face) {
+            (BuiltinScheme::BoothProfile52, _, _) => {
+                let detector = crate::vision::haar::HaarDetector::profile(
+                    Default::default(),
+                    crate::vision::haar::Mirroring::AsTrained,
+                )
+                .map_err(|e| format!("profile detector: {e}"))?;
+                model_fit::fit_profile(&predictor, &detector, &gray)
+                    .ok_or_else(|| "no profile found on the photo".to_owned())
+            }
+            (_, Some(ibug68), _) => model_fit::fit_from_ibug68(&predictor, &gray, ibug68)
+                .ok_or_else(|| "the 68-point fit spans no box".to_owned()),
+            (_, None, Some(face)) => Ok(model_fit::fit_from_face(&predictor, &gray, face)),
+            (_, None, None) => Err("no face found on the photo".to_owned()),
+        }
+    })();
+    ModelFit {
+        chosen: request.chosen,
+        points,
     }
 }
 
@@ -685,7 +766,6 @@ fn toned(rgb: &image::RgbImage, brightness: f32, contrast: f32) -> egui::ColorIm
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::scheme::BuiltinScheme;
 
     fn editor() -> Editor {
         let scheme = crate::morphometry::builtin_scheme(BuiltinScheme::Ibug68).unwrap();

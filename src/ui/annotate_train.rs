@@ -325,10 +325,6 @@ impl TrainingPanel {
             return;
         }
         let in_booth = self.in_booth.get(&self.scheme).map(|m| m.id);
-        let deployable = matches!(
-            self.scheme,
-            BuiltinScheme::BoothFrontal99 | BuiltinScheme::BoothProfile52
-        );
         let mut chosen = None;
         for model in self.models.iter().rev() {
             let metric = |key: &str| model.model.metrics.get(key).and_then(|v| v.as_f64());
@@ -355,10 +351,9 @@ impl TrainingPanel {
                 ));
                 if in_booth == Some(model.id) {
                     ui.strong("in use in the booth");
-                } else if deployable
-                    && ui
-                        .button(format!("Use v{} in the booth", model.version))
-                        .clicked()
+                } else if ui
+                    .button(format!("Use v{} in the booth", model.version))
+                    .clicked()
                 {
                     chosen = Some(model.id);
                 }

@@ -14,6 +14,11 @@ use crate::domain::{CaptureSource, SourceKind};
 use crate::protocol::{Phase, StepOutcome};
 use crate::store::{RowId, Store};
 
+/// The 68-point fit's dots on the live image.
+const FIT_68_COLOUR: egui::Color32 = egui::Color32::from_rgb(80, 230, 120);
+/// The booth template's rings on the live image (frontal 99, profile 52).
+const TEMPLATE_COLOUR: egui::Color32 = egui::Color32::from_rgb(255, 80, 220);
+
 /// A texture cached per stream, re-uploaded only when the booth publishes a new frame.
 struct StreamTexture {
     source: Arc<image::RgbImage>,
@@ -283,15 +288,19 @@ impl CaptureScreen {
             );
         }
         calibration_ui(ui, view.calibration);
+        if let Some(model) = &view.landmark_model {
+            ui.label(model.describe());
+        }
         if !view.template_models.is_empty() {
             let models: Vec<String> = view
                 .template_models
                 .iter()
                 .map(|m| {
                     format!(
-                        "{} v{}",
+                        "{} v{} (model {})",
                         crate::morphometry::scheme_key(m.scheme),
-                        m.version
+                        m.version,
+                        m.model_id
                     )
                 })
                 .collect();
@@ -341,9 +350,30 @@ impl CaptureScreen {
         );
         let scale = size.x / preview.width().max(1) as f32;
         let painter = ui.painter_at(response.rect);
-        for [x, y] in &stream.landmarks {
-            let p = response.rect.min + egui::vec2(*x as f32 * scale, *y as f32 * scale);
-            painter.circle_filled(p, 2.0, egui::Color32::from_rgb(80, 230, 120));
+        let at =
+            |[x, y]: [f64; 2]| response.rect.min + egui::vec2(x as f32 * scale, y as f32 * scale);
+        // The 68-point fit: green dots.
+        for p in &stream.landmarks {
+            painter.circle_filled(at(*p), 2.0, FIT_68_COLOUR);
+        }
+        // The booth template: magenta rings, so both stay readable where they overlap.
+        if let Some(template) = &stream.template {
+            for p in &template.points {
+                painter.circle_stroke(at(*p), 3.0, egui::Stroke::new(1.5, TEMPLATE_COLOUR));
+            }
+            ui.colored_label(
+                TEMPLATE_COLOUR,
+                format!(
+                    "rings: {} points of {} v{} (model {})",
+                    template.points.len(),
+                    crate::morphometry::scheme_key(template.model.scheme),
+                    template.model.version,
+                    template.model.model_id
+                ),
+            );
+            if !stream.landmarks.is_empty() {
+                ui.colored_label(FIT_68_COLOUR, "dots: 68-point fit");
+            }
         }
     }
 

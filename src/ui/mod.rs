@@ -5,7 +5,7 @@ mod annotate;
 pub mod annotate_editor;
 pub mod annotate_train;
 mod audit;
-mod capture;
+pub mod capture;
 pub mod consultation;
 mod file_dialog;
 mod ground_truth;

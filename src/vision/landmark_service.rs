@@ -32,7 +32,7 @@ use crate::morphometry::{builtin_scheme, scheme_key};
 use crate::store::landmark_models::{TrainedLandmarkModel, TrainingCorpus};
 use crate::store::landmarks::Visibility;
 use crate::store::models::{ModelFile, ModelRecord};
-use crate::store::{RowId, Store, StoreError};
+use crate::store::{MediaStore, RowId, Store, StoreError};
 
 /// Largest photo decoded for training (pixels), so a corrupt header cannot make the worker
 /// allocate without bound.
@@ -392,6 +392,14 @@ pub fn load_stored_model(
     store: &Store,
     model: &ModelRecord,
 ) -> Result<ShapePredictor, LandmarkServiceError> {
+    load_model_from_media(store.media(), model)
+}
+
+/// [`load_stored_model`] from the media folder alone (a worker thread holding no connection).
+pub fn load_model_from_media(
+    media: &MediaStore,
+    model: &ModelRecord,
+) -> Result<ShapePredictor, LandmarkServiceError> {
     let bad = |reason: String| LandmarkServiceError::StoredModel {
         id: model.id,
         reason,
@@ -399,6 +407,158 @@ pub fn load_stored_model(
     let ModelFile::Media(hash) = &model.model.file else {
         return Err(bad("has no stored file".into()));
     };
-    let bytes = store.media().read(hash)?;
+    let bytes = media.read(hash)?;
     ShapePredictor::from_native_bytes(&bytes).map_err(|e: ModelFormatError| bad(e.to_string()))
+}
+
+/// Why a scheme's model was chosen to pre-annotate (issue 13: "the best model for that
+/// scheme").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ModelChoice {
+    /// The model "Use in the booth" chose for the scheme.
+    InBooth,
+    /// No model in the booth: the version with the lowest cross-validated mean error
+    /// normalised by the scheme's normaliser (its model card's `mean_error_normalised`).
+    LowestError(f64),
+    /// No version has a normalised error (none was cross-validated): the latest version.
+    Latest,
+}
+
+/// A scheme's best model and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChosenModel {
+    pub record: ModelRecord,
+    pub why: ModelChoice,
+}
+
+impl ChosenModel {
+    /// "model <id> v<version> (<why>)", as the editor says it.
+    pub fn describe(&self, scheme: BuiltinScheme) -> String {
+        let why = match self.why {
+            ModelChoice::InBooth => "in use in the booth".to_owned(),
+            ModelChoice::LowestError(e) => format!(
+                "lowest cross-validated error, {:.2} % of the {}",
+                e * 100.0,
+                normaliser_name(scheme)
+            ),
+            ModelChoice::Latest => "latest version".to_owned(),
+        };
+        format!("model {} v{} ({why})", self.record.id, self.record.version)
+    }
+}
+
+/// The best of a scheme's registered models (`kind` landmarks_<scheme>, with a stored file):
+/// the booth's choice when there is one, else the lowest cross-validated normalised error
+/// (ties to the later version), else the latest version; `None` without a model.
+pub fn choose_model(
+    scheme: BuiltinScheme,
+    models: &[ModelRecord],
+    in_booth: Option<&ModelRecord>,
+) -> Option<ChosenModel> {
+    let kind = crate::store::landmark_models::landmark_model_kind(scheme);
+    let usable =
+        |m: &&ModelRecord| m.model.kind == kind && matches!(m.model.file, ModelFile::Media(_));
+    if let Some(record) = in_booth.filter(usable) {
+        return Some(ChosenModel {
+            record: record.clone(),
+            why: ModelChoice::InBooth,
+        });
+    }
+    let error = |m: &ModelRecord| {
+        m.model
+            .metrics
+            .get("mean_error_normalised")
+            .and_then(Value::as_f64)
+            .filter(|e| e.is_finite())
+    };
+    let candidates: Vec<&ModelRecord> = models.iter().filter(usable).collect();
+    let best = candidates
+        .iter()
+        .filter_map(|m| error(m).map(|e| (*m, e)))
+        .min_by(|a, b| a.1.total_cmp(&b.1).then(b.0.version.cmp(&a.0.version)));
+    if let Some((record, e)) = best {
+        return Some(ChosenModel {
+            record: record.clone(),
+            why: ModelChoice::LowestError(e),
+        });
+    }
+    candidates
+        .into_iter()
+        .max_by_key(|m| m.version)
+        .map(|record| ChosenModel {
+            record: record.clone(),
+            why: ModelChoice::Latest,
+        })
+}
+
+/// [`choose_model`] over the store's registry and the booth's choice.
+pub fn best_model_for(
+    store: &Store,
+    scheme: BuiltinScheme,
+) -> Result<Option<ChosenModel>, StoreError> {
+    let models = store.list_models()?;
+    let in_booth = store.booth_landmark_models()?;
+    Ok(choose_model(scheme, &models, in_booth.get(&scheme)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::models::NewModel;
+
+    fn record(kind: &str, version: u32, error: Option<f64>, file: bool) -> ModelRecord {
+        let mut metrics = Map::new();
+        if let Some(e) = error {
+            metrics.insert("mean_error_normalised".into(), json!(e));
+        }
+        ModelRecord {
+            id: RowId::new(),
+            version,
+            model: NewModel {
+                kind: kind.into(),
+                parameters: Map::new(),
+                metrics,
+                file: if file {
+                    ModelFile::Media(crate::store::MediaHash::of_bytes(&[version as u8]))
+                } else {
+                    ModelFile::None
+                },
+            },
+            created_at: String::new(),
+            created_by: "ann".into(),
+        }
+    }
+
+    #[test]
+    fn the_booth_choice_first_then_the_lowest_error_then_the_latest() {
+        let kind = "landmarks_booth_frontal99";
+        let v1 = record(kind, 1, Some(0.04), true);
+        let v2 = record(kind, 2, Some(0.03), true);
+        let v3 = record(kind, 3, Some(0.05), true);
+        // Lower error but another scheme, or no stored file: never chosen.
+        let other = record("landmarks_ibug68", 1, Some(0.01), true);
+        let fileless = record(kind, 4, Some(0.001), false);
+        let all = vec![v1.clone(), v2.clone(), v3.clone(), other.clone(), fileless];
+        let scheme = BuiltinScheme::BoothFrontal99;
+        let chosen = choose_model(scheme, &all, None).unwrap();
+        assert_eq!(
+            (chosen.record.id, chosen.why),
+            (v2.id, ModelChoice::LowestError(0.03))
+        );
+        let chosen = choose_model(scheme, &all, Some(&v3)).unwrap();
+        assert_eq!(
+            (chosen.record.id, chosen.why),
+            (v3.id, ModelChoice::InBooth)
+        );
+        // A booth choice of another scheme does not count for this one.
+        let chosen = choose_model(scheme, &all, Some(&other)).unwrap();
+        assert_eq!(chosen.record.id, v2.id);
+        let unscored = vec![record(kind, 1, None, true), record(kind, 2, None, true)];
+        let chosen = choose_model(scheme, &unscored, None).unwrap();
+        assert_eq!(
+            (chosen.record.version, chosen.why),
+            (2, ModelChoice::Latest)
+        );
+        assert!(choose_model(BuiltinScheme::BoothProfile52, &all, None).is_none());
+    }
 }

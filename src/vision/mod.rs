@@ -18,6 +18,7 @@ pub mod landmark_error;
 pub mod landmark_formats;
 pub mod landmark_service;
 pub mod landmark_training;
+pub mod model_fit;
 pub mod pipeline;
 pub mod pose;
 pub mod preannotate;

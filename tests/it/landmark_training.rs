@@ -8,7 +8,7 @@
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use airway_booth::booth::{BoothRunner, BoothSettings};
+use airway_booth::booth::{BoothCommand, BoothRunner, BoothSettings, LandmarkModelInUse};
 use airway_booth::domain::CaptureSource;
 use airway_booth::protocol::StepOutcome;
 use airway_booth::store::captures::NewCapture;
@@ -42,7 +42,7 @@ pub(crate) fn tiny_options() -> TrainOptions {
 pub(crate) const SIDE: u32 = 480;
 
 /// A grey photo with a bright disc on every point (so the pixels carry the shape).
-fn photo(points: &[LandmarkPoint], seed: u8) -> Vec<u8> {
+pub(crate) fn photo(points: &[LandmarkPoint], seed: u8) -> Vec<u8> {
     let image = image::RgbImage::from_fn(SIDE, SIDE, |x, y| {
         let near = points
             .iter()
@@ -384,7 +384,9 @@ fn only_person_saved_device_sets_train_and_the_model_is_registered_with_its_card
         .use_landmark_model_in_booth("ann", fit_model.id)
         .unwrap_err();
     assert!(
-        error.to_string().contains("booth frontal 99 or profile 52"),
+        error
+            .to_string()
+            .contains("iBUG 68, booth frontal 99 or profile 52"),
         "{error}"
     );
 }
@@ -491,6 +493,11 @@ fn the_booth_fits_the_frontal_template_with_the_model_chosen_for_it() {
     )
     .unwrap();
     let view = runner.view();
+    // The 68-point fit stays the settings' file: no iBUG-68 model was chosen.
+    assert!(matches!(
+        view.landmark_model,
+        Some(LandmarkModelInUse::File { .. })
+    ));
     assert_eq!(view.template_models.len(), 1);
     assert_eq!(
         view.template_models[0].scheme,
@@ -503,16 +510,72 @@ fn the_booth_fits_the_frontal_template_with_the_model_chosen_for_it() {
         ),
         (first.model_id, 1)
     );
+    // Live: the frontal stream carries the template's 99 points from its worker, named by
+    // the chosen model, beside the 68-point fit.
     let start = Instant::now();
-    while runner.view().steps[0].outcome.is_none() || runner.view().saving.jobs > 0 {
+    let live = loop {
+        let view = runner.view();
+        let frontal = view
+            .streams
+            .iter()
+            .find(|s| s.role == airway_booth::capture::StreamRole::Frontal)
+            .unwrap()
+            .clone();
+        if let Some(template) = frontal.template.clone() {
+            break (template, frontal.landmarks.len());
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "{view:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(live.0.points.len(), 99);
+    assert_eq!(
+        (
+            live.0.model.scheme,
+            live.0.model.model_id,
+            live.0.model.version
+        ),
+        (BuiltinScheme::BoothFrontal99, first.model_id, 1)
+    );
+    assert_eq!(live.1, 68);
+    // The capture screen draws the rings and names the model under the frontal stream.
+    let screen = airway_booth::ui::capture::CaptureScreen::new(runner, consultation_id, vec![]);
+    let mut harness = egui_kittest::Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui_state(
+            |ui,
+             (screen, store): &mut (
+                airway_booth::ui::capture::CaptureScreen,
+                airway_booth::store::Store,
+            )| { screen.ui(ui, store, "dr.clin", 0, None) },
+            (screen, sign_in(&data, "dr.clin")),
+        );
+    let label = format!(
+        "rings: 99 points of booth_frontal99 v1 (model {})",
+        first.model_id
+    );
+    let start = Instant::now();
+    loop {
+        harness.step();
+        use egui_kittest::kittest::Queryable;
+        if harness.query_by_label(&label).is_some() {
+            harness.get_by_label("dots: 68-point fit");
+            harness.get_by_label_contains("68-point fit: model file");
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no {label}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let runner = &harness.state().0;
+    let start = Instant::now();
+    while runner.booth_view().steps[0].outcome.is_none() || runner.booth_view().saving.jobs > 0 {
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "{:?}",
-            runner.view()
+            runner.booth_view()
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    drop(runner);
+    drop(harness);
     let captures = clinician.captures_of(consultation_id).unwrap();
     let best = captures
         .iter()
@@ -574,4 +637,153 @@ fn the_annotation_queue_filters_by_site() {
         ..QueueFilter::default()
     };
     assert!(ann.annotation_queue(&elsewhere).unwrap().is_empty());
+}
+
+/// "Use in the booth" for iBUG 68: the booth tracks and fits the 68 points with the model
+/// trained here instead of the settings' file (which need not even exist), the capture
+/// screen's view names it, and the stored 68-point set names its model row.
+#[test]
+fn a_trained_ibug68_model_replaces_the_settings_file_for_the_booths_68_point_fit() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = site(dir.path());
+    for i in 0..4 {
+        let points = placed(
+            BuiltinScheme::Ibug68,
+            0.8 + 0.08 * i as f64,
+            (40.0 + 9.0 * i as f64, 30.0 + 5.0 * i as f64),
+            false,
+        );
+        annotated_capture(
+            &data,
+            device(),
+            "frontal_neutral",
+            "frontal",
+            BuiltinScheme::Ibug68,
+            points,
+            None,
+        );
+    }
+    let mut ann = sign_in(&data, "ann");
+    let trained = train_landmark_model(
+        &mut ann,
+        "ann",
+        &LandmarkTrainingRequest {
+            scheme: BuiltinScheme::Ibug68,
+            options: tiny_options(),
+            folds: 2,
+            fold_seed: 0,
+        },
+        &AtomicBool::new(false),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(
+        ann.use_landmark_model_in_booth("ann", trained.model_id)
+            .unwrap(),
+        BuiltinScheme::Ibug68
+    );
+    assert_eq!(
+        ann.booth_landmark_models().unwrap()[&BuiltinScheme::Ibug68].id,
+        trained.model_id
+    );
+
+    let mut clinician = sign_in(&data, "dr.clin");
+    let consultation_id = clinician
+        .write("dr.clin", |w| {
+            let study_id = w.new_study_id()?;
+            let patient_id = w.create_patient(&patient(study_id, "Booth Person"))?;
+            w.add_consultation(patient_id, &consultation())
+        })
+        .unwrap();
+    let mut settings = BoothSettings::demo().unwrap();
+    settings.landmark_model = dir.path().join("no-such-model.dat");
+    let runner =
+        BoothRunner::start(clinician.data_dir(), consultation_id, "dr.clin", settings).unwrap();
+    // The capture screen, driven as the window does, names the model.
+    let screen = airway_booth::ui::capture::CaptureScreen::new(runner, consultation_id, vec![]);
+    let mut harness = egui_kittest::Harness::builder()
+        .with_size(egui::vec2(1400.0, 900.0))
+        .build_ui_state(
+            |ui,
+             (screen, store): &mut (
+                airway_booth::ui::capture::CaptureScreen,
+                airway_booth::store::Store,
+            )| { screen.ui(ui, store, "dr.clin", 0, None) },
+            (screen, sign_in(&data, "dr.clin")),
+        );
+    harness.step();
+    {
+        use egui_kittest::kittest::Queryable;
+        harness.get_by_label(&format!(
+            "68-point fit: iBUG 68 model trained here, v1 (model {})",
+            trained.model_id
+        ));
+    }
+    let view = harness.state().0.booth_view();
+    assert_eq!(
+        view.landmark_model,
+        Some(LandmarkModelInUse::Trained {
+            model_id: trained.model_id,
+            version: 1
+        })
+    );
+    assert!(view
+        .landmark_model
+        .as_ref()
+        .unwrap()
+        .describe()
+        .contains(&format!("v1 (model {})", trained.model_id)));
+    // The model fits the demo face's 68 points live (a synthetic-disc model on a real face
+    // gives poor points, but 68 of them from the trained model).
+    let start = Instant::now();
+    while !harness
+        .state()
+        .0
+        .booth_view()
+        .streams
+        .iter()
+        .any(|s| s.role == airway_booth::capture::StreamRole::Frontal && s.landmarks.len() == 68)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{:?}",
+            harness.state().0.booth_view()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    harness.state().0.send(BoothCommand::ManualCapture {
+        reason: "test of the trained 68-point model".into(),
+    });
+    let start = Instant::now();
+    loop {
+        let view = harness.state().0.booth_view();
+        if view.steps[0].outcome.is_some() && view.saving.jobs == 0 {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "{view:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(harness);
+    let captures = clinician.captures_of(consultation_id).unwrap();
+    let best = captures
+        .iter()
+        .find(|c| {
+            c.capture.stream_role == "frontal"
+                && c.capture.quality.get("best_frame") == Some(&true.into())
+        })
+        .unwrap();
+    let sets = clinician.current_landmark_sets(best.id).unwrap();
+    let fit = sets
+        .iter()
+        .find(|s| s.set.scheme == "ibug68")
+        .expect("the 68-point fit was stored");
+    assert_eq!(
+        fit.set.source,
+        LandmarkSource::Auto {
+            model_id: trained.model_id
+        }
+    );
+    assert_eq!(fit.set.points.len(), 68);
+    // No row was registered for the settings' file.
+    assert!(clinician.latest_model("landmarks_ert").unwrap().is_none());
 }

@@ -14,6 +14,7 @@ mod ground_truth;
 mod ground_truth_ui;
 mod landmark_training;
 mod landmark_training_ui;
+mod preannotation_ui;
 mod predict;
 mod provenance;
 mod recon;

@@ -14,6 +14,7 @@ Exits with status 3 when the dlib module is not installed.
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -22,6 +23,23 @@ try:
 except ImportError:
     print("python module dlib is not installed (pip install dlib-bin)", file=sys.stderr)
     sys.exit(3)
+
+
+def machine_counters():
+    """(busy, total) CPU time counters of the machine from /proc/stat, or None."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + fields[4]
+    return sum(fields) - idle, sum(fields)
+
+
+def busy_cores(before, after):
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1]) * os.cpu_count()
 
 
 def main():
@@ -37,13 +55,21 @@ def main():
     options = dlib.shape_predictor_training_options()
     for key, value in json.loads(args.options).items():
         setattr(options, key, value)
+    counters = machine_counters()
+    cpu = time.process_time()
     start = time.perf_counter()
     dlib.train_shape_predictor(args.train_xml, args.out, options)
     train_seconds = time.perf_counter() - start
+    train_cpu_seconds = time.process_time() - cpu
+    busy = busy_cores(counters, machine_counters())
     result = {
         "dlib_version": dlib.__version__,
         "options": str(options),
         "train_seconds": train_seconds,
+        # CPU time of this process (all of dlib's threads) and the machine's busy cores
+        # over the training, so a loaded machine shows in the figures.
+        "train_cpu_seconds": train_cpu_seconds,
+        "machine_busy_cores": busy,
         "dlib_model_test_error_px": dlib.test_shape_predictor(args.test_xml, args.out),
     }
     if args.ours:
