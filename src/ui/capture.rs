@@ -334,6 +334,24 @@ impl CaptureScreen {
             "{:.1} fps, {} dropped{latency}",
             stream.fps, stream.frames_dropped
         ));
+        // Which model drew what, above the image so that it is never scrolled away.
+        if let Some(template) = &stream.template {
+            ui.horizontal_wrapped(|ui| {
+                ui.colored_label(
+                    TEMPLATE_COLOUR,
+                    format!(
+                        "rings: {} points of {} v{} (model {})",
+                        template.points.len(),
+                        crate::morphometry::scheme_key(template.model.scheme),
+                        template.model.version,
+                        template.model.model_id
+                    ),
+                );
+                if !stream.landmarks.is_empty() {
+                    ui.colored_label(FIT_68_COLOUR, "dots: 68-point fit");
+                }
+            });
+        }
         let Some(preview) = &stream.preview else {
             ui.label("waiting for frames…");
             return;
@@ -352,28 +370,15 @@ impl CaptureScreen {
         let painter = ui.painter_at(response.rect);
         let at =
             |[x, y]: [f64; 2]| response.rect.min + egui::vec2(x as f32 * scale, y as f32 * scale);
-        // The 68-point fit: green dots.
-        for p in &stream.landmarks {
-            painter.circle_filled(at(*p), 2.0, FIT_68_COLOUR);
-        }
-        // The booth template: magenta rings, so both stay readable where they overlap.
+        // The booth template: magenta rings under the 68-point fit's green dots, so both stay
+        // readable where they overlap.
         if let Some(template) = &stream.template {
             for p in &template.points {
-                painter.circle_stroke(at(*p), 3.0, egui::Stroke::new(1.5, TEMPLATE_COLOUR));
+                painter.circle_stroke(at(*p), 3.0, egui::Stroke::new(1.0, TEMPLATE_COLOUR));
             }
-            ui.colored_label(
-                TEMPLATE_COLOUR,
-                format!(
-                    "rings: {} points of {} v{} (model {})",
-                    template.points.len(),
-                    crate::morphometry::scheme_key(template.model.scheme),
-                    template.model.version,
-                    template.model.model_id
-                ),
-            );
-            if !stream.landmarks.is_empty() {
-                ui.colored_label(FIT_68_COLOUR, "dots: 68-point fit");
-            }
+        }
+        for p in &stream.landmarks {
+            painter.circle_filled(at(*p), 2.0, FIT_68_COLOUR);
         }
     }
 
