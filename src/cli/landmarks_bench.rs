@@ -11,6 +11,11 @@
 //! `test_shape_predictor` and by `landmarks test`'s code (whose fitter matches dlib to the
 //! pixel), and the exported `.dat` of ours is run through dlib's `shape_predictor` to count the
 //! points that differ from our fitter's.
+//!
+//! The machine may be shared: beside each trainer's wall time the report gives its CPU time
+//! (all its threads: the process's user + system time over the training, nothing else runs
+//! in either process meanwhile) and how many of the machine's cores were busy during it
+//! (`/proc/stat`), minus the trainer's own share: the load the other users put on it.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
