@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::{BoothSettings, StreamSource};
+use crate::capture::calibration::Board;
 use crate::protocol::Protocol;
 use crate::store::atomic::{write_atomically, Existing};
 use crate::vision::ert::DEFAULT_DLIB_MODEL_PATH;
@@ -29,6 +30,20 @@ pub struct SettingsFile {
     /// this setting existed get the default.
     #[serde(default = "default_idle_lock_minutes")]
     pub idle_lock_minutes: u32,
+    /// The printed chessboard the Calibration screen looks for (issue 14): inner corners and
+    /// square length. Files written before this setting existed get [`default_board`].
+    #[serde(default = "default_board")]
+    pub calibration_board: Board,
+}
+
+/// A 9 × 6 inner-corner board of 25 mm squares: OpenCV's sample board, printable on A4, and
+/// cols + rows odd so that two cameras number its corners alike (stereo calibration).
+pub fn default_board() -> Board {
+    Board {
+        cols: 9,
+        rows: 6,
+        square_mm: 25.0,
+    }
 }
 
 /// The idle lock time of a new site: 5 minutes (issue 11).
@@ -61,6 +76,7 @@ impl Default for SettingsFile {
             landmark_model: PathBuf::from(DEFAULT_DLIB_MODEL_PATH),
             protocol_file: None,
             idle_lock_minutes: DEFAULT_IDLE_LOCK_MINUTES,
+            calibration_board: default_board(),
         }
     }
 }
@@ -122,17 +138,31 @@ enum Kind {
     TextOrNull,
     /// A whole number of minutes; may be absent (older files).
     IdleMinutes,
+    /// `{"cols": …, "rows": …, "square_mm": …}`; may be absent (older files).
+    Board,
 }
 
 /// The fields of `settings.json` and what each holds.
-const FIELDS: [(&str, Kind); 6] = [
+const FIELDS: [(&str, Kind); 7] = [
     ("frontal", Kind::Text),
     ("profile", Kind::Text),
     ("depth", Kind::Text),
     ("landmark_model", Kind::Text),
     ("protocol_file", Kind::TextOrNull),
     ("idle_lock_minutes", Kind::IdleMinutes),
+    ("calibration_board", Kind::Board),
 ];
+
+/// Why `value` is not a board, or `None` when it is one.
+fn board_problem(value: &serde_json::Value) -> Option<String> {
+    let shape = "must be {\"cols\": inner corners, \"rows\": inner corners, \"square_mm\": length}";
+    let Ok(board) = serde_json::from_value::<Board>(value.clone()) else {
+        return Some(format!("{shape}, found {value}"));
+    };
+    Board::new(board.cols, board.rows, board.square_mm)
+        .err()
+        .map(|e| e.to_string())
+}
 
 /// Checks the JSON field by field, so that an error names the field at fault (serde alone
 /// says "invalid type: integer, expected a string at line 1 column 14").
@@ -159,7 +189,12 @@ fn check_fields(value: &serde_json::Value, path: &Path) -> Result<(), SettingsEr
         match (kind, object.get(name)) {
             (Kind::Text | Kind::TextOrNull, Some(serde_json::Value::String(_))) => {}
             (Kind::TextOrNull, Some(serde_json::Value::Null) | None) => {}
-            (Kind::IdleMinutes, None) => {}
+            (Kind::IdleMinutes | Kind::Board, None) => {}
+            (Kind::Board, Some(value)) => {
+                if let Some(problem) = board_problem(value) {
+                    return Err(field_error(name, problem));
+                }
+            }
             (Kind::IdleMinutes, Some(value)) => {
                 if let Some(problem) = idle_lock_problem(value.as_u64()) {
                     return Err(field_error(name, format!("{problem}, found {value}")));
@@ -229,6 +264,15 @@ impl SettingsFile {
             .map_err(|source| SettingsError::Write { path, source })
     }
 
+    /// The calibration board, checked.
+    pub fn board(&self) -> Result<Board, SettingsError> {
+        let b = self.calibration_board;
+        Board::new(b.cols, b.rows, b.square_mm).map_err(|e| SettingsError::Invalid {
+            field: "calibration_board",
+            problem: e.to_string(),
+        })
+    }
+
     /// The idle time after which the window locks, checked (1 to
     /// [`MAX_IDLE_LOCK_MINUTES`] minutes).
     pub fn idle_lock(&self) -> Result<std::time::Duration, SettingsError> {
@@ -246,6 +290,7 @@ impl SettingsFile {
     /// The booth settings these describe: the protocol file is read and validated here, the
     /// model file must exist (it is loaded when a capture starts).
     pub fn to_booth(&self) -> Result<BoothSettings, SettingsError> {
+        self.board()?;
         if !self.landmark_model.is_file() {
             return Err(SettingsError::Invalid {
                 field: "landmark_model",

@@ -332,6 +332,19 @@ fn write_capture(store: &mut Store, operator: &str, job: &CaptureJob) -> Result<
             if !planned.best {
                 quality.insert("clip_index".into(), clip_index.into());
             }
+            // A colour frame keeps its stream's nominal intrinsics: depth is registered to it
+            // with them where the calibration does not cover the stream at this size
+            // (`predict::stored_depth`).
+            let colour_info = job
+                .geometry
+                .iter()
+                .find(|(r, _)| *r == planned.role && *r != CaptureRole::Depth);
+            if let Some((_, info)) = colour_info {
+                quality.insert(
+                    crate::predict::stored_depth::NOMINAL_INTRINSICS_KEY.into(),
+                    serde_json::to_value(info.intrinsics).unwrap_or_default(),
+                );
+            }
             if let (CaptureRole::Depth, Some((camera, scale))) = (planned.role, depth_camera) {
                 quality.insert(
                     super::fuser::DEPTH_INTRINSICS_KEY.into(),

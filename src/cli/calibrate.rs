@@ -10,8 +10,9 @@ use anyhow::Context;
 use serde::Serialize;
 
 use crate::capture::calibration::{
-    calibrate_camera, find_chessboard_corners, Board, BoothCalibration, CalibrationOptions,
-    CameraCalibration, Coverage, CoverageReport, DetectOptions, GreyImage, StreamCalibration,
+    calibrate_camera, calibrate_stereo, find_chessboard_corners, Board, BoothCalibration,
+    CalibrationOptions, CameraCalibration, Coverage, CoverageReport, DetectOptions, GreyImage,
+    StreamCalibration, StreamExtrinsics,
 };
 
 use crate::capture::StreamRole;
@@ -47,6 +48,14 @@ pub struct CalibrateArgs {
     /// A note stored with the version (with --save), e.g. the board and room.
     #[arg(long, default_value = "")]
     pub note: String,
+    /// A second camera's folder, taken at the same moments as --images: images of the same
+    /// file name show the board at the same pose. Both cameras are calibrated and the
+    /// extrinsics between them are solved from the views both found (stereo).
+    #[arg(long, value_name = "DIR")]
+    pub images_b: Option<PathBuf>,
+    /// Which booth stream the --images-b images come from.
+    #[arg(long, value_name = "ROLE", default_value = "profile", value_parser = parse_role)]
+    pub stream_b: StreamRole,
 }
 
 fn parse_role(text: &str) -> Result<StreamRole, String> {
@@ -71,7 +80,7 @@ pub fn with_stream(
     next
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, Clone)]
 struct ImageOutcome {
     file: String,
     found: bool,
@@ -90,24 +99,64 @@ struct CalibrateOutput {
     per_image: Vec<ImageOutcome>,
     /// The booth calibration version stored (with --save).
     saved_version: Option<u32>,
+    /// The second camera and the extrinsics (with --images-b).
+    stereo: Option<StereoOutput>,
 }
 
-/// `data_dir` signs in, only for `--save`.
-pub fn run(
-    args: &CalibrateArgs,
-    data_dir: impl FnOnce() -> anyhow::Result<DataDir>,
-) -> anyhow::Result<()> {
-    // Signed in before the (slow) solve, so a refused role learns it at once.
-    let mut store = if args.save {
-        let store = Store::open_existing(&data_dir()?)?;
-        store.authorize(Action::Calibrate)?;
-        Some(store)
-    } else {
-        None
-    };
-    let board = Board::parse(&args.board, args.square_mm)?;
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.images)
-        .with_context(|| format!("cannot read {}", args.images.display()))?
+#[derive(Serialize)]
+struct StereoOutput {
+    stream: StreamRole,
+    calibration: CameraCalibration,
+    per_image: Vec<ImageOutcome>,
+    extrinsics: StreamExtrinsics,
+}
+
+/// One folder's images and the board found in them.
+struct FolderViews {
+    files: usize,
+    size: (u32, u32),
+    names: Vec<String>,
+    views: Vec<Vec<nalgebra::Point2<f64>>>,
+    /// The view of each image, where the board was found.
+    view_of_image: Vec<Option<usize>>,
+    outcomes: Vec<ImageOutcome>,
+}
+
+impl FolderViews {
+    fn solve(&self, board: &Board, dir: &std::path::Path) -> anyhow::Result<CameraCalibration> {
+        calibrate_camera(
+            board,
+            &self.views,
+            self.size.0,
+            self.size.1,
+            &CalibrationOptions::default(),
+        )
+        .with_context(|| format!("cannot calibrate from {}", dir.display()))
+    }
+
+    fn mark(&self, outcomes: &mut [ImageOutcome], cal: &CameraCalibration) {
+        for (outcome, v) in outcomes.iter_mut().zip(&self.view_of_image) {
+            if let Some(v) = v {
+                outcome.rms_px = Some(cal.views[*v].rms_px);
+                outcome.used = cal.views[*v].used;
+            }
+        }
+    }
+
+    /// (file name, view index) of every image where the board was found.
+    fn by_name(&self) -> Vec<(&str, usize)> {
+        self.names
+            .iter()
+            .zip(&self.view_of_image)
+            .filter_map(|(name, v)| Some((name.as_str(), (*v)?)))
+            .collect()
+    }
+}
+
+/// Reads every PNG or JPEG of `dir` (one size, bounded) and finds the board in each.
+fn detect_folder(dir: &std::path::Path, board: &Board) -> anyhow::Result<FolderViews> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.extension()
@@ -117,12 +166,17 @@ pub fn run(
         .collect();
     files.sort();
     if files.is_empty() {
-        anyhow::bail!("{}: no PNG or JPEG images", args.images.display());
+        anyhow::bail!("{}: no PNG or JPEG images", dir.display());
     }
     let mut size: Option<(usize, usize, PathBuf)> = None;
-    let mut outcomes = Vec::new();
-    let mut views = Vec::new();
-    let mut view_of_image = Vec::new();
+    let mut out = FolderViews {
+        files: files.len(),
+        size: (0, 0),
+        names: Vec::new(),
+        views: Vec::new(),
+        view_of_image: Vec::new(),
+        outcomes: Vec::new(),
+    };
     for path in &files {
         let (w, h) = image::image_dimensions(path)
             .with_context(|| format!("cannot read {}", path.display()))?;
@@ -150,11 +204,12 @@ pub fn run(
             .file_name()
             .map(|f| f.to_string_lossy().into_owned())
             .unwrap_or_default();
-        match find_chessboard_corners(&img, &board, &DetectOptions::default()) {
+        out.names.push(file.clone());
+        match find_chessboard_corners(&img, board, &DetectOptions::default()) {
             Ok(corners) => {
-                view_of_image.push(Some(views.len()));
-                views.push(corners);
-                outcomes.push(ImageOutcome {
+                out.view_of_image.push(Some(out.views.len()));
+                out.views.push(corners);
+                out.outcomes.push(ImageOutcome {
                     file,
                     found: true,
                     reason: None,
@@ -163,8 +218,8 @@ pub fn run(
                 });
             }
             Err(e) => {
-                view_of_image.push(None);
-                outcomes.push(ImageOutcome {
+                out.view_of_image.push(None);
+                out.outcomes.push(ImageOutcome {
                     file,
                     found: false,
                     reason: Some(e.to_string()),
@@ -175,19 +230,78 @@ pub fn run(
         }
     }
     let (w, h, _) = size.context("no image")?;
-    let (w, h) = (w as u32, h as u32);
-    let cal = calibrate_camera(&board, &views, w, h, &CalibrationOptions::default())
-        .with_context(|| format!("cannot calibrate from {}", args.images.display()))?;
-    for (outcome, v) in outcomes.iter_mut().zip(&view_of_image) {
-        if let Some(v) = v {
-            outcome.rms_px = Some(cal.views[*v].rms_px);
-            outcome.used = cal.views[*v].used;
+    out.size = (w as u32, h as u32);
+    Ok(out)
+}
+
+/// `data_dir` signs in, only for `--save`.
+pub fn run(
+    args: &CalibrateArgs,
+    data_dir: impl FnOnce() -> anyhow::Result<DataDir>,
+) -> anyhow::Result<()> {
+    // Signed in before the (slow) solve, so a refused role learns it at once.
+    let mut store = if args.save {
+        let store = Store::open_existing(&data_dir()?)?;
+        store.authorize(Action::Calibrate)?;
+        Some(store)
+    } else {
+        None
+    };
+    let board = Board::parse(&args.board, args.square_mm)?;
+    let first = detect_folder(&args.images, &board)?;
+    let second = match &args.images_b {
+        Some(dir) => {
+            if args.stream_b == args.stream {
+                anyhow::bail!(
+                    "--stream and --stream-b are both '{}': the two folders are two cameras",
+                    args.stream.name()
+                );
+            }
+            Some(detect_folder(dir, &board)?)
         }
-    }
+        None => None,
+    };
+    let cal = first.solve(&board, &args.images)?;
+    let mut outcomes = first.outcomes.clone();
+    first.mark(&mut outcomes, &cal);
+    let (w, h) = first.size;
     let mut coverage = Coverage::new(w, h);
-    for v in &views {
+    for v in &first.views {
         coverage.add(v, &board, &cal.camera);
     }
+    let stereo = match (&second, &args.images_b) {
+        (Some(second), Some(dir)) => {
+            let cal_b = second.solve(&board, dir)?;
+            let mut outcomes_b = second.outcomes.clone();
+            second.mark(&mut outcomes_b, &cal_b);
+            // Views both cameras found, by file name, that neither solve rejected.
+            let pairs: Vec<_> = first
+                .by_name()
+                .into_iter()
+                .filter_map(|(name, a)| {
+                    let (_, b) = second.by_name().into_iter().find(|(n, _)| *n == name)?;
+                    (cal.views[a].used && cal_b.views[b].used)
+                        .then(|| (first.views[a].clone(), second.views[b].clone()))
+                })
+                .collect();
+            let solved = calibrate_stereo(&cal.camera, &cal_b.camera, &board, &pairs)
+                .with_context(|| {
+                    format!(
+                        "cannot solve the {} → {} extrinsics from {} image pair(s) found in both folders",
+                        args.stream.name(),
+                        args.stream_b.name(),
+                        pairs.len()
+                    )
+                })?;
+            Some(StereoOutput {
+                stream: args.stream_b,
+                calibration: cal_b,
+                per_image: outcomes_b,
+                extrinsics: StreamExtrinsics::from_solve(args.stream, args.stream_b, &solved),
+            })
+        }
+        _ => None,
+    };
     let saved = match store.as_mut() {
         Some(store) => {
             let actor = store
@@ -196,21 +310,29 @@ pub fn run(
                 .unwrap_or(crate::store::audit::UNCLAIMED_ACTOR)
                 .to_owned();
             let in_force = store.calibration_in_force()?;
-            let next = with_stream(
+            let mut next = with_stream(
                 in_force.as_ref().map(|c| &c.calibration),
                 StreamCalibration::from_solve(args.stream, &cal),
             );
+            if let Some(stereo) = &stereo {
+                next = with_stream(
+                    Some(&next),
+                    StreamCalibration::from_solve(stereo.stream, &stereo.calibration),
+                );
+                next.extrinsics.push(stereo.extrinsics.clone());
+            }
             Some(store.save_calibration(&actor, &next, &args.note)?)
         }
         None => None,
     };
     let output = CalibrateOutput {
-        images: files.len(),
-        views_found: views.len(),
+        images: first.files,
+        views_found: first.views.len(),
         calibration: cal,
         coverage: coverage.report(),
         per_image: outcomes,
         saved_version: saved.as_ref().map(|c| c.version),
+        stereo,
     };
     let mut stdout = std::io::stdout().lock();
     if args.json {
@@ -224,6 +346,35 @@ pub fn run(
         "board {}x{} inner corners, {} mm squares; {}×{} pixels",
         board.cols, board.rows, board.square_mm, w, h
     )?;
+    if let Some(stereo) = &output.stereo {
+        let c = &stereo.calibration.camera;
+        let e = &stereo.extrinsics;
+        let t = e.pose.translation();
+        writeln!(
+            stdout,
+            "{}: fx {:.3} fy {:.3} cx {:.3} cy {:.3}, total RMS {:.4} px over {} of {} images",
+            stereo.stream.name(),
+            c.fx,
+            c.fy,
+            c.cx,
+            c.cy,
+            stereo.calibration.rms_px,
+            stereo.calibration.views_used(),
+            stereo.per_image.len()
+        )?;
+        writeln!(
+            stdout,
+            "{} → {}: translation ({:.2}, {:.2}, {:.2}) mm, rotation {:.3}°, RMS {:.4} px over {} pairs",
+            e.from.name(),
+            e.to.name(),
+            t.x,
+            t.y,
+            t.z,
+            e.pose.rotation().angle().to_degrees(),
+            e.rms_px,
+            e.views
+        )?;
+    }
     writeln!(
         stdout,
         "intrinsics: fx {:.3} fy {:.3} cx {:.3} cy {:.3}",

@@ -16,6 +16,7 @@ use nalgebra::{Point2, Point3};
 use serde::{Deserialize, Serialize};
 
 use super::features::DepthView;
+use crate::capture::calibration::Distortion;
 
 /// Why a depth could not be read.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -131,14 +132,24 @@ pub fn landmark_depth_mm(
     })
 }
 
-/// Back-projection X = z·K⁻¹(u, v, 1)ᵀ of a landmark, in millimetres in the camera frame.
+/// Back-projection X = z·K⁻¹(u, v, 1)ᵀ of a landmark, in millimetres in the camera frame
+/// (thesis eq. 5.1), with the image's lens distortion removed from (u, v) first when it has
+/// one (a calibrated camera, `capture::calibration`): the depth is along the optical axis, so
+/// X = z·(x, y, 1) with (x, y) the undistorted normalised coordinates.
 pub fn back_project(
     view: &DepthView,
     p: &Point2<f64>,
     window: &DepthWindow,
 ) -> Result<Point3<f64>, DepthError> {
     let z = landmark_depth_mm(view, p, window)?;
-    Ok(Point3::from(view.intrinsics.ray(p.x, p.y) * z))
+    if view.distortion == Distortion::default() {
+        return Ok(Point3::from(view.intrinsics.ray(p.x, p.y) * z));
+    }
+    let k = view.intrinsics;
+    let (x, y) = view
+        .distortion
+        .remove((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy);
+    Ok(Point3::new(x * z, y * z, z))
 }
 
 /// Euclidean distance ‖X_a − X_b‖ in millimetres between two back-projected points.
@@ -178,6 +189,8 @@ mod tests {
             height,
             depth_mm,
             intrinsics: k,
+            distortion: Distortion::default(),
+            origin: Default::default(),
         }
     }
 
@@ -213,6 +226,8 @@ mod tests {
                 height,
                 depth_mm,
                 intrinsics: k,
+                distortion: Distortion::default(),
+                origin: Default::default(),
             },
             centre,
             radius,

@@ -29,6 +29,7 @@ use super::extension::head_extension_deg;
 use super::shape::ShapeModel;
 use super::texture::TextureModel;
 use super::{builtin_scheme, check_points, scheme_from_key, scheme_key, steps, MorphometryError};
+use crate::capture::calibration::{Distortion, IntrinsicsOrigin};
 use crate::capture::frame::Intrinsics;
 use crate::vision::scheme::{BuiltinScheme, Scheme};
 
@@ -42,6 +43,12 @@ pub struct DepthView {
     pub depth_mm: Vec<u16>,
     /// Intrinsics of the (registered) image, K of thesis eq. (5.1).
     pub intrinsics: Intrinsics,
+    /// The lens distortion of the image the landmarks were placed on (zero for a pinhole
+    /// image): a landmark's ray is K⁻¹(u, v, 1)ᵀ after the distortion is removed.
+    pub distortion: Distortion,
+    /// Whether the millimetres read from this map rest on a stored calibration or on nominal
+    /// intrinsics; every millimetre feature carries it ([`FeatureVector::millimetre_origins`]).
+    pub origin: IntrinsicsOrigin,
 }
 
 /// One landmarked capture of a protocol step.
@@ -54,6 +61,10 @@ pub struct LandmarkedImage {
     /// The photo, needed for the oral-cavity texture (`frontal_tongue_out`).
     pub image: Option<GrayImage>,
     pub depth: Option<DepthView>,
+    /// Why `depth` is absent when the step was expected to have one (no depth frame near the
+    /// capture, no calibrated transform to this camera, an unreadable depth frame…); the
+    /// millimetre features of the step are missing with this reason.
+    pub depth_unavailable: Option<String>,
 }
 
 /// The landmarked captures of one consultation, keyed by protocol step id.
@@ -126,11 +137,25 @@ pub struct FeatureVector {
     pub feature_set: FeatureSetId,
     pub values: BTreeMap<String, f64>,
     pub missing: Vec<MissingFeature>,
+    /// For every millimetre value (`…_mm`) in `values`: the intrinsics it rests on, a stored
+    /// calibration by version or nominal ones (issue 14: every millimetre carries its origin).
+    #[serde(default)]
+    pub millimetre_origins: BTreeMap<String, IntrinsicsOrigin>,
+}
+
+/// The origin of the depth map behind a millimetre feature `<step>.<measurement>_mm`.
+fn millimetre_origin(shapes: &ConsultationShapes, name: &str) -> Option<IntrinsicsOrigin> {
+    if !name.ends_with("_mm") {
+        return None;
+    }
+    let step = name.split('.').next()?;
+    Some(shapes.steps.get(step)?.depth.as_ref()?.origin)
 }
 
 impl FeatureVector {
     fn from_results(
         feature_set: FeatureSetId,
+        shapes: &ConsultationShapes,
         results: Vec<(String, Result<f64, MorphometryError>)>,
     ) -> FeatureVector {
         let mut values = BTreeMap::new();
@@ -150,10 +175,15 @@ impl FeatureVector {
                 }),
             }
         }
+        let millimetre_origins = values
+            .keys()
+            .filter_map(|name| Some((name.clone(), millimetre_origin(shapes, name)?)))
+            .collect();
         FeatureVector {
             feature_set,
             values,
             missing,
+            millimetre_origins,
         }
     }
 }
@@ -340,6 +370,10 @@ fn measurement_mm(
         .as_ref()
         .ok_or_else(|| MorphometryError::NoDepth {
             step: step.to_owned(),
+            reason: image
+                .depth_unavailable
+                .clone()
+                .unwrap_or_else(|| "none was captured".to_owned()),
         })?;
     check_depth_view(view).map_err(|source| MorphometryError::DepthView {
         step: step.to_owned(),
@@ -420,6 +454,7 @@ fn model_free_features(
 pub fn distance_features(shapes: &ConsultationShapes, set: FeatureSetId) -> FeatureVector {
     FeatureVector::from_results(
         set,
+        shapes,
         model_free_features(shapes, set, &DepthWindow::default()),
     )
 }
@@ -441,6 +476,9 @@ pub struct BedsideEstimates {
     /// Why each absent estimate is absent (names: the field names above).
     #[serde(default)]
     pub missing: Vec<MissingFeature>,
+    /// The intrinsics each millimetre estimate rests on (names: the field names above).
+    #[serde(default)]
+    pub origins: BTreeMap<String, IntrinsicsOrigin>,
 }
 
 /// Bedside fields measurable from the captures: millimetres need the step's depth map, the
@@ -488,6 +526,15 @@ pub fn bedside_estimates(shapes: &ConsultationShapes) -> BedsideEstimates {
         ),
     );
     let extension = record("head_extension_deg", extension_angle(shapes));
+    let origin = |step: &str| shapes.steps.get(step)?.depth.as_ref().map(|d| d.origin);
+    for (name, value, step) in [
+        ("thyromental_distance_mm", tmd, steps::PROFILE_NEUTRAL),
+        ("interincisor_gap_mm", gap, steps::FRONTAL_MOUTH_OPEN),
+    ] {
+        if let (Some(_), Some(origin)) = (value, origin(step)) {
+            estimates.origins.insert(name.to_owned(), origin);
+        }
+    }
     estimates.thyromental_distance_mm = tmd;
     estimates.interincisor_gap_mm = gap;
     estimates.head_extension_deg = extension;
@@ -837,7 +884,7 @@ impl FeatureExtractor {
                 coefficients,
             );
         }
-        FeatureVector::from_results(set, results)
+        FeatureVector::from_results(set, shapes, results)
     }
 }
 

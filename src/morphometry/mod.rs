@@ -93,8 +93,8 @@ pub enum MorphometryError {
         length: String,
         value: f64,
     },
-    #[error("step `{step}` has no depth map")]
-    NoDepth { step: String },
+    #[error("step `{step}` has no depth map: {reason}")]
+    NoDepth { step: String, reason: String },
     #[error("step `{step}`, landmark `{point}`: {source}")]
     Depth {
         step: String,

@@ -92,7 +92,11 @@ pub fn photograph(
             height: HEIGHT,
             depth_mm: vec![DEPTH_MM as u16; (WIDTH * HEIGHT) as usize],
             intrinsics: k,
+            distortion: crate::capture::calibration::Distortion::default(),
+            // A synthetic pinhole camera: no stored calibration stands behind it.
+            origin: crate::capture::calibration::IntrinsicsOrigin::Nominal,
         }),
+        depth_unavailable: None,
     }
 }
 

@@ -127,6 +127,7 @@ impl DemoShapeSpec {
                     points,
                     image: None,
                     depth: None,
+                    depth_unavailable: None,
                 },
             );
         }

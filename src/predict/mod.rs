@@ -36,4 +36,5 @@ pub mod refit;
 pub mod roc;
 pub mod service;
 pub mod split;
+pub mod stored_depth;
 pub mod svm;

@@ -23,6 +23,7 @@ use super::protocol::{
     evaluate_with, ProtocolConfig, ProtocolError, ScenarioReport, ThresholdMethod,
 };
 use super::refit::RefittedFeatures;
+use super::stored_depth::{registered_depth, CalibrationVersions, DepthProvenance};
 use crate::domain::{BedsideScores, GroundTruthLabel};
 use crate::morphometry::{
     bedside_estimates, BedsideEstimates, ConsultationShapes, ExtractorConfig, FeatureExtractor,
@@ -176,8 +177,10 @@ pub struct ConsultationPrediction {
     pub contributions: Vec<FeatureContribution>,
     pub bedside: BedsideScores,
     pub banner: Option<String>,
-    /// The captures whose landmarks the features come from.
+    /// The captures whose landmarks (and registered depth) the features come from.
     pub input_captures: Vec<RowId>,
+    /// Per step, the depth frame registered to its capture for the millimetre features.
+    pub depth: BTreeMap<String, DepthProvenance>,
     /// Where the consultation's captures came from: a prediction from demo captures is not
     /// about the patient and says so ([`crate::domain::SourceSummary::warning`]).
     pub capture_source: crate::domain::SourceSummary,
@@ -201,6 +204,9 @@ pub enum PredictionAvailability {
 pub struct StoredShapes {
     pub shapes: ConsultationShapes,
     pub captures: Vec<RowId>,
+    /// Per step whose landmarked capture got registered depth: which depth frame, how far in
+    /// time, on which calibration (or nominal intrinsics).
+    pub depth: BTreeMap<String, DepthProvenance>,
 }
 
 /// Richer schemes first: a booth template set carries the 68 points and more.
@@ -243,7 +249,7 @@ pub fn consultation_shapes(
     store: &Store,
     consultation: RowId,
 ) -> Result<StoredShapes, ServiceError> {
-    read_shapes(store, consultation, Photos::Decode)
+    read_shapes(store, consultation, Photos::Decode, Depth::Register)
 }
 
 /// Whether [`read_shapes`] decodes the photos the texture features need, or only reads the
@@ -254,15 +260,32 @@ enum Photos {
     Skip,
 }
 
+/// Whether [`read_shapes`] registers each landmarked capture's depth frame (the millimetre
+/// features), or leaves depth out (counting a cohort needs none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Depth {
+    Register,
+    Skip,
+}
+
 fn read_shapes(
     store: &Store,
     consultation: RowId,
     photos: Photos,
+    depth: Depth,
 ) -> Result<StoredShapes, ServiceError> {
     let mut steps = BTreeMap::new();
     let mut captures = Vec::new();
-    for capture in store.current_captures(consultation)? {
-        if !is_best_frame(&capture) {
+    let mut provenance = BTreeMap::new();
+    let current = store.current_captures(consultation)?;
+    let depth_captures: Vec<CaptureRecord> = current
+        .iter()
+        .filter(|c| c.capture.stream_role == "depth")
+        .cloned()
+        .collect();
+    let mut calibrations = CalibrationVersions::default();
+    for capture in current {
+        if !is_best_frame(&capture) || capture.capture.stream_role == "depth" {
             continue;
         }
         let step = capture.capture.protocol_step.clone();
@@ -295,6 +318,21 @@ fn read_shapes(
         if replaces_richer {
             continue;
         }
+        let (registered, depth_unavailable) = match depth {
+            Depth::Skip => (None, None),
+            Depth::Register => {
+                match registered_depth(store, &capture, &depth_captures, &mut calibrations)? {
+                    Ok((view, origin)) => {
+                        provenance.insert(step.clone(), origin);
+                        (Some(view), None)
+                    }
+                    Err(reason) => {
+                        provenance.remove(&step);
+                        (None, Some(reason))
+                    }
+                }
+            }
+        };
         captures.push(capture.id);
         steps.insert(
             step,
@@ -302,13 +340,20 @@ fn read_shapes(
                 scheme,
                 points,
                 image,
-                depth: None,
+                depth: registered,
+                depth_unavailable,
             },
         );
     }
+    captures.extend(
+        provenance
+            .values()
+            .map(|p: &DepthProvenance| p.depth_capture),
+    );
     Ok(StoredShapes {
         shapes: ConsultationShapes { steps },
         captures,
+        depth: provenance,
     })
 }
 
@@ -343,7 +388,11 @@ pub const SOURCE_NOT_RECORDED: &str =
     "captures stored before their source was recorded (they may be the demo); retake them";
 const NO_FRONTAL: &str = "no landmarks on the frontal neutral capture";
 
-fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, ServiceError> {
+fn stored_shapes(
+    store: &Store,
+    photos: Photos,
+    depth: Depth,
+) -> Result<LabelledShapes, ServiceError> {
     let export = store.cohort_export()?;
     let mut out = LabelledShapes {
         source: format!("store {}", store.database_path().display()),
@@ -371,7 +420,7 @@ fn stored_shapes(store: &Store, photos: Photos) -> Result<LabelledShapes, Servic
             continue;
         };
         out.labelled[label.index()] += 1;
-        let shapes = read_shapes(store, consultation, photos)?.shapes;
+        let shapes = read_shapes(store, consultation, photos, depth)?.shapes;
         if !shapes.steps.contains_key(steps::FRONTAL_NEUTRAL) {
             *out.excluded.entry(NO_FRONTAL.into()).or_default() += 1;
             continue;
@@ -425,7 +474,7 @@ fn demo_shapes(seed: u64) -> Result<LabelledShapes, ServiceError> {
 
 fn labelled_shapes(store: &Store, data: TrainingData) -> Result<LabelledShapes, ServiceError> {
     match data {
-        TrainingData::StoredCohort => stored_shapes(store, Photos::Decode),
+        TrainingData::StoredCohort => stored_shapes(store, Photos::Decode, Depth::Register),
         TrainingData::Demo { seed } => demo_shapes(seed),
     }
 }
@@ -509,7 +558,7 @@ fn featurise(
 /// What the stored cohort can train on now (cheap enough for a screen refresh on a few
 /// thousand consultations: no images are decoded and no PCA is fitted).
 pub fn cohort_status(store: &Store) -> Result<CohortStatus, ServiceError> {
-    let data = stored_shapes(store, Photos::Skip)?;
+    let data = stored_shapes(store, Photos::Skip, Depth::Skip)?;
     let mut usable = [0; 3];
     for &label in &data.labels {
         usable[label.index()] += 1;
@@ -809,21 +858,65 @@ pub fn predict_consultation(
             contributions,
             bedside: BedsideScores::compute(&record.consultation.assessment),
             input_captures: stored.captures,
+            depth: stored.depth,
             capture_source: store.consultation_source(consultation)?,
         },
     )))
 }
 
+/// The bedside fields the captures measure, with the registered depth frames their
+/// millimetres come from (the provenance a confirmed measurement is stored with).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MeasuredBedside {
+    pub estimates: BedsideEstimates,
+    /// Per protocol step, the depth frame registered to its landmarked capture.
+    pub depth: BTreeMap<String, DepthProvenance>,
+}
+
+/// A measured bedside length in millimetres with what it rests on.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MeasuredLength {
+    pub value_mm: f64,
+    pub provenance: DepthProvenance,
+}
+
+impl MeasuredBedside {
+    /// The thyromental distance measured on the neutral profile (`profile_neutral`).
+    pub fn thyromental_distance(&self) -> Option<MeasuredLength> {
+        self.length(
+            self.estimates.thyromental_distance_mm,
+            steps::PROFILE_NEUTRAL,
+        )
+    }
+
+    /// The interincisor gap measured on the mouth-open image (`frontal_mouth_open`).
+    pub fn interincisor_gap(&self) -> Option<MeasuredLength> {
+        self.length(
+            self.estimates.interincisor_gap_mm,
+            steps::FRONTAL_MOUTH_OPEN,
+        )
+    }
+
+    fn length(&self, value: Option<f64>, step: &str) -> Option<MeasuredLength> {
+        Some(MeasuredLength {
+            value_mm: value?,
+            provenance: self.depth.get(step)?.clone(),
+        })
+    }
+}
+
 /// The bedside fields the consultation's captures measure (thyromental distance and
 /// interincisor gap where a registered depth map exists, head-and-neck extension from the
-/// profile steps), for the clinician to compare with the examination.
+/// profile steps), for the clinician to confirm or override at the bedside.
 pub fn measured_bedside(
     store: &Store,
     consultation: RowId,
-) -> Result<BedsideEstimates, ServiceError> {
-    Ok(bedside_estimates(
-        &read_shapes(store, consultation, Photos::Skip)?.shapes,
-    ))
+) -> Result<MeasuredBedside, ServiceError> {
+    let stored = read_shapes(store, consultation, Photos::Skip, Depth::Register)?;
+    Ok(MeasuredBedside {
+        estimates: bedside_estimates(&stored.shapes),
+        depth: stored.depth,
+    })
 }
 
 /// Stores a prediction with the feature set, features and explanation it rests on.
@@ -838,6 +931,8 @@ pub fn record_prediction(
         "threshold": prediction.prediction.threshold,
         "feature_set": prediction.feature_set,
         "features": prediction.features.values,
+        "millimetre_origins": prediction.features.millimetre_origins,
+        "depth": prediction.depth,
         "contributions": prediction.contributions,
         "banner": prediction.banner,
         "capture_source": prediction.capture_source.column_text(),

@@ -40,6 +40,7 @@ pub mod annotation;
 pub mod atomic;
 pub mod audit;
 pub mod backup;
+pub mod bedside_entries;
 pub mod calibrations;
 pub mod captures;
 pub mod check;

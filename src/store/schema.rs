@@ -77,6 +77,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0013_booth_calibrations.sql",
         sql: include_str!("../../migrations/0013_booth_calibrations.sql"),
     },
+    Migration {
+        version: 15,
+        name: "0015_bedside_value_entries.sql",
+        sql: include_str!("../../migrations/0015_bedside_value_entries.sql"),
+    },
 ];
 
 /// The schema version this build writes.

@@ -8,8 +8,26 @@ use crate::domain::{
     History, Kilograms, MallampatiClass, MandibularSubluxation, PreviousDifficultIntubation,
     Severity, UpperLipBiteClass, ValidationError, ValidationErrors,
 };
+use crate::predict::service::{self, MeasuredBedside, MeasuredLength};
+use crate::store::bedside_entries::{
+    BedsideEntryRecord, BedsideValueSource, MeasurementBasis, NewBedsideEntry,
+};
 use crate::store::{RowId, Store, StoreError};
 use chrono::NaiveDate;
+use crossbeam_channel::Receiver;
+
+/// Who is behind a measurable bedside field's value in the form (issue 14: "the form keeps
+/// who entered what").
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum EntryState {
+    /// As loaded from the store (or blank): saving records no new entry for the field.
+    #[default]
+    Unchanged,
+    /// The clinician confirmed the measurement from the captures.
+    Confirmed(MeasurementBasis),
+    /// The person typed the value (overriding the suggestion if one was shown).
+    Typed,
+}
 
 /// The form as typed: numbers stay text until they parse, so nothing the operator typed is lost.
 #[derive(Debug, Clone, Default)]
@@ -26,7 +44,9 @@ pub struct ConsultationForm {
     pub airway_symptoms: Option<bool>,
     pub mallampati: Option<MallampatiClass>,
     pub thyromental_cm: String,
+    pub thyromental_entry: EntryState,
     pub interincisor_cm: String,
+    pub interincisor_entry: EntryState,
     pub subluxation: Option<MandibularSubluxation>,
     pub head_neck_deg: String,
     pub upper_lip_bite: Option<UpperLipBiteClass>,
@@ -67,7 +87,9 @@ impl ConsultationForm {
             airway_symptoms: a.history.airway_pathology_symptoms,
             mallampati: m.mallampati_class,
             thyromental_cm: text(m.thyromental_distance_cm.map(|v| v.0)),
+            thyromental_entry: EntryState::Unchanged,
             interincisor_cm: text(m.interincisor_gap_cm.map(|v| v.0)),
+            interincisor_entry: EntryState::Unchanged,
             subluxation: m.mandibular_subluxation,
             head_neck_deg: text(m.head_neck_movement_deg.map(|v| v.0)),
             upper_lip_bite: m.upper_lip_bite_class,
@@ -162,6 +184,114 @@ impl ConsultationForm {
     }
 }
 
+impl ConsultationForm {
+    /// The entries a save of `consultation` (as parsed from this form, stored as `id`)
+    /// records: a confirmed measurement, or a typed value with the suggestion it overrode.
+    pub fn bedside_entries(
+        &self,
+        id: RowId,
+        consultation: &Consultation,
+        measured: Option<&MeasuredBedside>,
+    ) -> Vec<NewBedsideEntry> {
+        let m = &consultation.assessment.measurements;
+        let suggestion = |length: Option<MeasuredLength>| length.map(|l| basis_of(&l));
+        [
+            (
+                field::THYROMENTAL,
+                &self.thyromental_entry,
+                m.thyromental_distance_cm.map(|v| v.0),
+                suggestion(measured.and_then(MeasuredBedside::thyromental_distance)),
+            ),
+            (
+                field::INTERINCISOR,
+                &self.interincisor_entry,
+                m.interincisor_gap_cm.map(|v| v.0),
+                suggestion(measured.and_then(MeasuredBedside::interincisor_gap)),
+            ),
+        ]
+        .into_iter()
+        .filter_map(|(name, state, value_cm, suggestion)| {
+            let source = match state {
+                EntryState::Unchanged => return None,
+                EntryState::Confirmed(basis) => BedsideValueSource::Measured(basis.clone()),
+                EntryState::Typed => BedsideValueSource::Entered { suggestion },
+            };
+            Some(NewBedsideEntry {
+                consultation_id: id,
+                field: name.to_owned(),
+                value_cm,
+                source,
+            })
+        })
+        .collect()
+    }
+}
+
+fn basis_of(length: &MeasuredLength) -> MeasurementBasis {
+    MeasurementBasis {
+        measured_mm: length.value_mm,
+        colour_capture: length.provenance.colour_capture,
+        depth_capture: length.provenance.depth_capture,
+        intrinsics: length.provenance.origin,
+    }
+}
+
+/// The measurement of a consultation's captures, computed on a worker: decoding and
+/// registering the depth frames is too slow for the UI thread (issue 12).
+struct Measuring {
+    consultation: RowId,
+    reply: Receiver<Result<MeasuredBedside, String>>,
+    result: Option<Result<MeasuredBedside, String>>,
+}
+
+impl Measuring {
+    fn start(store: &Store, consultation: RowId) -> Measuring {
+        let (send, reply) = crossbeam_channel::bounded(1);
+        let data_dir = store.data_dir().clone();
+        let spawned = std::thread::Builder::new()
+            .name("bedside-measurement".into())
+            .spawn(move || {
+                let result = Store::open(&data_dir)
+                    .map_err(|e| e.to_string())
+                    .and_then(|store| {
+                        service::measured_bedside(&store, consultation).map_err(|e| e.to_string())
+                    });
+                let _ = send.send(result);
+            });
+        Measuring {
+            consultation,
+            reply,
+            result: spawned
+                .err()
+                .map(|e| Err(format!("cannot start the measurement worker: {e}"))),
+        }
+    }
+
+    fn poll(&mut self) -> Option<&MeasuredBedside> {
+        if self.result.is_none() {
+            if let Ok(result) = self.reply.try_recv() {
+                self.result = Some(result);
+            }
+        }
+        self.result.as_ref().and_then(|r| r.as_ref().ok())
+    }
+}
+
+/// The entry in force of a field: the latest.
+fn latest_entry<'a>(
+    entries: &'a [BedsideEntryRecord],
+    name: &str,
+) -> Option<&'a BedsideEntryRecord> {
+    entries.iter().rev().find(|e| e.entry.field == name)
+}
+
+/// What the form shows beside a measurable field.
+struct MeasuredField<'a> {
+    suggestion: Option<MeasuredLength>,
+    /// The entry in force (the latest), if any.
+    entry: Option<&'a BedsideEntryRecord>,
+}
+
 /// The consultations of one patient and the form of the one being edited.
 pub struct ConsultationScreen {
     patient_id: RowId,
@@ -174,6 +304,10 @@ pub struct ConsultationScreen {
     status: Option<String>,
     /// The consultation whose intubation record the user asked to enter.
     ground_truth_request: Option<RowId>,
+    /// The measured bedside values of the consultation being edited (worker).
+    measuring: Option<Measuring>,
+    /// Who entered the measurable bedside values of the consultation being edited.
+    entries: Vec<BedsideEntryRecord>,
 }
 
 impl ConsultationScreen {
@@ -199,7 +333,23 @@ impl ConsultationScreen {
             problems: Vec::new(),
             status: None,
             ground_truth_request: None,
+            measuring: None,
+            entries: Vec::new(),
         })
+    }
+
+    /// Starts measuring `consultation`'s captures and reads who entered its values.
+    fn load_measured(&mut self, store: &Store, consultation: RowId) {
+        if self.measuring.as_ref().map(|m| m.consultation) != Some(consultation) {
+            self.measuring = Some(Measuring::start(store, consultation));
+        }
+        match store.bedside_entries(consultation) {
+            Ok(entries) => self.entries = entries,
+            Err(e) => {
+                self.entries.clear();
+                self.status = Some(format!("Cannot read who entered the bedside values: {e}"));
+            }
+        }
     }
 
     /// The consultation whose intubation record the user asked to enter, once.
@@ -210,6 +360,7 @@ impl ConsultationScreen {
     /// Draws the screen; returns the stored consultation whose booth capture the user started.
     pub fn ui(&mut self, ui: &mut egui::Ui, store: &mut Store, operator: &str) -> Option<RowId> {
         let mut start_capture = None;
+        let mut select = None;
         ui.horizontal(|ui| {
             ui.heading(format!("Consultation — patient {}", self.study_id));
             ui.add_space(16.0);
@@ -222,16 +373,47 @@ impl ConsultationScreen {
                     self.editing = Some(record.id);
                     self.form = ConsultationForm::from_consultation(&record.consultation);
                     self.problems.clear();
+                    select = Some(record.id);
                 }
             }
         });
+        if let Some(id) = select {
+            self.load_measured(store, id);
+        }
+        let measured = match &mut self.measuring {
+            Some(m) if Some(m.consultation) == self.editing => {
+                if m.result.is_none() {
+                    ui.ctx()
+                        .request_repaint_after(std::time::Duration::from_millis(100));
+                }
+                m.poll().cloned()
+            }
+            _ => None,
+        };
+        let thyromental = MeasuredField {
+            suggestion: measured
+                .as_ref()
+                .and_then(MeasuredBedside::thyromental_distance),
+            entry: latest_entry(&self.entries, field::THYROMENTAL),
+        };
+        let interincisor = MeasuredField {
+            suggestion: measured
+                .as_ref()
+                .and_then(MeasuredBedside::interincisor_gap),
+            entry: latest_entry(&self.entries, field::INTERINCISOR),
+        };
         if let Some(status) = &self.status {
             ui.label(status);
         }
         ui.separator();
         let problems = self.problems.clone();
         ui.columns(2, |columns| {
-            form_ui(&mut columns[0], &mut self.form, &problems);
+            form_ui(
+                &mut columns[0],
+                &mut self.form,
+                &problems,
+                [&thyromental, &interincisor],
+            );
             scores_ui(&mut columns[1], &self.form);
         });
         ui.separator();
@@ -240,7 +422,7 @@ impl ConsultationScreen {
                 .add(egui::Button::new("Save consultation").min_size(egui::vec2(180.0, 36.0)))
                 .clicked()
             {
-                self.save(store, operator);
+                self.save(store, operator, measured.as_ref());
             }
             let capture =
                 egui::Button::new("Start booth capture").min_size(egui::vec2(180.0, 36.0));
@@ -268,7 +450,7 @@ impl ConsultationScreen {
         start_capture
     }
 
-    fn save(&mut self, store: &mut Store, operator: &str) {
+    fn save(&mut self, store: &mut Store, operator: &str, measured: Option<&MeasuredBedside>) {
         let consultation = match self.form.parse() {
             Ok(c) => c,
             Err(errors) => {
@@ -282,17 +464,26 @@ impl ConsultationScreen {
             self.status = Some("Not saved: correct the fields marked in red.".into());
             return;
         }
-        let result = match self.editing {
-            Some(id) => store
-                .update_consultation(operator, id, &consultation)
-                .map(|()| id),
-            None => store.add_consultation(operator, self.patient_id, &consultation),
-        };
+        // The consultation and who entered its measurable values, in one transaction.
+        let (editing, patient_id, form) = (self.editing, self.patient_id, &self.form);
+        let result = store.write(operator, |w| {
+            let id = match editing {
+                Some(id) => w.update_consultation(id, &consultation).map(|()| id)?,
+                None => w.add_consultation(patient_id, &consultation)?,
+            };
+            for entry in form.bedside_entries(id, &consultation, measured) {
+                w.record_bedside_entry(&entry)?;
+            }
+            Ok(id)
+        });
         match result.and_then(|id| Ok((id, store.consultations_of(self.patient_id)?))) {
             Ok((id, records)) => {
                 self.editing = Some(id);
                 self.records = records;
                 self.problems.clear();
+                self.form.thyromental_entry = EntryState::Unchanged;
+                self.form.interincisor_entry = EntryState::Unchanged;
+                self.load_measured(store, id);
                 self.status = Some(format!("Saved visit of {}.", consultation.visit_date));
             }
             Err(StoreError::Validation(errors)) => self.problems = errors.problems,
@@ -337,6 +528,92 @@ fn text_row(
     row_problem(ui, problems, name);
 }
 
+/// A bedside length the captures can measure: the typed value (cm), and below it the
+/// measurement as a suggestion with a Confirm button, and who entered the value in force.
+/// Typing marks the value as entered by the person; Confirm copies the measurement rounded to
+/// 0.1 cm and marks it as confirmed (`store::bedside_entries`).
+#[allow(clippy::too_many_arguments)]
+fn measured_row(
+    ui: &mut egui::Ui,
+    label: &str,
+    value: &mut String,
+    state: &mut EntryState,
+    measured: &MeasuredField<'_>,
+    problems: &[ValidationError],
+    name: &str,
+) {
+    let label_response = ui.label(label);
+    ui.horizontal(|ui| {
+        let edit = ui
+            .add(egui::TextEdit::singleline(value).desired_width(90.0))
+            .labelled_by(label_response.id);
+        if edit.changed() {
+            *state = EntryState::Typed;
+        }
+        ui.label("cm");
+    });
+    row_problem(ui, problems, name);
+    if let Some(suggestion) = &measured.suggestion {
+        ui.label("");
+        ui.horizontal(|ui| {
+            let cm = suggestion.value_mm / 10.0;
+            ui.label(format!(
+                "Measured {cm:.1} cm ({})",
+                suggestion.provenance.origin.label()
+            ))
+            .on_hover_text(format!(
+                "colour capture {}, depth capture {} ({:.0} ms apart)",
+                suggestion.provenance.colour_capture,
+                suggestion.provenance.depth_capture,
+                suggestion.provenance.gap_us as f64 / 1000.0
+            ));
+            let confirm = format!("Confirm measured {}", label.to_lowercase());
+            if ui.button(confirm).clicked() {
+                *value = format!("{cm:.1}");
+                *state = EntryState::Confirmed(basis_of(suggestion));
+            }
+        });
+        ui.label("");
+        ui.end_row();
+    }
+    let note = match state {
+        EntryState::Confirmed(_) => Some("confirmed from the measurement (not saved yet)".into()),
+        EntryState::Typed if measured.suggestion.is_some() => {
+            Some("entered by you, overriding the measurement (not saved yet)".into())
+        }
+        EntryState::Typed => None,
+        EntryState::Unchanged => measured.entry.map(entry_text),
+    };
+    if let Some(note) = note {
+        ui.label("");
+        ui.weak(note);
+        ui.label("");
+        ui.end_row();
+    }
+}
+
+/// Who entered the value in force, in words.
+fn entry_text(record: &BedsideEntryRecord) -> String {
+    let when = record.entered_at.get(..10).unwrap_or(&record.entered_at);
+    match &record.entry.source {
+        BedsideValueSource::Measured(basis) => format!(
+            "confirmed from the measurement by {} on {when} ({})",
+            record.entered_by,
+            basis.intrinsics.label()
+        ),
+        BedsideValueSource::Entered {
+            suggestion: Some(basis),
+        } => format!(
+            "entered by {} on {when}, overriding the measured {:.1} cm",
+            record.entered_by,
+            basis.measured_mm / 10.0
+        ),
+        BedsideValueSource::Entered { suggestion: None } => {
+            format!("entered by {} on {when}", record.entered_by)
+        }
+    }
+}
+
 fn choice_row<T: Copy + PartialEq>(
     ui: &mut egui::Ui,
     label: &str,
@@ -355,7 +632,12 @@ fn choice_row<T: Copy + PartialEq>(
     row_problem(ui, problems, name);
 }
 
-fn form_ui(ui: &mut egui::Ui, f: &mut ConsultationForm, problems: &[ValidationError]) {
+fn form_ui(
+    ui: &mut egui::Ui,
+    f: &mut ConsultationForm,
+    problems: &[ValidationError],
+    [thyromental, interincisor]: [&MeasuredField<'_>; 2],
+) {
     let yes_no = [(true, "yes"), (false, "no")];
     let severity = [
         (Severity::Normal, "normal"),
@@ -456,19 +738,21 @@ fn form_ui(ui: &mut egui::Ui, f: &mut ConsultationForm, problems: &[ValidationEr
                         problems,
                         field::MALLAMPATI,
                     );
-                    text_row(
+                    measured_row(
                         ui,
                         "Thyromental distance",
-                        "cm",
                         &mut f.thyromental_cm,
+                        &mut f.thyromental_entry,
+                        thyromental,
                         problems,
                         field::THYROMENTAL,
                     );
-                    text_row(
+                    measured_row(
                         ui,
                         "Interincisor gap",
-                        "cm",
                         &mut f.interincisor_cm,
+                        &mut f.interincisor_entry,
+                        interincisor,
                         problems,
                         field::INTERINCISOR,
                     );

@@ -5,6 +5,7 @@ mod annotate;
 pub mod annotate_editor;
 pub mod annotate_train;
 mod audit;
+pub mod calibration;
 mod capture;
 pub mod consultation;
 mod file_dialog;
@@ -172,6 +173,8 @@ pub struct BoothApp {
     lock: sign_in::Lock,
     audit: audit::AuditScreen,
     annotate: annotate::AnnotateScreen,
+    /// Opened with the tab, on the board of the settings as saved then.
+    calibration: Option<calibration::CalibrationScreen>,
     /// Fuses the depth-scan clips into scans in the background; started with the first
     /// capture and kept across consultations, so leaving the capture screen does not stop it.
     fuser: Option<crate::booth::fuser::ScanFuser>,
@@ -189,6 +192,7 @@ enum Screen {
     Settings,
     Audit,
     Annotate,
+    Calibration,
 }
 
 impl Screen {
@@ -206,6 +210,7 @@ impl Screen {
             Screen::Settings => Action::ChangeSettings,
             Screen::Audit => Action::ReadAudit,
             Screen::Annotate => Action::ReadAnnotationQueue,
+            Screen::Calibration => Action::Calibrate,
         }
     }
 }
@@ -254,6 +259,7 @@ impl BoothApp {
             lock: sign_in::Lock::new(idle_lock),
             audit: audit::AuditScreen::default(),
             annotate: annotate::AnnotateScreen::default(),
+            calibration: None,
             fuser: None,
         }
     }
@@ -334,6 +340,13 @@ impl BoothApp {
                         "Annotate".to_owned(),
                         self.store.session().role().is_some(),
                     ),
+                    // A calibration names the account that saved it: a scratch store
+                    // without accounts has none to name.
+                    (
+                        Screen::Calibration,
+                        "Calibration".to_owned(),
+                        self.store.session().role().is_some(),
+                    ),
                     (Screen::Settings, "Settings".to_owned(), true),
                     // A scratch store without accounts has no audit viewer to show.
                     (
@@ -412,6 +425,18 @@ impl BoothApp {
                     }
                 }
                 (Screen::Audit, _, _) => self.audit.ui(ui, &self.store),
+                (Screen::Calibration, _, _) => {
+                    let board = self.settings_screen.board();
+                    let screen = self
+                        .calibration
+                        .get_or_insert_with(|| calibration::CalibrationScreen::new(board));
+                    screen.ui(
+                        ui,
+                        &mut self.store,
+                        &self.operator,
+                        self.settings.as_ref().ok(),
+                    );
+                }
                 (Screen::Annotate, _, _) => self.annotate.ui(ui, &mut self.store, &self.operator),
                 (Screen::Models, _, _) => self.models.ui(ui, &self.store, &self.operator),
                 (Screen::GroundTruth, _, _) => {

@@ -39,6 +39,9 @@ pub struct RefreshKey {
     pub models_generation: u64,
 }
 
+/// Heading of the millimetre features measured on registered depth.
+pub const MEASURED_HEADING: &str = "Measured from depth";
+
 /// Shown while the worker computes the prediction.
 pub const COMPUTING_TEXT: &str = "Computing the prediction…";
 
@@ -382,8 +385,43 @@ fn prediction_ui(ui: &mut egui::Ui, prediction: &ConsultationPrediction) {
              positive pushes towards difficult.",
         );
     }
+    millimetres_ui(ui, prediction);
     ui.add_space(6.0);
     bedside_scores_ui(ui, &prediction.bedside);
+}
+
+/// The millimetre features measured on registered depth (issue 14), each with the
+/// calibration it rests on or the warning that its intrinsics are nominal.
+fn millimetres_ui(ui: &mut egui::Ui, prediction: &ConsultationPrediction) {
+    let features = &prediction.features;
+    let millimetres: Vec<(&String, &f64)> = features
+        .values
+        .iter()
+        .filter(|(name, _)| name.ends_with("_mm"))
+        .collect();
+    if millimetres.is_empty() {
+        return;
+    }
+    ui.add_space(6.0);
+    ui.strong(MEASURED_HEADING);
+    egui::Grid::new("millimetres_grid")
+        .num_columns(3)
+        .spacing([12.0, 4.0])
+        .striped(true)
+        .show(ui, |ui| {
+            for (name, value) in millimetres {
+                ui.label(name.as_str());
+                ui.label(format!("{value:.1} mm"));
+                match features.millimetre_origins.get(name) {
+                    Some(origin @ crate::capture::calibration::IntrinsicsOrigin::Calibrated(_)) => {
+                        ui.label(origin.label())
+                    }
+                    Some(origin) => ui.colored_label(ui.visuals().warn_fg_color, origin.label()),
+                    None => ui.colored_label(ui.visuals().warn_fg_color, "origin not recorded"),
+                };
+                ui.end_row();
+            }
+        });
 }
 
 /// The five bedside scores next to the model's prediction, as on the consultation screen.

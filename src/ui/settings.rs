@@ -1,5 +1,5 @@
 //! Settings screen (administrator): which device or recording feeds each camera role, the
-//! landmark model, the protocol file and the idle lock time; saved in the data directory,
+//! landmark model, the protocol file, the idle lock time and the calibration board; saved in the data directory,
 //! each change audited with the account that made it. The data directory itself is chosen at
 //! start (`--data-dir`, `AIRWAY_BOOTH_DATA`) because it holds the open database. Every path
 //! can be typed or chosen in the desktop's file dialog ([`super::file_dialog`]).
@@ -68,6 +68,11 @@ impl SettingsScreen {
         self.saved
             .idle_lock()
             .unwrap_or(super::sign_in::DEFAULT_IDLE_LOCK)
+    }
+
+    /// The calibration board of the settings as saved, or why it cannot be used.
+    pub fn board(&self) -> Result<crate::capture::calibration::Board, String> {
+        self.saved.board().map_err(|e| e.to_string())
     }
 
     /// Draws the screen; returns the new booth settings once saved (the settings file is
@@ -146,6 +151,22 @@ impl SettingsScreen {
                         .range(1..=MAX_IDLE_LOCK_MINUTES),
                 )
                 .labelled_by(label.id);
+                ui.end_row();
+                let board = &mut self.edited.calibration_board;
+                let label = ui.label("Calibration board");
+                ui.horizontal(|ui| {
+                    ui.add(egui::DragValue::new(&mut board.cols).range(2..=64))
+                        .labelled_by(label.id);
+                    ui.label("×");
+                    ui.add(egui::DragValue::new(&mut board.rows).range(2..=64));
+                    ui.label("inner corners,");
+                    ui.add(
+                        egui::DragValue::new(&mut board.square_mm)
+                            .range(1.0..=200.0)
+                            .speed(0.1),
+                    );
+                    ui.label("mm squares (the printed chessboard of the Calibration screen)");
+                });
                 ui.end_row();
             });
         if ui

@@ -2,6 +2,7 @@
 //! works on real files in a temporary data directory and, where the claim is about bytes on
 //! disk (encryption, erasure), reads those files raw.
 
+use airway_booth::store::bedside_entries::{BedsideValueSource, NewBedsideEntry};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -672,6 +673,28 @@ fn entry_points() -> Vec<(&'static str, Action, Call)> {
                 let mut visit = consultation();
                 visit.operator = "Dr Matrix".into();
                 s.update_consultation(&a, f.visit.consultation_id, &visit)
+            }),
+        ),
+        (
+            "bedside_entries",
+            Action::ReadConsultations,
+            call(|s, f| s.bedside_entries(f.visit.consultation_id).map(drop)),
+        ),
+        (
+            "record_bedside_entry",
+            Action::EditConsultations,
+            call(|s, f| {
+                let a = actor(s);
+                // The fixture's consultation holds an interincisor gap of 4.0 cm.
+                s.write(&a, |w| {
+                    w.record_bedside_entry(&NewBedsideEntry {
+                        consultation_id: f.visit.consultation_id,
+                        field: "measurements.interincisor_gap_cm".into(),
+                        value_cm: Some(4.0),
+                        source: BedsideValueSource::Entered { suggestion: None },
+                    })
+                })
+                .map(drop)
             }),
         ),
         (

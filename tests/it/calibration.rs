@@ -531,3 +531,83 @@ fn calibrate_command_prints_intrinsics_and_rms() {
     assert!(!none.status.success());
     assert!(String::from_utf8_lossy(&none.stderr).contains("no PNG or JPEG images"));
 }
+
+/// `airway-booth calibrate --images A --images-b B`: two folders of the rendered two-camera
+/// rig (`BoardRig::demo`), images of one name showing one pose; both cameras are calibrated
+/// and the extrinsics solved from the pairs both found: the rig's frontal → profile
+/// translation within 2 mm (of a 600 mm lever) and its rotation within 0.2°.
+#[test]
+fn calibrate_command_solves_stereo_extrinsics_from_two_folders() {
+    use airway_booth::capture::calibration::board_views::BoardRig;
+    use airway_booth::capture::calibration::render::{render_board, RenderOptions};
+    use airway_booth::capture::StreamRole;
+    let rig = BoardRig::demo(board());
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("frontal"), dir.path().join("profile"));
+    std::fs::create_dir(&a).unwrap();
+    std::fs::create_dir(&b).unwrap();
+    for view in 0..rig.poses.len() {
+        for (folder, role) in [(&a, StreamRole::Frontal), (&b, StreamRole::Profile)] {
+            let camera = rig.camera(role).unwrap();
+            let image = render_board(
+                camera,
+                &rig.board,
+                &rig.pose(role, view).unwrap(),
+                &RenderOptions::default(),
+            );
+            image
+                .to_luma8()
+                .save(folder.join(format!("view_{view:02}.png")))
+                .unwrap();
+        }
+    }
+    let bin = env!("CARGO_BIN_EXE_airway-booth");
+    let out = std::process::Command::new(bin)
+        .args(["calibrate", "--images"])
+        .arg(&a)
+        .arg("--images-b")
+        .arg(&b)
+        .args(["--board", "9x6", "--square-mm", "25", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let stereo = &json["stereo"];
+    assert_eq!(stereo["stream"], "profile");
+    let fx = stereo["calibration"]["camera"]["fx"].as_f64().unwrap();
+    assert!(pct(fx, rig.profile.fx) < 0.5, "profile fx {fx}");
+    let pose: airway_booth::capture::calibration::Pose =
+        serde_json::from_value(stereo["extrinsics"]["pose"].clone()).unwrap();
+    let dt = (pose.translation() - rig.frontal_to_profile.translation()).norm();
+    let dr = (pose.rotation() * rig.frontal_to_profile.rotation().inverse())
+        .angle()
+        .to_degrees();
+    assert!(
+        dt < 2.0 && dr < 0.2,
+        "translation off by {dt} mm, rotation by {dr}°"
+    );
+    assert!(stereo["extrinsics"]["views"].as_u64().unwrap() >= 3);
+
+    // The same stream twice is two cameras named alike: refused by name.
+    let same = std::process::Command::new(bin)
+        .args(["calibrate", "--images"])
+        .arg(&a)
+        .arg("--images-b")
+        .arg(&b)
+        .args([
+            "--board",
+            "9x6",
+            "--square-mm",
+            "25",
+            "--stream-b",
+            "frontal",
+        ])
+        .output()
+        .unwrap();
+    assert!(!same.status.success());
+    assert!(String::from_utf8_lossy(&same.stderr).contains("--stream and --stream-b"));
+}

@@ -29,7 +29,7 @@ fn enrol(store: &mut Store, name: &str) {
 }
 
 /// The application window on `store` with the demo settings, driven by kittest.
-fn window(store: Store, operator: &str, width: f32, height: f32) -> Harness<'static> {
+pub(crate) fn window(store: Store, operator: &str, width: f32, height: f32) -> Harness<'static> {
     let mut app = BoothApp::new(
         store,
         operator.into(),
@@ -41,7 +41,7 @@ fn window(store: Store, operator: &str, width: f32, height: f32) -> Harness<'sta
 }
 
 /// Replaces the whole content of the text field labelled `label` by `text`.
-fn replace_text(harness: &mut Harness<'_>, label: &str, text: &str) {
+pub(crate) fn replace_text(harness: &mut Harness<'_>, label: &str, text: &str) {
     harness.get_by_label(label).focus();
     settle(harness);
     harness.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
@@ -61,7 +61,7 @@ fn type_into(harness: &mut Harness<'_>, label: &str, text: &str) {
 /// runs, live frames keep resizing the scroll area and so ask for immediate repaints; on a
 /// loaded machine they may never stop within the budget, which is not a failure: the callers
 /// then query the window for what they wait for.
-fn settle(harness: &mut Harness<'_>) {
+pub(crate) fn settle(harness: &mut Harness<'_>) {
     harness.run_ok();
 }
 

@@ -22,6 +22,7 @@
 //! - [`reproject`]: a depth frame registered to a colour camera with it.
 
 pub mod board;
+pub mod board_views;
 pub mod booth;
 pub mod calibrate;
 pub mod camera_model;
@@ -33,6 +34,7 @@ pub mod homography;
 pub mod lm;
 pub mod render;
 pub mod reproject;
+pub mod session;
 pub mod stereo;
 pub mod subpix;
 pub mod zhang;
