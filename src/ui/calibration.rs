@@ -42,8 +42,9 @@ pub const DEMO_HOLD: Duration = Duration::from_millis(1500);
 /// Frame rate of the demo streams.
 pub const DEMO_FPS: f64 = 4.0;
 
-/// Automatic collection takes a view when the board's corners moved at least this far (mean,
-/// pixels) from every view collected so far: a new pose, not the same one twice.
+/// Automatic collection takes a view when some corner of the board moved at least this far
+/// (pixels) from where it was in every view collected so far: a new pose, not the same one
+/// twice (a board turned 25° in place moves its outer corners by about this much at 600 mm).
 pub const AUTO_COLLECT_MOVE_PX: f64 = 15.0;
 
 /// A frame the detector worker looked at.
@@ -364,7 +365,7 @@ impl CalibrationScreen {
             self.views
                 .iter()
                 .filter_map(|v| v.corners(role))
-                .all(|old| mean_distance(old, corners) > AUTO_COLLECT_MOVE_PX)
+                .all(|old| largest_distance(old, corners) > AUTO_COLLECT_MOVE_PX)
         };
         let new = view.streams.iter().all(|s| moved(s.role, &s.corners));
         // A view seen by more streams than the latest collected one of the same pose
@@ -553,6 +554,8 @@ impl CalibrationScreen {
         if let Some(status) = &self.status {
             ui.label(status);
         }
+        // The solve and its results above the images, so that they stay in view.
+        self.solve_ui(ui, store, operator);
         ui.separator();
         egui::ScrollArea::vertical()
             .id_salt("calibration_scroll")
@@ -566,8 +569,6 @@ impl CalibrationScreen {
                 });
                 ui.separator();
                 self.views_ui(ui);
-                ui.separator();
-                self.solve_ui(ui, store, operator);
             });
     }
 
@@ -668,7 +669,7 @@ impl CalibrationScreen {
                 Ok(stereo) => {
                     let t = stereo.a_to_b.translation();
                     ui.label(format!(
-                        "{} → {}: RMS {:.3} px over {} views; translation ({:.1}, {:.1}, {:.1}) mm",
+                        "{} to {}: RMS {:.3} px over {} views; translation ({:.1}, {:.1}, {:.1}) mm",
                         pair.from.name(),
                         pair.to.name(),
                         stereo.rms_px,
@@ -681,7 +682,7 @@ impl CalibrationScreen {
                 Err(why) => {
                     ui.colored_label(
                         ui.visuals().warn_fg_color,
-                        format!("{} → {}: {why}", pair.from.name(), pair.to.name()),
+                        format!("{} to {}: {why}", pair.from.name(), pair.to.name()),
                     );
                 }
             }
@@ -701,11 +702,14 @@ impl CalibrationScreen {
     }
 }
 
-fn mean_distance(a: &[Point2<f64>], b: &[Point2<f64>]) -> f64 {
+fn largest_distance(a: &[Point2<f64>], b: &[Point2<f64>]) -> f64 {
     if a.len() != b.len() || a.is_empty() {
         return f64::INFINITY;
     }
-    a.iter().zip(b).map(|(p, q)| (p - q).norm()).sum::<f64>() / a.len() as f64
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max)
 }
 
 /// The RMS of collected view `view` in `role`'s solve, and whether the solver used it.

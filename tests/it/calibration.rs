@@ -534,8 +534,11 @@ fn calibrate_command_prints_intrinsics_and_rms() {
 
 /// `airway-booth calibrate --images A --images-b B`: two folders of the rendered two-camera
 /// rig (`BoardRig::demo`), images of one name showing one pose; both cameras are calibrated
-/// and the extrinsics solved from the pairs both found: the rig's frontal → profile
-/// translation within 2 mm (of a 600 mm lever) and its rotation within 0.2°.
+/// and the extrinsics solved from the pairs both found: the rig's frontal → profile rotation
+/// within 0.2° and translation within 0.5 % of the board's distance plus 0.5 mm. With the true
+/// intrinsics the stereo solve is within 0.5 mm (`stereo_extrinsics_from_rendered_pairs`);
+/// with solved ones a focal length off by δf/f places the board, and so the second camera,
+/// off by about that fraction of the distance — the issue holds intrinsics to 0.5 %.
 #[test]
 fn calibrate_command_solves_stereo_extrinsics_from_two_folders() {
     use airway_booth::capture::calibration::board_views::BoardRig;
@@ -586,9 +589,17 @@ fn calibrate_command_solves_stereo_extrinsics_from_two_folders() {
     let dr = (pose.rotation() * rig.frontal_to_profile.rotation().inverse())
         .angle()
         .to_degrees();
+    // A focal length off by δf/f (at most 0.5 %) misplaces the board by that fraction of its
+    // distance from the cameras, and the second camera with it.
+    let farthest = rig
+        .poses
+        .iter()
+        .map(|p| p.translation().norm())
+        .fold(0.0, f64::max);
+    let bound = 0.005 * farthest + 0.5;
     assert!(
-        dt < 2.0 && dr < 0.2,
-        "translation off by {dt} mm, rotation by {dr}°"
+        dt < bound && dr < 0.2,
+        "translation off by {dt} mm (bound {bound:.2}), rotation by {dr}°"
     );
     assert!(stereo["extrinsics"]["views"].as_u64().unwrap() >= 3);
 

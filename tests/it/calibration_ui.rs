@@ -51,7 +51,7 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
         settings: BoothSettings::demo().unwrap(),
     };
     let mut harness = Harness::builder()
-        .with_size(egui::vec2(1100.0, 1000.0))
+        .with_size(egui::vec2(1100.0, 2400.0))
         .build_ui_state(
             |ui, s: &mut State| s.screen.ui(ui, &mut s.store, "dr.calib", Some(&s.settings)),
             state,
@@ -68,7 +68,7 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
     harness.get_by_label(DEMO_TEXT);
     harness.get_by_label_contains("depth: calibrated on the sensor's IR image");
     step_until(&mut harness, 60, "the board found in both streams", |h| {
-        h.get_all_by_label("board found (54 corners)").count() == 2
+        h.query_all_by_label("board found (54 corners)").count() == 2
     });
     // Both cameras' images are shown (their alt text), with coverage feedback.
     harness.get_by_label("frontal calibration image");
@@ -78,17 +78,30 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
     harness
         .get_by_label("Collect automatically when the board moved")
         .click();
-    step_until(
-        &mut harness,
-        120,
-        "complete coverage of both cameras",
-        |h| {
-            h.query_by_label_contains("frontal coverage complete")
-                .is_some()
-                && h.query_by_label_contains("profile coverage complete")
-                    .is_some()
-        },
-    );
+    // The tour faces the frontal camera: its coverage completes (the profile camera, turned
+    // 30° away, sees the boards tilted and may still ask for tilts).
+    let start = Instant::now();
+    while harness
+        .query_by_label_contains("frontal coverage complete")
+        .is_none()
+    {
+        if start.elapsed().as_secs() > 150 {
+            let views = harness.state().screen.views();
+            let rig = BoardRig::demo(board);
+            let report = airway_booth::capture::calibration::session::coverage(
+                views,
+                StreamRole::Frontal,
+                &board,
+                &rig.frontal,
+            );
+            panic!(
+                "frontal coverage incomplete after 150 s, {} views: {report:?}",
+                views.len()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        harness.step();
+    }
     harness
         .get_by_label("Collect automatically when the board moved")
         .click();
@@ -119,12 +132,17 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
     // The person rejects view 1, then solves.
     harness.get_by_label("use view 1").click();
     harness.run_steps(2);
+    step_until(&mut harness, 60, "the Solve button", |h| {
+        h.query_by_label("Solve").is_some()
+    });
     harness.get_by_label("Solve").click();
-    step_until(&mut harness, 120, "the solve", |h| {
-        h.query_by_label_contains("frontal: total RMS").is_some()
+    // Done when the rejected view shows as excluded (an earlier solve's results may still be
+    // on screen meanwhile).
+    step_until(&mut harness, 120, "the solve without view 1", |h| {
+        h.query_by_label("Solve").is_some() && h.query_all_by_label("excluded").count() >= 1
     });
     harness.get_by_label_contains("profile: total RMS");
-    harness.get_by_label_contains("frontal → profile: RMS");
+    harness.get_by_label_contains("frontal to profile: RMS");
     // The rejected view is listed as excluded, the others with their RMS.
     assert!(harness.get_all_by_label("excluded").count() >= 1);
     assert!(harness.get_all_by_label_contains(" px").count() >= views - 1);
@@ -141,7 +159,9 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
     let history = store.calibration_history().unwrap();
     assert!(history[0].note.starts_with("DEMO"), "{}", history[0].note);
     // The solved cameras are the rig's within 0.5 % in focal length and 2 px in principal
-    // point (the peer bound is 0.5 %), the transform within 2 mm.
+    // point (the peer bound is 0.5 %), the transform within 0.5 % of the board distance plus
+    // 0.5 mm (a focal length off by δf/f moves the second camera by about that fraction of
+    // the distance; see calibration::calibrate_command_solves_stereo_extrinsics_from_two_folders).
     let rig = BoardRig::demo(board);
     for (role, truth) in [
         (StreamRole::Frontal, &rig.frontal),
@@ -161,5 +181,16 @@ fn the_calibration_screen_collects_solves_and_saves_a_demo_calibration() {
         .unwrap()
         .translation();
     let error = (t - rig.frontal_to_profile.translation()).norm();
-    assert!(error < 2.0, "translation off by {error} mm");
+    // A focal length off by δf/f (at most 0.5 %) misplaces the board by that fraction of
+    // its distance from the cameras, and the second camera with it.
+    let farthest = rig
+        .poses
+        .iter()
+        .map(|p| p.translation().norm())
+        .fold(0.0, f64::max);
+    let bound = 0.005 * farthest + 0.5;
+    assert!(
+        error < bound,
+        "translation off by {error} mm (bound {bound:.2})"
+    );
 }

@@ -83,10 +83,10 @@ impl BoardRig {
             (-170.0, 110.0, 700.0, 5.0, 5.0),
             (0.0, 120.0, 680.0, 0.0, -6.0),
             (170.0, 110.0, 700.0, -5.0, 5.0),
-            (0.0, 0.0, 620.0, 25.0, 0.0),
-            (0.0, 0.0, 620.0, -25.0, 0.0),
-            (0.0, 0.0, 620.0, 0.0, 25.0),
-            (0.0, 0.0, 620.0, 0.0, -25.0),
+            (-60.0, 0.0, 620.0, 25.0, 0.0),
+            (60.0, 0.0, 620.0, -25.0, 0.0),
+            (0.0, -50.0, 620.0, 0.0, 25.0),
+            (0.0, 50.0, 620.0, 0.0, -25.0),
             (40.0, 20.0, 640.0, -15.0, 10.0),
             (-30.0, -20.0, 600.0, -12.0, -12.0),
         ];
@@ -276,7 +276,8 @@ mod tests {
     /// The tour, played through both streams and detected, covers every region and tilt
     /// the coverage asks for, and solving from it recovers the rig's cameras and the
     /// transform between them: focal lengths within 0.5 % (the bound against OpenCV),
-    /// the transform's translation within 2 mm of its 600 mm lever.
+    /// the transform's translation within 0.5 % of the board's distance plus 0.5 mm (a focal length off
+    /// by δf/f moves the second camera by about that fraction of the distance).
     #[test]
     fn the_tour_covers_the_image_and_solves_to_the_rig() {
         let board = Board::new(9, 6, 25.0).unwrap();
@@ -349,6 +350,17 @@ mod tests {
         }
         let stereo = calibrate_stereo(&solved_f.camera, &solved_p.camera, &board, &pairs).unwrap();
         let error = (stereo.a_to_b.translation() - rig.frontal_to_profile.translation()).norm();
-        assert!(error < 2.0, "translation off by {error} mm");
+        // A focal length off by δf/f (at most 0.5 %) misplaces the board by that fraction of
+        // its distance from the cameras, and the second camera with it.
+        let farthest = rig
+            .poses
+            .iter()
+            .map(|p| p.translation().norm())
+            .fold(0.0, f64::max);
+        let bound = 0.005 * farthest + 0.5;
+        assert!(
+            error < bound,
+            "translation off by {error} mm (bound {bound:.2})"
+        );
     }
 }
