@@ -82,6 +82,11 @@ pub const MIGRATIONS: &[Migration] = &[
         name: "0014_booth_ibug68_model.sql",
         sql: include_str!("../../migrations/0014_booth_ibug68_model.sql"),
     },
+    Migration {
+        version: 15,
+        name: "0015_bedside_value_entries.sql",
+        sql: include_str!("../../migrations/0015_bedside_value_entries.sql"),
+    },
 ];
 
 /// The schema version this build writes.
