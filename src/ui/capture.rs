@@ -194,7 +194,7 @@ impl CaptureScreen {
                 // retakes the previous step).
                 let edit = ui.add(
                     egui::TextEdit::singleline(&mut self.reason)
-                        .id(egui::Id::new("booth-manual-capture-reason"))
+                        .id(egui::Id::unique("booth-manual-capture-reason"))
                         .desired_width(360.0)
                         .hint_text("e.g. patient cannot open the mouth wider"),
                 );
