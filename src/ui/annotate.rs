@@ -526,8 +526,14 @@ impl AnnotateScreen {
                         scheme_from_key(&open.item.scheme).and_then(|s| builtin_scheme(s).ok())
                     {
                         let builtin = scheme_from_key(&open.item.scheme);
-                        let (points, said) =
-                            starting_points(scheme, builtin, &open.start, model, face, size);
+                        let (points, said) = starting_points(
+                            scheme,
+                            builtin,
+                            &open.start,
+                            model.map(|fit| *fit),
+                            face,
+                            size,
+                        );
                         open.preannotation = Some(said);
                         open.editor = Some(Editor::new(scheme, points, size));
                     }

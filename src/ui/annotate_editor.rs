@@ -558,7 +558,7 @@ pub enum ImageMessage {
         image: egui::ColorImage,
         size: [u32; 2],
         face: Option<FaceBox>,
-        model: Option<ModelFit>,
+        model: Option<Box<ModelFit>>,
     },
     /// The photo re-toned for new brightness/contrast settings.
     Toned(egui::ColorImage),
@@ -617,7 +617,7 @@ impl ImageWorker {
                 });
                 let detect = detect.or(frontal_model_needs_face.then_some(View::Frontal));
                 let face = detect.and_then(|view| detect_face(&rgb, view));
-                let model = model.map(|request| fit_model(&media, &rgb, request, face));
+                let model = model.map(|request| Box::new(fit_model(&media, &rgb, request, face)));
                 let size = [rgb.width(), rgb.height()];
                 if result_tx
                     .send(ImageMessage::Loaded {
