@@ -157,15 +157,17 @@ impl SettingsScreen {
                 ui.horizontal(|ui| {
                     ui.add(egui::DragValue::new(&mut board.cols).range(2..=64))
                         .labelled_by(label.id);
-                    ui.label("×");
-                    ui.add(egui::DragValue::new(&mut board.rows).range(2..=64));
-                    ui.label("inner corners,");
+                    let rows = ui.label("× rows");
+                    ui.add(egui::DragValue::new(&mut board.rows).range(2..=64))
+                        .labelled_by(rows.id);
+                    let square = ui.label("inner corners, squares of");
                     ui.add(
                         egui::DragValue::new(&mut board.square_mm)
                             .range(1.0..=200.0)
                             .speed(0.1),
-                    );
-                    ui.label("mm squares (the printed chessboard of the Calibration screen)");
+                    )
+                    .labelled_by(square.id);
+                    ui.label("mm (the printed chessboard of the Calibration screen)");
                 });
                 ui.end_row();
             });
