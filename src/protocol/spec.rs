@@ -360,8 +360,8 @@ mod tests {
         );
 
         let mut p = Protocol::default_booth().unwrap();
-        // frontal_mouth_open records the two colour cameras only.
-        p.steps[1].gates.push(Gate::FaceFound {
+        // frontal_tongue_out records the frontal camera only.
+        p.steps[2].gates.push(Gate::FaceFound {
             stream: StreamRole::Depth,
         });
         let err = Protocol::from_json(&serde_json::to_string(&p).unwrap(), "x").unwrap_err();
