@@ -6,7 +6,8 @@
 //! - with tracking: absolute trajectory error, mean vertex-to-truth distance and the time per
 //!   frame of the whole pipeline (head cut, filter, maps, ICP, integration, raycast).
 //!
-//! Everything here runs on one thread; Open3D is run with `OMP_NUM_THREADS=1`.
+//! Everything here runs on one thread; Open3D is run with `OMP_NUM_THREADS=1`. Times are
+//! wall and thread CPU time (the machine may be shared); the ratios use CPU time.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -16,9 +17,13 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::clip::median;
+use super::clock::Lap;
 use super::error::ReconError;
 use super::fusion::{FrameOutcome, FusionSettings, KinectFusion, StageTimes};
-use super::sequence::{ate_rms_mm, mean_vertex_error_mm, SyntheticSequence};
+use super::sequence::{
+    ate_rms_mm, mean_vertex_error_mm, position_errors_mm, tracking_noise_floor_mm,
+    SyntheticSequence,
+};
 use super::trajectory::Trajectory;
 use crate::capture::frame::{encode_depth_png, RECORDING_PNG};
 
@@ -38,7 +43,8 @@ pub struct BenchOptions {
 #[derive(Debug, Clone, Serialize)]
 pub struct PeerFigures {
     pub open3d_version: String,
-    pub median_integrate_ms: f64,
+    /// `integrate()` alone, median per frame (wall and thread CPU).
+    pub median_integrate: Lap,
     pub mean_vertex_error_mm: f64,
     pub vertices: usize,
 }
@@ -47,10 +53,10 @@ pub struct PeerFigures {
 #[derive(Debug, Clone, Serialize)]
 pub struct GivenPoseFigures {
     /// TSDF update alone (block allocation and voxel update), median per frame.
-    pub median_integrate_ms: f64,
+    pub median_integrate: Lap,
     /// What our integration needs beforehand (head cut, bilateral filter, pyramid, normals for
     /// the weights of eq. 5.6), median per frame.
-    pub median_measure_ms: f64,
+    pub median_measure: Lap,
     pub mean_vertex_error_mm: f64,
     pub vertices: usize,
 }
@@ -61,10 +67,17 @@ pub struct TrackingFigures {
     pub frames_used: usize,
     pub frames_rejected: usize,
     pub ate_rms_mm: f64,
+    /// What the sensor noise alone leaves ([`tracking_noise_floor_mm`]).
+    pub ate_noise_floor_mm: f64,
+    /// Largest camera-position error of one frame, mm.
+    pub ate_max_mm: f64,
     pub mean_vertex_error_mm: f64,
-    pub median_frame_ms: f64,
-    pub median_stage_ms: StageTimes,
+    /// The whole pipeline per frame, median over the frames (each stage's median below; the
+    /// stages' medians need not add up to the frame's).
+    pub median_frame: Lap,
+    pub median_stages: StageTimes,
     pub median_icp_rms_mm: f64,
+    pub median_icp_iterations: f64,
 }
 
 /// Everything `bench recon` prints.
@@ -74,16 +87,33 @@ pub struct ReconBench {
     pub amplitude_deg: f64,
     pub voxel_mm: f32,
     pub truncation_mm: f32,
+    /// 1-, 5- and 15-minute load averages at the start and at the end of the run (the
+    /// machine may be shared: compare wall with CPU time).
+    pub load_average_start: Option<[f64; 3]>,
+    pub load_average_end: Option<[f64; 3]>,
     pub given_poses: GivenPoseFigures,
     pub open3d: Option<PeerFigures>,
     /// Why the peer did not run, if it did not.
     pub open3d_error: Option<String>,
-    /// Our integration time over Open3D's (goal ≤ 0.8), TSDF update alone and with measure.
+    /// Our integration time over Open3D's (goal ≤ 0.8), TSDF update alone and with measure,
+    /// from thread CPU times (wall times' ratio in `integrate_wall_ratio`).
     pub integrate_ratio: Option<f64>,
+    pub integrate_wall_ratio: Option<f64>,
     pub integrate_with_measure_ratio: Option<f64>,
     /// Our mean vertex-to-truth over Open3D's (goal ≤ 1).
     pub vertex_error_ratio: Option<f64>,
     pub tracking: TrackingFigures,
+}
+
+fn load(l: &Option<[f64; 3]>) -> String {
+    match l {
+        Some([a, b, c]) => format!("{a:.2} {b:.2} {c:.2}"),
+        None => "unknown".into(),
+    }
+}
+
+fn lap(l: &Lap) -> String {
+    format!("{:.2} ms ({:.2} CPU)", l.wall_ms, l.cpu_ms)
 }
 
 impl std::fmt::Display for ReconBench {
@@ -94,44 +124,85 @@ impl std::fmt::Display for ReconBench {
             "synthetic head turn ±{}° in {} frames, 640×480, Kinect noise; {} mm voxels, {} mm truncation; one thread",
             self.amplitude_deg, self.frames, self.voxel_mm, self.truncation_mm
         )?;
+        writeln!(
+            f,
+            "load average {} at the start, {} at the end; times are wall (thread CPU)",
+            load(&self.load_average_start),
+            load(&self.load_average_end)
+        )?;
         writeln!(f, "given poses:")?;
         writeln!(
             f,
-            "  ours     integrate {:.2} ms/frame (+{:.2} ms measure), mean vertex-to-truth {:.3} mm, {} vertices",
-            g.median_integrate_ms, g.median_measure_ms, g.mean_vertex_error_mm, g.vertices
+            "  ours     integrate {}/frame (+{} measure), mean vertex-to-truth {:.3} mm, {} vertices",
+            lap(&g.median_integrate),
+            lap(&g.median_measure),
+            g.mean_vertex_error_mm,
+            g.vertices
         )?;
         match (&self.open3d, &self.open3d_error) {
             (Some(p), _) => writeln!(
                 f,
-                "  Open3D {} ScalableTSDFVolume integrate {:.2} ms/frame, mean vertex-to-truth {:.3} mm, {} vertices",
-                p.open3d_version, p.median_integrate_ms, p.mean_vertex_error_mm, p.vertices
+                "  Open3D {} ScalableTSDFVolume integrate {}/frame, mean vertex-to-truth {:.3} mm, {} vertices",
+                p.open3d_version,
+                lap(&p.median_integrate),
+                p.mean_vertex_error_mm,
+                p.vertices
             )?,
             (None, Some(e)) => writeln!(f, "  Open3D not run: {e}")?,
             (None, None) => writeln!(f, "  Open3D not run")?,
         }
-        if let (Some(a), Some(b), Some(c)) = (
+        if let (Some(a), Some(w), Some(b), Some(c)) = (
             self.integrate_ratio,
+            self.integrate_wall_ratio,
             self.integrate_with_measure_ratio,
             self.vertex_error_ratio,
         ) {
             writeln!(
                 f,
-                "  ratios   integrate {a:.2} (goal ≤ 0.8), integrate+measure {b:.2}, vertex error {c:.2} (goal ≤ 1)"
+                "  ratios   integrate {a:.2} CPU, {w:.2} wall (goal ≤ 0.8), integrate+measure {b:.2} CPU; vertex error {c:.2} (goal ≤ 1)"
             )?;
         }
         let t = &self.tracking;
         writeln!(f, "tracking (ICP):")?;
         writeln!(
             f,
-            "  {} frames used, {} rejected; ATE {:.3} mm RMS (goal ≤ 2), mean vertex-to-truth {:.3} mm (goal ≤ 1)",
-            t.frames_used, t.frames_rejected, t.ate_rms_mm, t.mean_vertex_error_mm
+            "  {} frames used, {} rejected; ATE {:.3} mm RMS (goal ≤ 2; noise floor {:.3}), worst frame {:.3} mm; mean vertex-to-truth {:.3} mm (goal ≤ 1)",
+            t.frames_used,
+            t.frames_rejected,
+            t.ate_rms_mm,
+            t.ate_noise_floor_mm,
+            t.ate_max_mm,
+            t.mean_vertex_error_mm
         )?;
-        let s = &t.median_stage_ms;
-        write!(
+        writeln!(
             f,
-            "  {:.2} ms/frame (goal ≤ 15): measure {:.2}, ICP {:.2}, integrate {:.2}, raycast {:.2}; ICP residual {:.2} mm RMS",
-            t.median_frame_ms, s.measure_ms, s.icp_ms, s.integrate_ms, s.raycast_ms, t.median_icp_rms_mm
-        )
+            "  whole pipeline {}/frame (goal ≤ 15 ms); ICP residual {:.2} mm RMS, {} iterations",
+            lap(&t.median_frame),
+            t.median_icp_rms_mm,
+            t.median_icp_iterations
+        )?;
+        let stages: Vec<String> = t
+            .median_stages
+            .stages()
+            .iter()
+            .map(|(name, l)| format!("{name} {}", lap(l)))
+            .collect();
+        write!(f, "  median per stage: {}", stages.join(", "))
+    }
+}
+
+/// The 1-, 5- and 15-minute load averages (Linux `/proc/loadavg`).
+fn load_average() -> Option<[f64; 3]> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    let mut fields = text.split_whitespace().map(|f| f.parse::<f64>().ok());
+    Some([fields.next()??, fields.next()??, fields.next()??])
+}
+
+/// Median per field of laps.
+fn median_lap(laps: impl Iterator<Item = Lap> + Clone) -> Lap {
+    Lap {
+        wall_ms: median(laps.clone().map(|l| l.wall_ms).collect()),
+        cpu_ms: median(laps.map(|l| l.cpu_ms).collect()),
     }
 }
 
@@ -139,11 +210,13 @@ impl std::fmt::Display for ReconBench {
 struct PeerOutput {
     open3d_version: String,
     integrate_ms: Vec<f64>,
+    integrate_cpu_ms: Vec<f64>,
     vertices: usize,
 }
 
 /// Runs the benchmark.
 pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
+    let load_average_start = load_average();
     let sequence =
         SyntheticSequence::head_turn(options.frames, options.amplitude_deg, true, options.seed)?;
     let truth = sequence.truth();
@@ -157,19 +230,17 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
 
     // Given poses.
     let mut fusion = KinectFusion::new(settings.clone(), &camera.intrinsics, w, h)?;
-    let mut integrate = Vec::new();
-    let mut measure = Vec::new();
+    let mut given: Vec<StageTimes> = Vec::new();
     for (frame, pose) in sequence.frames.iter().zip(&sequence.poses_mm) {
         let (outcome, times) = fusion.process(frame, None, Some(pose));
         if let FrameOutcome::Integrated { .. } = outcome {
-            integrate.push(times.integrate_ms);
-            measure.push(times.measure_ms);
+            given.push(times);
         }
     }
     let mesh = fusion.mesh();
     let given_poses = GivenPoseFigures {
-        median_integrate_ms: median(integrate),
-        median_measure_ms: median(measure),
+        median_integrate: median_lap(given.iter().map(|t| t.integrate)),
+        median_measure: median_lap(given.iter().map(|t| t.cut + t.filter + t.maps)),
         mean_vertex_error_mm: mean_vertex_error_mm(&mesh, &Isometry3::identity(), &truth),
         vertices: mesh.positions.len(),
     };
@@ -189,6 +260,7 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
     let mut truth_poses = Vec::new();
     let mut stage: Vec<StageTimes> = Vec::new();
     let mut icp_rms = Vec::new();
+    let mut icp_iterations = Vec::new();
     let mut rejected = 0;
     for (frame, pose) in sequence.frames.iter().zip(&sequence.poses_mm) {
         let (outcome, times) = fusion.process(frame, None, None);
@@ -202,6 +274,7 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
                 stage.push(times);
                 if let Some(icp) = icp {
                     icp_rms.push(icp.rms_mm);
+                    icp_iterations.push(icp.iterations as f64);
                 }
             }
             FrameOutcome::Rejected(_) => rejected += 1,
@@ -212,20 +285,27 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
         (Some(t), Some(e)) => t * e.inverse(),
         _ => Isometry3::identity(),
     };
-    let pick = |f: fn(&StageTimes) -> f64| median(stage.iter().map(f).collect());
+    let pick = |f: fn(&StageTimes) -> Lap| median_lap(stage.iter().map(f));
     let tracking = TrackingFigures {
         frames_used: estimate.len(),
         frames_rejected: rejected,
         ate_rms_mm: ate_rms_mm(&estimate, &truth_poses),
+        ate_noise_floor_mm: tracking_noise_floor_mm(&sequence),
+        ate_max_mm: position_errors_mm(&estimate, &truth_poses)
+            .into_iter()
+            .fold(0.0, f64::max),
         mean_vertex_error_mm: mean_vertex_error_mm(&tracked_mesh, &to_truth, &truth),
-        median_frame_ms: pick(StageTimes::total_ms),
-        median_stage_ms: StageTimes {
-            measure_ms: pick(|s| s.measure_ms),
-            icp_ms: pick(|s| s.icp_ms),
-            integrate_ms: pick(|s| s.integrate_ms),
-            raycast_ms: pick(|s| s.raycast_ms),
+        median_frame: pick(StageTimes::total),
+        median_stages: StageTimes {
+            cut: pick(|s| s.cut),
+            filter: pick(|s| s.filter),
+            maps: pick(|s| s.maps),
+            icp: pick(|s| s.icp),
+            integrate: pick(|s| s.integrate),
+            raycast: pick(|s| s.raycast),
         },
         median_icp_rms_mm: median(icp_rms),
+        median_icp_iterations: median(icp_iterations),
     };
     let ratio = |ours: f64, theirs: f64| (theirs > 0.0).then(|| ours / theirs);
     Ok(ReconBench {
@@ -233,13 +313,24 @@ pub fn run(options: &BenchOptions) -> Result<ReconBench, ReconError> {
         amplitude_deg: options.amplitude_deg,
         voxel_mm: options.voxel_mm,
         truncation_mm: options.truncation_mm,
-        integrate_ratio: open3d
-            .as_ref()
-            .and_then(|p| ratio(given_poses.median_integrate_ms, p.median_integrate_ms)),
+        load_average_start,
+        load_average_end: load_average(),
+        integrate_ratio: open3d.as_ref().and_then(|p| {
+            ratio(
+                given_poses.median_integrate.cpu_ms,
+                p.median_integrate.cpu_ms,
+            )
+        }),
+        integrate_wall_ratio: open3d.as_ref().and_then(|p| {
+            ratio(
+                given_poses.median_integrate.wall_ms,
+                p.median_integrate.wall_ms,
+            )
+        }),
         integrate_with_measure_ratio: open3d.as_ref().and_then(|p| {
             ratio(
-                given_poses.median_integrate_ms + given_poses.median_measure_ms,
-                p.median_integrate_ms,
+                given_poses.median_integrate.cpu_ms + given_poses.median_measure.cpu_ms,
+                p.median_integrate.cpu_ms,
             )
         }),
         vertex_error_ratio: open3d
@@ -308,7 +399,10 @@ fn run_open3d(
         .fold((0.0, 0usize), |(s, n), d| (s + d, n + 1));
     Ok(PeerFigures {
         open3d_version: peer.open3d_version,
-        median_integrate_ms: median(peer.integrate_ms),
+        median_integrate: Lap {
+            wall_ms: median(peer.integrate_ms),
+            cpu_ms: median(peer.integrate_cpu_ms),
+        },
         mean_vertex_error_mm: if n > 0 { sum / n as f64 } else { f64::NAN },
         vertices: peer.vertices,
     })

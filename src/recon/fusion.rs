@@ -6,23 +6,22 @@
 //! The world frame is the camera frame of the first integrated frame, as in KinectFusion,
 //! unless poses are given (`fuse --poses`), in which case it is theirs.
 
-use std::time::Instant;
-
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 use super::bilateral::{bilateral_filter, BilateralParams};
+use super::clock::{Lap, StageClock};
 use super::components::largest_component;
 use super::depth_image::{DepthImage, PinholeCamera};
 use super::error::ReconError;
 use super::head_cut::{cut_head, HeadCut};
-use super::icp::{align, IcpFailure, IcpParams, IcpResult};
+use super::icp::{align, surface_points, IcpFailure, IcpParams, IcpResult, SurfacePoint};
 use super::maps::{is_valid, PointMaps};
 use super::marching_cubes::marching_cubes;
 use super::mesh::Mesh;
 use super::pyramid::{depth_pyramid, LEVELS};
 use super::raycast::raycast;
-use super::tsdf::{ray_norms, ColourView, DepthView, TsdfVolume};
+use super::tsdf::{ColourView, DepthView, TsdfVolume};
 use crate::capture::Intrinsics;
 
 /// Fusion settings; the defaults are the (2 mm voxels, 8 mm truncation).
@@ -142,19 +141,39 @@ impl std::fmt::Display for Rejection {
     }
 }
 
-/// Milliseconds spent in each stage of one frame.
+/// Time spent in each stage of one frame (wall and thread CPU, [`Lap`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct StageTimes {
-    /// Head cut, bilateral filter, pyramid and maps.
-    pub measure_ms: f64,
-    pub icp_ms: f64,
-    pub integrate_ms: f64,
-    pub raycast_ms: f64,
+    /// Head cut from background and shoulders.
+    pub cut: Lap,
+    /// Bilateral filter (5.3.1).
+    pub filter: Lap,
+    /// Pyramid, vertex and normal maps (5.1, 5.2).
+    pub maps: Lap,
+    /// Pose estimation (5.4).
+    pub icp: Lap,
+    /// TSDF update (5.5–5.7).
+    pub integrate: Lap,
+    /// Surface prediction (5.3.4).
+    pub raycast: Lap,
 }
 
 impl StageTimes {
-    pub fn total_ms(&self) -> f64 {
-        self.measure_ms + self.icp_ms + self.integrate_ms + self.raycast_ms
+    /// The whole pipeline.
+    pub fn total(&self) -> Lap {
+        self.cut + self.filter + self.maps + self.icp + self.integrate + self.raycast
+    }
+
+    /// The stages by name, in pipeline order.
+    pub fn stages(&self) -> [(&'static str, Lap); 6] {
+        [
+            ("cut", self.cut),
+            ("filter", self.filter),
+            ("maps", self.maps),
+            ("icp", self.icp),
+            ("integrate", self.integrate),
+            ("raycast", self.raycast),
+        ]
     }
 }
 
@@ -176,13 +195,16 @@ pub struct KinectFusion {
     width: usize,
     height: usize,
     cameras: Vec<PinholeCamera>,
-    ray_norms: Vec<f32>,
     volume: Option<TsdfVolume>,
     /// Last integrated pose and the one before (for the velocity prediction).
     last_pose: Option<Isometry3<f64>>,
     previous_pose: Option<Isometry3<f64>>,
-    /// The model raycast from `last_pose`, per level, world frame.
-    model: Option<Vec<PointMaps>>,
+    /// The model raycast from `last_pose`, per level, world frame (`model_valid` says
+    /// whether it is current; the maps are kept to be reused).
+    model: Vec<PointMaps>,
+    model_valid: bool,
+    /// The frame's surface points per level, reused from frame to frame.
+    points: Vec<Vec<SurfacePoint>>,
 }
 
 impl KinectFusion {
@@ -207,7 +229,6 @@ impl KinectFusion {
             cameras.push(next);
         }
         Ok(KinectFusion {
-            ray_norms: ray_norms(&base, width, height),
             settings,
             width,
             height,
@@ -215,7 +236,9 @@ impl KinectFusion {
             volume: None,
             last_pose: None,
             previous_pose: None,
-            model: None,
+            model: (0..LEVELS).map(|_| PointMaps::empty()).collect(),
+            model_valid: false,
+            points: vec![Vec::new(); LEVELS],
         })
     }
 
@@ -236,11 +259,7 @@ impl KinectFusion {
         known_pose: Option<&Isometry3<f64>>,
     ) -> (FrameOutcome, StageTimes) {
         let mut times = StageTimes::default();
-        let started = Instant::now();
-        let raw = match &self.settings.head_cut {
-            Some(cut) => cut_head(raw, cut).0,
-            None => raw.clone(),
-        };
+        let mut clock = StageClock::start();
         if raw.width != self.width || raw.height != self.height {
             return (
                 FrameOutcome::Rejected(Rejection::WrongSize {
@@ -250,27 +269,35 @@ impl KinectFusion {
                 times,
             );
         }
-        let readings = raw.valid_count();
-        if readings < self.settings.min_readings {
-            times.measure_ms = ms(started);
+        let cut = match &self.settings.head_cut {
+            Some(cut) => cut_head(raw, cut).0.crop_to_readings(1 << (LEVELS - 1)),
+            None => raw.crop_to_readings(1 << (LEVELS - 1)),
+        };
+        times.cut = clock.lap();
+        let readings = cut.as_ref().map_or(0, |(c, _)| c.valid_count());
+        let Some((raw, corner)) = cut.filter(|_| readings >= self.settings.min_readings) else {
             return (
                 FrameOutcome::Rejected(Rejection::TooFewReadings { readings }),
                 times,
             );
-        }
+        };
+        // The window of the readings, seen by the correspondingly shifted cameras.
+        let cameras: Vec<PinholeCamera> = (0..LEVELS)
+            .map(|level| self.cameras[level].shifted(corner[0] >> level, corner[1] >> level))
+            .collect();
         let filtered = bilateral_filter(&raw, &self.settings.bilateral);
-        let pyramid = depth_pyramid(
-            filtered,
-            self.cameras[0],
-            3.0 * self.settings.bilateral.sigma_depth_mm,
-        );
+        times.filter = clock.lap();
+        let jump = 3.0 * self.settings.bilateral.sigma_depth_mm;
+        let pyramid = depth_pyramid(filtered, cameras[0], jump);
         let frame: Vec<PointMaps> = pyramid
             .iter()
             .map(|(depth, camera)| PointMaps::from_depth(depth, camera))
             .collect();
-        times.measure_ms = ms(started);
+        for (maps, points) in frame.iter().zip(self.points.iter_mut()) {
+            surface_points(maps, points);
+        }
+        times.maps = clock.lap();
 
-        let started = Instant::now();
         let (pose, icp) = match (known_pose, self.last_pose) {
             (Some(pose), _) => (*pose, None),
             (None, None) => (Isometry3::identity(), None),
@@ -279,28 +306,28 @@ impl KinectFusion {
                     (true, Some(previous)) => last * (previous.inverse() * last),
                     _ => last,
                 };
-                if self.model.is_none() {
-                    let t0 = Instant::now();
-                    self.model = self.predict_surface(&last);
-                    times.raycast_ms += ms(t0);
+                if !self.model_valid {
+                    self.predict_surface(&last, None);
+                    times.raycast += clock.lap();
                 }
-                let Some(model) = &self.model else {
-                    times.icp_ms = ms(started);
+                if !self.model_valid {
                     return (
                         FrameOutcome::Rejected(Rejection::TrackingLost {
                             detail: "no model surface to track against".into(),
                         }),
                         times,
                     );
-                };
-                match align(
-                    &frame,
-                    model,
+                }
+                let aligned = align(
+                    &self.points,
+                    &self.model,
                     &self.cameras,
                     &last,
                     &predicted,
                     &self.settings.icp,
-                ) {
+                );
+                times.icp = clock.lap();
+                match aligned {
                     Ok(result) => {
                         // How far the correction moves the face itself (the centroid of the
                         // frame's points), not the camera: a head turning about its centre
@@ -312,7 +339,6 @@ impl KinectFusion {
                             .angle()
                             .to_degrees();
                         if dt > self.settings.max_jump_mm || dr > self.settings.max_jump_deg {
-                            times.icp_ms = ms(started);
                             self.previous_pose = None;
                             return (
                                 FrameOutcome::Rejected(Rejection::Jump {
@@ -325,16 +351,13 @@ impl KinectFusion {
                         (result.pose, Some(result))
                     }
                     Err(failure) => {
-                        times.icp_ms = ms(started);
                         self.previous_pose = None;
                         return (FrameOutcome::Rejected(lost(&failure)), times);
                     }
                 }
             }
         };
-        times.icp_ms = ms(started) - times.raycast_ms;
 
-        let started = Instant::now();
         if self.volume.is_none() {
             match self.create_volume(&frame[0], &pose) {
                 Ok(volume) => self.volume = Some(volume),
@@ -349,41 +372,44 @@ impl KinectFusion {
         let view = DepthView {
             raw: &raw,
             normals: &frame[0].normals,
-            camera: self.cameras[0],
-            ray_norms: &self.ray_norms,
+            camera: cameras[0],
             camera_to_world: pose.cast(),
         };
         if let Some(volume) = self.volume.as_mut() {
             volume.integrate(&view, colour);
         }
-        times.integrate_ms = ms(started);
+        times.integrate = clock.lap();
 
         self.previous_pose = self.last_pose;
         self.last_pose = Some(pose);
-        self.model = None;
+        self.model_valid = false;
         if known_pose.is_none() {
-            let started = Instant::now();
-            self.model = self.predict_surface(&pose);
-            times.raycast_ms += ms(started);
+            self.predict_surface(&pose, Some((&raw, corner)));
+            times.raycast += clock.lap();
         }
         (FrameOutcome::Integrated { pose, icp }, times)
     }
 
-    /// The model's vertex and normal maps seen from `pose`, for every pyramid level.
-    fn predict_surface(&self, pose: &Isometry3<f64>) -> Option<Vec<PointMaps>> {
-        let volume = self.volume.as_ref()?;
-        let mut levels = vec![raycast(
+    /// The model's vertex and normal maps seen from `pose`, for every pyramid level, into
+    /// `self.model`; `hint` is the window of the depth map just integrated from `pose`.
+    fn predict_surface(&mut self, pose: &Isometry3<f64>, hint: Option<(&DepthImage, [usize; 2])>) {
+        let Some(volume) = self.volume.as_ref() else {
+            return;
+        };
+        raycast(
             volume,
             &self.cameras[0],
             self.width,
             self.height,
             &pose.cast(),
-        )];
-        for _ in 1..LEVELS {
-            let next = levels[levels.len() - 1].half();
-            levels.push(next);
+            hint,
+            &mut self.model[0],
+        );
+        for level in 1..LEVELS {
+            let (finer, coarser) = self.model.split_at_mut(level);
+            finer[level - 1].half_into(&mut coarser[0]);
         }
-        Some(levels)
+        self.model_valid = true;
     }
 
     fn create_volume(&self, maps: &PointMaps, pose: &Isometry3<f64>) -> Result<TsdfVolume, String> {
@@ -432,8 +458,4 @@ fn lost(failure: &IcpFailure) -> Rejection {
     Rejection::TrackingLost {
         detail: failure.to_string(),
     }
-}
-
-fn ms(since: Instant) -> f64 {
-    since.elapsed().as_secs_f64() * 1000.0
 }

@@ -10,6 +10,10 @@
 //! optimization for point-to-plane ICP", 2004). The rotation is taken about the centroid of
 //! the frame's points rather than the world origin, which keeps the system well conditioned
 //! when the face is 600 mm from the origin.
+//!
+//! Each level iterates until the increment is negligible (see [`CONVERGED_ROTATION_RAD`]) or
+//! its iteration budget is spent; the frame's points come as a compact list
+//! ([`SurfacePoint`]) and the normal equations are accumulated in their upper triangle.
 
 use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 
@@ -97,10 +101,73 @@ impl std::fmt::Display for IcpFailure {
 /// Fewest correspondences for a 6-DoF solve to be trusted at any level.
 const MIN_CORRESPONDENCES: usize = 60;
 
-/// Aligns the frame (camera-frame maps per level) to the model (world-frame maps raycast from
-/// `model_pose`, per level), starting from `initial`.
+/// A level's iterations stop once an increment turns by less than this (radians; 0.001°, a
+/// 0.01 mm shift of a camera 0.7 m away)…
+const CONVERGED_ROTATION_RAD: f64 = 2e-5;
+/// …and moves the frame's centroid by less than this, millimetres.
+const CONVERGED_TRANSLATION_MM: f64 = 0.005;
+
+/// A frame vertex with its normal (camera frame), the input of [`align`]: only the pixels
+/// that have both, so that the iterations do not walk over holes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfacePoint {
+    pub vertex: Vector3<f32>,
+    pub normal: Vector3<f32>,
+}
+
+/// The valid vertex/normal pairs of a map, in pixel order, into `out` (cleared first).
+pub fn surface_points(maps: &PointMaps, out: &mut Vec<SurfacePoint>) {
+    out.clear();
+    out.extend(
+        maps.vertices
+            .iter()
+            .zip(&maps.normals)
+            .filter(|(v, n)| is_valid(v) && is_valid(n))
+            .map(|(&vertex, &normal)| SurfacePoint { vertex, normal }),
+    );
+}
+
+/// The normal equations of one iteration: the upper triangle of JᵀJ, Jᵀr and Σr².
+#[derive(Default)]
+struct Normal {
+    a: [f64; 21],
+    b: [f64; 6],
+    r2: f64,
+    count: usize,
+}
+
+impl Normal {
+    fn add(&mut self, j: [f64; 6], r: f64) {
+        let mut n = 0;
+        for row in 0..6 {
+            for col in row..6 {
+                self.a[n] += j[row] * j[col];
+                n += 1;
+            }
+            self.b[row] += j[row] * r;
+        }
+        self.r2 += r * r;
+        self.count += 1;
+    }
+
+    fn matrix(&self) -> Matrix6<f64> {
+        let mut m = Matrix6::zeros();
+        let mut n = 0;
+        for row in 0..6 {
+            for col in row..6 {
+                m[(row, col)] = self.a[n];
+                m[(col, row)] = self.a[n];
+                n += 1;
+            }
+        }
+        m
+    }
+}
+
+/// Aligns the frame (camera-frame surface points per level, finest first) to the model
+/// (world-frame maps raycast from `model_pose`, per level), starting from `initial`.
 pub fn align(
-    frame: &[PointMaps],
+    frame: &[Vec<SurfacePoint>],
     model: &[PointMaps],
     cameras: &[PinholeCamera],
     model_pose: &Isometry3<f64>,
@@ -108,66 +175,79 @@ pub fn align(
     params: &IcpParams,
 ) -> Result<IcpResult, IcpFailure> {
     let mut pose = *initial;
-    let world_to_model: Isometry3<f32> = model_pose.inverse().cast();
+    let world_to_model: Isometry3<f64> = model_pose.inverse();
     let cos_max = params.max_normal_angle_deg.to_radians().cos();
     let max_d2 = params.max_distance_mm * params.max_distance_mm;
     let mut iterations = 0;
     let mut last = (0usize, 0f64);
-    for level in (0..frame.len().min(model.len()).min(cameras.len())).rev() {
+    let levels = frame.len().min(model.len()).min(cameras.len());
+    for level in (0..levels).rev() {
         let (f, m, cam) = (&frame[level], &model[level], &cameras[level]);
-        let centroid = centroid(&f.vertices);
+        let centroid = centroid(f);
+        let (width, height) = (m.width as f32, m.height as f32);
         for _ in 0..params.iterations[level] {
             iterations += 1;
-            let t: Isometry3<f32> = pose.cast();
-            let c = t * Point3::from(centroid);
-            let mut a = Matrix6::<f64>::zeros();
-            let mut b = Vector6::<f64>::zeros();
-            let mut sum_r2 = 0f64;
-            let mut count = 0usize;
-            for (v, n) in f.vertices.iter().zip(&f.normals) {
-                if !is_valid(v) || !is_valid(n) {
-                    continue;
-                }
-                let p = t * Point3::from(*v);
-                let q = world_to_model * p;
+            // Frame to world (for the residuals) and frame to model camera (for the
+            // association) in f32 for the inner loop.
+            let to_world: Isometry3<f32> = pose.cast();
+            let to_model: Isometry3<f32> = (world_to_model * pose).cast();
+            let rotation = to_world.rotation.to_rotation_matrix().into_inner();
+            let shift = to_world.translation.vector;
+            let to_model_r = to_model.rotation.to_rotation_matrix().into_inner();
+            let to_model_t = to_model.translation.vector;
+            let c = to_world * Point3::from(centroid);
+            let mut normal = Normal::default();
+            for point in f {
+                let q = to_model_r * point.vertex + to_model_t;
                 if q.z <= 0.0 {
                     continue;
                 }
-                let (u, w) = cam.project(&q.coords);
-                let (u, w) = (u.round(), w.round());
-                if u < 0.0 || w < 0.0 || u >= m.width as f32 || w >= m.height as f32 {
+                let inv_z = 1.0 / q.z;
+                let u = cam.fx * q.x * inv_z + cam.cx + 0.5;
+                let w = cam.fy * q.y * inv_z + cam.cy + 0.5;
+                if !(u >= 0.0 && w >= 0.0 && u < width && w < height) {
                     continue;
                 }
                 let slot = w as usize * m.width + u as usize;
-                let (mv, mn) = (m.vertices[slot], m.normals[slot]);
-                if !is_valid(&mv) || !is_valid(&mn) {
+                let mv = m.vertices[slot];
+                if !is_valid(&mv) {
                     continue;
                 }
-                let diff = p.coords - mv;
-                if diff.norm_squared() > max_d2 || (t.rotation * n).dot(&mn) < cos_max {
+                let p = rotation * point.vertex + shift;
+                let diff = p - mv;
+                if diff.norm_squared() > max_d2 {
+                    continue;
+                }
+                let mn = m.normals[slot];
+                if (rotation * point.normal).dot(&mn) < cos_max {
                     continue;
                 }
                 let r = f64::from(diff.dot(&mn));
-                let arm = (p - c).cast::<f64>();
-                let nn = mn.cast::<f64>();
-                let rot = arm.cross(&nn);
-                let j = Vector6::new(rot.x, rot.y, rot.z, nn.x, nn.y, nn.z);
-                a += j * j.transpose();
-                b += j * r;
-                sum_r2 += r * r;
-                count += 1;
+                let arm = p - c.coords;
+                let rot = arm.cross(&mn);
+                normal.add(
+                    [
+                        f64::from(rot.x),
+                        f64::from(rot.y),
+                        f64::from(rot.z),
+                        f64::from(mn.x),
+                        f64::from(mn.y),
+                        f64::from(mn.z),
+                    ],
+                    r,
+                );
             }
-            if count < MIN_CORRESPONDENCES {
+            if normal.count < MIN_CORRESPONDENCES {
                 return Err(IcpFailure::TooFewCorrespondences {
                     level,
-                    found: count,
+                    found: normal.count,
                 });
             }
-            last = (count, (sum_r2 / count as f64).sqrt());
-            let Some(chol) = a.cholesky() else {
+            last = (normal.count, (normal.r2 / normal.count as f64).sqrt());
+            let Some(chol) = normal.matrix().cholesky() else {
                 return Err(IcpFailure::Degenerate { level });
             };
-            let x = chol.solve(&(-b));
+            let x = chol.solve(&(-Vector6::from(normal.b)));
             if !x.iter().all(|v| v.is_finite()) {
                 return Err(IcpFailure::Degenerate { level });
             }
@@ -178,18 +258,14 @@ pub fn align(
             let increment =
                 Isometry3::from_parts(Translation3::from(c + translation - rotation * c), rotation);
             pose = increment * pose;
-            if omega.norm() < 1e-6 && translation.norm() < 1e-4 {
+            if omega.norm() < CONVERGED_ROTATION_RAD
+                && translation.norm() < CONVERGED_TRANSLATION_MM
+            {
                 break;
             }
         }
     }
-    let valid = frame[0]
-        .vertices
-        .iter()
-        .zip(&frame[0].normals)
-        .filter(|(v, n)| is_valid(v) && is_valid(n))
-        .count()
-        .max(1);
+    let valid = frame.first().map_or(0, Vec::len).max(1);
     let fraction = last.0 as f64 / valid as f64;
     if fraction < f64::from(params.min_inlier_fraction) {
         return Err(IcpFailure::LowOverlap { fraction });
@@ -206,14 +282,10 @@ pub fn align(
     })
 }
 
-fn centroid(vertices: &[Vector3<f32>]) -> Vector3<f32> {
-    let (sum, n) = vertices
-        .iter()
-        .filter(|v| is_valid(v))
-        .fold((Vector3::zeros(), 0.0), |(s, n), v| (s + v, n + 1.0));
-    if n > 0.0 {
-        sum / n
-    } else {
-        Vector3::zeros()
+fn centroid(points: &[SurfacePoint]) -> Vector3<f32> {
+    if points.is_empty() {
+        return Vector3::zeros();
     }
+    let sum: Vector3<f64> = points.iter().map(|p| p.vertex.cast::<f64>()).sum();
+    (sum / points.len() as f64).cast()
 }

@@ -89,13 +89,28 @@ impl PointMaps {
         }
     }
 
+    /// Maps of no pixels, to be filled by [`PointMaps::half_into`] or a raycast.
+    pub fn empty() -> PointMaps {
+        PointMaps {
+            width: 0,
+            height: 0,
+            vertices: Vec::new(),
+            normals: Vec::new(),
+        }
+    }
+
     /// Half resolution by averaging the valid vertices (and normals) of each 2×2 block, the
     /// way the raycast model is brought to the coarser ICP levels; pairs with
-    /// [`PinholeCamera::half`].
-    pub fn half(&self) -> PointMaps {
+    /// [`PinholeCamera::half`]. Written into `out`, whose buffers are reused.
+    pub fn half_into(&self, out: &mut PointMaps) {
         let (w, h) = (self.width / 2, self.height / 2);
-        let mut vertices = vec![INVALID; w * h];
-        let mut normals = vec![INVALID; w * h];
+        out.width = w;
+        out.height = h;
+        out.vertices.clear();
+        out.vertices.resize(w * h, INVALID);
+        out.normals.clear();
+        out.normals.resize(w * h, INVALID);
+        let (vertices, normals) = (&mut out.vertices, &mut out.normals);
         for y in 0..h {
             for x in 0..w {
                 let mut v_sum = Vector3::zeros();
@@ -115,12 +130,6 @@ impl PointMaps {
                     normals[y * w + x] = n_sum / n_norm;
                 }
             }
-        }
-        PointMaps {
-            width: w,
-            height: h,
-            vertices,
-            normals,
         }
     }
 }

@@ -10,7 +10,8 @@
 //! - [`raycast`]: surface prediction, 5.3.4;
 //! - [`marching_cubes`], [`components`]: the mesh of the zero level set, its largest piece;
 //! - [`head_cut`]: the head cut from background and shoulders;
-//! - [`fusion`]: the loop over frames with tracking-loss rejection;
+//! - [`fusion`]: the loop over frames with tracking-loss rejection, timed per stage by
+//!   [`clock`] (wall and thread CPU time);
 //! - [`clip`], [`trajectory`]: fusing a recording, TUM trajectories;
 //! - [`distance`], [`sequence`]: point-to-mesh distance, synthetic sequences with ground truth;
 //! - [`mesh_io`]: PLY, OBJ and STL files.
@@ -19,6 +20,7 @@ pub mod bench;
 pub mod bilateral;
 pub mod bvh;
 pub mod clip;
+pub mod clock;
 pub mod compare;
 pub mod components;
 pub mod depth_image;

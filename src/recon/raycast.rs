@@ -2,96 +2,181 @@
 //! pose by marching each pixel's ray (Parker et al. 1998), giving the model vertex and normal
 //! maps V̂, N̂ that the next frame is tracked against (eq. 5.4).
 //!
-//! A ray skips unallocated blocks in one step (they hold no surface), steps by 0.8·F·μ while
-//! it is in free space (F is a distance in units of μ, so the step cannot jump over the
-//! surface), and interpolates the crossing from the last positive and the first negative
-//! sample. The normal is the normalised gradient of F, which points into free space, i.e.
-//! towards the camera.
+//! Most of a ray is empty space, so the march is bounded before it starts: the allocated
+//! blocks are projected into the image, and each 8×8 tile of pixels gets the depth range of
+//! the blocks that cover it (the range images of InfiniTAM, Kähler et al. 2015). A ray whose
+//! tile no block covers is not marched at all; the others start at the nearest block. When the
+//! depth map just integrated from the same pose is given, a ray with a reading starts μ in
+//! front of it, where the surface it integrated must be, and falls back to the full range if
+//! it lands behind the model's surface there or on unobserved space.
+//!
+//! Along the ray the step is coarse to fine: unallocated blocks are left in one step (they
+//! hold no surface), free space is crossed by 0.8·F·μ (F is a distance in units of μ, so the
+//! step cannot jump over the surface) and the last half voxel by half voxels; the crossing is
+//! interpolated from the last positive and the first negative sample. The normal is the
+//! normalised gradient of F, which points into free space, i.e. towards the camera.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use super::depth_image::PinholeCamera;
+use super::depth_image::{DepthImage, PinholeCamera};
 use super::maps::{PointMaps, INVALID};
 use super::tsdf::{TsdfVolume, BLOCK_SIDE};
 
-/// Renders the model from `camera_to_world`; vertices and normals in the world frame.
+/// Side of the tiles that share a depth range, pixels.
+const TILE: usize = 8;
+
+/// A corner this close to the camera plane (mm) or behind it makes the projection of its
+/// block unbounded: every tile then takes the whole range.
+const NEAR_MM: f32 = 1.0;
+
+/// Renders the model from `camera_to_world` into `maps` (resized to `width`×`height`);
+/// vertices and normals in the world frame. `hint` is the depth map integrated from this pose
+/// by this camera, if any, or a window of it with its corner pixel.
 pub fn raycast(
     volume: &TsdfVolume,
     camera: &PinholeCamera,
     width: usize,
     height: usize,
     camera_to_world: &Isometry3<f32>,
-) -> PointMaps {
-    let mut maps = PointMaps {
-        width,
-        height,
-        vertices: vec![INVALID; width * height],
-        normals: vec![INVALID; width * height],
-    };
-    let Some((lo, hi)) = volume.allocated_bounds() else {
-        return maps;
-    };
-    let Some((x0, x1, y0, y1)) = pixel_bounds(&lo, &hi, camera, width, height, camera_to_world)
-    else {
-        return maps;
-    };
+    hint: Option<(&DepthImage, [usize; 2])>,
+    maps: &mut PointMaps,
+) {
+    maps.width = width;
+    maps.height = height;
+    maps.vertices.clear();
+    maps.vertices.resize(width * height, INVALID);
+    maps.normals.clear();
+    maps.normals.resize(width * height, INVALID);
+    let tiles = TileRanges::new(volume, camera, width, height, camera_to_world);
     let origin = camera_to_world.translation.vector;
-    let rotation = camera_to_world.rotation;
+    let rotation = camera_to_world.rotation.to_rotation_matrix().into_inner();
     let mu = volume.truncation_mm();
     let voxel = volume.voxel_mm();
-    let block_mm = voxel * BLOCK_SIDE as f32;
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let dir = (rotation * camera.ray(x as f32, y as f32)).normalize();
-            let Some((t_enter, t_exit)) = slab(&origin, &dir, &lo, &hi) else {
+    // The cube, shrunk by a thousandth of a voxel so that every sample inside has a block.
+    let inset = Vector3::repeat(1e-3 * voxel);
+    let lo = volume.origin() + inset;
+    let hi = volume.origin() + Vector3::repeat(volume.voxels_per_side() as f32 * voxel) - inset;
+    for y in 0..height {
+        for x in 0..width {
+            let Some((z0, z1)) = tiles.range(x, y) else {
                 continue;
             };
-            let mut t = t_enter.max(0.0) + 1e-3;
-            let mut previous: Option<(f32, f32)> = None;
-            while t < t_exit {
-                let p = origin + dir * t;
-                let Some(b) = volume.block_of(&p) else {
-                    break;
-                };
-                if !volume.is_allocated(b) {
-                    // Jump to where the ray leaves this block.
-                    let block_lo = volume.origin() + Vector3::from(b.map(|c| c as f32)) * block_mm;
-                    let block_hi = block_lo + Vector3::repeat(block_mm);
-                    let exit = slab(&origin, &dir, &block_lo, &block_hi).map_or(t, |(_, e)| e);
-                    t = exit.max(t) + 1e-3;
-                    previous = None;
-                    continue;
-                }
-                let Some(f) = volume.sample(&p) else {
-                    t += voxel;
-                    previous = None;
-                    continue;
-                };
-                if let Some((tp, fp)) = previous {
-                    if fp > 0.0 && f <= 0.0 {
-                        let t_hit = tp + (t - tp) * fp / (fp - f);
-                        let hit = origin + dir * t_hit;
-                        if let Some(n) = gradient(volume, &hit) {
-                            maps.vertices[y * width + x] = hit;
-                            maps.normals[y * width + x] = n;
-                        }
-                        break;
-                    }
-                    if fp < 0.0 && f > 0.0 {
-                        // Leaving a surface from behind: a back face, not visible.
-                        break;
-                    }
-                }
-                previous = Some((t, f));
-                t += if f > 0.0 {
-                    (0.8 * f * mu).max(0.5 * voxel)
+            let ray = camera.ray(x as f32, y as f32);
+            let lambda = ray.norm();
+            let dir = rotation * (ray / lambda);
+            // The tile's range, within the volume's cube.
+            let Some((t_enter, t_exit)) = slab(&origin, &dir, &lo, &hi)
+                .map(|(a, b)| (a.max(z0 * lambda), b.min(z1 * lambda)))
+                .filter(|(a, b)| a < b)
+            else {
+                continue;
+            };
+            let reading = hint.map_or(0.0, |(h, [x0, y0])| {
+                if x >= x0 && y >= y0 && x - x0 < h.width && y - y0 < h.height {
+                    h.mm[(y - y0) * h.width + x - x0]
                 } else {
-                    0.5 * voxel
-                };
+                    0.0
+                }
+            });
+            let mut start = None;
+            if reading > 0.0 {
+                let t = reading * lambda - mu;
+                if t > t_enter {
+                    if let Some(f) = volume.sample(&(origin + dir * t)) {
+                        if f > 0.0 {
+                            start = Some((t, f));
+                        }
+                    }
+                }
+            }
+            let hit = match start {
+                Some((t, f)) => march(volume, &origin, &dir, t, Some(f), t_exit, mu, voxel),
+                None => march(volume, &origin, &dir, t_enter, None, t_exit, mu, voxel),
+            };
+            if let Some((vertex, normal)) = hit {
+                maps.vertices[y * width + x] = vertex;
+                maps.normals[y * width + x] = normal;
             }
         }
     }
-    maps
+}
+
+/// Marches from `t` (where F = `f`, if known) to `t_exit`; the first front-facing zero
+/// crossing and its normal.
+#[allow(clippy::too_many_arguments)]
+fn march(
+    volume: &TsdfVolume,
+    origin: &Vector3<f32>,
+    dir: &Vector3<f32>,
+    mut t: f32,
+    f: Option<f32>,
+    t_exit: f32,
+    mu: f32,
+    voxel: f32,
+) -> Option<(Vector3<f32>, Vector3<f32>)> {
+    let mut previous = f.map(|f| (t, f));
+    if let Some(f) = f {
+        t += step(f, mu, voxel);
+    }
+    let block_mm = voxel * BLOCK_SIDE as f32;
+    let inverse = dir.map(|d| 1.0 / d);
+    // Unobserved voxels hold no surface, and an observed surface has at least μ of observed
+    // free space in front of it (integration updates every voxel of a touched block in front
+    // of the reading): half of that can be crossed in one step.
+    let unobserved = (0.5 * mu).max(voxel);
+    while t < t_exit {
+        let p = origin + dir * t;
+        let Some(b) = volume.block_of(&p) else {
+            return None;
+        };
+        if !volume.is_allocated(b) {
+            // Leave this block in one step: the nearest of its three exit planes.
+            let lo = volume.origin() + Vector3::from(b.map(|c| c as f32)) * block_mm;
+            let mut exit = f32::INFINITY;
+            for axis in 0..3 {
+                let plane = if dir[axis] > 0.0 {
+                    lo[axis] + block_mm
+                } else {
+                    lo[axis]
+                };
+                let te = (plane - origin[axis]) * inverse[axis];
+                if te.is_finite() {
+                    exit = exit.min(te);
+                }
+            }
+            t = exit.max(t) + 1e-3;
+            previous = None;
+            continue;
+        }
+        let Some(f) = volume.sample(&p) else {
+            t += unobserved;
+            previous = None;
+            continue;
+        };
+        if let Some((tp, fp)) = previous {
+            if fp > 0.0 && f <= 0.0 {
+                let t_hit = tp + (t - tp) * fp / (fp - f);
+                let hit = origin + dir * t_hit;
+                return gradient(volume, &hit).map(|n| (hit, n));
+            }
+            if fp < 0.0 && f > 0.0 {
+                // Leaving a surface from behind: a back face, not visible.
+                return None;
+            }
+        }
+        previous = Some((t, f));
+        t += step(f, mu, voxel);
+    }
+    None
+}
+
+/// The step after a sample F: 0.8·F·μ in free space, half a voxel near and behind the surface.
+fn step(f: f32, mu: f32, voxel: f32) -> f32 {
+    if f > 0.0 {
+        (0.8 * f * mu).max(0.5 * voxel)
+    } else {
+        0.5 * voxel
+    }
 }
 
 /// Normalised ∇F by central differences of the trilinear interpolation, one voxel apart.
@@ -128,39 +213,87 @@ fn slab(
         t0 = t0.max(a.min(b));
         t1 = t1.min(a.max(b));
     }
-    (t1 > t0.max(0.0)).then_some((t0, t1))
+    (t1 > t0.max(0.0)).then_some((t0.max(0.0), t1))
 }
 
-/// The pixel rectangle covered by the projection of the box, `None` if it is off screen; the
-/// whole image if the camera is inside the box or behind one of its corners.
-fn pixel_bounds(
-    lo: &Vector3<f32>,
-    hi: &Vector3<f32>,
-    camera: &PinholeCamera,
-    width: usize,
-    height: usize,
-    camera_to_world: &Isometry3<f32>,
-) -> Option<(usize, usize, usize, usize)> {
-    let world_to_camera = camera_to_world.inverse();
-    let mut u = (f32::INFINITY, f32::NEG_INFINITY);
-    let mut v = (f32::INFINITY, f32::NEG_INFINITY);
-    for c in 0..8 {
-        let corner = Vector3::new(
-            if c & 1 == 0 { lo.x } else { hi.x },
-            if c & 2 == 0 { lo.y } else { hi.y },
-            if c & 4 == 0 { lo.z } else { hi.z },
-        );
-        let q = world_to_camera * Point3::from(corner);
-        if q.z <= 1.0 {
-            return Some((0, width - 1, 0, height - 1));
+/// Per tile, the camera depth range (z, mm) of the allocated blocks projecting onto it.
+struct TileRanges {
+    columns: usize,
+    ranges: Vec<(f32, f32)>,
+}
+
+impl TileRanges {
+    fn new(
+        volume: &TsdfVolume,
+        camera: &PinholeCamera,
+        width: usize,
+        height: usize,
+        camera_to_world: &Isometry3<f32>,
+    ) -> TileRanges {
+        let columns = width.div_ceil(TILE);
+        let rows = height.div_ceil(TILE);
+        let mut ranges = vec![(f32::INFINITY, f32::NEG_INFINITY); columns * rows];
+        let world_to_camera = camera_to_world.inverse();
+        let block_mm = volume.voxel_mm() * BLOCK_SIDE as f32;
+        for block in volume.blocks() {
+            let lo = volume.origin() + Vector3::from(block.coord.map(|c| c as f32)) * block_mm;
+            let (mut u0, mut u1, mut v0, mut v1) = (
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+            );
+            let (mut z0, mut z1) = (f32::INFINITY, f32::NEG_INFINITY);
+            let mut unbounded = false;
+            for c in 0..8 {
+                let corner = lo
+                    + Vector3::new(
+                        (c & 1) as f32 * block_mm,
+                        ((c >> 1) & 1) as f32 * block_mm,
+                        ((c >> 2) & 1) as f32 * block_mm,
+                    );
+                let q = world_to_camera * Point3::from(corner);
+                z1 = z1.max(q.z);
+                if q.z < NEAR_MM {
+                    unbounded = true;
+                    continue;
+                }
+                z0 = z0.min(q.z);
+                let (u, v) = camera.project(&q.coords);
+                (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(v), v1.max(v));
+            }
+            if z1 < NEAR_MM {
+                continue; // wholly behind the camera
+            }
+            let (tx0, tx1, ty0, ty1) = if unbounded {
+                z0 = 0.0;
+                (0, columns - 1, 0, rows - 1)
+            } else {
+                // Pixels whose centre can see the block: ⌊u0⌋ … ⌈u1⌉, clamped to the image.
+                let clamp = |p: f32, n: usize| p.clamp(0.0, (n - 1) as f32) as usize;
+                if u1 < -0.5 || v1 < -0.5 || u0 > width as f32 - 0.5 || v0 > height as f32 - 0.5 {
+                    continue;
+                }
+                (
+                    clamp(u0.floor(), width) / TILE,
+                    clamp(u1.ceil(), width) / TILE,
+                    clamp(v0.floor(), height) / TILE,
+                    clamp(v1.ceil(), height) / TILE,
+                )
+            };
+            for ty in ty0..=ty1 {
+                for tx in tx0..=tx1 {
+                    let r = &mut ranges[ty * columns + tx];
+                    *r = (r.0.min(z0), r.1.max(z1));
+                }
+            }
         }
-        let (pu, pv) = camera.project(&q.coords);
-        u = (u.0.min(pu), u.1.max(pu));
-        v = (v.0.min(pv), v.1.max(pv));
+        TileRanges { columns, ranges }
     }
-    let x0 = u.0.floor().max(0.0);
-    let x1 = u.1.ceil().min(width as f32 - 1.0);
-    let y0 = v.0.floor().max(0.0);
-    let y1 = v.1.ceil().min(height as f32 - 1.0);
-    (x0 <= x1 && y0 <= y1).then_some((x0 as usize, x1 as usize, y0 as usize, y1 as usize))
+
+    /// The depth range of pixel (x, y)'s tile, `None` if no block covers it.
+    fn range(&self, x: usize, y: usize) -> Option<(f32, f32)> {
+        let r = self.ranges[(y / TILE) * self.columns + x / TILE];
+        (r.0 <= r.1).then_some(r)
+    }
 }

@@ -5,12 +5,13 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix3x6, Matrix6, Point3, Translation3, Vector3, Vector6};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::depth_image::DepthImage;
+use super::depth_image::{DepthImage, PinholeCamera};
 use super::distance::MeshDistance;
+use super::maps::{is_valid, PointMaps};
 use super::mesh::Mesh;
 use crate::capture::synthetic::{
     head_mesh, render_depth, sensor_depth_mm, HeadMotion, HeadShape, KinectNoise, SyntheticCamera,
@@ -109,20 +110,30 @@ impl SyntheticSequence {
     }
 }
 
-/// Absolute trajectory error (Sturm et al. 2012), RMS of the camera-position differences,
-/// with the estimate brought into the truth's frame by the first pose (no fitted alignment,
-/// which can only make the figure smaller): `truth[0]·estimate[0]⁻¹·estimate[k]`.
-pub fn ate_rms_mm(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> f64 {
+/// Camera-position error of each frame, with the estimate brought into the truth's frame by
+/// the first pose (no fitted alignment, which can only make the errors smaller):
+/// ‖trans(truth[0]·estimate[0]⁻¹·estimate[k]) − trans(truth[k])‖. Empty unless both have the
+/// same, non-zero length.
+pub fn position_errors_mm(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> Vec<f64> {
     if estimate.is_empty() || estimate.len() != truth.len() {
-        return f64::NAN;
+        return Vec::new();
     }
     let align = truth[0] * estimate[0].inverse();
-    let sum: f64 = estimate
+    estimate
         .iter()
         .zip(truth)
-        .map(|(e, t)| ((align * e).translation.vector - t.translation.vector).norm_squared())
-        .sum();
-    (sum / estimate.len() as f64).sqrt()
+        .map(|(e, t)| ((align * e).translation.vector - t.translation.vector).norm())
+        .collect()
+}
+
+/// Absolute trajectory error (Sturm et al. 2012): RMS of [`position_errors_mm`]; NaN when
+/// there is nothing to compare.
+pub fn ate_rms_mm(estimate: &[Isometry3<f64>], truth: &[Isometry3<f64>]) -> f64 {
+    let errors = position_errors_mm(estimate, truth);
+    if errors.is_empty() {
+        return f64::NAN;
+    }
+    (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
 }
 
 /// Mean distance of the mesh vertices (in the fusion world frame, brought to the truth's
@@ -141,4 +152,94 @@ pub fn mean_vertex_error_mm(
         .filter_map(|p| truth.distance(&(world_to_truth * Point3::from(Vector3::from(*p))).coords))
         .sum();
     sum / mesh.positions.len() as f64
+}
+
+/// Variance of the 1 mm quantisation of the sensor's depth (uniform over ±½ mm), mm².
+const QUANTISATION_VARIANCE_MM2: f64 = 1.0 / 12.0;
+
+/// The camera-position error, RMS over the frames, that the sensor noise alone leaves in a
+/// trajectory tracked frame after frame, mm: what an unbiased tracker can at best reach, and,
+/// times a coverage factor, a bound a correct one stays within.
+///
+/// Per frame, the Cramér–Rao bound of point-to-plane alignment (eq. 5.4) of the frame's exact
+/// surface: each pixel's reading has the axial noise σ_z of the sensor model (Nguyen et al.
+/// 2012, with the 1 mm quantisation added in quadrature), which moves the point along its ray
+/// and so off its tangent plane by σ_z·|n·v|/z. With residual Jacobians J = [(v − c) × n, n]
+/// (rotation about the centroid c, translation), the pose covariance is (Σ J·Jᵀ/s²)⁻¹ and the
+/// camera centre's error is [c]×·ω + δ. Every frame is tracked against a model built with
+/// the poses before it, so the variances add up along the trajectory (a random walk from the
+/// first frame, which defines the world): frame k's error variance is the sum over frames 1…k.
+/// Frames without a solvable alignment add nothing.
+pub fn tracking_noise_floor_mm(sequence: &SyntheticSequence) -> f64 {
+    let camera = &sequence.camera;
+    let pinhole = PinholeCamera::from_intrinsics(&camera.intrinsics);
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut accumulated = 0.0;
+    let mut sum_of_variances = 0.0;
+    for (k, pose_mm) in sequence.poses_mm.iter().enumerate() {
+        if k == 0 {
+            continue; // the reference frame: no error by definition
+        }
+        let pose_m = Isometry3::from_parts(
+            Translation3::from(pose_mm.translation.vector / 1000.0),
+            pose_mm.rotation,
+        );
+        let render = render_depth(
+            &sequence.mesh,
+            &camera.intrinsics,
+            camera.width,
+            camera.height,
+            &pose_m,
+        );
+        let mut depth = DepthImage::empty(w, h);
+        for (i, (&z, &cos)) in render.depth_m.iter().zip(&render.cos_incidence).enumerate() {
+            let seen = camera.noise.as_ref().is_none_or(|noise| {
+                cos.clamp(0.0, 1.0).acos().to_degrees() <= noise.max_incidence_deg
+            });
+            if z.is_finite() && seen {
+                depth.mm[i] = (z * 1000.0) as f32;
+            }
+        }
+        let maps = PointMaps::from_depth(&depth, &pinhole);
+        let points: Vec<(Vector3<f64>, Vector3<f64>)> = maps
+            .vertices
+            .iter()
+            .zip(&maps.normals)
+            .filter(|(v, n)| is_valid(v) && is_valid(n))
+            .map(|(v, n)| (v.cast::<f64>(), n.cast::<f64>()))
+            .collect();
+        if points.len() < 6 {
+            continue;
+        }
+        let c = points.iter().map(|(v, _)| v).sum::<Vector3<f64>>() / points.len() as f64;
+        let mut information = Matrix6::<f64>::zeros();
+        for (v, n) in &points {
+            let z_m = v.z / 1000.0;
+            let incidence = (n.dot(v).abs() / v.norm()).clamp(0.0, 1.0).acos();
+            let axial_mm = camera
+                .noise
+                .as_ref()
+                .map_or(0.0, |_| KinectNoise::sigma_m(z_m, incidence) * 1000.0);
+            let variance_z = axial_mm * axial_mm + QUANTISATION_VARIANCE_MM2;
+            let off_plane = n.dot(v).abs() / v.z;
+            let s2 = variance_z * off_plane * off_plane;
+            if s2 <= 0.0 {
+                continue;
+            }
+            let arm = (v - c).cross(n);
+            let j = Vector6::new(arm.x, arm.y, arm.z, n.x, n.y, n.z);
+            information += j * j.transpose() / s2;
+        }
+        let Some(covariance) = information.try_inverse() else {
+            continue;
+        };
+        // The camera centre (the camera frame's origin) under ω about c and δ: c × ω + δ.
+        let mut g = Matrix3x6::<f64>::zeros();
+        g.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.cross_matrix());
+        g.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
+        accumulated += (g * covariance * g.transpose()).trace();
+        sum_of_variances += accumulated;
+    }
+    (sum_of_variances / sequence.poses_mm.len().max(1) as f64).sqrt()
 }

@@ -25,8 +25,10 @@ const UNALLOCATED: u32 = u32::MAX;
 /// (1024 voxels of 2 mm: a 2 m cube, whose dense block index is 2 M entries).
 pub const MAX_VOXELS_PER_SIDE: usize = 1024;
 
-/// One block of 8³ voxels: TSDF F (normalised to [−1, 1]), its weight W, and the colour with
-/// its own weight (a voxel can be seen by depth before any colour reaches it).
+/// One block of 8³ voxels: TSDF F (normalised to [−1, 1], NaN until a frame updates the
+/// voxel, so that a trilinear sample touching an unobserved voxel is NaN without reading the
+/// weights), its weight W, and the colour with its own weight (a voxel can be seen by depth
+/// before any colour reaches it).
 #[derive(Debug, Clone)]
 pub struct Block {
     pub coord: [usize; 3],
@@ -40,7 +42,7 @@ impl Block {
     fn new(coord: [usize; 3]) -> Block {
         Block {
             coord,
-            tsdf: vec![1.0; BLOCK_VOXELS],
+            tsdf: vec![f32::NAN; BLOCK_VOXELS],
             weight: vec![0.0; BLOCK_VOXELS],
             colour: vec![[0.0; 3]; BLOCK_VOXELS],
             colour_weight: vec![0.0; BLOCK_VOXELS],
@@ -55,12 +57,12 @@ pub fn local_index(i: usize, j: usize, k: usize) -> usize {
 
 /// A depth map with what integration needs: the raw readings R_k (eq. 5.5 fuses the raw map,
 /// not the filtered one), the camera-frame normals of the filtered map for the weights of
-/// (5.6), the pose T_g,k and ‖K⁻¹ẋ‖ per pixel (λ of eq. 5.7).
+/// (5.6), the camera and the pose T_g,k. The map may be a window of the sensor's image seen
+/// through the correspondingly shifted camera ([`DepthImage::crop_to_readings`]).
 pub struct DepthView<'a> {
     pub raw: &'a DepthImage,
     pub normals: &'a [Vector3<f32>],
     pub camera: PinholeCamera,
-    pub ray_norms: &'a [f32],
     pub camera_to_world: Isometry3<f32>,
 }
 
@@ -81,17 +83,6 @@ pub struct IntegrationStats {
     pub voxels_updated: usize,
 }
 
-/// ‖K⁻¹·(u, v, 1)ᵀ‖ for every pixel (λ of eq. 5.7).
-pub fn ray_norms(camera: &PinholeCamera, width: usize, height: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(width * height);
-    for y in 0..height {
-        for x in 0..width {
-            out.push(camera.ray(x as f32, y as f32).norm());
-        }
-    }
-    out
-}
-
 /// The TSDF volume.
 #[derive(Debug, Clone)]
 pub struct TsdfVolume {
@@ -104,6 +95,12 @@ pub struct TsdfVolume {
     blocks: Vec<Block>,
     touched: Vec<u32>,
     stamp: u32,
+    /// Per pixel of the last integrated depth map: the weight of (5.6) and 1/λ (valid only
+    /// where that map has a reading).
+    pixel_weight: Vec<f32>,
+    pixel_inv_lambda: Vec<f32>,
+    /// The blocks the last integration updated.
+    touched_blocks: Vec<usize>,
     /// Allocated block range (inclusive), for raycasting only where there is something.
     block_min: [usize; 3],
     block_max: [usize; 3],
@@ -151,6 +148,9 @@ impl TsdfVolume {
             blocks: Vec::new(),
             touched: vec![0; count],
             stamp: 0,
+            pixel_weight: Vec::new(),
+            pixel_inv_lambda: Vec::new(),
+            touched_blocks: Vec::new(),
             block_min: [usize::MAX; 3],
             block_max: [0; 3],
         })
@@ -256,39 +256,67 @@ impl TsdfVolume {
     /// Trilinear interpolation of F at a world point; `None` if any of the eight voxels was
     /// never observed (W = 0) or lies outside the volume.
     pub fn sample(&self, p: &Vector3<f32>) -> Option<f32> {
+        // Grid coordinates, with voxel centres at integers; +1 before the truncation makes it
+        // a floor for everything from −1 up (outside that the point is outside anyway).
         let g = (p - self.origin) / self.voxel_mm - Vector3::repeat(0.5);
-        let base = [g.x.floor(), g.y.floor(), g.z.floor()];
-        let (fx, fy, fz) = (g.x - base[0], g.y - base[1], g.z - base[2]);
-        let b = base.map(|c| c as i64);
-        let mut corner = [0f32; 8];
-        let side = BLOCK_SIDE as i64;
         let n = self.voxels_per_side() as i64;
-        let inner = b
-            .iter()
-            .all(|&c| c >= 0 && c + 1 < n && c % side != side - 1);
+        let base = [
+            (g.x + 1.0) as i64 - 1,
+            (g.y + 1.0) as i64 - 1,
+            (g.z + 1.0) as i64 - 1,
+        ];
+        if base.iter().any(|&c| c < 0 || c + 1 >= n) {
+            return None;
+        }
+        let (fx, fy, fz) = (
+            g.x - base[0] as f32,
+            g.y - base[1] as f32,
+            g.z - base[2] as f32,
+        );
+        let base = base.map(|c| c as usize);
+        let mut corner = [0f32; 8];
+        let inner = base.iter().all(|&c| c % BLOCK_SIDE != BLOCK_SIDE - 1);
         if inner {
             // All eight voxels in one block: one block lookup instead of eight.
-            let slot = self.block_index[self.block_slot(b.map(|c| (c / side) as usize))];
+            let slot = self.block_index[self.block_slot(base.map(|c| c / BLOCK_SIDE))];
             if slot == UNALLOCATED {
                 return None;
             }
-            let block = &self.blocks[slot as usize];
-            let l = b.map(|c| (c % side) as usize);
-            for (c, value) in corner.iter_mut().enumerate() {
-                let i = local_index(l[0] + (c & 1), l[1] + ((c >> 1) & 1), l[2] + ((c >> 2) & 1));
-                if block.weight[i] <= 0.0 {
-                    return None;
-                }
-                *value = block.tsdf[i];
-            }
+            let tsdf = &self.blocks[slot as usize].tsdf;
+            let i0 = local_index(
+                base[0] % BLOCK_SIDE,
+                base[1] % BLOCK_SIDE,
+                base[2] % BLOCK_SIDE,
+            );
+            // Unobserved voxels are NaN, which the interpolation carries to the result.
+            const DY: usize = BLOCK_SIDE;
+            const DZ: usize = BLOCK_SIDE * BLOCK_SIDE;
+            corner = [
+                tsdf[i0],
+                tsdf[i0 + 1],
+                tsdf[i0 + DY],
+                tsdf[i0 + DY + 1],
+                tsdf[i0 + DZ],
+                tsdf[i0 + DZ + 1],
+                tsdf[i0 + DZ + DY],
+                tsdf[i0 + DZ + DY + 1],
+            ];
         } else {
+            // Per axis, the block and the index in it of the lower and the upper voxel.
+            let split = |c: usize| {
+                [
+                    (c / BLOCK_SIDE, c % BLOCK_SIDE),
+                    ((c + 1) / BLOCK_SIDE, (c + 1) % BLOCK_SIDE),
+                ]
+            };
+            let (sx, sy, sz) = (split(base[0]), split(base[1]), split(base[2]));
             for (c, value) in corner.iter_mut().enumerate() {
-                let (dx, dy, dz) = ((c & 1) as i64, ((c >> 1) & 1) as i64, ((c >> 2) & 1) as i64);
-                let (f, w) = self.tsdf_at([b[0] + dx, b[1] + dy, b[2] + dz])?;
-                if w <= 0.0 {
+                let (x, y, z) = (sx[c & 1], sy[(c >> 1) & 1], sz[(c >> 2) & 1]);
+                let slot = self.block_index[self.block_slot([x.0, y.0, z.0])];
+                if slot == UNALLOCATED {
                     return None;
                 }
-                *value = f;
+                *value = self.blocks[slot as usize].tsdf[local_index(x.1, y.1, z.1)];
             }
         }
         let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
@@ -296,7 +324,8 @@ impl TsdfVolume {
         let x10 = lerp(corner[2], corner[3], fx);
         let x01 = lerp(corner[4], corner[5], fx);
         let x11 = lerp(corner[6], corner[7], fx);
-        Some(lerp(lerp(x00, x10, fy), lerp(x01, x11, fy), fz))
+        let f = lerp(lerp(x00, x10, fy), lerp(x01, x11, fy), fz);
+        (!f.is_nan()).then_some(f)
     }
 
     /// Integrates one depth map, eqs. (5.5)–(5.7):
@@ -319,20 +348,35 @@ impl TsdfVolume {
         let mu = self.truncation_mm;
         let (width, height) = (view.raw.width, view.raw.height);
         let pose = view.camera_to_world;
-        // 1. Blocks touched by the truncation band [R − μ, R + μ] of every reading.
-        let mut touched_blocks: Vec<usize> = Vec::new();
+        self.pixel_weight.resize(width * height, 0.0);
+        self.pixel_inv_lambda.resize(width * height, 0.0);
+        // 1. Blocks touched by the truncation band [R − μ, R + μ] of every reading, and the
+        //    weight of (5.6) per reading: W = cos θ / R, θ between the normal and the ray.
+        let mut touched_blocks = std::mem::take(&mut self.touched_blocks);
+        touched_blocks.clear();
         let offsets = [-mu, -0.5 * mu, 0.0, 0.5 * mu, mu];
+        let rotation = pose.rotation.to_rotation_matrix().into_inner();
+        let shift = pose.translation.vector;
         for y in 0..height {
-            for x in 0..width {
-                let d = view.raw.mm[y * width + x];
+            let row = &view.raw.mm[y * width..(y + 1) * width];
+            for (x, &d) in row.iter().enumerate() {
                 if d <= 0.0 {
                     continue;
                 }
+                let pixel = y * width + x;
                 let ray = view.camera.ray(x as f32, y as f32);
-                let unit = ray / view.ray_norms[y * width + x];
+                let lambda = ray.norm();
+                self.pixel_inv_lambda[pixel] = 1.0 / lambda;
+                let normal = view.normals[pixel];
+                self.pixel_weight[pixel] = if is_valid(&normal) {
+                    normal.dot(&ray).abs() / lambda * 1000.0 / d
+                } else {
+                    0.0
+                };
+                let unit = ray / lambda;
                 for s in offsets {
-                    let p = pose * nalgebra::Point3::from(ray * d + unit * s);
-                    let Some(b) = self.block_of(&p.coords) else {
+                    let p = rotation * (ray * d + unit * s) + shift;
+                    let Some(b) = self.block_of(&p) else {
                         continue;
                     };
                     let slot = self.block_slot(b);
@@ -354,7 +398,8 @@ impl TsdfVolume {
             }
         }
         stats.blocks_touched = touched_blocks.len();
-        // 2. Every voxel of those blocks, projected into the depth map.
+        // 2. Every voxel of those blocks, projected into the depth map: a row of eight voxels
+        //    is projected in one branch-free pass, then updated where it lands on a reading.
         let world_to_camera = pose.inverse();
         let rotation = world_to_camera.rotation.to_rotation_matrix();
         let step = rotation.matrix() * self.voxel_mm;
@@ -368,6 +413,9 @@ impl TsdfVolume {
         let origin = self.origin;
         let max_weight = self.max_weight;
         let cam = view.camera;
+        let (w_limit, h_limit) = (width as f32, height as f32);
+        let pixel_weight = &self.pixel_weight;
+        let pixel_inv_lambda = &self.pixel_inv_lambda;
         for &slot in &touched_blocks {
             let block = &mut self.blocks[slot];
             let corner = origin
@@ -376,40 +424,48 @@ impl TsdfVolume {
             for k in 0..BLOCK_SIDE {
                 for j in 0..BLOCK_SIDE {
                     let row = base.coords + step_y * j as f32 + step_z * k as f32;
+                    let mut pixels = [usize::MAX; BLOCK_SIDE];
+                    let mut distance = [0f32; BLOCK_SIDE];
                     for i in 0..BLOCK_SIDE {
                         let q = row + step_x * i as f32;
-                        if q.z <= 0.0 {
+                        let inv_z = 1.0 / q.z;
+                        // +½ then truncation rounds the non-negative coordinates to nearest.
+                        let u = cam.fx * q.x * inv_z + cam.cx + 0.5;
+                        let v = cam.fy * q.y * inv_z + cam.cy + 0.5;
+                        let inside =
+                            q.z > 0.0 && u >= 0.0 && v >= 0.0 && u < w_limit && v < h_limit;
+                        pixels[i] = if inside {
+                            v as usize * width + u as usize
+                        } else {
+                            usize::MAX
+                        };
+                        distance[i] = q.norm();
+                    }
+                    for i in 0..BLOCK_SIDE {
+                        let pixel = pixels[i];
+                        if pixel == usize::MAX {
                             continue;
                         }
-                        let u = (cam.fx * q.x / q.z + cam.cx).round();
-                        let v = (cam.fy * q.y / q.z + cam.cy).round();
-                        if u < 0.0 || v < 0.0 || u >= width as f32 || v >= height as f32 {
-                            continue;
-                        }
-                        let pixel = v as usize * width + u as usize;
                         let r = view.raw.mm[pixel];
                         if r <= 0.0 {
                             continue;
                         }
-                        let lambda = view.ray_norms[pixel];
-                        let eta = r - q.norm() / lambda;
+                        let eta = r - distance[i] * pixel_inv_lambda[pixel];
                         if eta < -mu {
                             continue;
                         }
-                        let normal = view.normals[pixel];
-                        if !is_valid(&normal) {
-                            continue;
-                        }
-                        let ray = cam.ray(u, v);
-                        let cos_theta = normal.dot(&ray).abs() / lambda;
-                        let w = cos_theta * 1000.0 / r;
+                        let w = pixel_weight[pixel];
                         if w <= 0.0 {
                             continue;
                         }
                         let f = (eta / mu).min(1.0);
                         let l = local_index(i, j, k);
                         let w_old = block.weight[l];
-                        block.tsdf[l] = (block.tsdf[l] * w_old + f * w) / (w_old + w);
+                        block.tsdf[l] = if w_old > 0.0 {
+                            (block.tsdf[l] * w_old + f * w) / (w_old + w)
+                        } else {
+                            f
+                        };
                         block.weight[l] = (w_old + w).min(max_weight);
                         stats.voxels_updated += 1;
                         if let (Some(c), Some(cpose)) = (colour, colour_pose) {
@@ -443,6 +499,7 @@ impl TsdfVolume {
                 }
             }
         }
+        self.touched_blocks = touched_blocks;
         stats
     }
 }

@@ -16,7 +16,8 @@ use airway_booth::recon::distance::MeshDistance;
 use airway_booth::recon::fusion::{FrameOutcome, FusionSettings, KinectFusion};
 use airway_booth::recon::head_cut::{cut_head, HeadCut};
 use airway_booth::recon::sequence::{
-    ate_rms_mm, mean_vertex_error_mm, pose_to_mm, render_frame, SyntheticSequence,
+    ate_rms_mm, mean_vertex_error_mm, pose_to_mm, render_frame, tracking_noise_floor_mm,
+    SyntheticSequence,
 };
 use airway_booth::recon::trajectory::Trajectory;
 use airway_booth::recon::tsdf::ColourView;
@@ -218,6 +219,55 @@ fn tracking_follows_a_noisy_head_turn() {
     let to_truth = sequence.poses_mm[0] * estimate[0].inverse();
     let error = mean_vertex_error_mm(&fusion.mesh(), &to_truth, &sequence.truth());
     assert!(error < 1.0, "mean vertex-to-truth {error:.3} mm");
+}
+
+/// Mean |e| of one reading of the sensor model head-on at `z_m` (axial noise and the 1 mm
+/// quantisation in quadrature): √(2/π)·σ for a normal error, mm.
+fn single_reading_mean_error_mm(z_m: f64) -> f64 {
+    let sigma_mm = KinectNoise::sigma_m(z_m, 0.0) * 1000.0;
+    (2.0 / std::f64::consts::PI).sqrt() * (sigma_mm * sigma_mm + 1.0 / 12.0).sqrt()
+}
+
+#[test]
+fn tracking_a_45_degree_head_turn_stays_within_the_noise_bounds() {
+    // The sequence: ±45° in 30 frames (up to 9.4° between frames) with the Kinect
+    // noise model, the head 0.7 m from the sensor.
+    let sequence = SyntheticSequence::head_turn(30, 45.0, true, 1).unwrap();
+    let camera = &sequence.camera;
+    let mut fusion = KinectFusion::new(
+        FusionSettings::default(),
+        &camera.intrinsics,
+        camera.width as usize,
+        camera.height as usize,
+    )
+    .unwrap();
+    let mut estimate = Vec::new();
+    for frame in &sequence.frames {
+        match fusion.process(frame, None, None).0 {
+            FrameOutcome::Integrated { pose, .. } => estimate.push(pose),
+            FrameOutcome::Rejected(why) => panic!("frame {} rejected: {why}", estimate.len()),
+        }
+    }
+    // The sensor noise alone, propagated through the Cramér–Rao bound of each frame's
+    // point-to-plane alignment and accumulated as a random walk, gives the trajectory error a
+    // tracker without bias reaches even if each frame only built on the one before; tracking
+    // against the fused model averages earlier frames and must stay within it.
+    let floor = tracking_noise_floor_mm(&sequence);
+    let ate = ate_rms_mm(&estimate, &sequence.poses_mm);
+    assert!(
+        ate <= floor,
+        "ATE {ate:.2} mm RMS over a noise floor of {floor:.2} mm"
+    );
+    // Every vertex of the scan was seen by at least two frames (9.4° apart at most, well
+    // inside the sensor's 75° incidence limit), so the fused surface must be closer to the
+    // truth than the average of two readings at the working distance.
+    let bound = single_reading_mean_error_mm(0.7) / 2f64.sqrt();
+    let to_truth = sequence.poses_mm[0] * estimate[0].inverse();
+    let error = mean_vertex_error_mm(&fusion.mesh(), &to_truth, &sequence.truth());
+    assert!(
+        error <= bound,
+        "mean vertex-to-truth {error:.3} mm over a bound of {bound:.3} mm"
+    );
 }
 
 #[test]

@@ -6,9 +6,11 @@
 DIR holds depth/NNNNNN.png (16-bit, millimetres), intrinsics.json ({width, height, fx, fy,
 cx, cy}) and poses.txt (TUM: timestamp tx ty tz qx qy qz qw, camera to world, metres), one
 line per frame in file order. Each frame is integrated with its given pose; only the
-integrate() call is timed. The extracted mesh's vertices go to FILE as little-endian float64
+integrate() call is timed, in wall time and in the CPU time of the calling thread (OpenMP runs
+the loop on it with one thread). The extracted mesh's vertices go to FILE as little-endian float64
 triples in millimetres (the Rust side measures their distance to the truth with the same code
-as its own mesh). Prints {"open3d_version", "integrate_ms": [...], "vertices", "triangles"}.
+as its own mesh). Prints {"open3d_version", "integrate_ms": [...], "integrate_cpu_ms": [...], "vertices",
+"triangles"}.
 Run with OMP_NUM_THREADS=1 for the one-core comparison. Exits 3 if open3d is not installed.
 Use Open3D 0.19 (0.20's CPU build extracts empty meshes from this volume).
 """
@@ -66,13 +68,16 @@ def main():
     )
     grey = o3d.geometry.Image(np.full((k["height"], k["width"], 3), 128, dtype=np.uint8))
     times = []
+    cpu_times = []
     for i, pose in enumerate(poses):
         depth = o3d.io.read_image(os.path.join(args.sequence, "depth", "%06d.png" % i))
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             grey, depth, depth_scale=1000.0, depth_trunc=4.0, convert_rgb_to_intensity=False)
         extrinsic = np.linalg.inv(pose)
         start = time.perf_counter()
+        start_cpu = time.thread_time()
         volume.integrate(rgbd, intrinsic, extrinsic)
+        cpu_times.append((time.thread_time() - start_cpu) * 1000.0)
         times.append((time.perf_counter() - start) * 1000.0)
     mesh = volume.extract_triangle_mesh()
     vertices = np.asarray(mesh.vertices, dtype="<f8") * 1000.0
@@ -80,6 +85,7 @@ def main():
     print(json.dumps({
         "open3d_version": o3d.__version__,
         "integrate_ms": times,
+        "integrate_cpu_ms": cpu_times,
         "vertices": int(vertices.shape[0]),
         "triangles": int(np.asarray(mesh.triangles).shape[0]),
     }))
